@@ -1,0 +1,317 @@
+//! Building the pyramid: the level-0 all-pairs product and the 2x2 pooling.
+//!
+//! Level 0 is a matrix product `E (hw x d) * E_k^T (d x hw) / sqrt(d)`. It is
+//! computed for a block of reference rows at a time into an f32 block buffer, the
+//! pooled levels are computed from the exact f32 values of that block, and the
+//! whole block is then converted once to the storage type. So every stored level
+//! carries a single rounding (f16) or quantization (int8) step.
+//!
+//! Kernels:
+//! - [`Kernel::Scalar`]: one dot product per `(p, q)`, accumulated in order over `c`.
+//! - [`Kernel::Simd`]: the source features are first packed into panels of 16
+//!   source pixels, channel-major (`panel[t][c][j] = E_k(16 t + j)[c]`, zero
+//!   padded); a 4 x 16 register-blocked micro-kernel (`wide::f32x8`, fused
+//!   multiply-add where the target has it) then runs over each panel for every
+//!   4 reference rows of the block, so a panel (16 d floats) stays in L1.
+//!
+//! Scratch ([`build_scratch_len`]): the packed panels plus `rows` rows of
+//! `row_len` f32 for the block; `rows` is whatever fits in the scratch given.
+//!
+//! Int8 scales ([`Scales`]): either fixed by the caller (calibrated at export) or
+//! measured (`max |C_l| / 127` per level), which costs a second pass.
+
+use super::{CorrElem, CorrPyramid, Shape, LEVELS};
+use crate::error::{check_len, Error};
+use crate::Kernel;
+use wide::f32x8;
+
+/// Source pixels per packed panel (the micro-kernel's width).
+const NR: usize = 16;
+/// Reference rows per micro-kernel call.
+const MR: usize = 4;
+
+/// Scratch f32 elements [`CorrPyramid::build`] needs to process `rows_per_block`
+/// reference pixels at a time (at least 1): `d * ceil(hw / 16) * 16` for the packed
+/// source panels plus `rows_per_block * row_len`. Both kernels take the same plan.
+pub const fn build_scratch_len(shape: Shape, rows_per_block: usize) -> usize {
+    panel_len(shape) + rows_per_block * shape.row_len()
+}
+
+const fn panel_len(shape: Shape) -> usize {
+    shape.d * shape.pixels().div_ceil(NR) * NR
+}
+
+/// How the int8 per-level scales are chosen (float storage ignores this).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub enum Scales {
+    /// `scale_l = max |C_l| / 127`, measured over the whole level (two passes).
+    Measure,
+    /// Given per level (e.g. calibrated); values beyond `±127 scale_l` saturate.
+    Fixed([f32; LEVELS]),
+}
+
+impl<'a, T: CorrElem> CorrPyramid<'a, T> {
+    /// Builds the pyramid from reference features `ref_feat` and source features
+    /// `src_feat` (both HWC, `h * w * d` f32 of this pyramid's shape).
+    ///
+    /// `scratch` needs at least [`build_scratch_len`]`(shape, 1)` elements; more
+    /// rows per block make the SIMD kernel faster.
+    pub fn build(
+        &mut self,
+        ref_feat: &[f32],
+        src_feat: &[f32],
+        scales: Scales,
+        kernel: Kernel,
+        scratch: &mut [f32],
+    ) -> Result<(), Error> {
+        let s = self.shape;
+        let n = s.pixels() * s.d;
+        check_len("ref_feat", ref_feat, n)?;
+        check_len("src_feat", src_feat, n)?;
+        if ref_feat.iter().chain(src_feat).any(|v| !v.is_finite()) {
+            return Err(Error::BadParameter {
+                what: "features contain a non-finite value",
+            });
+        }
+        let need = build_scratch_len(s, 1);
+        if scratch.len() < need {
+            return Err(Error::BufferSize {
+                buffer: "build scratch",
+                expected: need,
+                got: scratch.len(),
+            });
+        }
+        let (panel, block) = scratch.split_at_mut(panel_len(s));
+        let rows = (block.len() / s.row_len()).min(s.pixels());
+        let block = &mut block[..rows * s.row_len()];
+        if kernel == Kernel::Simd {
+            pack_panels(s, src_feat, panel);
+        }
+        let ctx = Ctx {
+            s,
+            ref_feat,
+            src_feat,
+            panel,
+            kernel,
+            inv_sqrt_d: 1.0 / libm::sqrtf(s.d as f32),
+        };
+
+        self.scales = if !T::QUANTIZED {
+            [1.0; LEVELS]
+        } else {
+            match scales {
+                Scales::Fixed(sc) => {
+                    if sc.iter().any(|v| !(v.is_finite() && *v > 0.0)) {
+                        return Err(Error::BadParameter {
+                            what: "int8 pyramid scales must be finite and > 0",
+                        });
+                    }
+                    sc
+                }
+                Scales::Measure => {
+                    let mut maxabs = [0.0f32; LEVELS];
+                    let mut p0 = 0;
+                    while p0 < s.pixels() {
+                        let nrows = rows.min(s.pixels() - p0);
+                        ctx.block(p0, nrows, block);
+                        for r in 0..nrows {
+                            let row = &block[r * s.row_len()..(r + 1) * s.row_len()];
+                            for (l, m) in maxabs.iter_mut().enumerate() {
+                                let lv = &row[s.level_offset(l)..s.level_offset(l + 1)];
+                                *m = lv.iter().fold(*m, |a, v| a.max(libm::fabsf(*v)));
+                            }
+                        }
+                        p0 += nrows;
+                    }
+                    maxabs.map(|m| if m > 0.0 { m / 127.0 } else { 1.0 })
+                }
+            }
+        };
+
+        let inv = self.scales.map(|v| 1.0 / v);
+        let mut p0 = 0;
+        while p0 < s.pixels() {
+            let nrows = rows.min(s.pixels() - p0);
+            ctx.block(p0, nrows, block);
+            for r in 0..nrows {
+                let src = &block[r * s.row_len()..(r + 1) * s.row_len()];
+                let dst = &mut self.data[(p0 + r) * s.row_len()..(p0 + r + 1) * s.row_len()];
+                for (l, &inv_l) in inv.iter().enumerate() {
+                    let seg = s.level_offset(l)..s.level_offset(l + 1);
+                    T::store(&src[seg.clone()], &mut dst[seg], inv_l);
+                }
+            }
+            p0 += nrows;
+        }
+        Ok(())
+    }
+}
+
+struct Ctx<'s> {
+    s: Shape,
+    ref_feat: &'s [f32],
+    src_feat: &'s [f32],
+    panel: &'s [f32],
+    kernel: Kernel,
+    inv_sqrt_d: f32,
+}
+
+impl Ctx<'_> {
+    /// All levels of reference rows `p0..p0 + nrows`, in f32, into `block`.
+    fn block(&self, p0: usize, nrows: usize, block: &mut [f32]) {
+        let s = self.s;
+        let rl = s.row_len();
+        match self.kernel {
+            Kernel::Scalar => level0_scalar(
+                s,
+                &self.ref_feat[p0 * s.d..],
+                self.src_feat,
+                nrows,
+                rl,
+                self.inv_sqrt_d,
+                block,
+            ),
+            Kernel::Simd => level0_simd(
+                s,
+                &self.ref_feat[p0 * s.d..],
+                self.panel,
+                nrows,
+                rl,
+                self.inv_sqrt_d,
+                block,
+            ),
+        }
+        for r in 0..nrows {
+            pool_row(s, &mut block[r * rl..(r + 1) * rl]);
+        }
+    }
+}
+
+/// Scalar reference of level 0: `out[r][q] = (sum_c e_r[c] s_q[c]) * inv_sqrt_d`.
+fn level0_scalar(
+    s: Shape,
+    refs: &[f32],
+    src: &[f32],
+    nrows: usize,
+    rl: usize,
+    inv_sqrt_d: f32,
+    out: &mut [f32],
+) {
+    let d = s.d;
+    for r in 0..nrows {
+        let e = &refs[r * d..(r + 1) * d];
+        let o = &mut out[r * rl..r * rl + s.pixels()];
+        for (q, oq) in o.iter_mut().enumerate() {
+            let f = &src[q * d..(q + 1) * d];
+            let mut acc = 0.0f32;
+            for c in 0..d {
+                acc += e[c] * f[c];
+            }
+            *oq = acc * inv_sqrt_d;
+        }
+    }
+}
+
+/// Packs the source features into channel-major panels of [`NR`] pixels.
+fn pack_panels(s: Shape, src: &[f32], panel: &mut [f32]) {
+    let (d, hw) = (s.d, s.pixels());
+    for (t, tile) in panel.chunks_exact_mut(d * NR).enumerate() {
+        for c in 0..d {
+            for j in 0..NR {
+                let q = t * NR + j;
+                tile[c * NR + j] = if q < hw { src[q * d + c] } else { 0.0 };
+            }
+        }
+    }
+}
+
+/// SIMD level 0 over packed panels.
+fn level0_simd(
+    s: Shape,
+    refs: &[f32],
+    panel: &[f32],
+    nrows: usize,
+    rl: usize,
+    inv_sqrt_d: f32,
+    out: &mut [f32],
+) {
+    let (d, hw) = (s.d, s.pixels());
+    for (t, tile) in panel.chunks_exact(d * NR).enumerate() {
+        let (tile, _) = tile.as_chunks::<8>();
+        let q0 = t * NR;
+        let ncols = NR.min(hw - q0);
+        let mut r = 0;
+        while r + MR <= nrows {
+            micro::<MR>(
+                &refs[r * d..],
+                d,
+                tile,
+                inv_sqrt_d,
+                &mut out[r * rl + q0..],
+                rl,
+                ncols,
+            );
+            r += MR;
+        }
+        while r < nrows {
+            micro::<1>(
+                &refs[r * d..],
+                d,
+                tile,
+                inv_sqrt_d,
+                &mut out[r * rl + q0..],
+                rl,
+                ncols,
+            );
+            r += 1;
+        }
+    }
+}
+
+/// `R x 16` micro-kernel: rows `e[i * d..]`, panel tile as pairs of 8-lane chunks
+/// per channel; writes `ncols` columns of each row to `out[i * rl..]`.
+#[inline(always)]
+fn micro<const R: usize>(
+    e: &[f32],
+    d: usize,
+    tile: &[[f32; 8]],
+    inv_sqrt_d: f32,
+    out: &mut [f32],
+    rl: usize,
+    ncols: usize,
+) {
+    let mut acc = [[f32x8::ZERO; 2]; R];
+    let rows: [&[f32]; R] = core::array::from_fn(|i| &e[i * d..(i + 1) * d]);
+    for c in 0..d {
+        let b0 = f32x8::new(tile[2 * c]);
+        let b1 = f32x8::new(tile[2 * c + 1]);
+        for i in 0..R {
+            let a = f32x8::splat(rows[i][c]);
+            acc[i][0] = a.mul_add(b0, acc[i][0]);
+            acc[i][1] = a.mul_add(b1, acc[i][1]);
+        }
+    }
+    let k = f32x8::splat(inv_sqrt_d);
+    for (i, a) in acc.iter().enumerate() {
+        let mut v = [0.0f32; NR];
+        v[..8].copy_from_slice(&(a[0] * k).to_array());
+        v[8..].copy_from_slice(&(a[1] * k).to_array());
+        out[i * rl..i * rl + ncols].copy_from_slice(&v[..ncols]);
+    }
+}
+
+/// Pools levels 1..LEVELS of one row from its level 0, in place (2x2, floor).
+fn pool_row(s: Shape, row: &mut [f32]) {
+    for l in 1..LEVELS {
+        let (hp, wp) = (s.level_h(l - 1), s.level_w(l - 1));
+        let (hl, wl) = (s.level_h(l), s.level_w(l));
+        let (prev, cur) = row[s.level_offset(l - 1)..s.level_offset(l + 1)].split_at_mut(hp * wp);
+        for y in 0..hl {
+            let a = &prev[2 * y * wp..(2 * y + 1) * wp];
+            let b = &prev[(2 * y + 1) * wp..(2 * y + 2) * wp];
+            for x in 0..wl {
+                cur[y * wl + x] = ((a[2 * x] + a[2 * x + 1]) + (b[2 * x] + b[2 * x + 1])) * 0.25;
+            }
+        }
+    }
+}

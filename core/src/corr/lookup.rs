@@ -1,0 +1,214 @@
+//! The radius-3 lookup and the fusion over source views.
+//!
+//! Kernels (both produce the layout of the module docs of [`super`]):
+//! - [`Kernel::Scalar`]: each of the 49 samples of a level is an independent
+//!   bilinear read of four neighbours with per-neighbour bounds checks,
+//!   `v = (1-fx)(1-fy) v00 + fx (1-fy) v10 + (1-fx) fy v01 + fx fy v11`.
+//! - [`Kernel::Simd`]: the offsets are integers, so all 49 samples of a level share
+//!   the fractional weights `(fx, fy)`. The 8x9 patch around the centre is read once
+//!   (zero padded, dequantized), interpolated along x for all 8 rows with
+//!   `wide::f32x8`, then along y. The results equal the scalar kernel's up to
+//!   rounding order (a few f32 ulps of the largest patch value).
+
+use super::{CorrElem, CorrPyramid, CHANNELS, LEVELS, RADIUS, WINDOW, WINDOW_LEN};
+use crate::error::{check_len, Error};
+use crate::geometry::scale_coord;
+use crate::Kernel;
+use wide::f32x8;
+
+/// How the lookups of several source views are combined.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum Fusion {
+    /// Mean over the views in which the point is in front of the camera (the paper's default).
+    Mean,
+    /// Element-wise maximum over those views.
+    Max,
+}
+
+/// One source view's input to [`lookup_fused`].
+pub struct ViewLookup<'p, 'a, T: CorrElem> {
+    /// The pyramid of the reference and this source view.
+    pub pyramid: &'p CorrPyramid<'a, T>,
+    /// Level-0 source position of each reference pixel, interleaved `(x, y)`
+    /// (`2 * h * w`), e.g. from [`crate::geometry::reproject`].
+    pub coords: &'p [f32],
+    /// Non-zero where the point lies in front of this source camera (`h * w`).
+    pub front: &'p [u8],
+}
+
+/// Looks up every reference pixel in every view and fuses the views.
+///
+/// Writes `h * w * 196` values (HWC, channel order of [`super`]) to `out`. A pixel
+/// with no view in front gets zeros. All pyramids must have the same shape.
+pub fn lookup_fused<T: CorrElem>(
+    kernel: Kernel,
+    views: &[ViewLookup<'_, '_, T>],
+    fusion: Fusion,
+    out: &mut [f32],
+) -> Result<(), Error> {
+    let first = views.first().ok_or(Error::ViewCount {
+        got: 0,
+        min: 1,
+        max: crate::geometry::MAX_SOURCE_VIEWS,
+    })?;
+    if views.len() > crate::geometry::MAX_SOURCE_VIEWS {
+        return Err(Error::ViewCount {
+            got: views.len(),
+            min: 1,
+            max: crate::geometry::MAX_SOURCE_VIEWS,
+        });
+    }
+    let shape = first.pyramid.shape();
+    let n = shape.pixels();
+    for v in views {
+        if v.pyramid.shape() != shape {
+            return Err(Error::BadDimensions {
+                what: "pyramids of different shapes in one lookup",
+            });
+        }
+        check_len("coords", v.coords, 2 * n)?;
+        check_len("front", v.front, n)?;
+    }
+    check_len("lookup out", out, n * CHANNELS)?;
+
+    let mut tmp = [0.0f32; CHANNELS];
+    for (p, o) in out.chunks_exact_mut(CHANNELS).enumerate() {
+        o.fill(0.0);
+        let mut count = 0u32;
+        for v in views {
+            if v.front[p] == 0 {
+                continue;
+            }
+            let (x, y) = (v.coords[2 * p], v.coords[2 * p + 1]);
+            match kernel {
+                Kernel::Scalar => sample_scalar(v.pyramid, p, x, y, &mut tmp),
+                Kernel::Simd => sample_simd(v.pyramid, p, x, y, &mut tmp),
+            }
+            match (fusion, count) {
+                (Fusion::Mean, _) => o.iter_mut().zip(&tmp).for_each(|(a, b)| *a += b),
+                (Fusion::Max, 0) => o.copy_from_slice(&tmp),
+                (Fusion::Max, _) => o.iter_mut().zip(&tmp).for_each(|(a, b)| *a = a.max(*b)),
+            }
+            count += 1;
+        }
+        if fusion == Fusion::Mean && count > 1 {
+            let c = count as f32;
+            o.iter_mut().for_each(|a| *a /= c);
+        }
+    }
+    Ok(())
+}
+
+/// Level-`l` centre of level-0 position `c`.
+#[inline]
+fn level_centre(c: f32, l: usize) -> f32 {
+    scale_coord(c, (1u32 << l) as f32)
+}
+
+/// True when the window around `c` (level size `n`) may touch the level: finite
+/// and within `[-R - 1, n + R]`, which also keeps the integer casts in range.
+#[inline]
+fn near(c: f32, n: usize) -> bool {
+    c > -(RADIUS as f32) - 1.0 && c < (n + RADIUS) as f32
+}
+
+/// Scalar reference of one view's 196 samples.
+pub(crate) fn sample_scalar<T: CorrElem>(
+    pyr: &CorrPyramid<'_, T>,
+    p: usize,
+    x: f32,
+    y: f32,
+    out: &mut [f32; CHANNELS],
+) {
+    let s = pyr.shape();
+    for l in 0..LEVELS {
+        let o = &mut out[l * WINDOW_LEN..(l + 1) * WINDOW_LEN];
+        let (cx, cy) = (level_centre(x, l), level_centre(y, l));
+        if !(near(cx, s.level_w(l)) && near(cy, s.level_h(l))) {
+            o.fill(0.0);
+            continue;
+        }
+        for dx in 0..WINDOW {
+            for dy in 0..WINDOW {
+                let sx = cx + (dx as f32 - RADIUS as f32);
+                let sy = cy + (dy as f32 - RADIUS as f32);
+                let (x0, y0) = (libm::floorf(sx), libm::floorf(sy));
+                let (fx, fy) = (sx - x0, sy - y0);
+                let (xi, yi) = (x0 as isize, y0 as isize);
+                let v00 = pyr.value(p, l, xi, yi);
+                let v10 = pyr.value(p, l, xi + 1, yi);
+                let v01 = pyr.value(p, l, xi, yi + 1);
+                let v11 = pyr.value(p, l, xi + 1, yi + 1);
+                o[dx * WINDOW + dy] = (1.0 - fx) * (1.0 - fy) * v00
+                    + fx * (1.0 - fy) * v10
+                    + (1.0 - fx) * fy * v01
+                    + fx * fy * v11;
+            }
+        }
+    }
+}
+
+/// Patch rows (window + 1 for the bilinear neighbour) and columns (one more, so the
+/// shifted 8-lane load stays inside the patch).
+const PR: usize = WINDOW + 1;
+const PC: usize = WINDOW + 2;
+
+/// SIMD version of [`sample_scalar`].
+pub(crate) fn sample_simd<T: CorrElem>(
+    pyr: &CorrPyramid<'_, T>,
+    p: usize,
+    x: f32,
+    y: f32,
+    out: &mut [f32; CHANNELS],
+) {
+    let s = pyr.shape();
+    let scales = pyr.scales();
+    for l in 0..LEVELS {
+        let o = &mut out[l * WINDOW_LEN..(l + 1) * WINDOW_LEN];
+        let (wl, hl) = (s.level_w(l), s.level_h(l));
+        let (cx, cy) = (level_centre(x, l), level_centre(y, l));
+        if !(near(cx, wl) && near(cy, hl)) {
+            o.fill(0.0);
+            continue;
+        }
+        let (x0, y0) = (libm::floorf(cx), libm::floorf(cy));
+        let (fx, fy) = (cx - x0, cy - y0);
+        // Patch origin: window offset -R.
+        let (px0, py0) = (x0 as isize - RADIUS as isize, y0 as isize - RADIUS as isize);
+        let mut patch = [[0.0f32; PC]; PR];
+        let level = pyr.level(p, l);
+        let cols_lo = px0.max(0);
+        let cols_hi = (px0 + PC as isize).min(wl as isize);
+        if cols_lo < cols_hi {
+            for (r, prow) in patch.iter_mut().enumerate() {
+                let yy = py0 + r as isize;
+                if yy < 0 || yy >= hl as isize {
+                    continue;
+                }
+                let src = &level
+                    [yy as usize * wl + cols_lo as usize..yy as usize * wl + cols_hi as usize];
+                let dst = &mut prow[(cols_lo - px0) as usize..(cols_hi - px0) as usize];
+                T::load(src, dst, scales[l]);
+            }
+        }
+        let (ax, bx) = (f32x8::splat(1.0 - fx), f32x8::splat(fx));
+        let mut q = [f32x8::ZERO; PR];
+        for (qr, prow) in q.iter_mut().zip(patch.iter()) {
+            let lo = f32x8::new([
+                prow[0], prow[1], prow[2], prow[3], prow[4], prow[5], prow[6], prow[7],
+            ]);
+            let hi = f32x8::new([
+                prow[1], prow[2], prow[3], prow[4], prow[5], prow[6], prow[7], prow[8],
+            ]);
+            *qr = lo * ax + hi * bx;
+        }
+        let (ay, by) = (f32x8::splat(1.0 - fy), f32x8::splat(fy));
+        for dy in 0..WINDOW {
+            let r = (q[dy] * ay + q[dy + 1] * by).to_array();
+            for dx in 0..WINDOW {
+                o[dx * WINDOW + dy] = r[dx];
+            }
+        }
+    }
+}

@@ -1,0 +1,273 @@
+//! All-pairs correlation: the pyramid and the radius-3 lookup.
+//!
+//! # Definitions (DESIGN.md)
+//! - Feature maps are `h x w x d`, **HWC** (channels innermost), row-major pixels,
+//!   f32. The reference and the source map have the same size.
+//! - Level 0: `C(p, q) = <E(p), E_k(q)> / sqrt(d)` for every reference pixel `p` and
+//!   source pixel `q`. Level `l` is level `l - 1` average-pooled 2x2, stride 2,
+//!   floor, over the **source** dimensions only: `h_l = h >> l`, `w_l = w >> l`.
+//! - Storage ([`CorrPyramid`]): one row per reference pixel `p` (row-major), and in
+//!   each row the four levels one after another, each row-major in `(y, x)` of the
+//!   source: `index = p * row_len + level_offset(l) + y * w_l + x`. Elements are
+//!   f32, f16 or int8 ([`CorrElem`]); int8 has one scale per level
+//!   (`value = q * scale_l`).
+//! - Lookup ([`lookup_fused`]): for reference pixel `p` matched (or reprojected) to
+//!   level-0 source position `c`, level `l` is sampled on the square 7x7 grid
+//!   `c_l + (dx, dy)`, `dx, dy in -3..=3`, where `c_l` is `c` moved to level `l`
+//!   with the project's one scaling rule ([`crate::geometry::scale_coord`] with
+//!   `s = 2^l`) and the offsets are not scaled. Samples are bilinear; positions
+//!   outside the source map read 0. Channel order: level-major, then `dx` major,
+//!   `dy` minor (RAFT's order): `channel = 49 * l + 7 * (dx + 3) + (dy + 3)`.
+//!
+//! The centre at level `l` uses `(c + 0.5) / 2^l - 0.5`, the rule every other stage
+//! uses; DESIGN.md's wording "centre scaled by 1/2^l" is read that way because the
+//! 2x2 floor pooling puts level-`l` pixel `j` at level-0 position
+//! `2^l j + (2^l - 1) / 2`. RAFT's plain `c / 2^l` would sample a quarter to
+//! nearly half a pixel away from that centre at levels 1-3.
+
+mod build;
+mod lookup;
+
+pub use build::{build_scratch_len, Scales};
+pub use lookup::{lookup_fused, Fusion, ViewLookup};
+
+use crate::arena::{bytes_for, Arena, Element};
+use crate::error::{check_len, Error};
+use half::f16;
+
+/// Pyramid levels.
+pub const LEVELS: usize = 4;
+/// Lookup radius.
+pub const RADIUS: usize = 3;
+/// Side of the lookup window, `2r + 1`.
+pub const WINDOW: usize = 2 * RADIUS + 1;
+/// Samples per level, `(2r + 1)^2`.
+pub const WINDOW_LEN: usize = WINDOW * WINDOW;
+/// Lookup values per pixel and view: `LEVELS * WINDOW_LEN = 196`.
+pub const CHANNELS: usize = LEVELS * WINDOW_LEN;
+
+/// Size of the reference/source feature maps a pyramid is built from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Shape {
+    /// Feature-map height (1/8 of the image height in the network).
+    pub h: usize,
+    /// Feature-map width.
+    pub w: usize,
+    /// Feature channels `D`.
+    pub d: usize,
+}
+
+impl Shape {
+    /// Pixels of one feature map, `h * w`.
+    pub const fn pixels(&self) -> usize {
+        self.h * self.w
+    }
+    /// Height of level `l`: `h >> l`.
+    pub const fn level_h(&self, l: usize) -> usize {
+        self.h >> l
+    }
+    /// Width of level `l`: `w >> l`.
+    pub const fn level_w(&self, l: usize) -> usize {
+        self.w >> l
+    }
+    /// Offset of level `l` inside a row.
+    pub const fn level_offset(&self, l: usize) -> usize {
+        let mut off = 0;
+        let mut j = 0;
+        while j < l {
+            off += self.level_h(j) * self.level_w(j);
+            j += 1;
+        }
+        off
+    }
+    /// Elements per reference pixel (all levels).
+    pub const fn row_len(&self) -> usize {
+        self.level_offset(LEVELS)
+    }
+
+    /// Checks that no dimension is zero and sizes fit in `usize` with room to spare
+    /// (at most 2^31 elements in a pyramid).
+    pub fn validate(&self) -> Result<(), Error> {
+        if self.h == 0 || self.w == 0 || self.d == 0 {
+            return Err(Error::BadDimensions {
+                what: "feature map has a zero dimension",
+            });
+        }
+        let big = Error::BadDimensions {
+            what: "feature map too large (pyramid over 2^31 elements)",
+        };
+        let px = self.h.checked_mul(self.w).ok_or(big)?;
+        let n = px.checked_mul(px).ok_or(big)?;
+        px.checked_mul(self.d).ok_or(big)?;
+        if n > (1usize << 31) / 2 {
+            return Err(big);
+        }
+        Ok(())
+    }
+}
+
+/// A storage element of the pyramid.
+pub trait CorrElem: Element {
+    /// True for the quantized type (int8), whose scales matter.
+    const QUANTIZED: bool;
+    /// Converts an f32 correlation, given `inv_scale = 1 / scale_l`.
+    fn quantize(v: f32, inv_scale: f32) -> Self;
+    /// Converts back: `value = q * scale` for int8, exact widening for floats.
+    fn dequantize(self, scale: f32) -> f32;
+    /// Stores a row segment (the same as [`CorrElem::quantize`] element-wise).
+    fn store(src: &[f32], dst: &mut [Self], inv_scale: f32) {
+        for (d, s) in dst.iter_mut().zip(src) {
+            *d = Self::quantize(*s, inv_scale);
+        }
+    }
+    /// Loads a row segment (the same as [`CorrElem::dequantize`] element-wise).
+    fn load(src: &[Self], dst: &mut [f32], scale: f32) {
+        for (d, s) in dst.iter_mut().zip(src) {
+            *d = s.dequantize(scale);
+        }
+    }
+}
+
+impl CorrElem for f32 {
+    const QUANTIZED: bool = false;
+    #[inline]
+    fn quantize(v: f32, _: f32) -> f32 {
+        v
+    }
+    #[inline]
+    fn dequantize(self, _: f32) -> f32 {
+        self
+    }
+    fn store(src: &[f32], dst: &mut [f32], _: f32) {
+        let n = dst.len().min(src.len());
+        dst[..n].copy_from_slice(&src[..n]);
+    }
+    fn load(src: &[f32], dst: &mut [f32], _: f32) {
+        let n = dst.len().min(src.len());
+        dst[..n].copy_from_slice(&src[..n]);
+    }
+}
+
+/// IEEE half, round to nearest even (`half`; F16C/FP16 instructions when the
+/// target has them, bit-identical software otherwise).
+impl CorrElem for f16 {
+    const QUANTIZED: bool = false;
+    #[inline]
+    fn quantize(v: f32, _: f32) -> f16 {
+        f16::from_f32(v)
+    }
+    #[inline]
+    fn dequantize(self, _: f32) -> f32 {
+        self.to_f32()
+    }
+    fn store(src: &[f32], dst: &mut [f16], _: f32) {
+        use half::slice::HalfFloatSliceExt;
+        let n = dst.len().min(src.len());
+        dst[..n].convert_from_f32_slice(&src[..n]);
+    }
+    fn load(src: &[f16], dst: &mut [f32], _: f32) {
+        use half::slice::HalfFloatSliceExt;
+        let n = dst.len().min(src.len());
+        src[..n].convert_to_f32_slice(&mut dst[..n]);
+    }
+}
+
+/// Symmetric int8: `q = clamp(round(v * inv_scale), -127, 127)`, rounding half
+/// away from zero; `value = q * scale`. -128 is never produced.
+impl CorrElem for i8 {
+    const QUANTIZED: bool = true;
+    #[inline]
+    fn quantize(v: f32, inv_scale: f32) -> i8 {
+        let q = libm::roundf(v * inv_scale);
+        // NaN compares false on both sides and maps to 0.
+        if q >= 127.0 {
+            127
+        } else if q <= -127.0 {
+            -127
+        } else if q.is_nan() {
+            0
+        } else {
+            q as i8
+        }
+    }
+    #[inline]
+    fn dequantize(self, scale: f32) -> f32 {
+        self as f32 * scale
+    }
+}
+
+/// The correlation pyramid of one reference/source pair, over caller-owned storage.
+pub struct CorrPyramid<'a, T: CorrElem> {
+    shape: Shape,
+    data: &'a mut [T],
+    scales: [f32; LEVELS],
+}
+
+impl<'a, T: CorrElem> CorrPyramid<'a, T> {
+    /// Elements of storage a pyramid of `shape` needs: `pixels * row_len`.
+    pub const fn storage_len(shape: Shape) -> usize {
+        shape.pixels() * shape.row_len()
+    }
+
+    /// Arena bytes for the storage ([`crate::arena::bytes_for`]).
+    pub const fn storage_bytes(shape: Shape) -> usize {
+        bytes_for(Self::storage_len(shape), core::mem::size_of::<T>())
+    }
+
+    /// Wraps caller storage of exactly [`Self::storage_len`] elements. The contents
+    /// are meaningless until [`CorrPyramid::build`].
+    pub fn new(shape: Shape, data: &'a mut [T]) -> Result<Self, Error> {
+        shape.validate()?;
+        check_len("pyramid storage", data, Self::storage_len(shape))?;
+        Ok(CorrPyramid {
+            shape,
+            data,
+            scales: [1.0; LEVELS],
+        })
+    }
+
+    /// Takes the storage from an arena.
+    pub fn alloc(arena: &mut Arena<'a>, shape: Shape) -> Result<Self, Error> {
+        shape.validate()?;
+        let data = arena.alloc::<T>("pyramid storage", Self::storage_len(shape))?;
+        Self::new(shape, data)
+    }
+
+    /// The feature-map shape.
+    pub fn shape(&self) -> Shape {
+        self.shape
+    }
+
+    /// Per-level scales (`value = q * scale`; all 1 for float storage).
+    pub fn scales(&self) -> [f32; LEVELS] {
+        self.scales
+    }
+
+    /// The raw storage (layout in the module docs).
+    pub fn data(&self) -> &[T] {
+        self.data
+    }
+
+    /// Stored value at reference pixel `p`, level `l`, source position `(x, y)`,
+    /// dequantized; 0 outside the level (or for `p`/`l` out of range).
+    #[inline]
+    pub fn value(&self, p: usize, l: usize, x: isize, y: isize) -> f32 {
+        let s = &self.shape;
+        if l >= LEVELS || p >= s.pixels() {
+            return 0.0;
+        }
+        let (hl, wl) = (s.level_h(l) as isize, s.level_w(l) as isize);
+        if x < 0 || y < 0 || x >= wl || y >= hl {
+            return 0.0;
+        }
+        let i = p * s.row_len() + s.level_offset(l) + (y * wl + x) as usize;
+        self.data[i].dequantize(self.scales[l])
+    }
+
+    /// One level of reference pixel `p` (row-major `h_l x w_l`).
+    pub(crate) fn level(&self, p: usize, l: usize) -> &[T] {
+        let s = &self.shape;
+        let start = p * s.row_len() + s.level_offset(l);
+        &self.data[start..start + s.level_h(l) * s.level_w(l)]
+    }
+}

@@ -1,0 +1,26 @@
+//! Cameras and multi-view geometry.
+//!
+//! # Conventions
+//! - Pixels: x right, y down, pixel centres at integer coordinates (`(0, 0)` is the
+//!   centre of the top-left pixel).
+//! - Resolution changes go through [`scale_coord`] / [`Intrinsics::scaled`] and
+//!   nothing else: for a downscale by `s`, `x_low = (x + 0.5) / s - 0.5`.
+//! - Intrinsics `K = (fx, fy, cx, cy)` in pixels, one per view.
+//! - Poses are camera-to-world (ScanNet `pose/*.txt`): `X_world = R X_cam + t`.
+//!   The relative pose from the reference to source k is `T_k^-1 * T_ref`, so that
+//!   `X_k = R_k X_ref + t_k` ([`RelativePose`]).
+//! - Depth is the camera-frame `z`, in metres.
+
+mod camera;
+mod reproject;
+mod triangulate;
+
+pub use camera::{
+    scale_coord, unscale_coord, Cameras, Intrinsics, Pose, RelativePose, SourceView,
+    MAX_SOURCE_VIEWS,
+};
+pub use reproject::{reproject, MIN_Z};
+pub use triangulate::{
+    flags, triangulate_map, triangulate_point, PointEstimate, TriangulationConfig,
+    TriangulationStats,
+};

@@ -1,0 +1,38 @@
+//! # corrdepth-core
+//!
+//! `#![no_std]`, heap-free multi-view depth estimation from all-pairs correlations
+//! (the method of `paper/all-pairs-correlation-mvs.tex`; conventions in DESIGN.md).
+//!
+//! - [`geometry`]: intrinsics, camera-to-world poses, relative poses, the one
+//!   resolution-scaling rule, reprojection of a depth map, closed-form multi-view
+//!   triangulation with validity flags.
+//! - [`corr`]: the all-pairs correlation pyramid (f32, f16 or int8 storage) and the
+//!   radius-3 lookup with fusion over views.
+//! - [`arena`]: caller-owned memory and the `const fn` sizes to plan it.
+//!
+//! Every kernel exists twice, selected by [`Kernel`]: a portable scalar reference
+//! and a SIMD version (`wide`; 256-bit on x86-64 with AVX2, NEON on aarch64, and
+//! `wide`'s portable fallback elsewhere). Tests hold each SIMD kernel to its scalar
+//! reference. Nothing here panics on bad input: every public function returns
+//! [`Error`].
+#![no_std]
+#![forbid(unsafe_op_in_unsafe_fn)]
+#![warn(missing_docs)]
+
+pub mod arena;
+pub mod corr;
+pub mod error;
+pub mod geometry;
+
+pub use arena::Arena;
+pub use error::Error;
+
+/// Which implementation of a kernel to run.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub enum Kernel {
+    /// The portable scalar reference: plain loops, obviously correct.
+    Scalar,
+    /// The SIMD version (`wide`), held to the scalar one by the tests.
+    Simd,
+}
