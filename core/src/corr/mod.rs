@@ -46,6 +46,28 @@ pub const WINDOW_LEN: usize = WINDOW * WINDOW;
 /// Lookup values per pixel and view: `LEVELS * WINDOW_LEN = 196`.
 pub const CHANNELS: usize = LEVELS * WINDOW_LEN;
 
+/// Values [`lookup_fused`] writes for `shape`: `pixels * CHANNELS` f32.
+pub const fn lookup_len(shape: Shape) -> usize {
+    shape.pixels() * CHANNELS
+}
+
+/// Arena bytes of the whole correlation stage for `views` source views with
+/// `elem_size`-byte storage (4 = f32, 2 = f16, 1 = int8): the pyramids, the build
+/// scratch for `rows_per_block` rows, each view's lookup coordinates (`2 * pixels`
+/// f32) and front flags (`pixels` u8), and the fused lookup output.
+pub const fn stage_bytes(
+    shape: Shape,
+    views: usize,
+    rows_per_block: usize,
+    elem_size: usize,
+) -> usize {
+    let n = shape.pixels();
+    views * bytes_for(n * shape.row_len(), elem_size)
+        + bytes_for(build_scratch_len(shape, rows_per_block), 4)
+        + views * (bytes_for(2 * n, 4) + bytes_for(n, 1))
+        + bytes_for(lookup_len(shape), 4)
+}
+
 /// Size of the reference/source feature maps a pyramid is built from.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Shape {
@@ -224,6 +246,23 @@ impl<'a, T: CorrElem> CorrPyramid<'a, T> {
             data,
             scales: [1.0; LEVELS],
         })
+    }
+
+    /// Wraps storage that already holds a built pyramid with the given per-level
+    /// scales (e.g. one built earlier, or computed elsewhere bit-identically).
+    pub fn from_parts(
+        shape: Shape,
+        data: &'a mut [T],
+        scales: [f32; LEVELS],
+    ) -> Result<Self, Error> {
+        if scales.iter().any(|v| !(v.is_finite() && *v > 0.0)) {
+            return Err(Error::BadParameter {
+                what: "pyramid scales must be finite and > 0",
+            });
+        }
+        let mut p = Self::new(shape, data)?;
+        p.scales = scales;
+        Ok(p)
     }
 
     /// Takes the storage from an arena.

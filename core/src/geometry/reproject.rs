@@ -34,7 +34,13 @@ pub fn reproject(
         what: "depth map too large",
     })?;
     check_len("depth", depth, n)?;
-    check_len("out_xy", out_xy, 2 * n)?;
+    check_len(
+        "out_xy",
+        out_xy,
+        n.checked_mul(2).ok_or(Error::BadDimensions {
+            what: "depth map too large",
+        })?,
+    )?;
     check_len("out_front", out_front, n)?;
     k_ref.validate(0)?;
     view.k.validate(1)?;

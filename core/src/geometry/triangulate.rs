@@ -321,8 +321,11 @@ pub fn triangulate_map(
         what: "map too large",
     })?;
     check_len("matches", matches, views.len())?;
+    let n2 = n.checked_mul(2).ok_or(Error::BadDimensions {
+        what: "map too large",
+    })?;
     for m in matches {
-        check_len("matches[k]", m, 2 * n)?;
+        check_len("matches[k]", m, n2)?;
     }
     check_len("out_depth", out_depth, n)?;
     check_len("out_flags", out_flags, n)?;

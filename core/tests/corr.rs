@@ -1,0 +1,318 @@
+//! Pyramid and lookup against a naive double-loop implementation (tests/common).
+
+mod common;
+use common::*;
+use corrdepth_core::corr::{
+    build_scratch_len, lookup_fused, CorrElem, CorrPyramid, Fusion, Scales, Shape, ViewLookup,
+    CHANNELS, LEVELS,
+};
+use corrdepth_core::Kernel;
+use half::f16;
+use proptest::prelude::{prop_assert, proptest, ProptestConfig};
+
+fn build<T: CorrElem>(
+    shape: Shape,
+    e: &[f32],
+    f: &[f32],
+    scales: Scales,
+    kernel: Kernel,
+    rows: usize,
+) -> (Vec<T>, [f32; LEVELS]) {
+    let mut data = vec![unsafe_zero::<T>(); CorrPyramid::<T>::storage_len(shape)];
+    let mut scratch = vec![0.0; build_scratch_len(shape, rows)];
+    let mut p = CorrPyramid::new(shape, &mut data).unwrap();
+    p.build(e, f, scales, kernel, &mut scratch).unwrap();
+    let sc = p.scales();
+    (data, sc)
+}
+
+/// All element types accept the zero bit pattern; build one through f32.
+fn unsafe_zero<T: CorrElem>() -> T {
+    T::quantize(0.0, 1.0)
+}
+
+/// Interesting lookup positions: interior non-integer, integer, borders, corners,
+/// just outside, far outside, non-finite.
+fn positions(rng: &mut Rng, h: usize, w: usize) -> Vec<(f32, f32)> {
+    let (hf, wf) = (h as f32, w as f32);
+    let mut v = vec![
+        (0.0, 0.0),
+        (wf - 1.0, hf - 1.0),
+        (-0.5, -0.5),
+        (wf - 0.5, 0.3),
+        (-3.7, 2.2),
+        (wf + 2.9, hf + 3.1),
+        (-6.0, -6.0),
+        (wf + 6.5, 1.0),
+        (1e9, 1.0),
+        (-1e9, -1e9),
+        (f32::NAN, 1.0),
+        (f32::INFINITY, 0.0),
+        (3.0, f32::NEG_INFINITY),
+    ];
+    for _ in 0..24 {
+        v.push((
+            rng.range(-5.0, w as f64 + 5.0) as f32,
+            rng.range(-5.0, h as f64 + 5.0) as f32,
+        ));
+    }
+    v
+}
+
+/// Checks stored values and lookups of one precision against the naive pyramid.
+/// `bound(l, naive_value)` is the allowed absolute error at level `l`.
+fn check_against_naive<T: CorrElem>(
+    shape: Shape,
+    seed: u64,
+    scales: Scales,
+    bound: impl Fn(usize, &NaivePyramid, [f32; LEVELS]) -> f64,
+) {
+    let mut rng = Rng(seed);
+    let n = shape.pixels() * shape.d;
+    let (e, f) = (rng.features(n), rng.features(n));
+    let naive = NaivePyramid::new(shape.h, shape.w, shape.d, &e, &f);
+    for kernel in [Kernel::Scalar, Kernel::Simd] {
+        for rows in [1, 3, 64] {
+            let (mut data, sc) = build::<T>(shape, &e, &f, scales, kernel, rows);
+            let pyr = CorrPyramid::from_parts(shape, &mut data, sc).unwrap();
+            let bounds: Vec<f64> = (0..LEVELS).map(|l| bound(l, &naive, sc)).collect();
+            // Stored values, every level.
+            for l in 0..LEVELS {
+                let (hl, wl) = naive.dims(l);
+                for p in 0..shape.pixels() {
+                    for y in 0..hl as isize {
+                        for x in 0..wl as isize {
+                            let got = pyr.value(p, l, x, y) as f64;
+                            let want = naive.get(l, p, x as i64, y as i64);
+                            assert!((got - want).abs() <= bounds[l], "{kernel:?} rows {rows} level {l} p {p} ({x},{y}): {got} vs {want} (bound {})", bounds[l]);
+                        }
+                    }
+                }
+            }
+            // Lookups at many positions, one view, front.
+            let pos = positions(&mut rng, shape.h, shape.w);
+            for chunk in pos.chunks(shape.pixels().max(1)) {
+                let mut coords = vec![0.0f32; 2 * shape.pixels()];
+                let mut front = vec![0u8; shape.pixels()];
+                for (i, &(x, y)) in chunk.iter().enumerate() {
+                    coords[2 * i] = x;
+                    coords[2 * i + 1] = y;
+                    front[i] = 1;
+                }
+                let mut out = vec![0.0f32; shape.pixels() * CHANNELS];
+                let view = ViewLookup {
+                    pyramid: &pyr,
+                    coords: &coords,
+                    front: &front,
+                };
+                lookup_fused(kernel, &[view], Fusion::Mean, &mut out).unwrap();
+                for (i, &(x, y)) in chunk.iter().enumerate() {
+                    let want = naive.lookup(i, x as f64, y as f64);
+                    for c in 0..CHANNELS {
+                        let got = out[i * CHANNELS + c] as f64;
+                        let l = c / 49;
+                        assert!(
+                            (got - want[c]).abs() <= bounds[l] + 1e-6,
+                            "{kernel:?} lookup p {i} at ({x},{y}) ch {c}: {got} vs {}",
+                            want[c]
+                        );
+                    }
+                }
+            }
+        }
+    }
+}
+
+const TINY: Shape = Shape {
+    h: 16,
+    w: 20,
+    d: 64,
+};
+
+#[test]
+fn f32_pyramid_and_lookup_match_naive_to_1e5() {
+    check_against_naive::<f32>(TINY, 10, Scales::Measure, |_, _, _| 1e-5);
+    check_against_naive::<f32>(
+        Shape {
+            h: 7,
+            w: 11,
+            d: 256,
+        },
+        11,
+        Scales::Measure,
+        |_, _, _| 1e-5,
+    );
+}
+
+/// f16 keeps 11 significant bits, rounding to nearest: a stored value is within
+/// 2^-11 |v| of the exact one (plus 2^-25 for subnormals), and bilinear sampling is
+/// a convex combination, so a lookup is within 2^-11 max|C_l| + 2^-25 (+ f32 error).
+#[test]
+fn f16_within_half_precision_bound() {
+    let b = |l: usize, n: &NaivePyramid, _| 2f64.powi(-11) * n.max_abs(l) + 2f64.powi(-25) + 1e-5;
+    check_against_naive::<f16>(TINY, 12, Scales::Measure, b);
+    check_against_naive::<f16>(Shape { h: 5, w: 9, d: 3 }, 13, Scales::Measure, b);
+}
+
+/// Int8 with scale s_l = max|C_l| / 127 rounds to the nearest step: error at most
+/// s_l / 2 per stored value (and per lookup, being a convex combination), plus the
+/// f32 error of computing v / s_l (relative 1e-6 of s_l is ample).
+#[test]
+fn i8_within_half_step_bound() {
+    let b =
+        |l: usize, _: &NaivePyramid, sc: [f32; LEVELS]| 0.5 * sc[l] as f64 * (1.0 + 1e-5) + 1e-5;
+    check_against_naive::<i8>(TINY, 14, Scales::Measure, b);
+    check_against_naive::<i8>(Shape { h: 9, w: 6, d: 17 }, 15, Scales::Measure, b);
+}
+
+#[test]
+fn i8_measured_scales_are_max_over_127_and_fixed_scales_saturate() {
+    let mut rng = Rng(16);
+    let s = Shape { h: 8, w: 8, d: 8 };
+    let n = s.pixels() * s.d;
+    let (e, f) = (rng.features(n), rng.features(n));
+    let naive = NaivePyramid::new(s.h, s.w, s.d, &e, &f);
+    let (_, sc) = build::<i8>(s, &e, &f, Scales::Measure, Kernel::Simd, 4);
+    for l in 0..LEVELS {
+        let want = naive.max_abs(l) / 127.0;
+        assert!(
+            (sc[l] as f64 - want).abs() <= 1e-6 * want,
+            "level {l}: {} vs {want}",
+            sc[l]
+        );
+    }
+    // A fixed scale far too small: every value saturates to +-127 (never -128).
+    let tiny = [1e-6; LEVELS];
+    let (data, sc) = build::<i8>(s, &e, &f, Scales::Fixed(tiny), Kernel::Scalar, 4);
+    assert_eq!(sc, tiny);
+    for p in 0..s.pixels() {
+        for q in 0..s.pixels() {
+            let v = naive.levels[0][p][q] / 1e-6;
+            let want = v.round().clamp(-127.0, 127.0) as i8;
+            assert_eq!(data[p * s.row_len() + q], want, "value {v}");
+        }
+    }
+    assert!(!data.contains(&-128));
+}
+
+#[test]
+fn simd_matches_scalar() {
+    let mut rng = Rng(17);
+    for &(h, w, d) in &[(16, 20, 64), (3, 5, 7), (1, 1, 1), (2, 33, 5)] {
+        let s = Shape { h, w, d };
+        let n = s.pixels() * d;
+        let (e, f) = (rng.features(n), rng.features(n));
+        let (a, _) = build::<f32>(s, &e, &f, Scales::Measure, Kernel::Scalar, 5);
+        let (b, _) = build::<f32>(s, &e, &f, Scales::Measure, Kernel::Simd, 5);
+        // Different summation order (and FMA): a few ulps of sum |e_c f_c| / sqrt(d) <= sqrt(d).
+        let tol = 4.0 * f32::EPSILON * (d as f32).sqrt() * d as f32 / 8.0 + 1e-7;
+        for (x, y) in a.iter().zip(&b) {
+            assert!((x - y).abs() <= tol, "{x} vs {y} (tol {tol})");
+        }
+    }
+}
+
+/// Fusion: mean and max over the views in front; a pixel in front of no view
+/// reads zeros; the lookup kernels agree.
+#[test]
+fn fusion_over_views_counts_only_front_views() {
+    let mut rng = Rng(18);
+    let s = Shape { h: 6, w: 7, d: 5 };
+    let n = s.pixels();
+    let e = rng.features(n * s.d);
+    let srcs: Vec<Vec<f32>> = (0..3).map(|_| rng.features(n * s.d)).collect();
+    let naive: Vec<_> = srcs
+        .iter()
+        .map(|f| NaivePyramid::new(s.h, s.w, s.d, &e, f))
+        .collect();
+    let mut datas: Vec<Vec<f32>> = srcs
+        .iter()
+        .map(|f| build::<f32>(s, &e, f, Scales::Measure, Kernel::Simd, 8).0)
+        .collect();
+    let coords: Vec<Vec<f32>> = (0..3)
+        .map(|_| (0..2 * n).map(|_| rng.range(-4.0, 10.0) as f32).collect())
+        .collect();
+    // View v is in front for pixels with (p + v) % 3 != 0, so each pixel sees two
+    // views; pixel 1 sees none.
+    let fronts: Vec<Vec<u8>> = (0..3)
+        .map(|v| {
+            (0..n)
+                .map(|p| u8::from(p != 1 && (p + v) % 3 != 0))
+                .collect()
+        })
+        .collect();
+    let pyrs: Vec<CorrPyramid<f32>> = datas
+        .iter_mut()
+        .map(|d| CorrPyramid::new(s, d).unwrap())
+        .collect();
+    for fusion in [Fusion::Mean, Fusion::Max] {
+        let mut outs = vec![];
+        for kernel in [Kernel::Scalar, Kernel::Simd] {
+            let views: Vec<ViewLookup<f32>> = (0..3)
+                .map(|v| ViewLookup {
+                    pyramid: &pyrs[v],
+                    coords: &coords[v],
+                    front: &fronts[v],
+                })
+                .collect();
+            let mut out = vec![0.0f32; n * CHANNELS];
+            lookup_fused(kernel, &views, fusion, &mut out).unwrap();
+            for p in 0..n {
+                let vals: Vec<Vec<f64>> = (0..3)
+                    .filter(|&v| fronts[v][p] != 0)
+                    .map(|v| {
+                        naive[v].lookup(p, coords[v][2 * p] as f64, coords[v][2 * p + 1] as f64)
+                    })
+                    .collect();
+                for c in 0..CHANNELS {
+                    let want = if vals.is_empty() {
+                        0.0
+                    } else if fusion == Fusion::Mean {
+                        vals.iter().map(|v| v[c]).sum::<f64>() / vals.len() as f64
+                    } else {
+                        vals.iter().map(|v| v[c]).fold(f64::MIN, f64::max)
+                    };
+                    let got = out[p * CHANNELS + c] as f64;
+                    assert!(
+                        (got - want).abs() <= 1e-5,
+                        "{fusion:?} {kernel:?} p {p} c {c}: {got} vs {want}"
+                    );
+                }
+            }
+            outs.push(out);
+        }
+        for (a, b) in outs[0].iter().zip(&outs[1]) {
+            assert!((a - b).abs() <= 1e-6, "scalar {a} vs simd {b}");
+        }
+    }
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(48))]
+    /// Random shapes, features and positions: both kernels against the naive code.
+    #[test]
+    fn random_shapes_match_naive(h in 1usize..11, w in 1usize..11, d in 1usize..24, seed in 0u64..1000,
+                                 x in -6.0f32..16.0, y in -6.0f32..16.0) {
+        let s = Shape { h, w, d };
+        let mut rng = Rng(seed);
+        let n = s.pixels() * d;
+        let (e, f) = (rng.features(n), rng.features(n));
+        let naive = NaivePyramid::new(h, w, d, &e, &f);
+        for kernel in [Kernel::Scalar, Kernel::Simd] {
+            let (mut data, _) = build::<f32>(s, &e, &f, Scales::Measure, kernel, 2);
+            let pyr = CorrPyramid::new(s, &mut data).unwrap();
+            let p = (seed as usize) % s.pixels();
+            let mut coords = vec![0.0f32; 2 * s.pixels()];
+            let mut front = vec![0u8; s.pixels()];
+            coords[2 * p] = x;
+            coords[2 * p + 1] = y;
+            front[p] = 1;
+            let mut out = vec![0.0f32; s.pixels() * CHANNELS];
+            lookup_fused(kernel, &[ViewLookup { pyramid: &pyr, coords: &coords, front: &front }], Fusion::Mean, &mut out).unwrap();
+            let want = naive.lookup(p, x as f64, y as f64);
+            for c in 0..CHANNELS {
+                prop_assert!((out[p * CHANNELS + c] as f64 - want[c]).abs() <= 1e-5);
+            }
+        }
+    }
+}
