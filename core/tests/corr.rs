@@ -1,4 +1,5 @@
 //! Pyramid and lookup against a naive double-loop implementation (tests/common).
+#![allow(clippy::needless_range_loop)] // the naive references index on purpose
 
 mod common;
 use common::*;
@@ -315,4 +316,46 @@ proptest! {
             }
         }
     }
+}
+
+/// The vectorised int8 store equals the element-wise rule, halves and
+/// saturation included.
+#[test]
+fn i8_store_equals_elementwise_quantize() {
+    let mut rng = Rng(19);
+    let mut src: Vec<f32> = (0..1001).map(|_| rng.range(-300.0, 300.0) as f32).collect();
+    for (i, v) in [
+        0.5f32,
+        -0.5,
+        1.5,
+        -1.5,
+        126.5,
+        -126.5,
+        127.49,
+        0.49999997,
+        -0.49999997,
+        1e30,
+        -1e30,
+        f32::INFINITY,
+        f32::NAN,
+        0.0,
+        -0.0,
+    ]
+    .into_iter()
+    .enumerate()
+    {
+        src[i * 3] = v;
+    }
+    for inv in [1.0f32, 0.37, 3.0] {
+        let mut got = vec![0i8; src.len()];
+        i8::store(&src, &mut got, inv);
+        for (s, g) in src.iter().zip(&got) {
+            assert_eq!(*g, i8::quantize(*s, inv), "value {s} * {inv}");
+        }
+    }
+    assert_eq!(i8::quantize(0.5, 1.0), 1);
+    assert_eq!(i8::quantize(-0.5, 1.0), -1);
+    assert_eq!(i8::quantize(0.49999997, 1.0), 0);
+    assert_eq!(i8::quantize(200.0, 1.0), 127);
+    assert_eq!(i8::quantize(-200.0, 1.0), -127);
 }

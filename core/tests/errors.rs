@@ -1,4 +1,5 @@
 //! Bad input gives a typed error, never a panic.
+#![allow(clippy::needless_range_loop)] // the naive references index on purpose
 
 use corrdepth_core::corr::{
     build_scratch_len, lookup_fused, stage_bytes, CorrPyramid, Fusion, Scales, Shape, ViewLookup,

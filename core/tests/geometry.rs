@@ -1,4 +1,5 @@
 //! Cameras, the scaling rule, relative poses and reprojection.
+#![allow(clippy::needless_range_loop)] // the naive references index on purpose
 
 mod common;
 use common::*;

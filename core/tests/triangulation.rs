@@ -1,4 +1,5 @@
 //! Closed-form triangulation against ground truth and a brute-force minimiser.
+#![allow(clippy::needless_range_loop)] // the naive references index on purpose
 
 mod common;
 use common::*;

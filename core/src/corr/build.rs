@@ -32,9 +32,15 @@ const MR: usize = 4;
 
 /// Scratch f32 elements [`CorrPyramid::build`] needs to process `rows_per_block`
 /// reference pixels at a time (at least 1): `d * ceil(hw / 16) * 16` for the packed
-/// source panels plus `rows_per_block * row_len`. Both kernels take the same plan.
+/// source panels, `d * ceil(rows / 4) * 4` for the packed reference rows, and
+/// `rows * row_len` for the block. Both kernels take the same plan.
 pub const fn build_scratch_len(shape: Shape, rows_per_block: usize) -> usize {
-    panel_len(shape) + rows_per_block * shape.row_len()
+    panel_len(shape) + block_len(shape, rows_per_block)
+}
+
+/// Scratch after the panels for a block of `rows` rows.
+const fn block_len(shape: Shape, rows: usize) -> usize {
+    rows.div_ceil(MR) * MR * shape.d + rows * shape.row_len()
 }
 
 const fn panel_len(shape: Shape) -> usize {
@@ -81,8 +87,13 @@ impl<'a, T: CorrElem> CorrPyramid<'a, T> {
                 got: scratch.len(),
             });
         }
-        let (panel, block) = scratch.split_at_mut(panel_len(s));
-        let rows = (block.len() / s.row_len()).min(s.pixels());
+        let (panel, rest) = scratch.split_at_mut(panel_len(s));
+        let mut rows = (rest.len() / (s.row_len() + s.d)).min(s.pixels()).max(1);
+        while rows > 1 && block_len(s, rows) > rest.len() {
+            rows -= 1;
+        }
+        let (apack, block) = rest.split_at_mut(rows.div_ceil(MR) * MR * s.d);
+        let (apack, _) = apack.as_chunks_mut::<MR>();
         let block = &mut block[..rows * s.row_len()];
         if kernel == Kernel::Simd {
             pack_panels(s, src_feat, panel);
@@ -113,7 +124,7 @@ impl<'a, T: CorrElem> CorrPyramid<'a, T> {
                     let mut p0 = 0;
                     while p0 < s.pixels() {
                         let nrows = rows.min(s.pixels() - p0);
-                        ctx.block(p0, nrows, block);
+                        ctx.block(p0, nrows, apack, block);
                         for r in 0..nrows {
                             let row = &block[r * s.row_len()..(r + 1) * s.row_len()];
                             for (l, m) in maxabs.iter_mut().enumerate() {
@@ -132,7 +143,7 @@ impl<'a, T: CorrElem> CorrPyramid<'a, T> {
         let mut p0 = 0;
         while p0 < s.pixels() {
             let nrows = rows.min(s.pixels() - p0);
-            ctx.block(p0, nrows, block);
+            ctx.block(p0, nrows, apack, block);
             for r in 0..nrows {
                 let src = &block[r * s.row_len()..(r + 1) * s.row_len()];
                 let dst = &mut self.data[(p0 + r) * s.row_len()..(p0 + r + 1) * s.row_len()];
@@ -158,7 +169,7 @@ struct Ctx<'s> {
 
 impl Ctx<'_> {
     /// All levels of reference rows `p0..p0 + nrows`, in f32, into `block`.
-    fn block(&self, p0: usize, nrows: usize, block: &mut [f32]) {
+    fn block(&self, p0: usize, nrows: usize, apack: &mut [[f32; MR]], block: &mut [f32]) {
         let s = self.s;
         let rl = s.row_len();
         match self.kernel {
@@ -175,6 +186,7 @@ impl Ctx<'_> {
                 s,
                 &self.ref_feat[p0 * s.d..],
                 self.panel,
+                apack,
                 nrows,
                 rl,
                 self.inv_sqrt_d,
@@ -225,78 +237,93 @@ fn pack_panels(s: Shape, src: &[f32], panel: &mut [f32]) {
     }
 }
 
-/// SIMD level 0 over packed panels.
+/// Packs reference rows `0..nrows` into groups of [`MR`] rows, channel-major
+/// (`apack[g][c][i] = E(p0 + MR g + i)[c]`, zero padded to whole groups).
+fn pack_rows(d: usize, refs: &[f32], nrows: usize, apack: &mut [[f32; MR]]) {
+    for (g, grp) in apack
+        .chunks_exact_mut(d)
+        .take(nrows.div_ceil(MR))
+        .enumerate()
+    {
+        for (c, a) in grp.iter_mut().enumerate() {
+            for (i, v) in a.iter_mut().enumerate() {
+                let r = g * MR + i;
+                *v = if r < nrows { refs[r * d + c] } else { 0.0 };
+            }
+        }
+    }
+}
+
+/// SIMD level 0 over packed panels: every `MR`-row group against every panel.
+#[allow(clippy::too_many_arguments)]
 fn level0_simd(
     s: Shape,
     refs: &[f32],
     panel: &[f32],
+    apack: &mut [[f32; MR]],
     nrows: usize,
     rl: usize,
     inv_sqrt_d: f32,
     out: &mut [f32],
 ) {
     let (d, hw) = (s.d, s.pixels());
+    pack_rows(d, refs, nrows, apack);
     for (t, tile) in panel.chunks_exact(d * NR).enumerate() {
-        let (tile, _) = tile.as_chunks::<8>();
+        let (tile, _) = tile.as_chunks::<{ 2 * 8 }>();
         let q0 = t * NR;
         let ncols = NR.min(hw - q0);
-        let mut r = 0;
-        while r + MR <= nrows {
-            micro::<MR>(
-                &refs[r * d..],
-                d,
+        for (g, grp) in apack.chunks_exact(d).take(nrows.div_ceil(MR)).enumerate() {
+            let valid = MR.min(nrows - g * MR);
+            micro(
+                grp,
                 tile,
                 inv_sqrt_d,
-                &mut out[r * rl + q0..],
+                &mut out[g * MR * rl + q0..],
                 rl,
+                valid,
                 ncols,
             );
-            r += MR;
-        }
-        while r < nrows {
-            micro::<1>(
-                &refs[r * d..],
-                d,
-                tile,
-                inv_sqrt_d,
-                &mut out[r * rl + q0..],
-                rl,
-                ncols,
-            );
-            r += 1;
         }
     }
 }
 
-/// `R x 16` micro-kernel: rows `e[i * d..]`, panel tile as pairs of 8-lane chunks
-/// per channel; writes `ncols` columns of each row to `out[i * rl..]`.
+/// `MR x 16` micro-kernel over packed operands: `a[c]` holds the group's `MR`
+/// reference values of channel `c`, `b[c]` the panel's 16 source values. Writes the
+/// first `ncols` columns of the first `nrows` rows to `out[i * rl..]`.
 #[inline(always)]
-fn micro<const R: usize>(
-    e: &[f32],
-    d: usize,
-    tile: &[[f32; 8]],
+fn micro(
+    a: &[[f32; MR]],
+    b: &[[f32; 16]],
     inv_sqrt_d: f32,
     out: &mut [f32],
     rl: usize,
+    nrows: usize,
     ncols: usize,
 ) {
-    let mut acc = [[f32x8::ZERO; 2]; R];
-    let rows: [&[f32]; R] = core::array::from_fn(|i| &e[i * d..(i + 1) * d]);
-    for c in 0..d {
-        let b0 = f32x8::new(tile[2 * c]);
-        let b1 = f32x8::new(tile[2 * c + 1]);
-        for i in 0..R {
-            let a = f32x8::splat(rows[i][c]);
-            acc[i][0] = a.mul_add(b0, acc[i][0]);
-            acc[i][1] = a.mul_add(b1, acc[i][1]);
+    let mut acc = [[f32x8::ZERO; 2]; MR];
+    for (av, bv) in a.iter().zip(b) {
+        let (b0, b1) = bv.split_at(8);
+        let b0 = f32x8::new(b0.try_into().unwrap_or([0.0; 8]));
+        let b1 = f32x8::new(b1.try_into().unwrap_or([0.0; 8]));
+        for i in 0..MR {
+            let x = f32x8::splat(av[i]);
+            acc[i][0] = x.mul_add(b0, acc[i][0]);
+            acc[i][1] = x.mul_add(b1, acc[i][1]);
         }
     }
     let k = f32x8::splat(inv_sqrt_d);
-    for (i, a) in acc.iter().enumerate() {
-        let mut v = [0.0f32; NR];
-        v[..8].copy_from_slice(&(a[0] * k).to_array());
-        v[8..].copy_from_slice(&(a[1] * k).to_array());
-        out[i * rl..i * rl + ncols].copy_from_slice(&v[..ncols]);
+    for (i, a) in acc.iter().enumerate().take(nrows) {
+        let lo = (a[0] * k).to_array();
+        let hi = (a[1] * k).to_array();
+        let o = &mut out[i * rl..];
+        if ncols == NR {
+            o[..8].copy_from_slice(&lo);
+            o[8..NR].copy_from_slice(&hi);
+        } else {
+            for j in 0..ncols {
+                o[j] = if j < 8 { lo[j] } else { hi[j - 8] };
+            }
+        }
     }
 }
 

@@ -194,27 +194,56 @@ impl CorrElem for f16 {
     }
 }
 
-/// Symmetric int8: `q = clamp(round(v * inv_scale), -127, 127)`, rounding half
-/// away from zero; `value = q * scale`. -128 is never produced.
+/// Symmetric int8: `q = round(clamp(v * inv_scale, -127, 127))`, rounding half
+/// away from zero; `value = q * scale`. -128 is never produced. (Clamping first
+/// and rounding second gives the same result as the other order, and keeps the
+/// integer conversion in range; a NaN maps to 0.)
 impl CorrElem for i8 {
     const QUANTIZED: bool = true;
     #[inline]
     fn quantize(v: f32, inv_scale: f32) -> i8 {
-        let q = libm::roundf(v * inv_scale);
-        // NaN compares false on both sides and maps to 0.
-        if q >= 127.0 {
-            127
-        } else if q <= -127.0 {
-            -127
-        } else if q.is_nan() {
-            0
-        } else {
-            q as i8
+        let t = v * inv_scale;
+        if t.is_nan() {
+            return 0;
         }
+        let c = t.clamp(-127.0, 127.0);
+        let q = (c as i32) as f32;
+        let f = c - q;
+        let up = if f >= 0.5 { 1.0 } else { 0.0 };
+        let down = if f <= -0.5 { 1.0 } else { 0.0 };
+        (q + up - down) as i8
     }
     #[inline]
     fn dequantize(self, scale: f32) -> f32 {
         self as f32 * scale
+    }
+    /// Eight lanes at a time with `wide`, the same operations as
+    /// [`CorrElem::quantize`] (bit-identical; tested).
+    fn store(src: &[f32], dst: &mut [i8], inv_scale: f32) {
+        use wide::f32x8;
+        let n = dst.len().min(src.len());
+        let (sc, st) = src[..n].as_chunks::<8>();
+        let (dc, dt) = dst[..n].as_chunks_mut::<8>();
+        let inv = f32x8::splat(inv_scale);
+        let one = f32x8::splat(1.0);
+        for (s8, d8) in sc.iter().zip(dc.iter_mut()) {
+            let t = f32x8::new(*s8) * inv;
+            let not_nan = t.simd_eq(t);
+            let c = (t & not_nan)
+                .max(f32x8::splat(-127.0))
+                .min(f32x8::splat(127.0));
+            let q = f32x8::from_i32x8(c.fast_trunc_int());
+            let f = c - q;
+            let r =
+                q + (f.simd_ge(f32x8::splat(0.5)) & one) - (f.simd_le(f32x8::splat(-0.5)) & one);
+            let r = r.to_array();
+            for (d, v) in d8.iter_mut().zip(r) {
+                *d = v as i8;
+            }
+        }
+        for (d, s) in dt.iter_mut().zip(st) {
+            *d = Self::quantize(*s, inv_scale);
+        }
     }
 }
 

@@ -1,6 +1,6 @@
 //! Helpers shared by the core's integration tests: a seeded RNG, random cameras,
 //! and naive reference implementations written independently of the core.
-#![allow(dead_code)]
+#![allow(dead_code, clippy::needless_range_loop)]
 
 use corrdepth_core::geometry::{Intrinsics, RelativePose, SourceView};
 
