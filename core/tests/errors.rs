@@ -440,3 +440,68 @@ fn errors_display_what_is_wrong() {
         "buffer `depth` has 3 elements, the call needs 4"
     );
 }
+
+mod no_panic {
+    //! Arbitrary sizes and values thrown at the public API: every call returns
+    //! (Ok or a typed error) and never panics.
+    use super::*;
+    use proptest::prelude::{any, prop_oneof, proptest, Just, ProptestConfig, Strategy};
+
+    fn float() -> impl Strategy<Value = f32> {
+        prop_oneof![
+            -1e3f32..1e3,
+            Just(0.0),
+            Just(-0.0),
+            Just(f32::NAN),
+            Just(f32::INFINITY),
+            Just(f32::NEG_INFINITY),
+            Just(1e38),
+            Just(-1e-40),
+        ]
+    }
+
+    proptest! {
+        #![proptest_config(ProptestConfig::with_cases(256))]
+        #[test]
+        fn public_api_never_panics(w in 0usize..9, h in 0usize..9, d in 0usize..5, dw in 0usize..3,
+                                   fx in float(), cx in float(), t in float(), r in float(), val in float(),
+                                   views in 0usize..6, seed in any::<u64>()) {
+            let n = (w * h).saturating_sub(dw) + dw / 2; // sometimes right, often wrong
+            let k_bad = Intrinsics { fx, fy: fx.abs(), cx, cy: cx };
+            let rel = RelativePose { r: [[1.0, r, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]], t: [t, 0.0, 0.1] };
+            let v = SourceView { k: k_bad, rel };
+            let depth = vec![val; n];
+            let (mut xy, mut fr) = (vec![0.0; 2 * n], vec![0u8; n]);
+            let _ = reproject(Kernel::Simd, &depth, w, h, &k_bad, &v, &mut xy, &mut fr);
+            let _ = reproject(Kernel::Scalar, &depth, w, h, &k(), &v, &mut xy, &mut fr);
+            let vs = vec![v; views];
+            let ms: Vec<&[f32]> = (0..views).map(|_| &xy[..]).collect();
+            let (mut od, mut of) = (vec![0.0; n], vec![0u8; n]);
+            let _ = triangulate_map(Kernel::Simd, w, h, &k(), &vs, &ms, &TriangulationConfig::default(), &mut od, &mut of);
+            let _ = triangulate_map(Kernel::Scalar, w, h, &k_bad, &vs, &ms, &TriangulationConfig::default(), &mut od, &mut of);
+            let pts = vec![[val, val]; views];
+            let _ = triangulate_point(val, 1.0, &k(), &vs, &pts, &TriangulationConfig::default());
+            let pose = Pose { r: [[1.0, 0.0, 0.0], [0.0, 1.0, r], [0.0, 0.0, 1.0]], t: [t, val, 0.0] };
+            let srcs = vec![(k_bad, pose); views];
+            let _ = Cameras::new(k(), &pose, &srcs);
+
+            let s = Shape { h, w, d };
+            let mut data = vec![0.0f32; CorrPyramid::<f32>::storage_len(s).saturating_sub(dw)];
+            let feats = vec![val; (w * h * d).saturating_sub(dw)];
+            let mut scratch = vec![0.0f32; build_scratch_len(s, 1 + (seed % 4) as usize).saturating_sub(dw * 3)];
+            if let Ok(mut p) = CorrPyramid::new(s, &mut data) {
+                let _ = p.build(&feats, &feats, Scales::Fixed([val; 4]), Kernel::Simd, &mut scratch);
+                let coords = vec![val; (2 * w * h).saturating_sub(dw)];
+                let front = vec![1u8; w * h];
+                let mut out = vec![0.0; (w * h * CHANNELS).saturating_sub(dw)];
+                let lv: Vec<ViewLookup<f32>> = (0..views).map(|_| ViewLookup { pyramid: &p, coords: &coords, front: &front }).collect();
+                let _ = lookup_fused(Kernel::Simd, &lv, Fusion::Max, &mut out);
+                let _ = lookup_fused(Kernel::Scalar, &lv, Fusion::Mean, &mut out);
+            }
+            let mut buf = vec![0u8; (seed % 512) as usize];
+            let mut arena = Arena::new(&mut buf);
+            let _ = CorrPyramid::<i8>::alloc(&mut arena, s);
+            let _ = arena.alloc::<f32>("x", (seed % 1000) as usize);
+        }
+    }
+}

@@ -1,0 +1,495 @@
+//! Files: the scene manifest, images, depth maps, and atomic writes.
+//!
+//! # Scene folder
+//! ```text
+//! scene/
+//!   manifest.json
+//!   frames/000.png        8-bit RGB
+//!   frames/000.depth.npy  f32 depth in metres (or a 16-bit PNG with depth_scale)
+//!   ...
+//! ```
+//! `manifest.json` (version 1):
+//! ```json
+//! { "version": 1, "width": 160, "height": 128, "seed": 42,
+//!   "frames": [ { "image": "frames/000.png", "depth": "frames/000.depth.npy",
+//!                 "depth_scale": 1.0, "k": [fx, fy, cx, cy],
+//!                 "pose": [[r00, r01, r02, tx], [..], [..], [0, 0, 0, 1]] } ],
+//!   "tuples": [ { "reference": 0, "sources": [1, 2, 3, 4] } ] }
+//! ```
+//! - Paths are relative to the manifest. `depth` may be absent (no ground truth).
+//! - Depth in metres = stored value * `depth_scale` (1.0 for `.npy` float depth,
+//!   0.001 for millimetre PNGs as in ScanNet/TUM). 0 or non-finite = no value.
+//! - `k` in pixels at the image's resolution, pixel centres at integers.
+//! - `pose` is camera-to-world, row-major.
+//! - `seed` is present for synthetic scenes only.
+
+use anyhow::{bail, Context, Result};
+use serde::{Deserialize, Serialize};
+use std::fs;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+/// Manifest format version written and accepted.
+pub const MANIFEST_VERSION: u32 = 1;
+
+/// One view of a scene.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct FrameEntry {
+    /// RGB image, relative to the manifest.
+    pub image: String,
+    /// Depth map, relative to the manifest (`.npy` f32 or 16-bit `.png`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub depth: Option<String>,
+    /// Metres per stored depth unit.
+    #[serde(default = "one")]
+    pub depth_scale: f64,
+    /// Intrinsics `(fx, fy, cx, cy)`, pixels.
+    pub k: [f64; 4],
+    /// Camera-to-world, row-major 4x4.
+    pub pose: [[f64; 4]; 4],
+}
+
+fn one() -> f64 {
+    1.0
+}
+
+/// A reference frame and its source frames.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Tuple {
+    /// Index into `frames`.
+    pub reference: usize,
+    /// Indices into `frames`.
+    pub sources: Vec<usize>,
+}
+
+/// The manifest of a scene folder.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Manifest {
+    /// [`MANIFEST_VERSION`].
+    pub version: u32,
+    /// Image width, pixels.
+    pub width: usize,
+    /// Image height, pixels.
+    pub height: usize,
+    /// Generator seed (synthetic scenes).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub seed: Option<u64>,
+    /// The views.
+    pub frames: Vec<FrameEntry>,
+    /// Reference/source tuples.
+    pub tuples: Vec<Tuple>,
+}
+
+impl Manifest {
+    /// Reads and checks `dir/manifest.json` (or the file itself if `path` is a file).
+    pub fn load(path: &Path) -> Result<(Manifest, PathBuf)> {
+        let file = if path.is_dir() {
+            path.join("manifest.json")
+        } else {
+            path.to_path_buf()
+        };
+        let text =
+            fs::read_to_string(&file).with_context(|| format!("cannot read {}", file.display()))?;
+        let m: Manifest = serde_json::from_str(&text)
+            .with_context(|| format!("{} is not a valid manifest", file.display()))?;
+        m.validate()
+            .with_context(|| format!("in {}", file.display()))?;
+        let dir = file.parent().map(Path::to_path_buf).unwrap_or_default();
+        Ok((m, dir))
+    }
+
+    /// Checks the version, indices, intrinsics and poses.
+    pub fn validate(&self) -> Result<()> {
+        if self.version != MANIFEST_VERSION {
+            bail!(
+                "manifest version {} (this build reads version {MANIFEST_VERSION})",
+                self.version
+            );
+        }
+        if self.width == 0 || self.height == 0 {
+            bail!("image size {}x{} has a zero side", self.width, self.height);
+        }
+        for (i, f) in self.frames.iter().enumerate() {
+            let [fx, fy, cx, cy] = f.k;
+            if !(fx > 0.0
+                && fy > 0.0
+                && fx.is_finite()
+                && fy.is_finite()
+                && cx.is_finite()
+                && cy.is_finite())
+            {
+                bail!("frame {i}: intrinsics {:?} need finite fx, fy > 0", f.k);
+            }
+            if f.pose.iter().flatten().any(|v| !v.is_finite()) {
+                bail!("frame {i}: pose has a non-finite entry");
+            }
+            if !(f.depth_scale > 0.0 && f.depth_scale.is_finite()) {
+                bail!(
+                    "frame {i}: depth_scale {} must be finite and > 0",
+                    f.depth_scale
+                );
+            }
+        }
+        for (i, t) in self.tuples.iter().enumerate() {
+            if t.reference >= self.frames.len() || t.sources.iter().any(|&s| s >= self.frames.len())
+            {
+                bail!(
+                    "tuple {i} names a frame beyond the {} frames",
+                    self.frames.len()
+                );
+            }
+            if t.sources.is_empty() {
+                bail!("tuple {i} has no source frame");
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Writes `bytes` to `path` atomically: a temporary file in the same folder, then
+/// a rename, so a failure never leaves a half-written file behind.
+pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
+    let dir = path
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    let tmp = dir.join(format!(".{name}.tmp{}", std::process::id()));
+    let result = (|| -> Result<()> {
+        let mut f = fs::File::create(&tmp)?;
+        f.write_all(bytes)?;
+        f.sync_all()?;
+        fs::rename(&tmp, path)?;
+        Ok(())
+    })();
+    if result.is_err() {
+        let _ = fs::remove_file(&tmp);
+    }
+    result.with_context(|| format!("cannot write {}", path.display()))
+}
+
+/// Encodes an 8-bit RGB image as PNG.
+pub fn png_rgb8(width: usize, height: usize, rgb: &[u8]) -> Result<Vec<u8>> {
+    let img = image::RgbImage::from_raw(width as u32, height as u32, rgb.to_vec())
+        .context("RGB buffer size does not match the image size")?;
+    let mut out = Vec::new();
+    img.write_to(&mut std::io::Cursor::new(&mut out), image::ImageFormat::Png)?;
+    Ok(out)
+}
+
+/// Encodes a 16-bit grey image as PNG.
+pub fn png_gray16(width: usize, height: usize, v: &[u16]) -> Result<Vec<u8>> {
+    let img = image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_raw(
+        width as u32,
+        height as u32,
+        v.to_vec(),
+    )
+    .context("buffer size does not match the image size")?;
+    let mut out = Vec::new();
+    img.write_to(&mut std::io::Cursor::new(&mut out), image::ImageFormat::Png)?;
+    Ok(out)
+}
+
+/// Reads an image (PNG, JPEG, ...) as 8-bit RGB: `(width, height, rgb)`.
+pub fn read_rgb8(path: &Path) -> Result<(usize, usize, Vec<u8>)> {
+    let img = image::open(path)
+        .with_context(|| format!("cannot read image {}", path.display()))?
+        .to_rgb8();
+    Ok((img.width() as usize, img.height() as usize, img.into_raw()))
+}
+
+/// Encodes a little-endian f32 `.npy` array (format 1.0) of shape `(h, w)`.
+pub fn npy_f32(height: usize, width: usize, v: &[f32]) -> Vec<u8> {
+    let mut header =
+        format!("{{'descr': '<f4', 'fortran_order': False, 'shape': ({height}, {width}), }}");
+    // Magic (6) + version (2) + header length (2) + header + '\n' padded to 64.
+    while (10 + header.len() + 1) % 64 != 0 {
+        header.push(' ');
+    }
+    header.push('\n');
+    let mut out = Vec::with_capacity(10 + header.len() + 4 * v.len());
+    out.extend_from_slice(b"\x93NUMPY\x01\x00");
+    out.extend_from_slice(&(header.len() as u16).to_le_bytes());
+    out.extend_from_slice(header.as_bytes());
+    for x in v {
+        out.extend_from_slice(&x.to_le_bytes());
+    }
+    out
+}
+
+/// Decodes a 2-D little-endian f32 or f64 `.npy` array (C order): `(h, w, values)`.
+pub fn parse_npy(bytes: &[u8]) -> Result<(usize, usize, Vec<f32>)> {
+    if bytes.len() < 10 || &bytes[..6] != b"\x93NUMPY" {
+        bail!("not a .npy file");
+    }
+    let (hlen, start) = match bytes[6] {
+        1 => (u16::from_le_bytes([bytes[8], bytes[9]]) as usize, 10),
+        2 | 3 if bytes.len() >= 12 => (
+            u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]) as usize,
+            12,
+        ),
+        v => bail!(".npy version {v} not supported"),
+    };
+    let header = std::str::from_utf8(
+        bytes
+            .get(start..start + hlen)
+            .context("truncated .npy header")?,
+    )?;
+    let descr = if header.contains("'<f4'") {
+        4
+    } else if header.contains("'<f8'") {
+        8
+    } else {
+        bail!(".npy dtype must be little-endian f4 or f8: {header}");
+    };
+    if header.contains("'fortran_order': True") {
+        bail!("Fortran-order .npy not supported");
+    }
+    let shape_txt = header
+        .split("'shape':")
+        .nth(1)
+        .and_then(|s| s.split('(').nth(1))
+        .and_then(|s| s.split(')').next())
+        .context("no shape in .npy header")?;
+    let dims: Vec<usize> = shape_txt
+        .split(',')
+        .map(str::trim)
+        .filter(|s| !s.is_empty())
+        .map(str::parse)
+        .collect::<Result<_, _>>()?;
+    let (h, w) = match dims.as_slice() {
+        [h, w] => (*h, *w),
+        [h, w, 1] => (*h, *w),
+        _ => bail!(".npy depth must be 2-D, got shape {dims:?}"),
+    };
+    let data = &bytes[start + hlen..];
+    if data.len() != h * w * descr {
+        bail!(
+            ".npy holds {} bytes, shape ({h}, {w}) needs {}",
+            data.len(),
+            h * w * descr
+        );
+    }
+    let v = if descr == 4 {
+        data.chunks_exact(4)
+            .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+            .collect()
+    } else {
+        data.chunks_exact(8)
+            .map(|c| f64::from_le_bytes(c.try_into().unwrap_or([0; 8])) as f32)
+            .collect()
+    };
+    Ok((h, w, v))
+}
+
+/// Reads a depth map in metres: `.npy` (f32/f64) or a 16-bit PNG, times `scale`.
+/// Returns `(width, height, depth)`; no-value pixels are 0.
+pub fn read_depth(path: &Path, scale: f64) -> Result<(usize, usize, Vec<f32>)> {
+    let ext = path
+        .extension()
+        .and_then(|e| e.to_str())
+        .unwrap_or("")
+        .to_ascii_lowercase();
+    let (w, h, raw) = if ext == "npy" {
+        let bytes = fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+        let (h, w, v) = parse_npy(&bytes).with_context(|| format!("in {}", path.display()))?;
+        (w, h, v)
+    } else {
+        let img =
+            image::open(path).with_context(|| format!("cannot read depth {}", path.display()))?;
+        let img = match img {
+            image::DynamicImage::ImageLuma16(i) => i,
+            other => bail!(
+                "{}: depth PNG must be 16-bit grey, got {:?}",
+                path.display(),
+                other.color()
+            ),
+        };
+        (
+            img.width() as usize,
+            img.height() as usize,
+            img.into_raw().into_iter().map(f32::from).collect(),
+        )
+    };
+    let depth = raw
+        .into_iter()
+        .map(|v| {
+            let d = (v as f64 * scale) as f32;
+            if d.is_finite() && d > 0.0 {
+                d
+            } else {
+                0.0
+            }
+        })
+        .collect();
+    Ok((w, h, depth))
+}
+
+/// A loaded view: image as f32 RGB in `[0, 1]` (HWC), optional depth, camera.
+#[derive(Clone, Debug)]
+pub struct View {
+    /// Width, pixels.
+    pub width: usize,
+    /// Height, pixels.
+    pub height: usize,
+    /// RGB in `[0, 1]`, row-major HWC.
+    pub rgb: Vec<f32>,
+    /// Depth in metres (0 = no value), if the frame has ground truth.
+    pub depth: Option<Vec<f32>>,
+    /// Intrinsics `(fx, fy, cx, cy)`.
+    pub k: [f64; 4],
+    /// Camera-to-world.
+    pub pose: [[f64; 4]; 4],
+}
+
+/// Loads frame `i` of a manifest whose folder is `dir`.
+pub fn load_view(m: &Manifest, dir: &Path, i: usize) -> Result<View> {
+    let f = m.frames.get(i).with_context(|| format!("no frame {i}"))?;
+    let (w, h, rgb) = read_rgb8(&dir.join(&f.image))?;
+    let depth = match &f.depth {
+        Some(p) => {
+            let (dw, dh, d) = read_depth(&dir.join(p), f.depth_scale)?;
+            if (dw, dh) != (w, h) {
+                bail!("frame {i}: depth is {dw}x{dh} but the image is {w}x{h}");
+            }
+            Some(d)
+        }
+        None => None,
+    };
+    Ok(View {
+        width: w,
+        height: h,
+        rgb: rgb.into_iter().map(|v| v as f32 / 255.0).collect(),
+        depth,
+        k: f.k,
+        pose: f.pose,
+    })
+}
+
+impl View {
+    /// Resizes and centre-crops to `width x height`, adjusting the intrinsics by
+    /// the project's pixel-centre rule (`x' = (x + 0.5) / s - 0.5`, then minus the
+    /// crop offset). The image is scaled uniformly so that it covers the target, then
+    /// cropped. Colour is resampled bilinearly (area-averaged when shrinking by 2 or
+    /// more); depth takes the nearest source pixel so that no depth is invented
+    /// across an edge.
+    pub fn fit(&self, width: usize, height: usize) -> View {
+        let s = (self.width as f64 / width as f64).min(self.height as f64 / height as f64);
+        // Size after scaling, then the crop offset in scaled pixels.
+        let sw = self.width as f64 / s;
+        let sh = self.height as f64 / s;
+        let ox = ((sw - width as f64) / 2.0).floor();
+        let oy = ((sh - height as f64) / 2.0).floor();
+        let to_src = |x: f64, o: f64| (x + o + 0.5) * s - 0.5;
+        let mut rgb = vec![0.0f32; width * height * 3];
+        let mut depth = self.depth.as_ref().map(|_| vec![0.0f32; width * height]);
+        let taps = (s.floor() as usize).max(1);
+        for y in 0..height {
+            for x in 0..width {
+                let (sx, sy) = (to_src(x as f64, ox), to_src(y as f64, oy));
+                let mut acc = [0.0f64; 3];
+                for ty in 0..taps {
+                    for tx in 0..taps {
+                        let px = sx + (tx as f64 + 0.5) / taps as f64 * s - s / 2.0;
+                        let py = sy + (ty as f64 + 0.5) / taps as f64 * s - s / 2.0;
+                        let c = self.bilinear(px, py);
+                        for ch in 0..3 {
+                            acc[ch] += c[ch];
+                        }
+                    }
+                }
+                for ch in 0..3 {
+                    rgb[(y * width + x) * 3 + ch] = (acc[ch] / (taps * taps) as f64) as f32;
+                }
+                if let (Some(out), Some(src)) = (depth.as_mut(), self.depth.as_ref()) {
+                    let xi = (sx.round().max(0.0) as usize).min(self.width - 1);
+                    let yi = (sy.round().max(0.0) as usize).min(self.height - 1);
+                    out[y * width + x] = src[yi * self.width + xi];
+                }
+            }
+        }
+        let [fx, fy, cx, cy] = self.k;
+        View {
+            width,
+            height,
+            rgb,
+            depth,
+            k: [
+                fx / s,
+                fy / s,
+                (cx + 0.5) / s - 0.5 - ox,
+                (cy + 0.5) / s - 0.5 - oy,
+            ],
+            pose: self.pose,
+        }
+    }
+
+    fn bilinear(&self, x: f64, y: f64) -> [f64; 3] {
+        let x = x.clamp(0.0, (self.width - 1) as f64);
+        let y = y.clamp(0.0, (self.height - 1) as f64);
+        let (x0, y0) = (x.floor() as usize, y.floor() as usize);
+        let (x1, y1) = ((x0 + 1).min(self.width - 1), (y0 + 1).min(self.height - 1));
+        let (fx, fy) = (x - x0 as f64, y - y0 as f64);
+        let px = |xx: usize, yy: usize, c: usize| self.rgb[(yy * self.width + xx) * 3 + c] as f64;
+        let mut o = [0.0; 3];
+        for (c, oc) in o.iter_mut().enumerate() {
+            *oc = (1.0 - fx) * (1.0 - fy) * px(x0, y0, c)
+                + fx * (1.0 - fy) * px(x1, y0, c)
+                + (1.0 - fx) * fy * px(x0, y1, c)
+                + fx * fy * px(x1, y1, c);
+        }
+        o
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn npy_round_trip() {
+        let v: Vec<f32> = (0..12).map(|i| i as f32 * 0.5 - 1.0).collect();
+        let bytes = npy_f32(3, 4, &v);
+        // The header (magic, version, length, text) is padded to 64 bytes.
+        assert_eq!((bytes.len() - 4 * v.len()) % 64, 0);
+        let (h, w, back) = parse_npy(&bytes).unwrap();
+        assert_eq!((h, w), (3, 4));
+        assert_eq!(back, v);
+        assert!(parse_npy(&bytes[..bytes.len() - 1]).is_err());
+        assert!(parse_npy(b"hello world").is_err());
+    }
+
+    #[test]
+    fn fit_keeps_the_pixel_centre_rule() {
+        // A 640x480 view fitted to 160x128: s = 4 (width-limited: 480/128 = 3.75
+        // is smaller, so s = 3.75 and the width is cropped).
+        let v = View {
+            width: 640,
+            height: 480,
+            rgb: vec![0.5; 640 * 480 * 3],
+            depth: Some(vec![2.0; 640 * 480]),
+            k: [500.0, 500.0, 319.5, 239.5],
+            pose: [
+                [1.0, 0.0, 0.0, 0.0],
+                [0.0, 1.0, 0.0, 0.0],
+                [0.0, 0.0, 1.0, 0.0],
+                [0.0, 0.0, 0.0, 1.0],
+            ],
+        };
+        let f = v.fit(160, 128);
+        let s = 3.75;
+        assert!((f.k[0] - 500.0 / s).abs() < 1e-9);
+        // The principal point at the centre stays at the centre.
+        assert!(
+            (f.k[2] - 79.5).abs() < 0.5 && (f.k[3] - 63.5).abs() < 1e-9,
+            "{:?}",
+            f.k
+        );
+        assert!(f.depth.unwrap().iter().all(|&d| d == 2.0));
+        assert!(f.rgb.iter().all(|&c| (c - 0.5).abs() < 1e-6));
+    }
+}

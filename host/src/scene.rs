@@ -1,0 +1,99 @@
+//! Writing synthetic scenes to scene folders (layout in [`crate::io`]).
+
+use crate::io::{self, FrameEntry, Manifest, Tuple, MANIFEST_VERSION};
+use crate::synth::Scene;
+use crate::viz::{depth_picture, depth_range, Picture};
+use anyhow::{bail, Context, Result};
+use std::fs;
+use std::path::Path;
+
+/// The folder name of synthetic scene `seed`.
+pub fn scene_dir_name(seed: u64) -> String {
+    format!("scene_{seed:06}")
+}
+
+/// Writes `scene` into the folder `dir` (created; must not exist unless `force`).
+///
+/// Everything is written into a temporary sibling folder first and renamed into
+/// place at the end, so an interrupted or failed write leaves no partial scene.
+/// Besides the manifest and frames it writes `preview.png`: the reference image
+/// beside its colour-mapped depth.
+pub fn write_scene(scene: &Scene, dir: &Path, force: bool) -> Result<()> {
+    if dir.exists() && !force {
+        bail!(
+            "{} already exists (pass --force to replace it)",
+            dir.display()
+        );
+    }
+    let parent = dir
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    fs::create_dir_all(parent).with_context(|| format!("cannot create {}", parent.display()))?;
+    let name = dir
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_else(|| "scene".into());
+    let tmp = parent.join(format!(".{name}.tmp{}", std::process::id()));
+    let _ = fs::remove_dir_all(&tmp);
+    let result = write_into(scene, &tmp).and_then(|()| {
+        if dir.exists() {
+            fs::remove_dir_all(dir).with_context(|| format!("cannot replace {}", dir.display()))?;
+        }
+        fs::rename(&tmp, dir)
+            .with_context(|| format!("cannot move the scene into {}", dir.display()))
+    });
+    if result.is_err() {
+        let _ = fs::remove_dir_all(&tmp);
+    }
+    result
+}
+
+fn write_into(scene: &Scene, dir: &Path) -> Result<()> {
+    let (w, h) = (scene.width, scene.height);
+    fs::create_dir_all(dir.join("frames"))?;
+    let mut frames = Vec::new();
+    for (i, f) in scene.frames.iter().enumerate() {
+        let image = format!("frames/{i:03}.png");
+        let depth = format!("frames/{i:03}.depth.npy");
+        fs::write(dir.join(&image), io::png_rgb8(w, h, &f.rgb)?)?;
+        fs::write(dir.join(&depth), io::npy_f32(h, w, &f.depth))?;
+        frames.push(FrameEntry {
+            image,
+            depth: Some(depth),
+            depth_scale: 1.0,
+            k: f.k,
+            pose: f.pose,
+        });
+    }
+    let manifest = Manifest {
+        version: MANIFEST_VERSION,
+        width: w,
+        height: h,
+        seed: Some(scene.seed),
+        tuples: vec![Tuple {
+            reference: 0,
+            sources: (1..frames.len()).collect(),
+        }],
+        frames,
+    };
+    manifest.validate()?;
+    fs::write(
+        dir.join("manifest.json"),
+        serde_json::to_string_pretty(&manifest)? + "\n",
+    )?;
+    let r = &scene.frames[0];
+    let img = Picture {
+        width: w,
+        height: h,
+        rgb: r.rgb.clone(),
+    };
+    let range = depth_range(&r.depth).unwrap_or((0.0, 1.0));
+    let dp = depth_picture(w, h, &r.depth, range);
+    let preview = Picture::row(&[&img, &dp], 4);
+    fs::write(
+        dir.join("preview.png"),
+        io::png_rgb8(preview.width, preview.height, &preview.rgb)?,
+    )?;
+    Ok(())
+}
