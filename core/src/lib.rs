@@ -9,6 +9,7 @@
 //! - [`corr`]: the all-pairs correlation pyramid (f32, f16 or int8 storage) and the
 //!   radius-3 lookup with fusion over views.
 //! - [`arena`]: caller-owned memory and the `const fn` sizes to plan it.
+//! - [`spec`]: the network specification (`tiny`, `paper`) and its layer table.
 //!
 //! Every kernel exists twice, selected by [`Kernel`]: a portable scalar reference
 //! and a SIMD version (`wide`; 256-bit on x86-64 with AVX2, NEON on aarch64, and
@@ -23,6 +24,7 @@ pub mod arena;
 pub mod corr;
 pub mod error;
 pub mod geometry;
+pub mod spec;
 
 pub use arena::Arena;
 pub use error::Error;

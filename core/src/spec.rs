@@ -1,0 +1,458 @@
+//! The network specification: plain data that travels in the weights file, and the
+//! one description of the architecture built from it.
+//!
+//! There is one spec type (here) and one table of layers ([`layers`]); the host's
+//! float reference, the parameter and multiply-accumulate counts, the safetensors
+//! tensor names and the core's weights file all derive from it, so the network is
+//! described once.
+//!
+//! # Architecture (DESIGN.md "The network", per spec)
+//! Channels in brackets are `tiny`'s. All convolutions have a bias and "same" zero
+//! padding (`k / 2`); normalisation is folded into the convolutions at export, so the
+//! architecture has none.
+//!
+//! 1. Feature encoder `fnet` (shared by all views) and context encoder `cnet`
+//!    (reference only), the same shape with separate weights: `stem` 3x3 stride 2
+//!    (7x7 for `paper`) 3 -> e0 [12], residual block `b1` (two 3x3, e0), `down2` 3x3
+//!    stride 2 -> e1 [20], block `b2`, `down3` 3x3 stride 2 -> e2 [32], block `b3`,
+//!    `out` 1x1. `fnet.out`: e2 -> D [64]. `cnet.out`: e2 -> hidden + context
+//!    [24 + 24] = F3; F1 = output of `cnet.b1` (1/2), F2 = output of `cnet.b2` (1/4).
+//!    A residual block is `x + relu(conv2(relu(conv1(x))))`, then relu.
+//! 2. Correlation pyramid per source view ([`crate::corr`]).
+//! 3. Flow initialisation per source view, RAFT-style at 1/8: `flow.ctx` 1x1 on
+//!    cnet's 1/8 feature -> flow hidden (tanh) [24] + flow context (relu) [16];
+//!    per iteration: motion encoder `flow.menc.corr` 1x1 196 -> [32], `flow.menc.flow`
+//!    7x7 2 -> [8], `flow.menc.out` 3x3 -> motion - 2 [22], concatenated with the
+//!    flow (2); GRU `flow.gru` over [motion, flow context]; head `flow.head.conv1`
+//!    3x3 -> hidden, `flow.head.conv2` 3x3 -> 2 (flow residual). Then closed-form
+//!    triangulation over all views ([`crate::geometry::triangulate_map`]).
+//! 4. Depth refinement, per iteration: reproject, look up and fuse; correlation
+//!    encoder `depth.cenc.conv1` 1x1 196 -> [32], `depth.cenc.conv2` 3x3 -> [24];
+//!    depth encoder `depth.denc.conv1` 3x3 1 -> [8], `depth.denc.conv2` 3x3 -> [8];
+//!    GRU `depth.gru` over [cenc, denc, context]; head `depth.head.conv1` 3x3 ->
+//!    hidden, `depth.head.conv2` 3x3 -> 1.
+//! 5. Upsampling, three 2x stages `up.s1` (1/8 -> 1/4, fuses F2), `up.s2` (-> 1/2,
+//!    F1), `up.s3` (-> 1/1, the image): input [log-depth, upsampled feature
+//!    (F3 for s1, the previous stage's fused feature after), the scale's feature],
+//!    `fuse1` 3x3 -> u [16, 12, 8], `fuse2` 3x3 -> u, head `head1` 3x3 -> u / 2,
+//!    `head2` 3x3 -> 1 (log-depth residual).
+//!
+//! The correlation encoder's first convolution is 1x1 as in RAFT's motion encoder
+//! (the paper says "two 3x3"); a 3x3 over 196 channels would cost `tiny` 85k
+//! parameters and 27M multiply-accumulates per iteration.
+//!
+//! GRU: `ConvGru` (tiny) has `convz`, `convr`, `convq`, each 3x3 over
+//! [hidden, input] -> hidden; `SepConvGru` (paper, RAFT) has a 1x5 pass
+//! (`convz1`, `convr1`, `convq1`) then a 5x1 pass (`convz2`, `convr2`, `convq2`).
+
+use crate::error::Error;
+
+/// The GRU cell of the update blocks.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[repr(u8)]
+pub enum GruKind {
+    /// One 3x3 convolution per gate.
+    Conv = 0,
+    /// RAFT's separable GRU: a 1x5 then a 5x1 pass.
+    SepConv = 1,
+}
+
+/// A network specification. All sizes are channels unless stated.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+pub struct Spec {
+    /// Input width, pixels (a multiple of 8).
+    pub width: u16,
+    /// Input height, pixels (a multiple of 8).
+    pub height: u16,
+    /// Source views.
+    pub views: u8,
+    /// Stem kernel size (3 or 7).
+    pub stem_k: u8,
+    /// Encoder channels at 1/2, 1/4, 1/8.
+    pub enc: [u16; 3],
+    /// Correlation feature channels `D`.
+    pub feat: u16,
+    /// Depth GRU hidden channels (tanh part of F3).
+    pub hidden: u16,
+    /// Depth GRU context channels (relu part of F3).
+    pub context: u16,
+    /// Flow GRU hidden channels.
+    pub flow_hidden: u16,
+    /// Flow GRU context channels.
+    pub flow_context: u16,
+    /// Motion encoder: correlation, flow and output channels (output includes the 2 flow channels).
+    pub motion: [u16; 3],
+    /// Depth refinement: correlation encoder (conv1, conv2) and depth encoder (conv1, conv2).
+    pub cenc: [u16; 2],
+    /// Depth encoder channels (conv1, conv2).
+    pub denc: [u16; 2],
+    /// Upsampler channels at 1/4, 1/2, 1/1.
+    pub up: [u16; 3],
+    /// Flow-initialisation iterations.
+    pub flow_iters: u8,
+    /// Depth-refinement iterations.
+    pub depth_iters: u8,
+    /// GRU cell.
+    pub gru: GruKind,
+}
+
+impl Spec {
+    /// The firmware spec: 160x128, 2 source views, <= 600k parameters, <= 500M
+    /// multiply-accumulates per inference.
+    pub const TINY: Spec = Spec {
+        width: 160,
+        height: 128,
+        views: 2,
+        stem_k: 3,
+        enc: [12, 20, 32],
+        feat: 64,
+        hidden: 24,
+        context: 24,
+        flow_hidden: 24,
+        flow_context: 16,
+        motion: [32, 8, 24],
+        cenc: [32, 24],
+        denc: [8, 8],
+        up: [16, 12, 8],
+        flow_iters: 3,
+        depth_iters: 4,
+        gru: GruKind::Conv,
+    };
+
+    /// The paper's size: 640x480, 4 source views, RAFT-basic widths, 12 + 12 iterations.
+    pub const PAPER: Spec = Spec {
+        width: 640,
+        height: 480,
+        views: 4,
+        stem_k: 7,
+        enc: [64, 128, 192],
+        feat: 256,
+        hidden: 192,
+        context: 192,
+        flow_hidden: 128,
+        flow_context: 128,
+        motion: [256, 192, 128],
+        cenc: [256, 192],
+        denc: [128, 64],
+        up: [128, 64, 32],
+        flow_iters: 12,
+        depth_iters: 12,
+        gru: GruKind::SepConv,
+    };
+
+    /// Width at 1/8 resolution.
+    pub const fn low_w(&self) -> usize {
+        self.width as usize / 8
+    }
+
+    /// Height at 1/8 resolution.
+    pub const fn low_h(&self) -> usize {
+        self.height as usize / 8
+    }
+
+    /// Checks the spec for consistency.
+    pub fn validate(&self) -> Result<(), Error> {
+        let bad = |what| Err(Error::BadParameter { what });
+        if self.width == 0 || self.height == 0 || self.width % 8 != 0 || self.height % 8 != 0 {
+            return bad("spec input size must be non-zero multiples of 8");
+        }
+        if self.views == 0 || self.views as usize > crate::geometry::MAX_SOURCE_VIEWS {
+            return bad("spec source views must be 1..=4");
+        }
+        if self.stem_k != 3 && self.stem_k != 7 {
+            return bad("spec stem kernel must be 3 or 7");
+        }
+        let chans = [
+            self.enc[0],
+            self.enc[1],
+            self.enc[2],
+            self.feat,
+            self.hidden,
+            self.context,
+            self.flow_hidden,
+            self.flow_context,
+            self.motion[0],
+            self.motion[1],
+            self.cenc[0],
+            self.cenc[1],
+            self.denc[0],
+            self.denc[1],
+            self.up[0],
+            self.up[1],
+            self.up[2],
+        ];
+        if chans.contains(&0) || self.motion[2] < 3 || self.up.iter().any(|&u| u < 2) {
+            return bad(
+                "spec channel counts must be positive (motion output >= 3, upsampler >= 2)",
+            );
+        }
+        if self.flow_iters == 0 || self.depth_iters == 0 {
+            return bad("spec iteration counts must be positive");
+        }
+        Ok(())
+    }
+}
+
+/// Where a layer runs, for counting multiply-accumulates.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Runs {
+    /// Once per image of every view (reference and sources): the feature encoder.
+    PerImage,
+    /// Once per inference, on the reference.
+    Once,
+    /// Once per source view and flow iteration.
+    PerFlowStep,
+    /// Once per depth iteration.
+    PerDepthStep,
+}
+
+/// One convolution of the network.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Layer {
+    /// Tensor-name prefix; the weight is `{name}.weight` (`[cout, cin, kh, kw]`),
+    /// the bias `{name}.bias` (`[cout]`).
+    pub name: &'static str,
+    /// Input channels.
+    pub cin: usize,
+    /// Output channels.
+    pub cout: usize,
+    /// Kernel height.
+    pub kh: usize,
+    /// Kernel width.
+    pub kw: usize,
+    /// Stride (both axes).
+    pub stride: usize,
+    /// Output resolution divisor (1 = full input, 8 = 1/8).
+    pub out_div: usize,
+    /// How often it runs per inference.
+    pub runs: Runs,
+}
+
+impl Layer {
+    /// Weight and bias parameters.
+    pub const fn params(&self) -> usize {
+        self.cout * self.cin * self.kh * self.kw + self.cout
+    }
+
+    /// Multiply-accumulates of one application at `spec`'s input size.
+    pub const fn macs_once(&self, spec: &Spec) -> usize {
+        let px = (spec.width as usize / self.out_div) * (spec.height as usize / self.out_div);
+        px * self.cout * self.cin * self.kh * self.kw
+    }
+
+    /// Multiply-accumulates per inference.
+    pub const fn macs(&self, spec: &Spec) -> usize {
+        let times = match self.runs {
+            Runs::PerImage => spec.views as usize + 1,
+            Runs::Once => 1,
+            Runs::PerFlowStep => spec.views as usize * spec.flow_iters as usize,
+            Runs::PerDepthStep => spec.depth_iters as usize,
+        };
+        self.macs_once(spec) * times
+    }
+
+    /// The stage a layer belongs to: the part of its name before the first dot.
+    pub fn stage(&self) -> &'static str {
+        match self.name.find('.') {
+            Some(i) => &self.name[..i],
+            None => self.name,
+        }
+    }
+}
+
+/// Upper bound on the number of layers of any spec.
+pub const MAX_LAYERS: usize = 64;
+
+/// Every convolution of `spec`, in execution order.
+pub fn layers(spec: &Spec) -> heapless::Vec<Layer, MAX_LAYERS> {
+    let mut v = heapless::Vec::new();
+    let s = spec;
+    let [e0, e1, e2] = s.enc.map(|c| c as usize);
+    let mut push = |name, cin: usize, cout: usize, kh, kw, stride, out_div, runs| {
+        // Cannot overflow: a spec has fewer than MAX_LAYERS convolutions.
+        let _ = v.push(Layer {
+            name,
+            cin,
+            cout,
+            kh,
+            kw,
+            stride,
+            out_div,
+            runs,
+        });
+    };
+    let sk = s.stem_k as usize;
+    macro_rules! encoder {
+        ($p:literal, $runs:expr, $out:expr) => {
+            push(concat!($p, ".stem"), 3, e0, sk, sk, 2, 2, $runs);
+            push(concat!($p, ".b1.conv1"), e0, e0, 3, 3, 1, 2, $runs);
+            push(concat!($p, ".b1.conv2"), e0, e0, 3, 3, 1, 2, $runs);
+            push(concat!($p, ".down2"), e0, e1, 3, 3, 2, 4, $runs);
+            push(concat!($p, ".b2.conv1"), e1, e1, 3, 3, 1, 4, $runs);
+            push(concat!($p, ".b2.conv2"), e1, e1, 3, 3, 1, 4, $runs);
+            push(concat!($p, ".down3"), e1, e2, 3, 3, 2, 8, $runs);
+            push(concat!($p, ".b3.conv1"), e2, e2, 3, 3, 1, 8, $runs);
+            push(concat!($p, ".b3.conv2"), e2, e2, 3, 3, 1, 8, $runs);
+            push(concat!($p, ".out"), e2, $out, 1, 1, 1, 8, $runs);
+        };
+    }
+    encoder!("fnet", Runs::PerImage, s.feat as usize);
+    encoder!("cnet", Runs::Once, (s.hidden + s.context) as usize);
+
+    let (fh, fc) = (s.flow_hidden as usize, s.flow_context as usize);
+    let [m0, m1, m2] = s.motion.map(|c| c as usize);
+    push("flow.ctx", e2, fh + fc, 1, 1, 1, 8, Runs::Once);
+    push("flow.menc.corr", 196, m0, 1, 1, 1, 8, Runs::PerFlowStep);
+    push("flow.menc.flow", 2, m1, 7, 7, 1, 8, Runs::PerFlowStep);
+    push(
+        "flow.menc.out",
+        m0 + m1,
+        m2 - 2,
+        3,
+        3,
+        1,
+        8,
+        Runs::PerFlowStep,
+    );
+    gru(&mut push, s.gru, "flow.gru", fh, m2 + fc, Runs::PerFlowStep);
+    push("flow.head.conv1", fh, fh, 3, 3, 1, 8, Runs::PerFlowStep);
+    push("flow.head.conv2", fh, 2, 3, 3, 1, 8, Runs::PerFlowStep);
+
+    let (h, c) = (s.hidden as usize, s.context as usize);
+    let [c0, c1] = s.cenc.map(|c| c as usize);
+    let [d0, d1] = s.denc.map(|c| c as usize);
+    push("depth.cenc.conv1", 196, c0, 1, 1, 1, 8, Runs::PerDepthStep);
+    push("depth.cenc.conv2", c0, c1, 3, 3, 1, 8, Runs::PerDepthStep);
+    push("depth.denc.conv1", 1, d0, 3, 3, 1, 8, Runs::PerDepthStep);
+    push("depth.denc.conv2", d0, d1, 3, 3, 1, 8, Runs::PerDepthStep);
+    gru(
+        &mut push,
+        s.gru,
+        "depth.gru",
+        h,
+        c1 + d1 + c,
+        Runs::PerDepthStep,
+    );
+    push("depth.head.conv1", h, h, 3, 3, 1, 8, Runs::PerDepthStep);
+    push("depth.head.conv2", h, 1, 3, 3, 1, 8, Runs::PerDepthStep);
+
+    let [u0, u1, u2] = s.up.map(|c| c as usize);
+    let stages: [(&'static str, usize, usize, usize, usize); 3] = [
+        ("up.s1", h + c, e1, u0, 4),
+        ("up.s2", u0, e0, u1, 2),
+        ("up.s3", u1, 3, u2, 1),
+    ];
+    const NAMES: [[&str; 4]; 3] = [
+        ["up.s1.fuse1", "up.s1.fuse2", "up.s1.head1", "up.s1.head2"],
+        ["up.s2.fuse1", "up.s2.fuse2", "up.s2.head1", "up.s2.head2"],
+        ["up.s3.fuse1", "up.s3.fuse2", "up.s3.head1", "up.s3.head2"],
+    ];
+    for (i, (_, up_in, skip, u, div)) in stages.into_iter().enumerate() {
+        let n = NAMES[i];
+        push(n[0], 1 + up_in + skip, u, 3, 3, 1, div, Runs::Once);
+        push(n[1], u, u, 3, 3, 1, div, Runs::Once);
+        push(n[2], u, u / 2, 3, 3, 1, div, Runs::Once);
+        push(n[3], u / 2, 1, 3, 3, 1, div, Runs::Once);
+    }
+    v
+}
+
+#[allow(clippy::type_complexity)]
+fn gru(
+    push: &mut impl FnMut(&'static str, usize, usize, usize, usize, usize, usize, Runs),
+    kind: GruKind,
+    prefix: &'static str,
+    hidden: usize,
+    input: usize,
+    runs: Runs,
+) {
+    let n = hidden + input;
+    let names: [&'static str; 6] = if prefix == "flow.gru" {
+        [
+            "flow.gru.convz1",
+            "flow.gru.convr1",
+            "flow.gru.convq1",
+            "flow.gru.convz2",
+            "flow.gru.convr2",
+            "flow.gru.convq2",
+        ]
+    } else {
+        [
+            "depth.gru.convz1",
+            "depth.gru.convr1",
+            "depth.gru.convq1",
+            "depth.gru.convz2",
+            "depth.gru.convr2",
+            "depth.gru.convq2",
+        ]
+    };
+    match kind {
+        GruKind::Conv => {
+            for name in &names[..3] {
+                push(name, n, hidden, 3, 3, 1, 8, runs);
+            }
+        }
+        GruKind::SepConv => {
+            for name in &names[..3] {
+                push(name, n, hidden, 1, 5, 1, 8, runs);
+            }
+            for name in &names[3..] {
+                push(name, n, hidden, 5, 1, 1, 8, runs);
+            }
+        }
+    }
+}
+
+/// Total parameters of `spec`.
+pub fn param_count(spec: &Spec) -> usize {
+    layers(spec).iter().map(|l| l.params()).sum()
+}
+
+/// Multiply-accumulates of the convolutions per inference (the correlation volume
+/// adds `views * (hw/64)^2 * D`, see [`corr_macs`]).
+pub fn conv_macs(spec: &Spec) -> usize {
+    layers(spec).iter().map(|l| l.macs(spec)).sum()
+}
+
+/// Multiply-accumulates of the correlation volumes per inference.
+pub const fn corr_macs(spec: &Spec) -> usize {
+    let n = spec.low_w() * spec.low_h();
+    spec.views as usize * n * n * spec.feat as usize
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn budgets() {
+        for s in [Spec::TINY, Spec::PAPER] {
+            s.validate().unwrap();
+        }
+        let tiny_params = param_count(&Spec::TINY);
+        let tiny_macs = conv_macs(&Spec::TINY) + corr_macs(&Spec::TINY);
+        assert!(tiny_params <= 600_000, "tiny has {tiny_params} parameters");
+        assert!(tiny_macs <= 500_000_000, "tiny needs {tiny_macs} MACs");
+        let paper = param_count(&Spec::PAPER);
+        assert!(
+            (10_000_000..=13_000_000).contains(&paper),
+            "paper has {paper} parameters"
+        );
+    }
+
+    #[test]
+    fn names_are_unique() {
+        for s in [Spec::TINY, Spec::PAPER] {
+            let l = layers(&s);
+            for (i, a) in l.iter().enumerate() {
+                assert!(
+                    l.iter().skip(i + 1).all(|b| b.name != a.name),
+                    "{} twice",
+                    a.name
+                );
+            }
+        }
+    }
+}
