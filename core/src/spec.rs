@@ -155,7 +155,11 @@ impl Spec {
     /// Checks the spec for consistency.
     pub fn validate(&self) -> Result<(), Error> {
         let bad = |what| Err(Error::BadParameter { what });
-        if self.width == 0 || self.height == 0 || !self.width.is_multiple_of(8) || !self.height.is_multiple_of(8) {
+        if self.width == 0
+            || self.height == 0
+            || !self.width.is_multiple_of(8)
+            || !self.height.is_multiple_of(8)
+        {
             return bad("spec input size must be non-zero multiples of 8");
         }
         if self.views == 0 || self.views as usize > crate::geometry::MAX_SOURCE_VIEWS {

@@ -14,10 +14,13 @@
 
 pub mod io;
 pub mod metrics;
+pub mod reference;
 pub mod rng;
 pub mod scene;
+pub mod supervision;
 pub mod synth;
 pub mod viz;
+pub mod weights;
 
 pub use corrdepth_core as core;
 pub use rng::random_features;

@@ -1,0 +1,537 @@
+//! The float reference network on `candle-core` (CPU, f32), for both specs from one
+//! code path driven by [`Spec`] and the layer table of [`corrdepth_core::spec`].
+//!
+//! # Pipeline (module docs of `corrdepth_core::spec` list the layers)
+//! 1. `fnet` on every image (batched), `cnet` on the reference: F1 (1/2), F2
+//!    (1/4), F3 (1/8) = [hidden | context]; hidden state `tanh`, context `relu`.
+//!    Images enter as `2 * rgb - 1`.
+//! 2. Correlation pyramid per source view: `E^T E_k / sqrt(D)` by matmul, then
+//!    `avg_pool2d(2)` three times (floor). The lookup gathers the four bilinear
+//!    neighbours of each of the 7x7 window positions from the flattened level with
+//!    a zero column for "outside", in the core's channel order
+//!    (`49 l + 7 (dx + 3) + (dy + 3)`) and with the core's level-centre rule
+//!    (`(c + 0.5) / 2^l - 0.5`).
+//! 3. Flow initialisation per view, RAFT-style from zero flow; the matches
+//!    `p + flow` are triangulated with the core's closed form
+//!    ([`corrdepth_core::geometry::triangulate_map`], same validity flags and fill
+//!    rule as on the device) on the 1/8-resolution cameras.
+//! 4. Depth refinement on log-depth `L = ln D`: per iteration the core reprojects
+//!    `exp(L)` into every view, the lookups are fused by the mean over the views in
+//!    front, encoded with `L`, and the GRU's head predicts `ΔL`: `L <- L + ΔL`
+//!    (a multiplicative depth update, scale-free across scenes).
+//! 5. Three 2x stages upsample `L` and the features bilinearly (the project's
+//!    pixel-centre rule, border clamped) and add a predicted `ΔL`.
+//!
+//! # Gradients
+//! The graph is differentiable with candle's autograd wherever training needs it:
+//! encoders, correlation values, GRUs, heads, upsampler. Stopped, as in RAFT: the
+//! sampling coordinates of every lookup (the flow and the reprojection are
+//! detached at the start of each iteration, so each iteration's update is trained
+//! by the sequence loss at that iteration), the triangulated initial depth, and the
+//! log-depth entering each refinement iteration.
+
+use crate::weights::Weights;
+use anyhow::{ensure, Context, Result};
+use candle_core::{DType, Device, Tensor, D};
+use corrdepth_core::corr::{CHANNELS, LEVELS, RADIUS, WINDOW, WINDOW_LEN};
+use corrdepth_core::geometry::{
+    reproject, scale_coord, triangulate_map, Cameras, Intrinsics, Pose, TriangulationConfig,
+    TriangulationStats,
+};
+use corrdepth_core::spec::{GruKind, Spec};
+use corrdepth_core::Kernel;
+
+/// One inference's input, at the spec's resolution.
+pub struct Input<'a> {
+    /// Images, reference first, RGB in `[0, 1]`, HWC, `width x height` of the spec.
+    pub images: Vec<&'a [f32]>,
+    /// Intrinsics per image (full resolution), reference first.
+    pub k: Vec<[f64; 4]>,
+    /// Camera-to-world poses, reference first.
+    pub poses: Vec<[[f64; 4]; 4]>,
+}
+
+/// Optional replacements of network stages, for tests and baselines.
+#[derive(Default)]
+pub struct Inject {
+    /// Per source view, the 1/8-resolution matches `(x, y)` of every reference
+    /// pixel (`2 * h * w`), used instead of the flow network's output.
+    pub matches: Option<Vec<Vec<f32>>>,
+}
+
+/// Every intermediate of one inference (tensors are `[1, C, H, W]` unless stated).
+pub struct Output {
+    /// `fnet` outputs, `[views + 1, D, h, w]`.
+    pub features: Tensor,
+    /// Context features F1 (1/2), F2 (1/4), F3 (1/8).
+    pub context: [Tensor; 3],
+    /// Per source view, the pyramid levels, each `[h*w, 1, h_l, w_l]`.
+    pub pyramids: Vec<Vec<Tensor>>,
+    /// Per source view, the flow after each iteration, `[1, 2, h, w]` (x, y).
+    pub flows: Vec<Vec<Tensor>>,
+    /// Per source view, the matches that were triangulated (`2 * h * w`).
+    pub matches: Vec<Vec<f32>>,
+    /// Triangulated, filled initial depth at 1/8 (metres, `h * w`).
+    pub init_depth: Vec<f32>,
+    /// Triangulation flags (`corrdepth_core::geometry::flags`).
+    pub init_flags: Vec<u8>,
+    /// Triangulation counts.
+    pub init_stats: TriangulationStats,
+    /// Depth at 1/8 after each refinement iteration, `[1, 1, h, w]`, metres.
+    pub depths: Vec<Tensor>,
+    /// Depth after each upsampling stage (1/4, 1/2, 1/1), metres.
+    pub up_depths: Vec<Tensor>,
+}
+
+impl Output {
+    /// The final full-resolution depth, metres, row-major.
+    pub fn depth(&self) -> Result<Vec<f32>> {
+        let d = self.up_depths.last().context("no upsampling output")?;
+        Ok(d.flatten_all()?.to_vec1::<f32>()?)
+    }
+}
+
+/// The reference network: weights plus the forward pass.
+pub struct Reference<'w> {
+    w: &'w Weights,
+    spec: Spec,
+    dev: Device,
+}
+
+fn sigmoid(x: &Tensor) -> Result<Tensor> {
+    Ok((x.neg()?.exp()? + 1.0)?.recip()?)
+}
+
+/// `[C, n_out]`-style bilinear 2x interpolation matrix `A` (`2n x n`) with the
+/// pixel-centre rule: output `i` samples input `(i + 0.5) / 2 - 0.5`, clamped.
+fn up_matrix(n: usize, dev: &Device) -> Result<Tensor> {
+    let m = 2 * n;
+    let mut a = vec![0.0f32; m * n];
+    for i in 0..m {
+        let s = scale_coord(i as f32, 2.0).clamp(0.0, (n - 1) as f32);
+        let i0 = s.floor() as usize;
+        let i1 = (i0 + 1).min(n - 1);
+        let f = s - i0 as f32;
+        a[i * n + i0] += 1.0 - f;
+        a[i * n + i1] += f;
+    }
+    Ok(Tensor::from_vec(a, (m, n), dev)?)
+}
+
+/// Bilinear 2x upsampling of `[1, C, H, W]` by two matrix products (differentiable).
+fn up2(x: &Tensor) -> Result<Tensor> {
+    let (b, c, h, w) = x.dims4()?;
+    ensure!(b == 1, "up2 expects batch 1");
+    let dev = x.device();
+    let aw = up_matrix(w, dev)?; // [2w, w]
+    let ah = up_matrix(h, dev)?; // [2h, h]
+    let y = x.reshape((c * h, w))?.matmul(&aw.t()?)?; // [c*h, 2w]
+    let y = y
+        .reshape((c, h, 2 * w))?
+        .transpose(1, 2)?
+        .contiguous()?
+        .reshape((c * 2 * w, h))?;
+    let y = y.matmul(&ah.t()?)?; // [c*2w, 2h]
+    let y = y
+        .reshape((c, 2 * w, 2 * h))?
+        .transpose(1, 2)?
+        .contiguous()?;
+    Ok(y.reshape((1, c, 2 * h, 2 * w))?)
+}
+
+impl<'w> Reference<'w> {
+    /// A reference network over `w` (CPU).
+    pub fn new(w: &'w Weights) -> Self {
+        Reference {
+            w,
+            spec: w.spec,
+            dev: Device::Cpu,
+        }
+    }
+
+    /// Convolution `name` of the layer table with "same" padding and `stride`.
+    fn conv(&self, name: &str, x: &Tensor, stride: usize) -> Result<Tensor> {
+        let k = self.w.get(&format!("{name}.weight"))?;
+        let b = self.w.get(&format!("{name}.bias"))?;
+        let (_, _, kh, kw) = k.dims4()?;
+        let y = if kh == kw {
+            x.conv2d(k, kh / 2, stride, 1, 1)?
+        } else {
+            let xp = x
+                .pad_with_zeros(2, kh / 2, kh / 2)?
+                .pad_with_zeros(3, kw / 2, kw / 2)?;
+            xp.conv2d(k, 0, stride, 1, 1)?
+        };
+        Ok(y.broadcast_add(&b.reshape((1, (), 1, 1))?)?)
+    }
+
+    fn relu_conv(&self, name: &str, x: &Tensor, stride: usize) -> Result<Tensor> {
+        Ok(self.conv(name, x, stride)?.relu()?)
+    }
+
+    /// `relu(x + relu(conv2(relu(conv1(x)))))`.
+    fn res(&self, p: &str, x: &Tensor) -> Result<Tensor> {
+        let y = self.relu_conv(&format!("{p}.conv1"), x, 1)?;
+        let y = self.relu_conv(&format!("{p}.conv2"), &y, 1)?;
+        Ok((x + y)?.relu()?)
+    }
+
+    /// Encoder `p`: returns (1/2 feature, 1/4 feature, 1/8 feature, out).
+    fn encoder(&self, p: &str, x: &Tensor) -> Result<[Tensor; 4]> {
+        let x = self.relu_conv(&format!("{p}.stem"), x, 2)?;
+        let f1 = self.res(&format!("{p}.b1"), &x)?;
+        let x = self.relu_conv(&format!("{p}.down2"), &f1, 2)?;
+        let f2 = self.res(&format!("{p}.b2"), &x)?;
+        let x = self.relu_conv(&format!("{p}.down3"), &f2, 2)?;
+        let f3 = self.res(&format!("{p}.b3"), &x)?;
+        let out = self.conv(&format!("{p}.out"), &f3, 1)?;
+        Ok([f1, f2, f3, out])
+    }
+
+    fn gru_pass(&self, p: &str, suffix: &str, h: &Tensor, x: &Tensor) -> Result<Tensor> {
+        let hx = Tensor::cat(&[h, x], 1)?;
+        let z = sigmoid(&self.conv(&format!("{p}.convz{suffix}"), &hx, 1)?)?;
+        let r = sigmoid(&self.conv(&format!("{p}.convr{suffix}"), &hx, 1)?)?;
+        let rhx = Tensor::cat(&[&(r * h)?, x], 1)?;
+        let q = self.conv(&format!("{p}.convq{suffix}"), &rhx, 1)?.tanh()?;
+        // h' = (1 - z) h + z q = h + z (q - h)
+        Ok((h + (z * (q - h)?)?)?)
+    }
+
+    /// ConvGRU (one pass) or SepConvGRU (1x5 pass then 5x1 pass), as in RAFT.
+    fn gru(&self, p: &str, h: &Tensor, x: &Tensor) -> Result<Tensor> {
+        let h = self.gru_pass(p, "1", h, x)?;
+        match self.spec.gru {
+            GruKind::Conv => Ok(h),
+            GruKind::SepConv => self.gru_pass(p, "2", &h, x),
+        }
+    }
+
+    /// The correlation pyramid of reference features `e` and source features `f`
+    /// (`[D, h, w]` each): levels `[n, 1, h_l, w_l]`.
+    pub fn pyramid(&self, e: &Tensor, f: &Tensor) -> Result<Vec<Tensor>> {
+        let (d, h, w) = e.dims3()?;
+        let n = h * w;
+        let et = e.reshape((d, n))?.t()?; // [n, d]
+        let fm = f.reshape((d, n))?; // [d, n]
+        let c0 = (et.matmul(&fm)? / (d as f64).sqrt())?.reshape((n, 1, h, w))?;
+        let mut levels = vec![c0];
+        for _ in 1..LEVELS {
+            let prev = levels.last().context("level")?;
+            let (_, _, ph, pw) = prev.dims4()?;
+            let next = if ph >= 2 && pw >= 2 {
+                prev.avg_pool2d(2)?
+            } else {
+                Tensor::zeros((n, 1, ph / 2, pw / 2), DType::F32, &self.dev)?
+            };
+            levels.push(next);
+        }
+        Ok(levels)
+    }
+
+    /// Looks up one view: `coords` are level-0 positions (`2 n`, detached);
+    /// returns `[1, 196, h, w]`.
+    pub fn lookup(&self, levels: &[Tensor], coords: &[f32], h: usize, w: usize) -> Result<Tensor> {
+        let n = h * w;
+        let mut outs = Vec::with_capacity(LEVELS);
+        for (l, lv) in levels.iter().enumerate() {
+            let (_, _, hl, wl) = lv.dims4()?;
+            let cells = hl * wl;
+            // Flattened level plus a zero column at index `cells` for "outside".
+            let flat = Tensor::cat(
+                &[
+                    &lv.reshape((n, cells))?,
+                    &Tensor::zeros((n, 1), DType::F32, &self.dev)?,
+                ],
+                1,
+            )?;
+            let mut idx = vec![cells as u32; n * WINDOW_LEN * 4];
+            let mut wts = vec![0.0f32; n * WINDOW_LEN * 4];
+            let s = (1u32 << l) as f32;
+            for p in 0..n {
+                let (x, y) = (coords[2 * p], coords[2 * p + 1]);
+                if !(x.is_finite() && y.is_finite()) {
+                    continue;
+                }
+                let (cx, cy) = (scale_coord(x, s), scale_coord(y, s));
+                if cx.abs() > 1e6 || cy.abs() > 1e6 {
+                    continue;
+                }
+                for dx in 0..WINDOW {
+                    for dy in 0..WINDOW {
+                        let sx = cx + (dx as f32 - RADIUS as f32);
+                        let sy = cy + (dy as f32 - RADIUS as f32);
+                        let (x0, y0) = (sx.floor(), sy.floor());
+                        let (fx, fy) = (sx - x0, sy - y0);
+                        let base = ((p * WINDOW_LEN) + dx * WINDOW + dy) * 4;
+                        let corners = [
+                            (0i64, 0i64, (1.0 - fx) * (1.0 - fy)),
+                            (1, 0, fx * (1.0 - fy)),
+                            (0, 1, (1.0 - fx) * fy),
+                            (1, 1, fx * fy),
+                        ];
+                        for (j, (ox, oy, wt)) in corners.into_iter().enumerate() {
+                            let (xi, yi) = (x0 as i64 + ox, y0 as i64 + oy);
+                            if xi >= 0 && yi >= 0 && (xi as usize) < wl && (yi as usize) < hl {
+                                idx[base + j] = (yi as usize * wl + xi as usize) as u32;
+                                wts[base + j] = wt;
+                            }
+                        }
+                    }
+                }
+            }
+            let idx = Tensor::from_vec(idx, (n, WINDOW_LEN * 4), &self.dev)?;
+            let wts = Tensor::from_vec(wts, (n, WINDOW_LEN, 4), &self.dev)?;
+            let g = flat
+                .contiguous()?
+                .gather(&idx, 1)?
+                .reshape((n, WINDOW_LEN, 4))?;
+            outs.push((g * wts)?.sum(D::Minus1)?); // [n, 49]
+        }
+        let v = Tensor::cat(&outs, 1)?; // [n, 196]
+        Ok(v.t()?.contiguous()?.reshape((1, CHANNELS, h, w))?)
+    }
+
+    /// Runs the network. `inject` replaces stages (see [`Inject`]).
+    pub fn forward(&self, input: &Input<'_>, inject: &Inject) -> Result<Output> {
+        let s = self.spec;
+        let (wd, ht) = (s.width as usize, s.height as usize);
+        let nv = s.views as usize;
+        ensure!(
+            input.images.len() == nv + 1,
+            "the spec needs {} images (reference + {nv} sources), got {}",
+            nv + 1,
+            input.images.len()
+        );
+        ensure!(
+            input.k.len() == nv + 1 && input.poses.len() == nv + 1,
+            "one intrinsics and one pose per image"
+        );
+        for (i, im) in input.images.iter().enumerate() {
+            ensure!(
+                im.len() == wd * ht * 3,
+                "image {i} has {} values, the spec's {wd}x{ht} RGB needs {}",
+                im.len(),
+                wd * ht * 3
+            );
+        }
+        let cams = cameras(&input.k, &input.poses)?;
+        let low = cams.scaled(8.0);
+        let (h, w) = (s.low_h(), s.low_w());
+        let n = h * w;
+
+        // 1. Encoders.
+        let imgs: Vec<Tensor> = input
+            .images
+            .iter()
+            .map(|im| {
+                Tensor::from_slice(im, (ht, wd, 3), &self.dev)?
+                    .permute((2, 0, 1))?
+                    .affine(2.0, -1.0)
+            })
+            .collect::<candle_core::Result<_>>()?;
+        let batch = Tensor::stack(&imgs, 0)?;
+        let [_, _, _, features] = self.encoder("fnet", &batch)?;
+        let ref_img = batch.narrow(0, 0, 1)?;
+        let [f1, f2, c8, f3] = self.encoder("cnet", &ref_img)?;
+
+        // 2. Pyramids.
+        let e = features.get(0)?;
+        let pyramids: Vec<Vec<Tensor>> = (0..nv)
+            .map(|k| self.pyramid(&e, &features.get(k + 1)?))
+            .collect::<Result<_>>()?;
+
+        // 3. Flow initialisation and triangulation.
+        let grid: Vec<f32> = (0..n)
+            .flat_map(|p| [(p % w) as f32, (p / w) as f32])
+            .collect();
+        let (fh, fc) = (s.flow_hidden as usize, s.flow_context as usize);
+        let fctx = self.conv("flow.ctx", &c8, 1)?;
+        let fh0 = fctx.narrow(1, 0, fh)?.tanh()?;
+        let finp = fctx.narrow(1, fh, fc)?.relu()?;
+        let mut flows = Vec::with_capacity(nv);
+        let mut matches = Vec::with_capacity(nv);
+        for (k, pyr) in pyramids.iter().enumerate() {
+            let mut hid = fh0.clone();
+            let mut flow = Tensor::zeros((1, 2, h, w), DType::F32, &self.dev)?;
+            let mut per_iter = Vec::new();
+            for _ in 0..s.flow_iters {
+                flow = flow.detach();
+                let fl = flow.flatten_all()?.to_vec1::<f32>()?; // [2, n]: x plane then y plane
+                let coords: Vec<f32> = (0..n)
+                    .flat_map(|p| [grid[2 * p] + fl[p], grid[2 * p + 1] + fl[n + p]])
+                    .collect();
+                let corr = self.lookup(pyr, &coords, h, w)?;
+                let m = self.relu_conv("flow.menc.corr", &corr, 1)?;
+                let f = self.relu_conv("flow.menc.flow", &flow, 1)?;
+                let mo = self.relu_conv("flow.menc.out", &Tensor::cat(&[&m, &f], 1)?, 1)?;
+                let motion = Tensor::cat(&[&mo, &flow], 1)?;
+                hid = self.gru("flow.gru", &hid, &Tensor::cat(&[&motion, &finp], 1)?)?;
+                let dflow = self.conv(
+                    "flow.head.conv2",
+                    &self.relu_conv("flow.head.conv1", &hid, 1)?,
+                    1,
+                )?;
+                flow = (flow + dflow)?;
+                per_iter.push(flow.clone());
+            }
+            let m = match &inject.matches {
+                Some(mm) => mm
+                    .get(k)
+                    .context("injected matches missing a view")?
+                    .clone(),
+                None => {
+                    let fl = flow.flatten_all()?.to_vec1::<f32>()?;
+                    (0..n)
+                        .flat_map(|p| [grid[2 * p] + fl[p], grid[2 * p + 1] + fl[n + p]])
+                        .collect()
+                }
+            };
+            ensure!(
+                m.len() == 2 * n,
+                "matches of view {k} have {} values, need {}",
+                m.len(),
+                2 * n
+            );
+            flows.push(per_iter);
+            matches.push(m);
+        }
+        let mut init_depth = vec![0.0f32; n];
+        let mut init_flags = vec![0u8; n];
+        let mref: Vec<&[f32]> = matches.iter().map(|m| m.as_slice()).collect();
+        let init_stats = triangulate_map(
+            Kernel::Simd,
+            w,
+            h,
+            &low.k_ref,
+            &low.sources,
+            &mref,
+            &TriangulationConfig::default(),
+            &mut init_depth,
+            &mut init_flags,
+        )
+        .map_err(|e| anyhow::anyhow!("triangulation: {e}"))?;
+
+        // 4. Depth refinement on log-depth.
+        let (hd, cd) = (s.hidden as usize, s.context as usize);
+        let mut hid = f3.narrow(1, 0, hd)?.tanh()?;
+        let ctx = f3.narrow(1, hd, cd)?.relu()?;
+        let log0: Vec<f32> = init_depth.iter().map(|d| d.max(1e-3).ln()).collect();
+        let mut logd = Tensor::from_vec(log0, (1, 1, h, w), &self.dev)?;
+        let mut depths = Vec::new();
+        let mut xy = vec![0.0f32; 2 * n];
+        let mut front = vec![0u8; n];
+        for _ in 0..s.depth_iters {
+            logd = logd.detach();
+            let dvals: Vec<f32> = logd.exp()?.flatten_all()?.to_vec1::<f32>()?;
+            let mut sum: Option<Tensor> = None;
+            let mut count = vec![0.0f32; n];
+            for (k, pyr) in pyramids.iter().enumerate() {
+                reproject(
+                    Kernel::Simd,
+                    &dvals,
+                    w,
+                    h,
+                    &low.k_ref,
+                    &low.sources[k],
+                    &mut xy,
+                    &mut front,
+                )
+                .map_err(|e| anyhow::anyhow!("reprojection: {e}"))?;
+                let mask: Vec<f32> = front.iter().map(|&f| f as f32).collect();
+                for (c, m) in count.iter_mut().zip(&mask) {
+                    *c += m;
+                }
+                let v = self
+                    .lookup(pyr, &xy, h, w)?
+                    .broadcast_mul(&Tensor::from_vec(mask, (1, 1, h, w), &self.dev)?)?;
+                sum = Some(match sum {
+                    Some(acc) => (acc + v)?,
+                    None => v,
+                });
+            }
+            let inv: Vec<f32> = count
+                .iter()
+                .map(|&c| if c > 0.0 { 1.0 / c } else { 0.0 })
+                .collect();
+            let fused = sum.context("no views")?.broadcast_mul(&Tensor::from_vec(
+                inv,
+                (1, 1, h, w),
+                &self.dev,
+            )?)?;
+            let c = self.relu_conv(
+                "depth.cenc.conv2",
+                &self.relu_conv("depth.cenc.conv1", &fused, 1)?,
+                1,
+            )?;
+            let d = self.relu_conv(
+                "depth.denc.conv2",
+                &self.relu_conv("depth.denc.conv1", &logd, 1)?,
+                1,
+            )?;
+            hid = self.gru("depth.gru", &hid, &Tensor::cat(&[&c, &d, &ctx], 1)?)?;
+            let dl = self.conv(
+                "depth.head.conv2",
+                &self.relu_conv("depth.head.conv1", &hid, 1)?,
+                1,
+            )?;
+            logd = (logd + dl)?;
+            depths.push(logd.exp()?);
+        }
+
+        // 5. Upsampling 1/8 -> 1/4 -> 1/2 -> 1/1.
+        let context = [f1.clone(), f2.clone(), f3.clone()];
+        let skips = [f2, f1, ref_img];
+        let mut feat = f3;
+        let mut up_depths = Vec::new();
+        for (i, skip) in skips.iter().enumerate() {
+            let p = format!("up.s{}", i + 1);
+            let lu = up2(&logd)?;
+            let fu = up2(&feat)?;
+            let x = Tensor::cat(&[&lu, &fu, skip], 1)?;
+            let x = self.relu_conv(&format!("{p}.fuse1"), &x, 1)?;
+            feat = self.relu_conv(&format!("{p}.fuse2"), &x, 1)?;
+            let dl = self.conv(
+                &format!("{p}.head2"),
+                &self.relu_conv(&format!("{p}.head1"), &feat, 1)?,
+                1,
+            )?;
+            logd = (lu + dl)?;
+            up_depths.push(logd.exp()?);
+        }
+
+        Ok(Output {
+            features,
+            context,
+            pyramids,
+            flows,
+            matches,
+            init_depth,
+            init_flags,
+            init_stats,
+            depths,
+            up_depths,
+        })
+    }
+}
+
+/// Validated cameras from manifest-style intrinsics and poses (reference first).
+pub fn cameras(k: &[[f64; 4]], poses: &[[[f64; 4]; 4]]) -> Result<Cameras> {
+    let intr = |i: usize| -> Result<Intrinsics> {
+        let [fx, fy, cx, cy] = k[i];
+        Intrinsics::new(fx as f32, fy as f32, cx as f32, cy as f32)
+            .map_err(|_| anyhow::anyhow!("view {i}: bad intrinsics {:?}", k[i]))
+    };
+    let pose = |i: usize| -> Result<Pose> {
+        let m = poses[i].map(|r| r.map(|v| v as f32));
+        Pose::from_matrix(&m, i).map_err(|e| anyhow::anyhow!("{e}"))
+    };
+    ensure!(
+        k.len() == poses.len() && k.len() >= 2,
+        "need a reference and at least one source view"
+    );
+    let sources: Vec<(Intrinsics, Pose)> = (1..k.len())
+        .map(|i| Ok((intr(i)?, pose(i)?)))
+        .collect::<Result<_>>()?;
+    Cameras::new(intr(0)?, &pose(0)?, &sources).map_err(|e| anyhow::anyhow!("{e}"))
+}
