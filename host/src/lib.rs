@@ -14,6 +14,7 @@
 
 pub mod io;
 pub mod metrics;
+pub mod pipeline;
 pub mod reference;
 pub mod rng;
 pub mod scene;

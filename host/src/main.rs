@@ -1,13 +1,19 @@
 //! The `corrdepth` command line. Every error is printed as one line and exits with
 //! status 1; outputs are written atomically.
 
-use anyhow::{Context, Result};
+use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand};
+use corrdepth_core::spec::{conv_macs, corr_macs, layers, param_count, Spec};
+use corrdepth_host::io::{write_atomic, Manifest};
+use corrdepth_host::metrics::Metrics;
+use corrdepth_host::pipeline::{estimate, outputs};
 use corrdepth_host::scene::{scene_dir_name, write_scene};
 use corrdepth_host::synth::{generate, SynthConfig};
+use corrdepth_host::weights::{spec_by_name, Weights};
 use indicatif::{ProgressBar, ProgressStyle};
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
+use std::time::Duration;
 
 #[derive(Parser)]
 #[command(
@@ -49,6 +55,158 @@ enum Command {
         #[arg(long)]
         force: bool,
     },
+    /// Parameters and multiply-accumulates per stage of a spec.
+    Info {
+        /// `tiny` or `paper`.
+        #[arg(long, default_value = "tiny")]
+        spec: String,
+        /// List every layer with its tensor name and shape.
+        #[arg(long)]
+        layers: bool,
+    },
+    /// Estimate the depth of a scene's reference view; writes depth.png (16-bit mm),
+    /// depth_color.png, points.ply and, with ground truth, metrics.json.
+    Estimate {
+        /// Scene folder (with manifest.json).
+        #[arg(long)]
+        scene: PathBuf,
+        /// Output folder.
+        #[arg(long)]
+        out: PathBuf,
+        /// Weights (safetensors). Without it, random weights of --spec (untrained!).
+        #[arg(long)]
+        weights: Option<PathBuf>,
+        /// Spec of random weights when --weights is not given.
+        #[arg(long, default_value = "tiny")]
+        spec: String,
+        /// Seed of random weights when --weights is not given.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Which tuple of the manifest.
+        #[arg(long, default_value_t = 0)]
+        tuple: usize,
+        /// Backend (only the float reference for now).
+        #[arg(long, default_value = "reference")]
+        backend: String,
+    },
+    /// Evaluate on every scene folder under a directory: a table of the metrics.
+    Eval {
+        /// Folder holding scene folders (each with manifest.json).
+        #[arg(long)]
+        scenes: PathBuf,
+        /// Weights (safetensors). Without it, random weights of --spec (untrained!).
+        #[arg(long)]
+        weights: Option<PathBuf>,
+        /// Spec of random weights when --weights is not given.
+        #[arg(long, default_value = "tiny")]
+        spec: String,
+        /// Seed of random weights when --weights is not given.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Also write the per-scene and mean metrics as JSON here.
+        #[arg(long)]
+        json: Option<PathBuf>,
+    },
+}
+
+fn load_weights(path: &Option<PathBuf>, spec: &str, seed: u64) -> Result<Weights> {
+    let w = match path {
+        Some(p) => Weights::load(p)?,
+        None => Weights::init(&spec_by_name(spec)?, seed)?,
+    };
+    if !w.trained {
+        eprintln!(
+            "WARNING: these weights are UNTRAINED ({}); the depth is not meaningful.",
+            w.note
+        );
+    }
+    Ok(w)
+}
+
+fn spinner(what: &str) -> ProgressBar {
+    let pb = ProgressBar::new_spinner();
+    pb.set_message(what.to_string());
+    pb.enable_steady_tick(Duration::from_millis(120));
+    pb
+}
+
+fn info(spec: &Spec, name: &str, list: bool) {
+    let ls = layers(spec);
+    println!(
+        "spec `{name}`: {}x{} input, {} source views, {} flow + {} depth iterations, {:?} GRU",
+        spec.width, spec.height, spec.views, spec.flow_iters, spec.depth_iters, spec.gru
+    );
+    println!(
+        "{:<8} {:>12} {:>16}",
+        "stage", "parameters", "MACs/inference"
+    );
+    let mut stages: Vec<&str> = Vec::new();
+    for l in ls.iter() {
+        if !stages.contains(&l.stage()) {
+            stages.push(l.stage());
+        }
+    }
+    for st in &stages {
+        let p: usize = ls
+            .iter()
+            .filter(|l| l.stage() == *st)
+            .map(|l| l.params())
+            .sum();
+        let m: usize = ls
+            .iter()
+            .filter(|l| l.stage() == *st)
+            .map(|l| l.macs(spec))
+            .sum();
+        println!("{st:<8} {p:>12} {m:>16}");
+    }
+    println!("{:<8} {:>12} {:>16}", "corr", 0, corr_macs(spec));
+    println!(
+        "{:<8} {:>12} {:>16}",
+        "total",
+        param_count(spec),
+        conv_macs(spec) + corr_macs(spec)
+    );
+    if list {
+        println!();
+        for l in ls.iter() {
+            println!(
+                "{:<22} weight [{}, {}, {}, {}] stride {} at 1/{} runs {:?}",
+                l.name, l.cout, l.cin, l.kh, l.kw, l.stride, l.out_div, l.runs
+            );
+        }
+    }
+}
+
+fn print_row(name: &str, m: &Metrics) {
+    println!(
+        "{name:<28} {:>8.4} {:>8.4} {:>8.4} {:>8.4} {:>7.2} {:>7.2} {:>7.2}",
+        m.abs_rel,
+        m.abs,
+        m.sq_rel,
+        m.rmse,
+        100.0 * m.delta1,
+        100.0 * m.delta2,
+        100.0 * m.delta3
+    );
+}
+
+fn scene_dirs(root: &Path) -> Result<Vec<PathBuf>> {
+    let mut dirs: Vec<PathBuf> = std::fs::read_dir(root)
+        .with_context(|| format!("cannot list {}", root.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.join("manifest.json").is_file())
+        .collect();
+    dirs.sort();
+    if root.join("manifest.json").is_file() {
+        dirs.insert(0, root.to_path_buf());
+    }
+    if dirs.is_empty() {
+        bail!(
+            "no scene folders (with manifest.json) in {}",
+            root.display()
+        );
+    }
+    Ok(dirs)
 }
 
 fn bar(len: u64, what: &str) -> ProgressBar {
@@ -100,6 +258,113 @@ fn run(cli: Cli) -> Result<()> {
             }
             pb.finish_and_clear();
             println!("wrote {count} scene(s) to {}", out.display());
+            Ok(())
+        }
+        Command::Info { spec, layers } => {
+            let s = spec_by_name(&spec)?;
+            info(&s, &spec, layers);
+            Ok(())
+        }
+        Command::Estimate {
+            scene,
+            out,
+            weights,
+            spec,
+            seed,
+            tuple,
+            backend,
+        } => {
+            if backend != "reference" {
+                bail!("backend `{backend}` is not available yet (only `reference`)");
+            }
+            let w = load_weights(&weights, &spec, seed)?;
+            let (m, dir) = Manifest::load(&scene)?;
+            let pb = spinner("estimating depth");
+            let e = estimate(&m, &dir, tuple, &w);
+            pb.finish_and_clear();
+            let e = e?;
+            // Everything is encoded before anything is written; each file is atomic.
+            let files = outputs(&e)?;
+            write_atomic(&out.join("depth.png"), &files.depth_png)?;
+            write_atomic(&out.join("depth_color.png"), &files.color_png)?;
+            write_atomic(&out.join("points.ply"), &files.ply)?;
+            if let Some(j) = &files.metrics_json {
+                write_atomic(&out.join("metrics.json"), j.as_bytes())?;
+            }
+            println!(
+                "wrote depth.png, depth_color.png, points.ply{} to {}",
+                if files.metrics_json.is_some() {
+                    ", metrics.json"
+                } else {
+                    ""
+                },
+                out.display()
+            );
+            if let Some(sm) = &e.metrics {
+                println!(
+                    "{:<28} {:>8} {:>8} {:>8} {:>8} {:>7} {:>7} {:>7}",
+                    "", "AbsRel", "Abs", "SqRel", "RMSE", "d<1.25", "d<1.25^2", "d<1.25^3"
+                );
+                if let Some(i) = &sm.init_low {
+                    print_row("triangulated init (1/8)", i);
+                }
+                for (k, it) in sm.iterations_low.iter().enumerate() {
+                    if let Some(it) = it {
+                        print_row(&format!("refinement iter {} (1/8)", k + 1), it);
+                    }
+                }
+                print_row("final (full resolution)", &sm.final_depth);
+            }
+            Ok(())
+        }
+        Command::Eval {
+            scenes,
+            weights,
+            spec,
+            seed,
+            json,
+        } => {
+            let w = load_weights(&weights, &spec, seed)?;
+            let dirs = scene_dirs(&scenes)?;
+            let pb = bar(dirs.len() as u64, "evaluating");
+            let mut rows = Vec::new();
+            for d in &dirs {
+                let (m, dir) = Manifest::load(d)?;
+                let e =
+                    estimate(&m, &dir, 0, &w).with_context(|| format!("scene {}", d.display()))?;
+                let mm = e.metrics.with_context(|| {
+                    format!(
+                        "scene {} has no ground truth for its reference view",
+                        d.display()
+                    )
+                })?;
+                rows.push((
+                    d.file_name()
+                        .map(|n| n.to_string_lossy().into_owned())
+                        .unwrap_or_default(),
+                    mm.final_depth,
+                ));
+                pb.inc(1);
+            }
+            pb.finish_and_clear();
+            println!(
+                "{:<28} {:>8} {:>8} {:>8} {:>8} {:>7} {:>7} {:>7}",
+                "scene", "AbsRel", "Abs", "SqRel", "RMSE", "d<1.25", "d<1.25^2", "d<1.25^3"
+            );
+            for (n, m) in &rows {
+                print_row(n, m);
+            }
+            let all: Vec<Metrics> = rows.iter().map(|r| r.1).collect();
+            let mean = Metrics::mean(&all).context("no scenes")?;
+            print_row(&format!("mean of {} scenes", rows.len()), &mean);
+            if let Some(j) = json {
+                let doc = serde_json::json!({
+                    "weights": w.note, "trained": w.trained,
+                    "scenes": rows.iter().map(|(n, m)| serde_json::json!({"scene": n, "metrics": m})).collect::<Vec<_>>(),
+                    "mean": mean,
+                });
+                write_atomic(&j, (serde_json::to_string_pretty(&doc)? + "\n").as_bytes())?;
+            }
             Ok(())
         }
     }

@@ -65,8 +65,8 @@ pub struct Output {
     pub features: Tensor,
     /// Context features F1 (1/2), F2 (1/4), F3 (1/8).
     pub context: [Tensor; 3],
-    /// Per source view, the pyramid levels, each `[h*w, 1, h_l, w_l]`.
-    pub pyramids: Vec<Vec<Tensor>>,
+    /// Per source view, the correlation pyramid.
+    pub pyramids: Vec<RefPyramid>,
     /// Per source view, the flow after each iteration, `[1, 2, h, w]` (x, y).
     pub flows: Vec<Vec<Tensor>>,
     /// Per source view, the matches that were triangulated (`2 * h * w`).
@@ -96,6 +96,18 @@ pub struct Reference<'w> {
     w: &'w Weights,
     spec: Spec,
     dev: Device,
+    /// Record the autograd graph (training); otherwise the weights enter detached
+    /// and intermediates are freed as soon as they are used.
+    train: bool,
+}
+
+/// One view's correlation pyramid in the reference.
+pub struct RefPyramid {
+    /// Levels `[n, 1, h_l, w_l]` (n = reference pixels).
+    pub levels: Vec<Tensor>,
+    /// The same levels flattened to `[n, h_l * w_l + 1]`, the last column zero
+    /// (the target of out-of-map samples); built once, gathered from by every lookup.
+    flat: Vec<Tensor>,
 }
 
 fn sigmoid(x: &Tensor) -> Result<Tensor> {
@@ -140,27 +152,43 @@ fn up2(x: &Tensor) -> Result<Tensor> {
 }
 
 impl<'w> Reference<'w> {
-    /// A reference network over `w` (CPU).
+    /// A reference network over `w` for inference (CPU, no autograd graph).
     pub fn new(w: &'w Weights) -> Self {
         Reference {
             w,
             spec: w.spec,
             dev: Device::Cpu,
+            train: false,
+        }
+    }
+
+    /// A reference network that records the autograd graph (for training).
+    pub fn for_training(w: &'w Weights) -> Self {
+        Reference {
+            train: true,
+            ..Self::new(w)
         }
     }
 
     /// Convolution `name` of the layer table with "same" padding and `stride`.
     fn conv(&self, name: &str, x: &Tensor, stride: usize) -> Result<Tensor> {
-        let k = self.w.get(&format!("{name}.weight"))?;
-        let b = self.w.get(&format!("{name}.bias"))?;
+        let (k, b) = (
+            self.w.get(&format!("{name}.weight"))?,
+            self.w.get(&format!("{name}.bias"))?,
+        );
+        let (k, b) = if self.train {
+            (k.clone(), b.clone())
+        } else {
+            (k.detach(), b.detach())
+        };
         let (_, _, kh, kw) = k.dims4()?;
         let y = if kh == kw {
-            x.conv2d(k, kh / 2, stride, 1, 1)?
+            x.conv2d(&k, kh / 2, stride, 1, 1)?
         } else {
             let xp = x
                 .pad_with_zeros(2, kh / 2, kh / 2)?
                 .pad_with_zeros(3, kw / 2, kw / 2)?;
-            xp.conv2d(k, 0, stride, 1, 1)?
+            xp.conv2d(&k, 0, stride, 1, 1)?
         };
         Ok(y.broadcast_add(&b.reshape((1, (), 1, 1))?)?)
     }
@@ -208,8 +236,8 @@ impl<'w> Reference<'w> {
     }
 
     /// The correlation pyramid of reference features `e` and source features `f`
-    /// (`[D, h, w]` each): levels `[n, 1, h_l, w_l]`.
-    pub fn pyramid(&self, e: &Tensor, f: &Tensor) -> Result<Vec<Tensor>> {
+    /// (`[D, h, w]` each).
+    pub fn pyramid(&self, e: &Tensor, f: &Tensor) -> Result<RefPyramid> {
         let (d, h, w) = e.dims3()?;
         let n = h * w;
         let et = e.reshape((d, n))?.t()?; // [n, d]
@@ -226,25 +254,31 @@ impl<'w> Reference<'w> {
             };
             levels.push(next);
         }
-        Ok(levels)
+        let flat = levels
+            .iter()
+            .map(|lv| {
+                let (_, _, hl, wl) = lv.dims4()?;
+                Ok(Tensor::cat(
+                    &[
+                        &lv.reshape((n, hl * wl))?,
+                        &Tensor::zeros((n, 1), DType::F32, &self.dev)?,
+                    ],
+                    1,
+                )?
+                .contiguous()?)
+            })
+            .collect::<Result<_>>()?;
+        Ok(RefPyramid { levels, flat })
     }
 
     /// Looks up one view: `coords` are level-0 positions (`2 n`, detached);
     /// returns `[1, 196, h, w]`.
-    pub fn lookup(&self, levels: &[Tensor], coords: &[f32], h: usize, w: usize) -> Result<Tensor> {
+    pub fn lookup(&self, pyr: &RefPyramid, coords: &[f32], h: usize, w: usize) -> Result<Tensor> {
         let n = h * w;
         let mut outs = Vec::with_capacity(LEVELS);
-        for (l, lv) in levels.iter().enumerate() {
+        for (l, (lv, flat)) in pyr.levels.iter().zip(&pyr.flat).enumerate() {
             let (_, _, hl, wl) = lv.dims4()?;
             let cells = hl * wl;
-            // Flattened level plus a zero column at index `cells` for "outside".
-            let flat = Tensor::cat(
-                &[
-                    &lv.reshape((n, cells))?,
-                    &Tensor::zeros((n, 1), DType::F32, &self.dev)?,
-                ],
-                1,
-            )?;
             let mut idx = vec![cells as u32; n * WINDOW_LEN * 4];
             let mut wts = vec![0.0f32; n * WINDOW_LEN * 4];
             let s = (1u32 << l) as f32;
@@ -337,7 +371,7 @@ impl<'w> Reference<'w> {
 
         // 2. Pyramids.
         let e = features.get(0)?;
-        let pyramids: Vec<Vec<Tensor>> = (0..nv)
+        let pyramids: Vec<RefPyramid> = (0..nv)
             .map(|k| self.pyramid(&e, &features.get(k + 1)?))
             .collect::<Result<_>>()?;
 

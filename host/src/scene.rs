@@ -97,3 +97,47 @@ fn write_into(scene: &Scene, dir: &Path) -> Result<()> {
     )?;
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::synth::{generate, SynthConfig};
+
+    /// The same seed gives byte-identical files; a failed write leaves nothing.
+    #[test]
+    fn files_are_byte_identical_for_a_seed() {
+        let cfg = SynthConfig {
+            width: 48,
+            height: 40,
+            sources: 2,
+            supersample: 2,
+        };
+        let tmp = tempfile::tempdir().unwrap();
+        let (a, b) = (tmp.path().join("a"), tmp.path().join("b"));
+        write_scene(&generate(&cfg, 11), &a, false).unwrap();
+        write_scene(&generate(&cfg, 11), &b, false).unwrap();
+        for f in [
+            "manifest.json",
+            "preview.png",
+            "frames/000.png",
+            "frames/002.depth.npy",
+        ] {
+            assert!(
+                fs::read(a.join(f)).unwrap() == fs::read(b.join(f)).unwrap(),
+                "{f} differs"
+            );
+        }
+        // Existing folder without --force: an error, and the folder is untouched.
+        assert!(write_scene(&generate(&cfg, 12), &a, false).is_err());
+        let (m, _) = crate::io::Manifest::load(&a).unwrap();
+        assert_eq!(m.seed, Some(11));
+        // Loading back gives the generated depth exactly.
+        let v = crate::io::load_view(&m, &a, 1).unwrap();
+        assert!(v.depth.unwrap() == generate(&cfg, 11).frames[1].depth);
+        assert_eq!(
+            fs::read_dir(tmp.path()).unwrap().count(),
+            2,
+            "no temporary folders left"
+        );
+    }
+}

@@ -140,7 +140,7 @@ fn reference_pyramid_and_lookup_equal_the_core() {
         pyr.build(&e, &f, Scales::Measure, Kernel::Simd, &mut scratch)
             .unwrap();
         // Stored levels.
-        for (l, lv) in out.pyramids[v].iter().enumerate() {
+        for (l, lv) in out.pyramids[v].levels.iter().enumerate() {
             let vals = lv.flatten_all().unwrap().to_vec1::<f32>().unwrap();
             let (hl, wl) = (h >> l, wd >> l);
             for p in 0..h * wd {

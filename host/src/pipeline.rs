@@ -1,0 +1,179 @@
+//! Running the network on a scene tuple, and turning results into files:
+//! shared by `corrdepth estimate` and `corrdepth eval`.
+
+use crate::io::{load_view, png_gray16, png_rgb8, Manifest, View};
+use crate::metrics::{compute, Metrics};
+use crate::reference::{Inject, Input, Reference};
+use crate::supervision::low_res_depth;
+use crate::viz::{depth_picture, depth_range, Picture};
+use crate::weights::Weights;
+use anyhow::{ensure, Context, Result};
+use serde::Serialize;
+use std::path::Path;
+
+/// One estimate and what it was made from.
+pub struct Estimate {
+    /// The reference view fitted to the spec's size (image, ground truth, camera).
+    pub view: View,
+    /// Final depth, metres, `width x height` of the spec.
+    pub depth: Vec<f32>,
+    /// Depth at 1/8 after triangulation and after each refinement iteration.
+    pub low_depths: Vec<Vec<f32>>,
+    /// Per-stage metrics (when the reference has ground truth).
+    pub metrics: Option<StageMetrics>,
+}
+
+/// Metrics of the final depth and of the intermediate stages.
+#[derive(Clone, Debug, Serialize)]
+pub struct StageMetrics {
+    /// The final full-resolution depth against the (fitted) ground truth.
+    pub final_depth: Metrics,
+    /// 1/8-resolution triangulated initial depth against the 1/8 ground truth.
+    pub init_low: Option<Metrics>,
+    /// 1/8-resolution depth after each refinement iteration.
+    pub iterations_low: Vec<Option<Metrics>>,
+}
+
+/// Runs the reference network on tuple `t` of a scene folder.
+pub fn estimate(m: &Manifest, dir: &Path, t: usize, w: &Weights) -> Result<Estimate> {
+    let spec = w.spec;
+    let tuple = m
+        .tuples
+        .get(t)
+        .with_context(|| format!("the scene has {} tuple(s), no tuple {t}", m.tuples.len()))?;
+    let nv = spec.views as usize;
+    ensure!(
+        tuple.sources.len() >= nv,
+        "tuple {t} has {} source view(s), the spec needs {nv}",
+        tuple.sources.len()
+    );
+    let (ww, hh) = (spec.width as usize, spec.height as usize);
+    let ids: Vec<usize> = std::iter::once(tuple.reference)
+        .chain(tuple.sources.iter().copied().take(nv))
+        .collect();
+    let views: Vec<View> = ids
+        .iter()
+        .map(|&i| Ok(load_view(m, dir, i)?.fit(ww, hh)))
+        .collect::<Result<_>>()?;
+    let input = Input {
+        images: views.iter().map(|v| v.rgb.as_slice()).collect(),
+        k: views.iter().map(|v| v.k).collect(),
+        poses: views.iter().map(|v| v.pose).collect(),
+    };
+    let out = Reference::new(w).forward(&input, &Inject::default())?;
+    let depth = out.depth()?;
+    let mut low_depths = vec![out.init_depth.clone()];
+    for d in &out.depths {
+        low_depths.push(d.flatten_all()?.to_vec1::<f32>()?);
+    }
+    let view = views.into_iter().next().context("no reference view")?;
+    let metrics = match &view.depth {
+        Some(gt) => {
+            let (_, _, gt_low) = low_res_depth(gt, ww, hh, 8);
+            compute(&depth, gt).map(|final_depth| StageMetrics {
+                final_depth,
+                init_low: compute(&low_depths[0], &gt_low),
+                iterations_low: low_depths[1..]
+                    .iter()
+                    .map(|d| compute(d, &gt_low))
+                    .collect(),
+            })
+        }
+        None => None,
+    };
+    Ok(Estimate {
+        view,
+        depth,
+        low_depths,
+        metrics,
+    })
+}
+
+/// The files of an estimate, in memory (written together by the caller).
+pub struct Outputs {
+    /// `depth.png`: 16-bit grey, millimetres (0 = no value, saturates at 65.535 m).
+    pub depth_png: Vec<u8>,
+    /// `depth_color.png`: image | estimate | ground truth (if any), one colour scale.
+    pub color_png: Vec<u8>,
+    /// `points.ply`: coloured point cloud in world coordinates (binary PLY).
+    pub ply: Vec<u8>,
+    /// `metrics.json`, when the reference has ground truth.
+    pub metrics_json: Option<String>,
+}
+
+/// Encodes an estimate's files.
+pub fn outputs(e: &Estimate) -> Result<Outputs> {
+    let v = &e.view;
+    let (w, h) = (v.width, v.height);
+    let mm: Vec<u16> = e
+        .depth
+        .iter()
+        .map(|d| {
+            if d.is_finite() && *d > 0.0 {
+                (d * 1000.0).round().clamp(0.0, 65535.0) as u16
+            } else {
+                0
+            }
+        })
+        .collect();
+    let depth_png = png_gray16(w, h, &mm)?;
+    let range = match &v.depth {
+        Some(gt) => depth_range(gt),
+        None => depth_range(&e.depth),
+    }
+    .unwrap_or((0.1, 10.0));
+    let img = Picture::from_rgb_f32(w, h, &v.rgb);
+    let est = depth_picture(w, h, &e.depth, range);
+    let color = match &v.depth {
+        Some(gt) => Picture::row(&[&img, &est, &depth_picture(w, h, gt, range)], 4),
+        None => Picture::row(&[&img, &est], 4),
+    };
+    let color_png = png_rgb8(color.width, color.height, &color.rgb)?;
+    let ply = ply(v, &e.depth);
+    let metrics_json = e
+        .metrics
+        .as_ref()
+        .map(serde_json::to_string_pretty)
+        .transpose()?;
+    Ok(Outputs {
+        depth_png,
+        color_png,
+        ply,
+        metrics_json,
+    })
+}
+
+/// Binary little-endian PLY of every pixel with depth, in world coordinates
+/// (camera-to-world pose applied), coloured by the image.
+pub fn ply(v: &View, depth: &[f32]) -> Vec<u8> {
+    let [fx, fy, cx, cy] = v.k;
+    let p = &v.pose;
+    let mut pts: Vec<([f32; 3], [u8; 3])> = Vec::new();
+    for y in 0..v.height {
+        for x in 0..v.width {
+            let d = depth[y * v.width + x] as f64;
+            if !(d.is_finite() && d > 0.0) {
+                continue;
+            }
+            let c = [(x as f64 - cx) / fx * d, (y as f64 - cy) / fy * d, d];
+            let wp: Vec<f32> = (0..3)
+                .map(|i| (p[i][0] * c[0] + p[i][1] * c[1] + p[i][2] * c[2] + p[i][3]) as f32)
+                .collect();
+            let i = (y * v.width + x) * 3;
+            let col = [0, 1, 2].map(|k| (v.rgb[i + k].clamp(0.0, 1.0) * 255.0).round() as u8);
+            pts.push(([wp[0], wp[1], wp[2]], col));
+        }
+    }
+    let header = format!(
+        "ply\nformat binary_little_endian 1.0\ncomment corrdepth estimate, world coordinates in metres\nelement vertex {}\nproperty float x\nproperty float y\nproperty float z\nproperty uchar red\nproperty uchar green\nproperty uchar blue\nend_header\n",
+        pts.len()
+    );
+    let mut out = header.into_bytes();
+    for (xyz, c) in pts {
+        for v in xyz {
+            out.extend_from_slice(&v.to_le_bytes());
+        }
+        out.extend_from_slice(&c);
+    }
+    out
+}

@@ -1,0 +1,44 @@
+//! Everything in fixtures/ is regenerable: re-rendering the bundled scene gives the
+//! committed bytes (the command is `./scripts/fixtures`).
+
+use corrdepth_host::scene::write_scene;
+use corrdepth_host::synth::{generate, SynthConfig};
+use std::path::Path;
+
+#[test]
+fn bundled_scene_is_what_the_generator_renders() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../fixtures");
+    let cfg = SynthConfig {
+        width: 160,
+        height: 128,
+        sources: 2,
+        supersample: 3,
+    };
+    let tmp = std::env::temp_dir().join(format!("corrdepth-fixture-{}", std::process::id()));
+    write_scene(&generate(&cfg, 42), &tmp, true).unwrap();
+    let committed = root.join("scenes/scene_000042");
+    for f in [
+        "manifest.json",
+        "preview.png",
+        "frames/000.png",
+        "frames/001.png",
+        "frames/002.png",
+        "frames/000.depth.npy",
+        "frames/001.depth.npy",
+        "frames/002.depth.npy",
+    ] {
+        let a = std::fs::read(committed.join(f))
+            .unwrap_or_else(|e| panic!("{f}: {e} (run ./scripts/fixtures)"));
+        let b = std::fs::read(tmp.join(f)).unwrap();
+        assert!(
+            a == b,
+            "fixtures/scenes/scene_000042/{f} differs from a fresh render: run ./scripts/fixtures"
+        );
+    }
+    let pic = std::fs::read(root.join("pictures/scene_000042.png")).unwrap();
+    assert!(
+        pic == std::fs::read(tmp.join("preview.png")).unwrap(),
+        "fixtures/pictures/scene_000042.png is stale"
+    );
+    let _ = std::fs::remove_dir_all(&tmp);
+}
