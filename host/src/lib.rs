@@ -20,6 +20,7 @@ pub mod rng;
 pub mod scene;
 pub mod supervision;
 pub mod synth;
+pub mod train;
 pub mod viz;
 pub mod weights;
 

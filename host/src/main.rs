@@ -89,6 +89,37 @@ enum Command {
         #[arg(long, default_value = "reference")]
         backend: String,
     },
+    /// Train the float reference on synthetic scenes generated on the fly. Writes
+    /// weights.safetensors, optim.safetensors, log.csv, val.csv and curve.png into OUT.
+    Train {
+        /// Run folder.
+        #[arg(long)]
+        out: PathBuf,
+        /// Total optimiser steps of the run (a resumed run continues up to this).
+        #[arg(long, default_value_t = 20000)]
+        steps: u64,
+        /// Spec to train.
+        #[arg(long, default_value = "tiny")]
+        spec: String,
+        /// Seed of the initialisation and of the training data order.
+        #[arg(long, default_value_t = 0)]
+        seed: u64,
+        /// Peak learning rate (AdamW).
+        #[arg(long, default_value_t = 6e-4)]
+        lr: f64,
+        /// Linear warm-up steps.
+        #[arg(long, default_value_t = 500)]
+        warmup: u64,
+        /// Validate, checkpoint and redraw the curve every this many steps.
+        #[arg(long, default_value_t = 500)]
+        val_every: u64,
+        /// Validation scenes (seeds 20000000..).
+        #[arg(long, default_value_t = 16)]
+        val_scenes: u64,
+        /// Continue the run in OUT from its last checkpoint.
+        #[arg(long)]
+        resume: bool,
+    },
     /// Evaluate on every scene folder under a directory: a table of the metrics.
     Eval {
         /// Folder holding scene folders (each with manifest.json).
@@ -188,6 +219,200 @@ fn print_row(name: &str, m: &Metrics) {
         100.0 * m.delta2,
         100.0 * m.delta3
     );
+}
+
+#[allow(clippy::too_many_arguments)]
+fn train_cmd(
+    out: &Path,
+    steps: u64,
+    spec: &str,
+    seed: u64,
+    lr: f64,
+    warmup: u64,
+    val_every: u64,
+    val_scenes: u64,
+    resume: bool,
+) -> Result<()> {
+    use corrdepth_host::reference::{Inject, Input, Reference};
+    use corrdepth_host::train::{learning_rate, loss, train_example, validate, AdamW, VAL_SEEDS};
+    use std::io::Write;
+    let wpath = out.join("weights.safetensors");
+    let opath = out.join("optim.safetensors");
+    let (log_path, val_path) = (out.join("log.csv"), out.join("val.csv"));
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    let (mut w, mut opt) = if resume {
+        let w = Weights::load(&wpath)?;
+        let o = AdamW::load(&opath, &w)?;
+        (w, o)
+    } else {
+        if wpath.exists() {
+            bail!(
+                "{} exists: pass --resume to continue that run, or choose another --out",
+                wpath.display()
+            );
+        }
+        let w = Weights::init(&spec_by_name(spec)?, seed)?;
+        let o = AdamW::new(&w)?;
+        (w, o)
+    };
+    let s = w.spec;
+    let (ww, hh, views) = (s.width as usize, s.height as usize, s.views as usize);
+    let start = opt.t;
+    if start >= steps {
+        println!("the run is already at step {start} of {steps}");
+        return Ok(());
+    }
+    // Keep the logs consistent with the checkpoint: drop rows past it.
+    for (p, header) in [
+        (&log_path, "step,loss,flow_loss,depth_loss,lr,seconds"),
+        (
+            &val_path,
+            "step,abs_rel,abs,sq_rel,rmse,delta1,delta2,delta3,iter_abs_rel",
+        ),
+    ] {
+        let kept: Vec<String> = std::fs::read_to_string(p)
+            .unwrap_or_default()
+            .lines()
+            .skip(1)
+            .filter(|l| {
+                l.split(',')
+                    .next()
+                    .and_then(|v| v.parse::<u64>().ok())
+                    .is_some_and(|st| st <= start)
+            })
+            .map(str::to_string)
+            .collect();
+        let mut text = String::from(header) + "\n";
+        for l in kept {
+            text += &(l + "\n");
+        }
+        write_atomic(p, text.as_bytes())?;
+    }
+    let cfg = SynthConfig {
+        width: ww,
+        height: hh,
+        sources: views,
+        supersample: 2,
+    };
+    let val: Vec<_> = (0..val_scenes)
+        .map(|i| generate(&cfg, VAL_SEEDS + i))
+        .collect();
+    let data_seed = seed;
+    let (tx, rx) = std::sync::mpsc::sync_channel(3);
+    std::thread::spawn(move || {
+        for st in start..steps {
+            if tx
+                .send(train_example(ww, hh, views, data_seed, st))
+                .is_err()
+            {
+                break;
+            }
+        }
+    });
+    let pb = ProgressBar::new(steps);
+    pb.set_style(
+        ProgressStyle::with_template("train [{bar:30}] {pos}/{len} {msg} (eta {eta})")
+            .unwrap_or_else(|_| ProgressStyle::default_bar())
+            .progress_chars("=> "),
+    );
+    pb.set_position(start);
+    let t0 = std::time::Instant::now();
+    let mut log = std::fs::OpenOptions::new().append(true).open(&log_path)?;
+    let mut avg = None::<f64>;
+    for step in start..steps {
+        let ex = rx.recv().context("the data thread stopped")?;
+        let input = Input {
+            images: ex.images.iter().map(|v| v.as_slice()).collect(),
+            k: ex.k.clone(),
+            poses: ex.poses.clone(),
+        };
+        let o = Reference::for_training(&w).forward(&input, &Inject::default())?;
+        let (l, fl, dl) = loss(&o, &ex, ww, hh)?;
+        let grads = l.backward()?;
+        let rate = learning_rate(lr, step, warmup, steps);
+        opt.step(&w, &grads, rate)?;
+        let lv = (fl + dl) as f64;
+        avg = Some(avg.map_or(lv, |a| 0.98 * a + 0.02 * lv));
+        let secs = t0.elapsed().as_secs_f64();
+        writeln!(
+            log,
+            "{},{lv:.6},{fl:.6},{dl:.6},{rate:.3e},{secs:.1}",
+            step + 1
+        )?;
+        let done = (step + 1 - start) as f64;
+        pb.set_message(format!(
+            "loss {:.3} | {:.2} steps/s",
+            avg.unwrap_or(lv),
+            done / secs.max(1e-9)
+        ));
+        pb.inc(1);
+        if (step + 1) % val_every == 0 || step + 1 == steps {
+            w.trained = true;
+            w.note = format!("corrdepth train --spec {spec} --seed {seed} --lr {lr} --warmup {warmup} --steps {steps}: step {}", step + 1);
+            let (m, iters) = validate(&w, &val)?;
+            let it: Vec<String> = iters.iter().map(|m| format!("{:.4}", m.abs_rel)).collect();
+            let row = format!(
+                "{},{:.5},{:.5},{:.5},{:.5},{:.4},{:.4},{:.4},{}\n",
+                step + 1,
+                m.abs_rel,
+                m.abs,
+                m.sq_rel,
+                m.rmse,
+                m.delta1,
+                m.delta2,
+                m.delta3,
+                it.join(";")
+            );
+            let mut text = std::fs::read_to_string(&val_path).unwrap_or_default();
+            text += &row;
+            write_atomic(&val_path, text.as_bytes())?;
+            w.save(&wpath)?;
+            opt.save(&opath)?;
+            draw_curve(out)?;
+            pb.println(format!(
+                "step {}: val AbsRel {:.4} d<1.25 {:.1}% (per iteration {})",
+                step + 1,
+                m.abs_rel,
+                100.0 * m.delta1,
+                it.join(" ")
+            ));
+        }
+    }
+    pb.finish_and_clear();
+    println!("trained to step {steps}; weights in {}", wpath.display());
+    Ok(())
+}
+
+/// curve.png: training loss (moving average, log scale) and validation AbsRel.
+fn draw_curve(out: &Path) -> Result<()> {
+    use corrdepth_host::viz::{line_chart, Picture};
+    let read = |p: &Path, col: usize| -> Vec<(f64, f64)> {
+        std::fs::read_to_string(p)
+            .unwrap_or_default()
+            .lines()
+            .skip(1)
+            .filter_map(|l| {
+                let f: Vec<&str> = l.split(',').collect();
+                Some((f.first()?.parse().ok()?, f.get(col)?.parse().ok()?))
+            })
+            .collect()
+    };
+    let raw = read(&out.join("log.csv"), 1);
+    let mut smooth = Vec::with_capacity(raw.len());
+    let mut a = None::<f64>;
+    for (x, y) in raw {
+        let v = a.map_or(y, |a| 0.98 * a + 0.02 * y);
+        a = Some(v);
+        smooth.push((x, v));
+    }
+    let val = read(&out.join("val.csv"), 1);
+    let left = line_chart(320, 200, &[(&smooth, [200, 40, 40])], true);
+    let right = line_chart(320, 200, &[(&val, [40, 80, 200])], false);
+    let pic = Picture::row(&[&left, &right], 8);
+    write_atomic(
+        &out.join("curve.png"),
+        &corrdepth_host::io::png_rgb8(pic.width, pic.height, &pic.rgb)?,
+    )
 }
 
 fn scene_dirs(root: &Path) -> Result<Vec<PathBuf>> {
@@ -317,6 +542,27 @@ fn run(cli: Cli) -> Result<()> {
             }
             Ok(())
         }
+        Command::Train {
+            out,
+            steps,
+            spec,
+            seed,
+            lr,
+            warmup,
+            val_every,
+            val_scenes,
+            resume,
+        } => train_cmd(
+            &out,
+            steps,
+            &spec,
+            seed,
+            lr,
+            warmup,
+            val_every.max(1),
+            val_scenes,
+            resume,
+        ),
         Command::Eval {
             scenes,
             weights,

@@ -181,6 +181,88 @@ pub fn depth_picture(width: usize, height: usize, depth: &[f32], range: (f32, f3
     p
 }
 
+/// One line of a chart: its points and its colour.
+pub type Series<'a> = (&'a [(f64, f64)], [u8; 3]);
+
+/// A line chart of `series` (points `(x, y)` and a colour) on a white background
+/// with a frame, the x range labelled below and the y range at the left; each
+/// series is scaled to the shared y range. `log_y` plots `log10(y)`.
+pub fn line_chart(width: usize, height: usize, series: &[Series<'_>], log_y: bool) -> Picture {
+    let mut p = Picture {
+        width,
+        height,
+        rgb: vec![255; width * height * 3],
+    };
+    let ty = |y: f64| if log_y { y.max(1e-12).log10() } else { y };
+    let pts: Vec<(f64, f64)> = series
+        .iter()
+        .flat_map(|(s, _)| s.iter().map(|&(x, y)| (x, ty(y))))
+        .filter(|(x, y)| x.is_finite() && y.is_finite())
+        .collect();
+    if pts.is_empty() {
+        return p;
+    }
+    let (x0, x1) = pts
+        .iter()
+        .fold((f64::MAX, f64::MIN), |(a, b), &(x, _)| (a.min(x), b.max(x)));
+    let (y0, y1) = pts
+        .iter()
+        .fold((f64::MAX, f64::MIN), |(a, b), &(_, y)| (a.min(y), b.max(y)));
+    let (x1, y1) = (
+        if x1 > x0 { x1 } else { x0 + 1.0 },
+        if y1 > y0 { y1 } else { y0 + 1.0 },
+    );
+    let (l, r, t, b) = (44usize, width - 8, 8usize, height - 20);
+    let black = [0, 0, 0];
+    for x in l..=r {
+        p.put(x, t, black);
+        p.put(x, b, black);
+    }
+    for y in t..=b {
+        p.put(l, y, black);
+        p.put(r, y, black);
+    }
+    let px = |x: f64| l as f64 + (x - x0) / (x1 - x0) * (r - l) as f64;
+    let py = |y: f64| b as f64 - (y - y0) / (y1 - y0) * (b - t) as f64;
+    for (s, c) in series {
+        let mut prev: Option<(f64, f64)> = None;
+        for &(x, y) in s.iter() {
+            let y = ty(y);
+            if !(x.is_finite() && y.is_finite()) {
+                continue;
+            }
+            let cur = (px(x), py(y));
+            if let Some(pr) = prev {
+                let steps = ((cur.0 - pr.0).abs().max((cur.1 - pr.1).abs()) as usize).max(1);
+                for i in 0..=steps {
+                    let f = i as f64 / steps as f64;
+                    p.put(
+                        (pr.0 + (cur.0 - pr.0) * f).round() as usize,
+                        (pr.1 + (cur.1 - pr.1) * f).round() as usize,
+                        *c,
+                    );
+                }
+            } else {
+                p.put(cur.0.round() as usize, cur.1.round() as usize, *c);
+            }
+            prev = Some(cur);
+        }
+    }
+    let lab = |v: f64| {
+        if log_y {
+            format!("{:.3}", 10f64.powf(v))
+        } else {
+            format!("{v:.3}")
+        }
+    };
+    p.text(1, t, &lab(y1), 1, black);
+    p.text(1, b - 5, &lab(y0), 1, black);
+    p.text(l, b + 6, &format!("{x0:.0}"), 1, black);
+    let xl = format!("{x1:.0}");
+    p.text(r.saturating_sub(4 * xl.len()), b + 6, &xl, 1, black);
+    p
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

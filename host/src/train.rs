@@ -1,0 +1,393 @@
+//! Training the float reference on synthetic scenes generated on the fly.
+//!
+//! # Data
+//! Scene seeds come from disjoint ranges: training `TRAIN_SEEDS + hash(seed, step) % TRAIN_RANGE`,
+//! validation `VAL_SEEDS + i`, the held-out test set `TEST_SEEDS + i` (never seen in
+//! training). Each training scene has 4 rendered sources of which the spec's number
+//! are drawn at random (random tuples), and every image gets photometric
+//! augmentation (brightness 0.8-1.2, contrast 0.8-1.2, gamma 0.8-1.25, Gaussian noise
+//! sigma 0-0.02). Scenes are rendered by a second thread while the first trains.
+//!
+//! # Loss (DESIGN.md)
+//! `sum_t g^(N-t) |F_gt - F_t|_1` over every source view's flow iterations (RAFT's
+//! sequence loss, against the flow implied by ground-truth depth and poses,
+//! [`crate::supervision`]) plus `sum_t g^(N-t) |D_gt_low - D_t_low|_1 + |D_gt - D|_1`
+//! over the depth iterations and the full-resolution output, g = 0.8, each term a
+//! mean over valid pixels.
+//!
+//! # Optimiser
+//! AdamW (beta 0.9 / 0.999, eps 1e-8, weight decay 1e-4), learning rate 6e-4 with a
+//! linear warm-up over `warmup` steps and a linear decay to zero at `steps`;
+//! gradients clamped element-wise to [-1, 1] before the step. The optimiser state
+//! (first and second moments, step count) is checkpointed with the weights, so
+//! `--resume` continues the same run.
+
+use crate::io::write_atomic;
+use crate::metrics::{compute, Metrics};
+use crate::reference::{cameras, Inject, Input, Output, Reference};
+use crate::rng::Rng;
+use crate::supervision::{low_res_depth, matches_from_depth};
+use crate::synth::{generate, Scene, SynthConfig};
+use crate::weights::Weights;
+use anyhow::{Context, Result};
+use candle_core::{backprop::GradStore, Device, Tensor};
+use std::collections::BTreeMap;
+use std::path::Path;
+
+/// First seed of the training range.
+pub const TRAIN_SEEDS: u64 = 10_000_000;
+/// Number of training seeds: `TRAIN_SEEDS..TRAIN_SEEDS + TRAIN_RANGE`.
+pub const TRAIN_RANGE: u64 = 10_000_000;
+/// First seed of the validation set.
+pub const VAL_SEEDS: u64 = 20_000_000;
+/// First seed of the held-out test set.
+pub const TEST_SEEDS: u64 = 30_000_000;
+/// Sequence-loss decay.
+pub const GAMMA: f64 = 0.8;
+
+/// One training example: images (augmented), cameras and ground truth.
+pub struct Example {
+    /// RGB in [0, 1], reference first.
+    pub images: Vec<Vec<f32>>,
+    /// Intrinsics, reference first.
+    pub k: Vec<[f64; 4]>,
+    /// Camera-to-world poses, reference first.
+    pub poses: Vec<[[f64; 4]; 4]>,
+    /// Full-resolution reference depth.
+    pub depth: Vec<f32>,
+}
+
+/// The training scene of `step` (deterministic in `seed` and `step`).
+pub fn train_example(spec_w: usize, spec_h: usize, views: usize, seed: u64, step: u64) -> Example {
+    let mut rng = Rng::new(seed, step.wrapping_mul(0x9E37_79B9) ^ 0x7EA1);
+    let scene_seed = TRAIN_SEEDS + rng.next_u64() % TRAIN_RANGE;
+    let cfg = SynthConfig {
+        width: spec_w,
+        height: spec_h,
+        sources: 4,
+        supersample: 2,
+    };
+    let scene = generate(&cfg, scene_seed);
+    // Random tuple: the reference and `views` distinct sources out of 4.
+    let mut src: Vec<usize> = (1..=4).collect();
+    for i in (1..src.len()).rev() {
+        src.swap(i, rng.below(i + 1));
+    }
+    let ids: Vec<usize> = std::iter::once(0)
+        .chain(src.into_iter().take(views))
+        .collect();
+    let images = ids
+        .iter()
+        .map(|&i| augment(&scene.frames[i].rgb, &mut rng))
+        .collect();
+    Example {
+        images,
+        k: ids.iter().map(|&i| scene.frames[i].k).collect(),
+        poses: ids.iter().map(|&i| scene.frames[i].pose).collect(),
+        depth: scene.frames[0].depth.clone(),
+    }
+}
+
+/// An evaluation example (no augmentation, sources 1..=views).
+pub fn eval_example(scene: &Scene, views: usize) -> Example {
+    let ids: Vec<usize> = (0..=views).collect();
+    Example {
+        images: ids
+            .iter()
+            .map(|&i| {
+                scene.frames[i]
+                    .rgb
+                    .iter()
+                    .map(|&v| v as f32 / 255.0)
+                    .collect()
+            })
+            .collect(),
+        k: ids.iter().map(|&i| scene.frames[i].k).collect(),
+        poses: ids.iter().map(|&i| scene.frames[i].pose).collect(),
+        depth: scene.frames[0].depth.clone(),
+    }
+}
+
+fn augment(rgb: &[u8], rng: &mut Rng) -> Vec<f32> {
+    let b = rng.range(0.8, 1.2) as f32;
+    let c = rng.range(0.8, 1.2) as f32;
+    let g = rng.range(0.8, 1.25) as f32;
+    let sigma = rng.range(0.0, 0.02);
+    rgb.iter()
+        .map(|&v| {
+            let x = (v as f32 / 255.0).powf(g);
+            let x = ((x - 0.5) * c + 0.5) * b + (sigma * rng.normal()) as f32;
+            x.clamp(0.0, 1.0)
+        })
+        .collect()
+}
+
+/// The sequence losses of the module docs; returns (total, flow part, depth part).
+pub fn loss(out: &Output, ex: &Example, width: usize, height: usize) -> Result<(Tensor, f32, f32)> {
+    let dev = Device::Cpu;
+    let (lw, lh, gt_low) = low_res_depth(&ex.depth, width, height, 8);
+    let low = cameras(&ex.k, &ex.poses)?.scaled(8.0);
+    let n = lw * lh;
+    let mut flow_loss = Tensor::new(0.0f32, &dev)?;
+    for (v, flows) in out.flows.iter().enumerate() {
+        let m = matches_from_depth(
+            &gt_low,
+            lw,
+            lh,
+            &low.k_ref,
+            &low.sources[v].k,
+            &low.sources[v].rel,
+        );
+        let mut gt = vec![0.0f32; 2 * n];
+        let mut mask = vec![0.0f32; 2 * n];
+        for p in 0..n {
+            if m[2 * p].is_finite() && m[2 * p + 1].is_finite() {
+                gt[p] = m[2 * p] - (p % lw) as f32;
+                gt[n + p] = m[2 * p + 1] - (p / lw) as f32;
+                mask[p] = 1.0;
+                mask[n + p] = 1.0;
+            }
+        }
+        let valid = mask.iter().sum::<f32>().max(1.0) as f64;
+        let gt = Tensor::from_vec(gt, (1, 2, lh, lw), &dev)?;
+        let mask = Tensor::from_vec(mask, (1, 2, lh, lw), &dev)?;
+        let nf = flows.len();
+        for (t, f) in flows.iter().enumerate() {
+            let l = (((f - &gt)?.abs()? * &mask)?.sum_all()? / valid)?;
+            flow_loss = (flow_loss + (l * GAMMA.powi((nf - 1 - t) as i32))?)?;
+        }
+    }
+    let depth_term = |d: &Tensor, gt: &[f32], h: usize, w: usize| -> Result<Tensor> {
+        let mask: Vec<f32> = gt
+            .iter()
+            .map(|&g| if g.is_finite() && g > 0.0 { 1.0 } else { 0.0 })
+            .collect();
+        let valid = mask.iter().sum::<f32>().max(1.0) as f64;
+        let gtt = Tensor::from_vec(gt.to_vec(), (1, 1, h, w), &dev)?;
+        let mask = Tensor::from_vec(mask, (1, 1, h, w), &dev)?;
+        Ok((((d - &gtt)?.abs()? * &mask)?.sum_all()? / valid)?)
+    };
+    let mut depth_loss = Tensor::new(0.0f32, &dev)?;
+    let nd = out.depths.len();
+    for (t, d) in out.depths.iter().enumerate() {
+        depth_loss =
+            (depth_loss + (depth_term(d, &gt_low, lh, lw)? * GAMMA.powi((nd - 1 - t) as i32))?)?;
+    }
+    let last = out.up_depths.last().context("no output depth")?;
+    depth_loss = (depth_loss + depth_term(last, &ex.depth, height, width)?)?;
+    let (fl, dl) = (
+        flow_loss.to_scalar::<f32>()?,
+        depth_loss.to_scalar::<f32>()?,
+    );
+    Ok(((flow_loss + depth_loss)?, fl, dl))
+}
+
+/// AdamW with checkpointable state.
+pub struct AdamW {
+    /// Step count (number of updates applied).
+    pub t: u64,
+    m: BTreeMap<String, Tensor>,
+    v: BTreeMap<String, Tensor>,
+    /// beta1, beta2, eps, weight decay.
+    pub hyper: [f64; 4],
+}
+
+impl AdamW {
+    /// Fresh state for `w`.
+    pub fn new(w: &Weights) -> Result<Self> {
+        let mut m = BTreeMap::new();
+        let mut v = BTreeMap::new();
+        for (n, var) in &w.vars {
+            m.insert(n.clone(), var.as_tensor().zeros_like()?);
+            v.insert(n.clone(), var.as_tensor().zeros_like()?);
+        }
+        Ok(AdamW {
+            t: 0,
+            m,
+            v,
+            hyper: [0.9, 0.999, 1e-8, 1e-4],
+        })
+    }
+
+    /// One update at learning rate `lr` with gradients clamped to [-1, 1].
+    pub fn step(&mut self, w: &Weights, grads: &GradStore, lr: f64) -> Result<()> {
+        let [b1, b2, eps, wd] = self.hyper;
+        self.t += 1;
+        let (c1, c2) = (1.0 - b1.powi(self.t as i32), 1.0 - b2.powi(self.t as i32));
+        for (n, var) in &w.vars {
+            let Some(g) = grads.get(var.as_tensor()) else {
+                continue;
+            };
+            let g = g.clamp(-1.0f32, 1.0f32)?;
+            let m = ((self.m[n].clone() * b1)? + (&g * (1.0 - b1))?)?;
+            let v = ((self.v[n].clone() * b2)? + (g.sqr()? * (1.0 - b2))?)?;
+            let upd = ((&m / c1)? / ((&v / c2)?.sqrt()? + eps)?)?;
+            let theta = var.as_tensor();
+            let next = ((theta * (1.0 - lr * wd))? - (upd * lr)?)?;
+            var.set(&next)?;
+            self.m.insert(n.clone(), m);
+            self.v.insert(n.clone(), v);
+        }
+        Ok(())
+    }
+
+    /// Saves the state (safetensors: `m.{name}`, `v.{name}`, metadata `step`).
+    pub fn save(&self, path: &Path) -> Result<()> {
+        let mut all: Vec<(String, Vec<usize>, Vec<u8>)> = Vec::new();
+        for (pre, map) in [("m", &self.m), ("v", &self.v)] {
+            for (n, t) in map {
+                let bytes: Vec<u8> = t
+                    .flatten_all()?
+                    .to_vec1::<f32>()?
+                    .iter()
+                    .flat_map(|x| x.to_le_bytes())
+                    .collect();
+                all.push((format!("{pre}.{n}"), t.dims().to_vec(), bytes));
+            }
+        }
+        let views: Vec<(String, safetensors::tensor::TensorView<'_>)> = all
+            .iter()
+            .map(|(n, s, b)| {
+                Ok((
+                    n.clone(),
+                    safetensors::tensor::TensorView::new(safetensors::Dtype::F32, s.clone(), b)?,
+                ))
+            })
+            .collect::<Result<_, safetensors::SafeTensorError>>()?;
+        let mut meta = std::collections::HashMap::new();
+        meta.insert("step".to_string(), self.t.to_string());
+        write_atomic(path, &safetensors::serialize(views, Some(meta))?)
+    }
+
+    /// Loads state saved by [`AdamW::save`] for weights `w`.
+    pub fn load(path: &Path, w: &Weights) -> Result<Self> {
+        let bytes =
+            std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+        let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes)?;
+        let t = meta
+            .metadata()
+            .as_ref()
+            .and_then(|m| m.get("step"))
+            .and_then(|s| s.parse().ok())
+            .context("optimiser state has no step")?;
+        let st = safetensors::SafeTensors::deserialize(&bytes)?;
+        let mut s = AdamW::new(w)?;
+        s.t = t;
+        for (pre, map) in [("m", &mut s.m), ("v", &mut s.v)] {
+            for (n, t) in map.iter_mut() {
+                let tv = st
+                    .tensor(&format!("{pre}.{n}"))
+                    .with_context(|| format!("optimiser state lacks {pre}.{n}"))?;
+                let vals: Vec<f32> = tv
+                    .data()
+                    .chunks_exact(4)
+                    .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+                    .collect();
+                *t = Tensor::from_vec(vals, t.dims(), &Device::Cpu)?;
+            }
+        }
+        Ok(s)
+    }
+}
+
+/// Learning rate at `step` (0-based) of `total`: linear warm-up, then linear decay.
+pub fn learning_rate(base: f64, step: u64, warmup: u64, total: u64) -> f64 {
+    if step < warmup {
+        base * (step + 1) as f64 / warmup as f64
+    } else {
+        base * (1.0 - (step - warmup) as f64 / (total.saturating_sub(warmup)).max(1) as f64)
+            .max(0.0)
+    }
+}
+
+/// Mean metrics of the final depth over `scenes` (and of each 1/8 iteration).
+pub fn validate(w: &Weights, scenes: &[Scene]) -> Result<(Metrics, Vec<Metrics>)> {
+    let spec = w.spec;
+    let net = Reference::new(w);
+    let (ww, hh) = (spec.width as usize, spec.height as usize);
+    let mut finals = Vec::new();
+    let mut iters: Vec<Vec<Metrics>> = vec![Vec::new(); spec.depth_iters as usize + 1];
+    for s in scenes {
+        let ex = eval_example(s, spec.views as usize);
+        let input = Input {
+            images: ex.images.iter().map(|v| v.as_slice()).collect(),
+            k: ex.k.clone(),
+            poses: ex.poses.clone(),
+        };
+        let out = net.forward(&input, &Inject::default())?;
+        if let Some(m) = compute(&out.depth()?, &ex.depth) {
+            finals.push(m);
+        }
+        let (_, _, gt_low) = low_res_depth(&ex.depth, ww, hh, 8);
+        if let Some(m) = compute(&out.init_depth, &gt_low) {
+            iters[0].push(m);
+        }
+        for (i, d) in out.depths.iter().enumerate() {
+            if let Some(m) = compute(&d.flatten_all()?.to_vec1::<f32>()?, &gt_low) {
+                iters[i + 1].push(m);
+            }
+        }
+    }
+    let f = Metrics::mean(&finals).context("no validation scene had ground truth")?;
+    let it = iters.iter().filter_map(|v| Metrics::mean(v)).collect();
+    Ok((f, it))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use corrdepth_core::spec::Spec;
+
+    #[test]
+    fn schedule_warms_up_then_decays_to_zero() {
+        assert!((learning_rate(1.0, 0, 10, 100) - 0.1).abs() < 1e-12);
+        assert!((learning_rate(1.0, 9, 10, 100) - 1.0).abs() < 1e-12);
+        assert!((learning_rate(1.0, 55, 10, 100) - 0.5).abs() < 1e-12);
+        assert_eq!(learning_rate(1.0, 100, 10, 100), 0.0);
+    }
+
+    /// Two steps from the same seed give the same losses and weights (a rerun
+    /// reproduces the logged curve), the optimiser state survives a save/load, and
+    /// the training data ranges are disjoint from validation and test.
+    #[test]
+    fn seeded_steps_reproduce_and_state_round_trips() {
+        let spec = Spec::TINY;
+        let (w_, h_) = (spec.width as usize, spec.height as usize);
+        let run = || -> (Vec<f32>, Weights, AdamW) {
+            let w = Weights::init(&spec, 9).unwrap();
+            let mut opt = AdamW::new(&w).unwrap();
+            let mut losses = vec![];
+            for step in 0..2 {
+                let ex = train_example(w_, h_, 2, 9, step);
+                let input = Input {
+                    images: ex.images.iter().map(|v| v.as_slice()).collect(),
+                    k: ex.k.clone(),
+                    poses: ex.poses.clone(),
+                };
+                let out = Reference::for_training(&w)
+                    .forward(&input, &Inject::default())
+                    .unwrap();
+                let (l, _, _) = loss(&out, &ex, w_, h_).unwrap();
+                losses.push(l.to_scalar::<f32>().unwrap());
+                opt.step(&w, &l.backward().unwrap(), 6e-4).unwrap();
+            }
+            (losses, w, opt)
+        };
+        let (a, wa, oa) = run();
+        let (b, wb, _) = run();
+        assert_eq!(a, b);
+        assert!(wa.to_bytes().unwrap() == wb.to_bytes().unwrap());
+        let dir = tempfile::tempdir().unwrap();
+        oa.save(&dir.path().join("o.safetensors")).unwrap();
+        let back = AdamW::load(&dir.path().join("o.safetensors"), &wa).unwrap();
+        assert_eq!(back.t, 2);
+        for (n, t) in &oa.m {
+            assert_eq!(
+                t.flatten_all().unwrap().to_vec1::<f32>().unwrap(),
+                back.m[n].flatten_all().unwrap().to_vec1::<f32>().unwrap()
+            );
+        }
+        // Validation uses at most 1e6 seeds, the test set follows.
+        assert!(TRAIN_SEEDS + TRAIN_RANGE <= VAL_SEEDS && VAL_SEEDS + 1_000_000 <= TEST_SEEDS);
+    }
+}
