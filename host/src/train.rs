@@ -388,6 +388,6 @@ mod tests {
             );
         }
         // Validation uses at most 1e6 seeds, the test set follows.
-        assert!(TRAIN_SEEDS + TRAIN_RANGE <= VAL_SEEDS && VAL_SEEDS + 1_000_000 <= TEST_SEEDS);
+        const { assert!(TRAIN_SEEDS + TRAIN_RANGE <= VAL_SEEDS && VAL_SEEDS + 1_000_000 <= TEST_SEEDS) };
     }
 }
