@@ -12,8 +12,10 @@
 //! - [`spec`]: the network specification (`tiny`, `paper`) and its layer table.
 //!
 //! Every kernel exists twice, selected by [`Kernel`]: a portable scalar reference
-//! and a SIMD version (`wide`; 256-bit on x86-64 with AVX2, NEON on aarch64, and
-//! `wide`'s portable fallback elsewhere). Tests hold each SIMD kernel to its scalar
+//! and a SIMD version (`wide`, which picks its instructions at compile time: 256-bit
+//! AVX2/FMA when built for x86-64-v3 as this workspace's `.cargo/config.toml` does,
+//! 2x128-bit SSE2 on a default x86-64 build, NEON on aarch64, and its portable
+//! fallback elsewhere). Tests hold each SIMD kernel to its scalar
 //! reference. Nothing here panics on bad input: every public function returns
 //! [`Error`].
 #![no_std]

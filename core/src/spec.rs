@@ -84,7 +84,7 @@ pub struct Spec {
     pub flow_context: u16,
     /// Motion encoder: correlation, flow and output channels (output includes the 2 flow channels).
     pub motion: [u16; 3],
-    /// Depth refinement: correlation encoder (conv1, conv2) and depth encoder (conv1, conv2).
+    /// Depth refinement: correlation encoder channels (conv1, conv2).
     pub cenc: [u16; 2],
     /// Depth encoder channels (conv1, conv2).
     pub denc: [u16; 2],
@@ -235,24 +235,27 @@ pub struct Layer {
 }
 
 impl Layer {
-    /// Weight and bias parameters.
-    pub const fn params(&self) -> usize {
-        self.cout * self.cin * self.kh * self.kw + self.cout
+    /// Weight and bias parameters (u64: no count overflows a 32-bit target).
+    pub const fn params(&self) -> u64 {
+        (self.cout as u64) * (self.cin as u64) * (self.kh as u64) * (self.kw as u64)
+            + self.cout as u64
     }
 
-    /// Multiply-accumulates of one application at `spec`'s input size.
-    pub const fn macs_once(&self, spec: &Spec) -> usize {
-        let px = (spec.width as usize / self.out_div) * (spec.height as usize / self.out_div);
-        px * self.cout * self.cin * self.kh * self.kw
+    /// Multiply-accumulates of one application at `spec`'s input size (u64:
+    /// `paper` needs about 1e12 per inference).
+    pub const fn macs_once(&self, spec: &Spec) -> u64 {
+        let div = if self.out_div == 0 { 1 } else { self.out_div };
+        let px = ((spec.width as usize / div) * (spec.height as usize / div)) as u64;
+        px * (self.cout as u64) * (self.cin as u64) * (self.kh as u64) * (self.kw as u64)
     }
 
     /// Multiply-accumulates per inference.
-    pub const fn macs(&self, spec: &Spec) -> usize {
+    pub const fn macs(&self, spec: &Spec) -> u64 {
         let times = match self.runs {
-            Runs::PerImage => spec.views as usize + 1,
+            Runs::PerImage => spec.views as u64 + 1,
             Runs::Once => 1,
-            Runs::PerFlowStep => spec.views as usize * spec.flow_iters as usize,
-            Runs::PerDepthStep => spec.depth_iters as usize,
+            Runs::PerFlowStep => spec.views as u64 * spec.flow_iters as u64,
+            Runs::PerDepthStep => spec.depth_iters as u64,
         };
         self.macs_once(spec) * times
     }
@@ -303,7 +306,7 @@ pub fn layers(spec: &Spec) -> heapless::Vec<Layer, MAX_LAYERS> {
         };
     }
     encoder!("fnet", Runs::PerImage, s.feat as usize);
-    encoder!("cnet", Runs::Once, (s.hidden + s.context) as usize);
+    encoder!("cnet", Runs::Once, s.hidden as usize + s.context as usize);
 
     let (fh, fc) = (s.flow_hidden as usize, s.flow_context as usize);
     let [m0, m1, m2] = s.motion.map(|c| c as usize);
@@ -313,7 +316,7 @@ pub fn layers(spec: &Spec) -> heapless::Vec<Layer, MAX_LAYERS> {
     push(
         "flow.menc.out",
         m0 + m1,
-        m2 - 2,
+        m2.saturating_sub(2),
         3,
         3,
         1,
@@ -410,20 +413,20 @@ fn gru(
 }
 
 /// Total parameters of `spec`.
-pub fn param_count(spec: &Spec) -> usize {
+pub fn param_count(spec: &Spec) -> u64 {
     layers(spec).iter().map(|l| l.params()).sum()
 }
 
 /// Multiply-accumulates of the convolutions per inference (the correlation volume
 /// adds `views * (hw/64)^2 * D`, see [`corr_macs`]).
-pub fn conv_macs(spec: &Spec) -> usize {
+pub fn conv_macs(spec: &Spec) -> u64 {
     layers(spec).iter().map(|l| l.macs(spec)).sum()
 }
 
 /// Multiply-accumulates of the correlation volumes per inference.
-pub const fn corr_macs(spec: &Spec) -> usize {
-    let n = spec.low_w() * spec.low_h();
-    spec.views as usize * n * n * spec.feat as usize
+pub const fn corr_macs(spec: &Spec) -> u64 {
+    let n = (spec.low_w() * spec.low_h()) as u64;
+    spec.views as u64 * n * n * spec.feat as u64
 }
 
 #[cfg(test)]

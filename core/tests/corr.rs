@@ -359,3 +359,47 @@ fn i8_store_equals_elementwise_quantize() {
     assert_eq!(i8::quantize(200.0, 1.0), 127);
     assert_eq!(i8::quantize(-200.0, 1.0), -127);
 }
+
+/// Far from the origin (paper-size coordinates) the two lookup kernels still agree:
+/// both take the fractional part of the level centre once.
+#[test]
+fn lookup_kernels_agree_at_large_coordinates() {
+    let mut rng = Rng(20);
+    let s = Shape { h: 60, w: 80, d: 4 };
+    let n = s.pixels();
+    let (e, f) = (rng.features(n * s.d), rng.features(n * s.d));
+    let (mut data, _) = build::<f32>(s, &e, &f, Scales::Measure, Kernel::Simd, 32);
+    let pyr = CorrPyramid::new(s, &mut data).unwrap();
+    let coords: Vec<f32> = (0..2 * n)
+        .map(|i| {
+            if i % 2 == 0 {
+                rng.range(-4.0, 84.0) as f32
+            } else {
+                rng.range(-4.0, 64.0) as f32
+            }
+        })
+        .collect();
+    let front = vec![1u8; n];
+    let mut outs = vec![];
+    for kernel in [Kernel::Scalar, Kernel::Simd] {
+        let mut out = vec![0.0f32; n * CHANNELS];
+        lookup_fused(
+            kernel,
+            &[ViewLookup {
+                pyramid: &pyr,
+                coords: &coords,
+                front: &front,
+            }],
+            Fusion::Mean,
+            &mut out,
+        )
+        .unwrap();
+        outs.push(out);
+    }
+    let worst = outs[0]
+        .iter()
+        .zip(&outs[1])
+        .map(|(a, b)| (a - b).abs())
+        .fold(0.0f32, f32::max);
+    assert!(worst <= 1e-6, "scalar and SIMD lookups differ by {worst}");
+}

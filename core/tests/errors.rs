@@ -505,3 +505,59 @@ mod no_panic {
         }
     }
 }
+
+#[test]
+fn zero_sized_maps_and_overflowing_features_are_errors() {
+    let (mut xy, mut f) = (vec![], vec![]);
+    assert!(matches!(
+        reproject(
+            Kernel::Simd,
+            &[],
+            0,
+            usize::MAX,
+            &k(),
+            &view(),
+            &mut xy,
+            &mut f
+        ),
+        Err(Error::BadDimensions { .. })
+    ));
+    let (mut d, mut fl) = (vec![], vec![]);
+    assert!(matches!(
+        triangulate_map(
+            Kernel::Scalar,
+            usize::MAX,
+            0,
+            &k(),
+            &[view()],
+            &[&[]],
+            &TriangulationConfig::default(),
+            &mut d,
+            &mut fl
+        ),
+        Err(Error::BadDimensions { .. })
+    ));
+    // Finite features whose products overflow f32.
+    let s = Shape { h: 2, w: 2, d: 1 };
+    let mut data = vec![0i8; CorrPyramid::<i8>::storage_len(s)];
+    let mut p = CorrPyramid::new(s, &mut data).unwrap();
+    let big = vec![1e20f32; 4];
+    let mut scratch = vec![0.0; build_scratch_len(s, 4)];
+    assert!(matches!(
+        p.build(&big, &big, Scales::Measure, Kernel::Simd, &mut scratch),
+        Err(Error::BadParameter { .. })
+    ));
+    assert!(matches!(
+        p.build(&big, &big, Scales::Measure, Kernel::Scalar, &mut scratch),
+        Err(Error::BadParameter { .. })
+    ));
+    // An infinite max_depth is refused (it would let inf through as a depth).
+    let cfg = TriangulationConfig {
+        max_depth: f32::INFINITY,
+        ..Default::default()
+    };
+    assert!(matches!(
+        triangulate_point(1.0, 1.0, &k(), &[view()], &[[1.0, 1.0]], &cfg),
+        Err(Error::BadParameter { .. })
+    ));
+}

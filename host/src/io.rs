@@ -24,6 +24,7 @@
 //! - `seed` is present for synthetic scenes only.
 
 use anyhow::{bail, Context, Result};
+use corrdepth_core::geometry::{scale_coord, unscale_coord};
 use serde::{Deserialize, Serialize};
 use std::fs;
 use std::io::Write;
@@ -170,6 +171,42 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
         let _ = fs::remove_file(&tmp);
     }
     result.with_context(|| format!("cannot write {}", path.display()))
+}
+
+/// Writes several files as one step: every file goes to a temporary name first, and
+/// only when all are written are they renamed into place; on failure the temporary
+/// files are removed and no target is touched.
+pub fn write_all_atomic(files: &[(PathBuf, &[u8])]) -> Result<()> {
+    let mut tmps: Vec<(PathBuf, PathBuf)> = Vec::new();
+    let result = (|| -> Result<()> {
+        for (path, bytes) in files {
+            let dir = path
+                .parent()
+                .filter(|p| !p.as_os_str().is_empty())
+                .unwrap_or(Path::new("."));
+            fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+            let name = path
+                .file_name()
+                .map(|n| n.to_string_lossy().into_owned())
+                .unwrap_or_default();
+            let tmp = dir.join(format!(".{name}.tmp{}", std::process::id()));
+            tmps.push((tmp.clone(), path.clone()));
+            let mut f = fs::File::create(&tmp)
+                .with_context(|| format!("cannot write {}", tmp.display()))?;
+            f.write_all(bytes)?;
+            f.sync_all()?;
+        }
+        for (tmp, path) in &tmps {
+            fs::rename(tmp, path).with_context(|| format!("cannot write {}", path.display()))?;
+        }
+        Ok(())
+    })();
+    if result.is_err() {
+        for (tmp, _) in &tmps {
+            let _ = fs::remove_file(tmp);
+        }
+    }
+    result
 }
 
 /// Encodes an 8-bit RGB image as PNG.
@@ -384,7 +421,9 @@ impl View {
         let sh = self.height as f64 / s;
         let ox = ((sw - width as f64) / 2.0).floor();
         let oy = ((sh - height as f64) / 2.0).floor();
-        let to_src = |x: f64, o: f64| (x + o + 0.5) * s - 0.5;
+        // The project's one scaling rule: target pixel x (plus the crop offset) to
+        // source pixel, and the principal point the other way.
+        let to_src = |x: f64, o: f64| unscale_coord((x + o) as f32, s as f32) as f64;
         let mut rgb = vec![0.0f32; width * height * 3];
         let mut depth = self.depth.as_ref().map(|_| vec![0.0f32; width * height]);
         let taps = (s.floor() as usize).max(1);
@@ -421,8 +460,8 @@ impl View {
             k: [
                 fx / s,
                 fy / s,
-                (cx + 0.5) / s - 0.5 - ox,
-                (cy + 0.5) / s - 0.5 - oy,
+                scale_coord(cx as f32, s as f32) as f64 - ox,
+                scale_coord(cy as f32, s as f32) as f64 - oy,
             ],
             pose: self.pose,
         }

@@ -4,7 +4,7 @@
 use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand};
 use corrdepth_core::spec::{conv_macs, corr_macs, layers, param_count, Spec};
-use corrdepth_host::io::{write_atomic, Manifest};
+use corrdepth_host::io::{write_all_atomic, write_atomic, Manifest};
 use corrdepth_host::metrics::Metrics;
 use corrdepth_host::pipeline::{estimate, outputs};
 use corrdepth_host::scene::{scene_dir_name, write_scene};
@@ -145,13 +145,18 @@ fn load_weights(path: &Option<PathBuf>, spec: &str, seed: u64) -> Result<Weights
         Some(p) => Weights::load(p)?,
         None => Weights::init(&spec_by_name(spec)?, seed)?,
     };
+    Ok(w)
+}
+
+/// The loud warning for untrained weights, printed once the command has succeeded
+/// (so that a failing command prints exactly one line).
+fn warn_untrained(w: &Weights) {
     if !w.trained {
         eprintln!(
             "WARNING: these weights are UNTRAINED ({}); the depth is not meaningful.",
             w.note
         );
     }
-    Ok(w)
 }
 
 fn spinner(what: &str) -> ProgressBar {
@@ -178,12 +183,12 @@ fn info(spec: &Spec, name: &str, list: bool) {
         }
     }
     for st in &stages {
-        let p: usize = ls
+        let p: u64 = ls
             .iter()
             .filter(|l| l.stage() == *st)
             .map(|l| l.params())
             .sum();
-        let m: usize = ls
+        let m: u64 = ls
             .iter()
             .filter(|l| l.stage() == *st)
             .map(|l| l.macs(spec))
@@ -239,9 +244,19 @@ fn train_cmd(
     let wpath = out.join("weights.safetensors");
     let opath = out.join("optim.safetensors");
     let (log_path, val_path) = (out.join("log.csv"), out.join("val.csv"));
-    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    let spec_v = spec_by_name(spec)?;
+    // The arguments that define the run; a resumed run must be given the same.
+    let run = format!("spec={spec} seed={seed} lr={lr} warmup={warmup} steps={steps}");
     let (mut w, mut opt) = if resume {
         let w = Weights::load(&wpath)?;
+        if w.spec != spec_v {
+            bail!("{} holds another spec than `{spec}`", wpath.display());
+        }
+        if let Some(stored) = AdamW::stored_run(&opath)? {
+            if stored != run {
+                bail!("--resume with other arguments than the run was started with: it has `{stored}`, this call `{run}`");
+            }
+        }
         let o = AdamW::load(&opath, &w)?;
         (w, o)
     } else {
@@ -251,10 +266,11 @@ fn train_cmd(
                 wpath.display()
             );
         }
-        let w = Weights::init(&spec_by_name(spec)?, seed)?;
+        let w = Weights::init(&spec_v, seed)?;
         let o = AdamW::new(&w)?;
         (w, o)
     };
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     let s = w.spec;
     let (ww, hh, views) = (s.width as usize, s.height as usize, s.views as usize);
     let start = opt.t;
@@ -328,23 +344,35 @@ fn train_cmd(
         };
         let o = Reference::for_training(&w).forward(&input, &Inject::default())?;
         let (l, fl, dl) = loss(&o, &ex, ww, hh)?;
-        let grads = l.backward()?;
-        let rate = learning_rate(lr, step, warmup, steps);
-        opt.step(&w, &grads, rate)?;
         let lv = (fl + dl) as f64;
-        avg = Some(avg.map_or(lv, |a| 0.98 * a + 0.02 * lv));
-        let secs = t0.elapsed().as_secs_f64();
-        writeln!(
-            log,
-            "{},{lv:.6},{fl:.6},{dl:.6},{rate:.3e},{secs:.1}",
-            step + 1
-        )?;
-        let done = (step + 1 - start) as f64;
-        pb.set_message(format!(
-            "loss {:.3} | {:.2} steps/s",
-            avg.unwrap_or(lv),
-            done / secs.max(1e-9)
-        ));
+        let rate = learning_rate(lr, step, warmup, steps);
+        let applied = lv.is_finite() && {
+            let grads = l.backward()?;
+            opt.step(&w, &grads, rate)?
+        };
+        if applied {
+            avg = Some(avg.map_or(lv, |a| 0.98 * a + 0.02 * lv));
+            let secs = t0.elapsed().as_secs_f64();
+            writeln!(
+                log,
+                "{},{lv:.6},{fl:.6},{dl:.6},{rate:.3e},{secs:.1}",
+                step + 1
+            )?;
+            let done = (step + 1 - start) as f64;
+            pb.set_message(format!(
+                "loss {:.3} | {:.2} steps/s",
+                avg.unwrap_or(lv),
+                done / secs.max(1e-9)
+            ));
+        } else {
+            if !lv.is_finite() {
+                opt.t += 1;
+            }
+            pb.println(format!(
+                "step {}: non-finite loss or gradient, update skipped",
+                step + 1
+            ));
+        }
         pb.inc(1);
         if (step + 1) % val_every == 0 || step + 1 == steps {
             w.trained = true;
@@ -366,8 +394,9 @@ fn train_cmd(
             let mut text = std::fs::read_to_string(&val_path).unwrap_or_default();
             text += &row;
             write_atomic(&val_path, text.as_bytes())?;
-            w.save(&wpath)?;
-            opt.save(&opath)?;
+            // Weights and optimiser state change together (two renames after both are written).
+            let (wb, ob) = (w.to_bytes()?, opt.to_bytes(&run)?);
+            write_all_atomic(&[(wpath.clone(), &wb[..]), (opath.clone(), &ob[..])])?;
             draw_curve(out)?;
             pb.println(format!(
                 "step {}: val AbsRel {:.4} d<1.25 {:.1}% (per iteration {})",
@@ -510,11 +539,18 @@ fn run(cli: Cli) -> Result<()> {
             let e = e?;
             // Everything is encoded before anything is written; each file is atomic.
             let files = outputs(&e)?;
-            write_atomic(&out.join("depth.png"), &files.depth_png)?;
-            write_atomic(&out.join("depth_color.png"), &files.color_png)?;
-            write_atomic(&out.join("points.ply"), &files.ply)?;
+            let mut list: Vec<(PathBuf, &[u8])> = vec![
+                (out.join("depth.png"), &files.depth_png),
+                (out.join("depth_color.png"), &files.color_png),
+                (out.join("points.ply"), &files.ply),
+            ];
             if let Some(j) = &files.metrics_json {
-                write_atomic(&out.join("metrics.json"), j.as_bytes())?;
+                list.push((out.join("metrics.json"), j.as_bytes()));
+            }
+            write_all_atomic(&list)?;
+            if files.metrics_json.is_none() {
+                // A metrics.json of an earlier run would no longer describe these files.
+                let _ = std::fs::remove_file(out.join("metrics.json"));
             }
             println!(
                 "wrote depth.png, depth_color.png, points.ply{} to {}",
@@ -540,6 +576,7 @@ fn run(cli: Cli) -> Result<()> {
                 }
                 print_row("final (full resolution)", &sm.final_depth);
             }
+            warn_untrained(&w);
             Ok(())
         }
         Command::Train {
@@ -611,17 +648,42 @@ fn run(cli: Cli) -> Result<()> {
                 });
                 write_atomic(&j, (serde_json::to_string_pretty(&doc)? + "\n").as_bytes())?;
             }
+            warn_untrained(&w);
             Ok(())
         }
     }
 }
 
 fn main() -> ExitCode {
-    let cli = Cli::parse();
+    let cli = match Cli::try_parse() {
+        Ok(c) => c,
+        Err(e) => {
+            use clap::error::ErrorKind;
+            if matches!(
+                e.kind(),
+                ErrorKind::DisplayHelp
+                    | ErrorKind::DisplayVersion
+                    | ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand
+            ) {
+                let _ = e.print();
+                return ExitCode::SUCCESS;
+            }
+            // clap's first line, e.g. "error: unexpected argument '--x' found".
+            let text = e.to_string();
+            let first = text
+                .lines()
+                .find(|l| !l.trim().is_empty())
+                .unwrap_or("error: bad arguments");
+            eprintln!("{} (see `corrdepth --help`)", first.trim_end());
+            return ExitCode::FAILURE;
+        }
+    };
     match run(cli) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("error: {e:#}");
+            // One line: the context chain, with any embedded newlines flattened.
+            let msg = format!("{e:#}").replace('\n', " ");
+            eprintln!("error: {msg}");
             ExitCode::FAILURE
         }
     }

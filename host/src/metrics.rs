@@ -72,7 +72,8 @@ pub fn compute(pred: &[f32], gt: &[f32]) -> Option<Metrics> {
     if n == 0 {
         return None;
     }
-    let u = used.max(1) as f64;
+    // Without a single usable prediction the error means are undefined (NaN), not 0.
+    let u = if used == 0 { f64::NAN } else { used as f64 };
     Some(Metrics {
         abs_rel: abs_rel / u,
         abs: abs / u,
@@ -87,13 +88,21 @@ pub fn compute(pred: &[f32], gt: &[f32]) -> Option<Metrics> {
 }
 
 impl Metrics {
-    /// The per-image average (each image weighs the same); `valid` is summed.
+    /// The per-image average (each image weighs the same; an image whose error means
+    /// are undefined, having no usable prediction, counts in the δ and coverage
+    /// averages only); `valid` is summed.
     pub fn mean(all: &[Metrics]) -> Option<Metrics> {
         if all.is_empty() {
             return None;
         }
-        let k = all.len() as f64;
-        let avg = |f: fn(&Metrics) -> f64| all.iter().map(f).sum::<f64>() / k;
+        let avg = |f: fn(&Metrics) -> f64| {
+            let v: Vec<f64> = all.iter().map(f).filter(|x| x.is_finite()).collect();
+            if v.is_empty() {
+                f64::NAN
+            } else {
+                v.iter().sum::<f64>() / v.len() as f64
+            }
+        };
         Some(Metrics {
             abs_rel: avg(|m| m.abs_rel),
             abs: avg(|m| m.abs),
@@ -144,6 +153,12 @@ mod tests {
         assert!(close(m.delta3, 0.25)); // 2 > 1.953
         assert!(close(m.coverage, 0.5));
         assert!(compute(&[1.0], &[0.0]).is_none());
+        // No usable prediction: undefined error means, not a perfect score.
+        let none = compute(&[f32::NAN, 0.0], &[1.0, 2.0]).unwrap();
+        assert!(none.abs_rel.is_nan() && none.delta1 == 0.0);
+        let good = compute(&[1.0], &[1.0]).unwrap();
+        let m = Metrics::mean(&[none, good]).unwrap();
+        assert!(close(m.abs_rel, 0.0) && close(m.delta1, 0.5));
         assert!(compute(&[1.0, 2.0], &[1.0]).is_none());
     }
 

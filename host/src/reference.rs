@@ -110,8 +110,10 @@ pub struct RefPyramid {
     flat: Vec<Tensor>,
 }
 
+/// `sigmoid(x) = (1 + tanh(x / 2)) / 2`: no overflow of `exp` for large |x|, so the
+/// gradient stays finite.
 fn sigmoid(x: &Tensor) -> Result<Tensor> {
-    Ok((x.neg()?.exp()? + 1.0)?.recip()?)
+    Ok(((x * 0.5)?.tanh()? + 1.0)?.affine(0.5, 0.0)?)
 }
 
 /// `[C, n_out]`-style bilinear 2x interpolation matrix `A` (`2n x n`) with the
@@ -275,6 +277,16 @@ impl<'w> Reference<'w> {
     /// returns `[1, 196, h, w]`.
     pub fn lookup(&self, pyr: &RefPyramid, coords: &[f32], h: usize, w: usize) -> Result<Tensor> {
         let n = h * w;
+        ensure!(
+            coords.len() == 2 * n,
+            "lookup needs {} coordinates, got {}",
+            2 * n,
+            coords.len()
+        );
+        ensure!(
+            pyr.levels.first().map(|l| l.dim(0)).transpose()? == Some(n),
+            "pyramid is not of a {w}x{h} map"
+        );
         let mut outs = Vec::with_capacity(LEVELS);
         for (l, (lv, flat)) in pyr.levels.iter().zip(&pyr.flat).enumerate() {
             let (_, _, hl, wl) = lv.dims4()?;

@@ -37,11 +37,19 @@ pub fn write_scene(scene: &Scene, dir: &Path, force: bool) -> Result<()> {
     let tmp = parent.join(format!(".{name}.tmp{}", std::process::id()));
     let _ = fs::remove_dir_all(&tmp);
     let result = write_into(scene, &tmp).and_then(|()| {
-        if dir.exists() {
-            fs::remove_dir_all(dir).with_context(|| format!("cannot replace {}", dir.display()))?;
+        // Replace: move the old folder aside, move the new one in, then delete the old,
+        // so that a crash at any point leaves one complete scene (or a recoverable aside).
+        let aside = parent.join(format!(".{name}.old{}", std::process::id()));
+        let had_old = dir.exists();
+        if had_old {
+            fs::rename(dir, &aside).with_context(|| format!("cannot replace {}", dir.display()))?;
         }
         fs::rename(&tmp, dir)
-            .with_context(|| format!("cannot move the scene into {}", dir.display()))
+            .with_context(|| format!("cannot move the scene into {}", dir.display()))?;
+        if had_old {
+            let _ = fs::remove_dir_all(&aside);
+        }
+        Ok(())
     });
     if result.is_err() {
         let _ = fs::remove_dir_all(&tmp);
@@ -103,7 +111,8 @@ mod tests {
     use super::*;
     use crate::synth::{generate, SynthConfig};
 
-    /// The same seed gives byte-identical files; a failed write leaves nothing.
+    /// The same seed gives byte-identical files; an existing folder is refused
+    /// without `force` and left as it was; no temporary folder remains.
     #[test]
     fn files_are_byte_identical_for_a_seed() {
         let cfg = SynthConfig {

@@ -484,7 +484,10 @@ fn random_world(rng: &mut Rng, cam: &Camera, width: usize, height: usize) -> Wor
         let py = rng.range(0.05, 0.95) * height as f64;
         let dist = rng.range(0.8, 4.5);
         let c = add(cam.t, scale(cam.ray(px, py), dist));
-        let size = rng.range(0.1, 0.6).min(dist - 0.5);
+        // Keep every object (a cuboid's half-diagonal is at most 2.6 size) at least
+        // 0.5 m from the reference camera, so no camera of the scene (all within
+        // 0.3 m of it) ends up inside an object.
+        let size = rng.range(0.1, 0.6).min((dist - 0.5) / 2.6);
         let shape = match rng.below(3) {
             0 => {
                 let r = mm(
@@ -667,10 +670,10 @@ mod tests {
         assert_eq!(a.frames.len(), 3);
     }
 
-    /// The stored depth is the camera-frame z of the centre ray's hit: re-casting
-    /// the centre ray of every pixel lands on a surface at exactly that depth, and
-    /// depth reprojected into a source view agrees with that view's own depth map
-    /// wherever the point is visible there.
+    /// Depth is consistent across views: every reference depth is finite and
+    /// positive, and a reference point reprojected into a source view (where it
+    /// lands on a pixel centre) agrees with that view's own depth map, occlusions
+    /// aside.
     #[test]
     fn depth_is_consistent_across_views() {
         let cfg = SynthConfig {

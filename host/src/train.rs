@@ -9,7 +9,7 @@
 //! sigma 0-0.02). Scenes are rendered by a second thread while the first trains.
 //!
 //! # Loss (DESIGN.md)
-//! `sum_t g^(N-t) |F_gt - F_t|_1` over every source view's flow iterations (RAFT's
+//! `mean_views sum_t g^(N-t) |F_gt - F_t|_1` over every source view's flow iterations (RAFT's
 //! sequence loss, against the flow implied by ground-truth depth and poses,
 //! [`crate::supervision`]) plus `sum_t g^(N-t) |D_gt_low - D_t_low|_1 + |D_gt - D|_1`
 //! over the depth iterations and the full-resolution output, g = 0.8, each term a
@@ -57,10 +57,16 @@ pub struct Example {
     pub depth: Vec<f32>,
 }
 
+/// The scene seed of training step `step` (in `TRAIN_SEEDS..TRAIN_SEEDS + TRAIN_RANGE`)
+/// and the generator that then draws its tuple and augmentation.
+pub fn train_scene_seed(seed: u64, step: u64) -> (u64, Rng) {
+    let mut rng = Rng::new(seed, step.wrapping_mul(0x9E37_79B9) ^ 0x7EA1);
+    (TRAIN_SEEDS + rng.next_u64() % TRAIN_RANGE, rng)
+}
+
 /// The training scene of `step` (deterministic in `seed` and `step`).
 pub fn train_example(spec_w: usize, spec_h: usize, views: usize, seed: u64, step: u64) -> Example {
-    let mut rng = Rng::new(seed, step.wrapping_mul(0x9E37_79B9) ^ 0x7EA1);
-    let scene_seed = TRAIN_SEEDS + rng.next_u64() % TRAIN_RANGE;
+    let (scene_seed, mut rng) = train_scene_seed(seed, step);
     let cfg = SynthConfig {
         width: spec_w,
         height: spec_h,
@@ -148,7 +154,9 @@ pub fn loss(out: &Output, ex: &Example, width: usize, height: usize) -> Result<(
                 mask[n + p] = 1.0;
             }
         }
-        let valid = mask.iter().sum::<f32>().max(1.0) as f64;
+        // Mean over valid pixels and both planes, and over the views (so the flow
+        // term weighs the same whatever the number of views).
+        let valid = mask.iter().sum::<f32>().max(1.0) as f64 * out.flows.len() as f64;
         let gt = Tensor::from_vec(gt, (1, 2, lh, lw), &dev)?;
         let mask = Tensor::from_vec(mask, (1, 2, lh, lw), &dev)?;
         let nf = flows.len();
@@ -209,10 +217,19 @@ impl AdamW {
         })
     }
 
-    /// One update at learning rate `lr` with gradients clamped to [-1, 1].
-    pub fn step(&mut self, w: &Weights, grads: &GradStore, lr: f64) -> Result<()> {
+    /// One update at learning rate `lr` with gradients clamped to [-1, 1]. When any
+    /// gradient is not finite the update is skipped (the step still counts) and
+    /// `false` is returned, so one bad example cannot poison the moments.
+    pub fn step(&mut self, w: &Weights, grads: &GradStore, lr: f64) -> Result<bool> {
         let [b1, b2, eps, wd] = self.hyper;
         self.t += 1;
+        for var in w.vars.values() {
+            if let Some(g) = grads.get(var.as_tensor()) {
+                if !g.sum_all()?.to_scalar::<f32>()?.is_finite() {
+                    return Ok(false);
+                }
+            }
+        }
         let (c1, c2) = (1.0 - b1.powi(self.t as i32), 1.0 - b2.powi(self.t as i32));
         for (n, var) in &w.vars {
             let Some(g) = grads.get(var.as_tensor()) else {
@@ -228,11 +245,12 @@ impl AdamW {
             self.m.insert(n.clone(), m);
             self.v.insert(n.clone(), v);
         }
-        Ok(())
+        Ok(true)
     }
 
-    /// Saves the state (safetensors: `m.{name}`, `v.{name}`, metadata `step`).
-    pub fn save(&self, path: &Path) -> Result<()> {
+    /// The state as safetensors bytes: `m.{name}`, `v.{name}`, metadata `step` and
+    /// `run` (the run's arguments, checked on resume).
+    pub fn to_bytes(&self, run: &str) -> Result<Vec<u8>> {
         let mut all: Vec<(String, Vec<usize>, Vec<u8>)> = Vec::new();
         for (pre, map) in [("m", &self.m), ("v", &self.v)] {
             for (n, t) in map {
@@ -256,7 +274,21 @@ impl AdamW {
             .collect::<Result<_, safetensors::SafeTensorError>>()?;
         let mut meta = std::collections::HashMap::new();
         meta.insert("step".to_string(), self.t.to_string());
-        write_atomic(path, &safetensors::serialize(views, Some(meta))?)
+        meta.insert("run".to_string(), run.to_string());
+        Ok(safetensors::serialize(views, Some(meta))?)
+    }
+
+    /// Saves the state alone (see [`AdamW::to_bytes`]).
+    pub fn save(&self, path: &Path, run: &str) -> Result<()> {
+        write_atomic(path, &self.to_bytes(run)?)
+    }
+
+    /// The `run` arguments stored by [`AdamW::to_bytes`], if any.
+    pub fn stored_run(path: &Path) -> Result<Option<String>> {
+        let bytes =
+            std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+        let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes)?;
+        Ok(meta.metadata().as_ref().and_then(|m| m.get("run")).cloned())
     }
 
     /// Loads state saved by [`AdamW::save`] for weights `w`.
@@ -329,7 +361,16 @@ pub fn validate(w: &Weights, scenes: &[Scene]) -> Result<(Metrics, Vec<Metrics>)
         }
     }
     let f = Metrics::mean(&finals).context("no validation scene had ground truth")?;
-    let it = iters.iter().filter_map(|v| Metrics::mean(v)).collect();
+    // One entry per iteration (NaN AbsRel where no scene had a value).
+    let it = iters
+        .iter()
+        .map(|v| {
+            Metrics::mean(v).unwrap_or(Metrics {
+                abs_rel: f64::NAN,
+                ..Default::default()
+            })
+        })
+        .collect();
     Ok((f, it))
 }
 
@@ -378,16 +419,25 @@ mod tests {
         assert_eq!(a, b);
         assert!(wa.to_bytes().unwrap() == wb.to_bytes().unwrap());
         let dir = tempfile::tempdir().unwrap();
-        oa.save(&dir.path().join("o.safetensors")).unwrap();
+        oa.save(&dir.path().join("o.safetensors"), "test").unwrap();
+        assert_eq!(
+            AdamW::stored_run(&dir.path().join("o.safetensors"))
+                .unwrap()
+                .as_deref(),
+            Some("test")
+        );
         let back = AdamW::load(&dir.path().join("o.safetensors"), &wa).unwrap();
         assert_eq!(back.t, 2);
-        for (n, t) in &oa.m {
-            assert_eq!(
-                t.flatten_all().unwrap().to_vec1::<f32>().unwrap(),
-                back.m[n].flatten_all().unwrap().to_vec1::<f32>().unwrap()
-            );
+        let flat = |t: &Tensor| t.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        for n in oa.m.keys() {
+            assert_eq!(flat(&oa.m[n]), flat(&back.m[n]), "m.{n}");
+            assert_eq!(flat(&oa.v[n]), flat(&back.v[n]), "v.{n}");
         }
-        // Validation uses at most 1e6 seeds, the test set follows.
+        // The generated training seeds stay in their range, below validation and test.
+        for step in 0..1000 {
+            let (s, _) = train_scene_seed(9, step);
+            assert!((TRAIN_SEEDS..VAL_SEEDS).contains(&s));
+        }
         const { assert!(TRAIN_SEEDS + TRAIN_RANGE <= VAL_SEEDS && VAL_SEEDS + 1_000_000 <= TEST_SEEDS) };
     }
 }

@@ -168,8 +168,8 @@ impl Weights {
     }
 
     /// Parameters in total.
-    pub fn param_count(&self) -> usize {
-        self.vars.values().map(|v| v.elem_count()).sum()
+    pub fn param_count(&self) -> u64 {
+        self.vars.values().map(|v| v.elem_count() as u64).sum()
     }
 
     /// Serialises to safetensors bytes with the metadata of the module docs.

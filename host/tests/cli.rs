@@ -9,10 +9,17 @@ fn corrdepth(args: &[&str]) -> (bool, String, String) {
         .args(args)
         .output()
         .expect("run corrdepth");
+    let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
+    if !out.status.success() {
+        // The promise: exit status 1 and exactly one line on stderr.
+        assert_eq!(out.status.code(), Some(1), "exit status for {args:?}");
+        assert_eq!(stderr.lines().count(), 1, "stderr for {args:?}: {stderr}");
+        assert!(stderr.starts_with("error:"), "{stderr}");
+    }
     (
         out.status.success(),
         String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
+        stderr,
     )
 }
 
@@ -106,4 +113,10 @@ fn errors_are_one_line_and_leave_no_files() {
     assert!(!ok && err.starts_with("error:"), "{err}");
     let (ok, _, err) = corrdepth(&["info", "--spec", "huge"]);
     assert!(!ok && err.contains("unknown spec"), "{err}");
+    // Argument errors are one line too (clap's own message), with status 1.
+    let (ok, _, err) = corrdepth(&["estimate", "--no-such-flag"]);
+    assert!(!ok && err.contains("--no-such-flag"), "{err}");
+    // Random weights with a bad scene: the error alone, no warning line.
+    let (ok, _, _) = corrdepth(&["eval", "--scenes", p(&tmp.path().join("missing"))]);
+    assert!(!ok);
 }

@@ -61,7 +61,7 @@ fn ground_truth_flow_triangulates_to_ground_truth_depth() {
         let mut xy = vec![0.0; 2 * lw * lh];
         let mut front = vec![0u8; lw * lh];
         for (v, m) in low.sources.iter().zip(&matches) {
-            reproject(
+            let in_front = reproject(
                 Kernel::Simd,
                 &gt,
                 lw,
@@ -72,6 +72,10 @@ fn ground_truth_flow_triangulates_to_ground_truth_depth() {
                 &mut front,
             )
             .unwrap();
+            assert!(
+                in_front * 2 > lw * lh,
+                "scene {seed}: only {in_front} pixels in front"
+            );
             for i in 0..lw * lh {
                 if front[i] == 1 {
                     let e = ((xy[2 * i] - m[2 * i]).powi(2)
@@ -103,6 +107,12 @@ fn ground_truth_flow_triangulates_to_ground_truth_depth() {
     let mean = rels.iter().sum::<f64>() / rels.len() as f64;
     println!("triangulated GT flow: AbsRel per scene {rels:.5?}, mean {mean:.5}");
     assert!(mean <= 0.01, "mean AbsRel {mean}");
+    // The matches are exact by construction, so the bound of the issue (0.01) is
+    // loose: what remains is f32 rounding and the few filled no-parallax pixels.
+    assert!(
+        rels.iter().all(|&r| r <= 1e-3),
+        "a scene above 1e-3: {rels:?}"
+    );
 }
 
 /// The reference's pyramid (candle matmul + avg_pool2d) and lookup (gather) equal

@@ -19,6 +19,14 @@
 //!
 //! Int8 scales ([`Scales`]): either fixed by the caller (calibrated at export) or
 //! measured (`max |C_l| / 127` per level), which costs a second pass.
+//!
+//! Agreement of the kernels: the SIMD micro-kernel sums in another order and uses
+//! fused multiply-adds where the target has them (x86-64-v3, aarch64), so its f32
+//! values differ from the scalar kernel's by a few ulps of `sum |e_c f_c| / sqrt(d)`;
+//! after f16 rounding or int8 quantization that can move a value by one step.
+//!
+//! A correlation that overflows f32 (features of magnitude ~1e19) is reported as
+//! [`Error::BadParameter`], never stored.
 
 use super::{CorrElem, CorrPyramid, Shape, LEVELS};
 use crate::error::{check_len, Error};
@@ -35,7 +43,12 @@ const MR: usize = 4;
 /// source panels, `d * ceil(rows / 4) * 4` for the packed reference rows, and
 /// `rows * row_len` for the block. Both kernels take the same plan.
 pub const fn build_scratch_len(shape: Shape, rows_per_block: usize) -> usize {
-    panel_len(shape) + block_len(shape, rows_per_block)
+    let rows = if rows_per_block == 0 {
+        1
+    } else {
+        rows_per_block
+    };
+    panel_len(shape) + block_len(shape, rows)
 }
 
 /// Scratch after the panels for a block of `rows` rows.
@@ -124,7 +137,7 @@ impl<'a, T: CorrElem> CorrPyramid<'a, T> {
                     let mut p0 = 0;
                     while p0 < s.pixels() {
                         let nrows = rows.min(s.pixels() - p0);
-                        ctx.block(p0, nrows, apack, block);
+                        ctx.block_checked(p0, nrows, apack, block)?;
                         for r in 0..nrows {
                             let row = &block[r * s.row_len()..(r + 1) * s.row_len()];
                             for (l, m) in maxabs.iter_mut().enumerate() {
@@ -143,7 +156,7 @@ impl<'a, T: CorrElem> CorrPyramid<'a, T> {
         let mut p0 = 0;
         while p0 < s.pixels() {
             let nrows = rows.min(s.pixels() - p0);
-            ctx.block(p0, nrows, apack, block);
+            ctx.block_checked(p0, nrows, apack, block)?;
             for r in 0..nrows {
                 let src = &block[r * s.row_len()..(r + 1) * s.row_len()];
                 let dst = &mut self.data[(p0 + r) * s.row_len()..(p0 + r + 1) * s.row_len()];
@@ -195,6 +208,27 @@ impl Ctx<'_> {
         }
         for r in 0..nrows {
             pool_row(s, &mut block[r * rl..(r + 1) * rl]);
+        }
+    }
+
+    /// [`Ctx::block`], then a check that all its values are finite.
+    fn block_checked(
+        &self,
+        p0: usize,
+        nrows: usize,
+        apack: &mut [[f32; MR]],
+        block: &mut [f32],
+    ) -> Result<(), Error> {
+        self.block(p0, nrows, apack, block);
+        if block[..nrows * self.s.row_len()]
+            .iter()
+            .all(|v| v.is_finite())
+        {
+            Ok(())
+        } else {
+            Err(Error::BadParameter {
+                what: "correlation overflows f32 (features too large)",
+            })
         }
     }
 }

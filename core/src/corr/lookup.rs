@@ -3,7 +3,8 @@
 //! Kernels (both produce the layout of the module docs of [`super`]):
 //! - [`Kernel::Scalar`]: each of the 49 samples of a level is an independent
 //!   bilinear read of four neighbours with per-neighbour bounds checks,
-//!   `v = (1-fx)(1-fy) v00 + fx (1-fy) v10 + (1-fx) fy v01 + fx fy v11`.
+//!   `v = (1-fx)(1-fy) v00 + fx (1-fy) v10 + (1-fx) fy v01 + fx fy v11`, with
+//!   `(fx, fy)` the fractional part of the level centre (the offsets are integers).
 //! - [`Kernel::Simd`]: the offsets are integers, so all 49 samples of a level share
 //!   the fractional weights `(fx, fy)`. The 8x9 patch around the centre is read once
 //!   (zero padded, dequantized), interpolated along x for all 8 rows with
@@ -129,13 +130,13 @@ pub(crate) fn sample_scalar<T: CorrElem>(
             o.fill(0.0);
             continue;
         }
+        // Integer offsets: every sample shares the centre's fractional part.
+        let (x0, y0) = (libm::floorf(cx), libm::floorf(cy));
+        let (fx, fy) = (cx - x0, cy - y0);
         for dx in 0..WINDOW {
             for dy in 0..WINDOW {
-                let sx = cx + (dx as f32 - RADIUS as f32);
-                let sy = cy + (dy as f32 - RADIUS as f32);
-                let (x0, y0) = (libm::floorf(sx), libm::floorf(sy));
-                let (fx, fy) = (sx - x0, sy - y0);
-                let (xi, yi) = (x0 as isize, y0 as isize);
+                let xi = x0 as isize + dx as isize - RADIUS as isize;
+                let yi = y0 as isize + dy as isize - RADIUS as isize;
                 let v00 = pyr.value(p, l, xi, yi);
                 let v10 = pyr.value(p, l, xi + 1, yi);
                 let v01 = pyr.value(p, l, xi, yi + 1);

@@ -86,11 +86,19 @@ impl Shape {
     }
     /// Height of level `l`: `h >> l`.
     pub const fn level_h(&self, l: usize) -> usize {
-        self.h >> l
+        if l >= LEVELS {
+            0
+        } else {
+            self.h >> l
+        }
     }
     /// Width of level `l`: `w >> l`.
     pub const fn level_w(&self, l: usize) -> usize {
-        self.w >> l
+        if l >= LEVELS {
+            0
+        } else {
+            self.w >> l
+        }
     }
     /// Offset of level `l` inside a row.
     pub const fn level_offset(&self, l: usize) -> usize {
@@ -107,8 +115,11 @@ impl Shape {
         self.level_offset(LEVELS)
     }
 
-    /// Checks that no dimension is zero and sizes fit in `usize` with room to spare
-    /// (at most 2^31 elements in a pyramid).
+    /// Checks that no dimension is zero and that the sizes of this module's buffers
+    /// fit the target's `usize`: the f32 pyramid storage of four views (the largest
+    /// buffer a caller plans) must stay below `usize::MAX / 2` bytes, so no `const fn`
+    /// size of a validated shape overflows (on 32-bit targets that limits the
+    /// feature map to about 100x100 pixels).
     pub fn validate(&self) -> Result<(), Error> {
         if self.h == 0 || self.w == 0 || self.d == 0 {
             return Err(Error::BadDimensions {
@@ -116,12 +127,21 @@ impl Shape {
             });
         }
         let big = Error::BadDimensions {
-            what: "feature map too large (pyramid over 2^31 elements)",
+            what: "feature map too large for this target's address space",
         };
-        let px = self.h.checked_mul(self.w).ok_or(big)?;
-        let n = px.checked_mul(px).ok_or(big)?;
-        px.checked_mul(self.d).ok_or(big)?;
-        if n > (1usize << 31) / 2 {
+        let (h, w, d) = (self.h as u64, self.w as u64, self.d as u64);
+        let px = h.checked_mul(w).ok_or(big)?;
+        // row_len <= 4/3 px: 4 views x 4 bytes x px x row_len <= 22 px^2 bytes.
+        let storage = px
+            .checked_mul(px)
+            .and_then(|v| v.checked_mul(22))
+            .ok_or(big)?;
+        let feats = px
+            .checked_mul(d)
+            .and_then(|v| v.checked_mul(64))
+            .ok_or(big)?;
+        let limit = (usize::MAX / 2) as u64;
+        if storage > limit || feats > limit {
             return Err(big);
         }
         Ok(())
@@ -290,7 +310,10 @@ impl<'a, T: CorrElem> CorrPyramid<'a, T> {
             });
         }
         let mut p = Self::new(shape, data)?;
-        p.scales = scales;
+        // Float storage has no scales: they stay 1.
+        if T::QUANTIZED {
+            p.scales = scales;
+        }
         Ok(p)
     }
 

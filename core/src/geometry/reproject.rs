@@ -30,6 +30,11 @@ pub fn reproject(
     out_xy: &mut [f32],
     out_front: &mut [u8],
 ) -> Result<usize, Error> {
+    if w == 0 || h == 0 {
+        return Err(Error::BadDimensions {
+            what: "depth map has a zero dimension",
+        });
+    }
     let n = w.checked_mul(h).ok_or(Error::BadDimensions {
         what: "depth map too large",
     })?;

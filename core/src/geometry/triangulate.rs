@@ -85,6 +85,7 @@ impl TriangulationConfig {
             && self.min_parallax >= 0.0
             && self.min_depth.is_finite()
             && self.min_depth >= 0.0
+            && self.max_depth.is_finite()
             && self.max_depth > self.min_depth
             && self.fallback_depth.is_finite()
             && self.fallback_depth > 0.0;
@@ -198,7 +199,8 @@ fn classify(s: &Sums, nviews: usize, cfg: &TriangulationConfig) -> PointEstimate
         }
     }
     let df = d as f32;
-    if df < cfg.min_depth || df > cfg.max_depth {
+    // The f32 value must itself be a usable depth (no overflow to inf, no underflow to 0).
+    if !(df.is_finite() && df > 0.0) || df < cfg.min_depth || df > cfg.max_depth {
         return invalid(flags::OUT_OF_RANGE, parallax);
     }
     PointEstimate {
@@ -317,6 +319,11 @@ pub fn triangulate_map(
     let vf = check_views(k_ref, views)?;
     let vf = &vf[..views.len()];
     cfg.validate()?;
+    if w == 0 || h == 0 {
+        return Err(Error::BadDimensions {
+            what: "map has a zero dimension",
+        });
+    }
     let n = w.checked_mul(h).ok_or(Error::BadDimensions {
         what: "map too large",
     })?;
