@@ -73,15 +73,8 @@ enum Command {
         /// Output folder.
         #[arg(long)]
         out: PathBuf,
-        /// Weights (safetensors). Without it, random weights of --spec (untrained!).
-        #[arg(long)]
-        weights: Option<PathBuf>,
-        /// Spec of random weights when --weights is not given.
-        #[arg(long, default_value = "tiny")]
-        spec: String,
-        /// Seed of random weights when --weights is not given.
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
+        #[command(flatten)]
+        net: WeightArgs,
         /// Which tuple of the manifest.
         #[arg(long, default_value_t = 0)]
         tuple: usize,
@@ -125,25 +118,32 @@ enum Command {
         /// Folder holding scene folders (each with manifest.json).
         #[arg(long)]
         scenes: PathBuf,
-        /// Weights (safetensors). Without it, random weights of --spec (untrained!).
-        #[arg(long)]
-        weights: Option<PathBuf>,
-        /// Spec of random weights when --weights is not given.
-        #[arg(long, default_value = "tiny")]
-        spec: String,
-        /// Seed of random weights when --weights is not given.
-        #[arg(long, default_value_t = 0)]
-        seed: u64,
+        #[command(flatten)]
+        net: WeightArgs,
         /// Also write the per-scene and mean metrics as JSON here.
         #[arg(long)]
         json: Option<PathBuf>,
     },
 }
 
-fn load_weights(path: &Option<PathBuf>, spec: &str, seed: u64) -> Result<Weights> {
-    let w = match path {
+/// Which weights a command runs with.
+#[derive(clap::Args)]
+struct WeightArgs {
+    /// Weights (safetensors). Without it, random weights of --spec (untrained!).
+    #[arg(long)]
+    weights: Option<PathBuf>,
+    /// Spec of random weights when --weights is not given.
+    #[arg(long, default_value = "tiny")]
+    spec: String,
+    /// Seed of random weights when --weights is not given.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+}
+
+fn load_weights(a: &WeightArgs) -> Result<Weights> {
+    let w = match &a.weights {
         Some(p) => Weights::load(p)?,
-        None => Weights::init(&spec_by_name(spec)?, seed)?,
+        None => Weights::init(&spec_by_name(&a.spec)?, a.seed)?,
     };
     Ok(w)
 }
@@ -522,16 +522,14 @@ fn run(cli: Cli) -> Result<()> {
         Command::Estimate {
             scene,
             out,
-            weights,
-            spec,
-            seed,
+            net,
             tuple,
             backend,
         } => {
             if backend != "reference" {
                 bail!("backend `{backend}` is not available yet (only `reference`)");
             }
-            let w = load_weights(&weights, &spec, seed)?;
+            let w = load_weights(&net)?;
             let (m, dir) = Manifest::load(&scene)?;
             let pb = spinner("estimating depth");
             let e = estimate(&m, &dir, tuple, &w);
@@ -600,14 +598,8 @@ fn run(cli: Cli) -> Result<()> {
             val_scenes,
             resume,
         ),
-        Command::Eval {
-            scenes,
-            weights,
-            spec,
-            seed,
-            json,
-        } => {
-            let w = load_weights(&weights, &spec, seed)?;
+        Command::Eval { scenes, net, json } => {
+            let w = load_weights(&net)?;
             let dirs = scene_dirs(&scenes)?;
             let pb = bar(dirs.len() as u64, "evaluating");
             let mut rows = Vec::new();

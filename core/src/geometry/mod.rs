@@ -24,3 +24,18 @@ pub use triangulate::{
     flags, triangulate_map, triangulate_point, PointEstimate, TriangulationConfig,
     TriangulationStats,
 };
+
+/// Pixels `w * h` and interleaved-coordinate length `2 w h` of a map, or an error
+/// for a zero side or a size that overflows `usize`.
+pub(crate) fn map_len(w: usize, h: usize) -> Result<(usize, usize), crate::Error> {
+    if w == 0 || h == 0 {
+        return Err(crate::Error::BadDimensions {
+            what: "map has a zero dimension",
+        });
+    }
+    let big = crate::Error::BadDimensions {
+        what: "map too large",
+    };
+    let n = w.checked_mul(h).ok_or(big)?;
+    Ok((n, n.checked_mul(2).ok_or(big)?))
+}

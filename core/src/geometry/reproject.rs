@@ -30,22 +30,9 @@ pub fn reproject(
     out_xy: &mut [f32],
     out_front: &mut [u8],
 ) -> Result<usize, Error> {
-    if w == 0 || h == 0 {
-        return Err(Error::BadDimensions {
-            what: "depth map has a zero dimension",
-        });
-    }
-    let n = w.checked_mul(h).ok_or(Error::BadDimensions {
-        what: "depth map too large",
-    })?;
+    let (n, n2) = super::map_len(w, h)?;
     check_len("depth", depth, n)?;
-    check_len(
-        "out_xy",
-        out_xy,
-        n.checked_mul(2).ok_or(Error::BadDimensions {
-            what: "depth map too large",
-        })?,
-    )?;
+    check_len("out_xy", out_xy, n2)?;
     check_len("out_front", out_front, n)?;
     k_ref.validate(0)?;
     view.k.validate(1)?;

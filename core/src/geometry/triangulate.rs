@@ -319,18 +319,8 @@ pub fn triangulate_map(
     let vf = check_views(k_ref, views)?;
     let vf = &vf[..views.len()];
     cfg.validate()?;
-    if w == 0 || h == 0 {
-        return Err(Error::BadDimensions {
-            what: "map has a zero dimension",
-        });
-    }
-    let n = w.checked_mul(h).ok_or(Error::BadDimensions {
-        what: "map too large",
-    })?;
+    let (n, n2) = super::map_len(w, h)?;
     check_len("matches", matches, views.len())?;
-    let n2 = n.checked_mul(2).ok_or(Error::BadDimensions {
-        what: "map too large",
-    })?;
     for m in matches {
         check_len("matches[k]", m, n2)?;
     }
