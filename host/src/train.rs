@@ -235,12 +235,15 @@ impl AdamW {
             let Some(g) = grads.get(var.as_tensor()) else {
                 continue;
             };
-            let g = g.clamp(-1.0f32, 1.0f32)?;
-            let m = ((self.m[n].clone() * b1)? + (&g * (1.0 - b1))?)?;
-            let v = ((self.v[n].clone() * b2)? + (g.sqr()? * (1.0 - b2))?)?;
+            // Detached throughout: a gradient tensor can hold the whole forward graph
+            // of its step, and moments that referenced it would keep every step's
+            // graph alive (memory grows without bound).
+            let g = g.detach().clamp(-1.0f32, 1.0f32)?;
+            let m = ((self.m[n].clone() * b1)? + (&g * (1.0 - b1))?)?.detach();
+            let v = ((self.v[n].clone() * b2)? + (g.sqr()? * (1.0 - b2))?)?.detach();
             let upd = ((&m / c1)? / ((&v / c2)?.sqrt()? + eps)?)?;
-            let theta = var.as_tensor();
-            let next = ((theta * (1.0 - lr * wd))? - (upd * lr)?)?;
+            let theta = var.as_tensor().detach();
+            let next = ((theta * (1.0 - lr * wd))? - (upd * lr)?)?.detach();
             var.set(&next)?;
             self.m.insert(n.clone(), m);
             self.v.insert(n.clone(), v);
@@ -428,6 +431,11 @@ mod tests {
         );
         let back = AdamW::load(&dir.path().join("o.safetensors"), &wa).unwrap();
         assert_eq!(back.t, 2);
+        // The moments hold no autograd graph (else every step's graph would be kept).
+        assert!(
+            oa.m.values().chain(oa.v.values()).all(|t| !t.track_op()),
+            "optimiser state tracks ops"
+        );
         let flat = |t: &Tensor| t.flatten_all().unwrap().to_vec1::<f32>().unwrap();
         for n in oa.m.keys() {
             assert_eq!(flat(&oa.m[n]), flat(&back.m[n]), "m.{n}");
