@@ -22,11 +22,13 @@ pub const ALIGN: usize = 16;
 /// Plain-old-data element types the arena may hand out.
 ///
 /// # Safety
-/// Implementors must be `Copy`, have no padding, accept the all-zero bit pattern
-/// as a valid value, and have an alignment of at most [`ALIGN`].
+/// Implementors must be `Copy`, have no padding, accept **every** bit pattern
+/// (in particular all-zero) as a valid value, and have an alignment of at most
+/// [`ALIGN`]: buffers are reinterpreted from bytes (the engine's arena regions, the
+/// weights file).
 pub unsafe trait Element: Copy + 'static {}
 
-// SAFETY: primitive numeric types: no padding, all-zero is a valid value, align <= 16.
+// SAFETY: primitive numeric types: no padding, every bit pattern is valid, align <= 16.
 unsafe impl Element for u8 {}
 unsafe impl Element for i8 {}
 unsafe impl Element for u16 {}
@@ -116,6 +118,21 @@ impl<'a> Arena<'a> {
         // bytes are a valid T (Element's contract).
         Ok(unsafe { core::slice::from_raw_parts_mut(head.as_mut_ptr().cast::<T>(), n) })
     }
+}
+
+/// Views `bytes` as `n` elements of `T` without touching them (their bytes are
+/// whatever an earlier phase left there). Errors when `bytes` is misaligned for
+/// `T` or shorter than `n` elements.
+pub fn cast_mut<T: Element>(bytes: &mut [u8], n: usize) -> Result<&mut [T], Error> {
+    let need = n.checked_mul(size_of::<T>()).unwrap_or(usize::MAX);
+    if need > bytes.len() || bytes.as_ptr() as usize % align_of::<T>() != 0 {
+        return Err(Error::BadParameter {
+            what: "arena region misaligned or too short (internal layout error)",
+        });
+    }
+    // SAFETY: aligned for T, at least n * size_of::<T>() bytes, exclusively
+    // borrowed for the returned lifetime, and every bit pattern is a valid T.
+    Ok(unsafe { core::slice::from_raw_parts_mut(bytes.as_mut_ptr().cast::<T>(), n) })
 }
 
 #[cfg(test)]

@@ -59,6 +59,14 @@ pub enum Error {
         /// Largest number supported.
         max: usize,
     },
+    /// A weights file that is truncated, corrupted, of another version or spec, or
+    /// lacks a tensor the network needs.
+    BadWeights {
+        /// The layer or tensor concerned (`""` for the file as a whole).
+        tensor: &'static str,
+        /// What is wrong.
+        what: &'static str,
+    },
     /// A numeric parameter out of range (e.g. a non-positive quantization scale).
     BadParameter {
         /// Which parameter, and the rule it breaks.
@@ -97,6 +105,8 @@ impl fmt::Display for Error {
                     "{got} source views given, between {min} and {max} supported"
                 )
             }
+            Error::BadWeights { tensor: "", what } => write!(f, "bad weights file: {what}"),
+            Error::BadWeights { tensor, what } => write!(f, "bad weights file: `{tensor}`: {what}"),
             Error::BadParameter { what } => write!(f, "bad parameter: {what}"),
         }
     }
@@ -142,6 +152,9 @@ impl defmt::Format for Error {
                 min,
                 max
             ),
+            Error::BadWeights { tensor, what } => {
+                defmt::write!(f, "bad weights: {=str}: {=str}", tensor, what)
+            }
             Error::BadParameter { what } => defmt::write!(f, "bad parameter: {=str}", what),
         }
     }

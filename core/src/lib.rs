@@ -24,12 +24,17 @@
 
 pub mod arena;
 pub mod corr;
+pub mod engine;
 pub mod error;
 pub mod geometry;
+pub mod nn;
 pub mod spec;
+pub mod weights;
 
 pub use arena::Arena;
+pub use engine::{Engine, Input, NoTaps, RunStats, Tap, TapData, Taps};
 pub use error::Error;
+pub use weights::{Precision, WeightsFile};
 
 /// Which implementation of a kernel to run.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]

@@ -12,6 +12,8 @@
 //! The float reference network follows (see the issues); the benchmark comparing
 //! the core's correlation volume with `candle-core` lives in `benches/`.
 
+pub mod corenet;
+pub mod export;
 pub mod io;
 pub mod metrics;
 pub mod pipeline;

@@ -376,3 +376,103 @@ fn pool_row(s: Shape, row: &mut [f32]) {
         }
     }
 }
+
+/// Scratch i32 elements [`CorrPyramid::build_q8`] needs: one row.
+pub const fn build_q8_scratch_len(shape: Shape) -> usize {
+    shape.row_len()
+}
+
+impl CorrPyramid<'_, i8> {
+    /// Builds an int8 pyramid from int8 features, in integers only (bit-identical
+    /// on every target and for both kernels).
+    ///
+    /// Level 0 holds the exact dot products `acc = sum_c e[c] f[c]` (int32); level
+    /// `l` sums 2x2 blocks of level `l - 1` (so it holds sums of `4^l` level-0
+    /// values, floor pooling as for float). Each level is stored as
+    /// `requant[l].to_i8(acc_l)`: the exporter chooses `requant[l]` as the factor
+    /// `s_ref s_src / (sqrt(D) 4^l scale_l)`, so the stored value times
+    /// `scales[l]` is the correlation of DESIGN.md. `row` needs
+    /// [`build_q8_scratch_len`] elements. Kernels: [`Kernel::Simd`] takes four
+    /// source pixels per step with the convolution's int8 dot product.
+    #[allow(clippy::too_many_arguments)]
+    pub fn build_q8(
+        &mut self,
+        kernel: Kernel,
+        ref_feat: &[i8],
+        src_feat: &[i8],
+        requant: &[crate::nn::Requant; LEVELS],
+        scales: [f32; LEVELS],
+        row: &mut [i32],
+    ) -> Result<(), Error> {
+        let s = self.shape;
+        let (n, d) = (s.pixels(), s.d);
+        check_len("ref_feat", ref_feat, n * d)?;
+        check_len("src_feat", src_feat, n * d)?;
+        if row.len() < s.row_len() {
+            return Err(Error::BufferSize {
+                buffer: "q8 build scratch",
+                expected: s.row_len(),
+                got: row.len(),
+            });
+        }
+        if scales.iter().any(|v| !(v.is_finite() && *v > 0.0))
+            || requant.iter().any(|r| !r.is_valid())
+        {
+            return Err(Error::BadParameter {
+                what: "int8 pyramid scales or requantization out of range",
+            });
+        }
+        if d > 1 << 16 {
+            return Err(Error::BadDimensions {
+                what: "feature channels too many for int32 correlation sums",
+            });
+        }
+        self.scales = scales;
+        let row = &mut row[..s.row_len()];
+        for p in 0..n {
+            let e = &ref_feat[p * d..(p + 1) * d];
+            let l0 = &mut row[..n];
+            match kernel {
+                Kernel::Scalar => {
+                    for (q, o) in l0.iter_mut().enumerate() {
+                        *o = crate::nn::conv::dot_i8_scalar(e, &src_feat[q * d..(q + 1) * d]);
+                    }
+                }
+                Kernel::Simd => {
+                    let mut q = 0;
+                    while q < n {
+                        let nb = (n - q).min(4);
+                        let sums =
+                            crate::nn::conv::dot4_i8(e, &src_feat[q * d..(q + nb) * d], d, nb);
+                        l0[q..q + nb].copy_from_slice(&sums[..nb]);
+                        q += nb;
+                    }
+                }
+            }
+            for l in 1..LEVELS {
+                let (hp, wp) = (s.level_h(l - 1), s.level_w(l - 1));
+                let (hl, wl) = (s.level_h(l), s.level_w(l));
+                let (prev, cur) =
+                    row[s.level_offset(l - 1)..s.level_offset(l + 1)].split_at_mut(hp * wp);
+                for y in 0..hl {
+                    for x in 0..wl {
+                        let a = (2 * y) * wp + 2 * x;
+                        let b = a + wp;
+                        cur[y * wl + x] = prev[a]
+                            .wrapping_add(prev[a + 1])
+                            .wrapping_add(prev[b])
+                            .wrapping_add(prev[b + 1]);
+                    }
+                }
+            }
+            let dst = &mut self.data[p * s.row_len()..(p + 1) * s.row_len()];
+            for (l, rq) in requant.iter().enumerate() {
+                let seg = s.level_offset(l)..s.level_offset(l + 1);
+                for (o, v) in dst[seg.clone()].iter_mut().zip(&row[seg]) {
+                    *o = rq.to_i8(*v, -127);
+                }
+            }
+        }
+        Ok(())
+    }
+}

@@ -73,32 +73,50 @@ pub fn lookup_fused<T: CorrElem>(
     }
     check_len("lookup out", out, n * CHANNELS)?;
 
-    let mut tmp = [0.0f32; CHANNELS];
     for (p, o) in out.chunks_exact_mut(CHANNELS).enumerate() {
-        o.fill(0.0);
-        let mut count = 0u32;
-        for v in views {
-            if v.front[p] == 0 {
-                continue;
-            }
-            let (x, y) = (v.coords[2 * p], v.coords[2 * p + 1]);
-            match kernel {
-                Kernel::Scalar => sample_scalar(v.pyramid, p, x, y, &mut tmp),
-                Kernel::Simd => sample_simd(v.pyramid, p, x, y, &mut tmp),
-            }
-            match (fusion, count) {
-                (Fusion::Mean, _) => o.iter_mut().zip(&tmp).for_each(|(a, b)| *a += b),
-                (Fusion::Max, 0) => o.copy_from_slice(&tmp),
-                (Fusion::Max, _) => o.iter_mut().zip(&tmp).for_each(|(a, b)| *a = a.max(*b)),
-            }
-            count += 1;
-        }
-        if fusion == Fusion::Mean && count > 1 {
-            let c = count as f32;
-            o.iter_mut().for_each(|a| *a /= c);
-        }
+        let o: &mut [f32; CHANNELS] = o.try_into().map_err(|_| Error::BadDimensions {
+            what: "lookup output row",
+        })?;
+        lookup_pixel(kernel, views, fusion, p, o);
     }
     Ok(())
+}
+
+/// The fused lookup of one reference pixel `p` into `o` (what [`lookup_fused`]
+/// writes for that pixel), without the argument checks: every view's `coords`
+/// and `front` must cover `p` (out-of-range pixels read as "no view in front").
+/// Returns the number of views in front.
+pub fn lookup_pixel<T: CorrElem>(
+    kernel: Kernel,
+    views: &[ViewLookup<'_, '_, T>],
+    fusion: Fusion,
+    p: usize,
+    o: &mut [f32; CHANNELS],
+) -> u32 {
+    let mut tmp = [0.0f32; CHANNELS];
+    o.fill(0.0);
+    let mut count = 0u32;
+    for v in views {
+        if v.front.get(p).copied().unwrap_or(0) == 0 || 2 * p + 1 >= v.coords.len() {
+            continue;
+        }
+        let (x, y) = (v.coords[2 * p], v.coords[2 * p + 1]);
+        match kernel {
+            Kernel::Scalar => sample_scalar(v.pyramid, p, x, y, &mut tmp),
+            Kernel::Simd => sample_simd(v.pyramid, p, x, y, &mut tmp),
+        }
+        match (fusion, count) {
+            (Fusion::Mean, _) => o.iter_mut().zip(&tmp).for_each(|(a, b)| *a += b),
+            (Fusion::Max, 0) => o.copy_from_slice(&tmp),
+            (Fusion::Max, _) => o.iter_mut().zip(&tmp).for_each(|(a, b)| *a = a.max(*b)),
+        }
+        count += 1;
+    }
+    if fusion == Fusion::Mean && count > 1 {
+        let c = count as f32;
+        o.iter_mut().for_each(|a| *a /= c);
+    }
+    count
 }
 
 /// Level-`l` centre of level-0 position `c`.
@@ -114,8 +132,9 @@ fn near(c: f32, n: usize) -> bool {
     c > -(RADIUS as f32) - 1.0 && c < (n + RADIUS) as f32
 }
 
-/// Scalar reference of one view's 196 samples.
-pub(crate) fn sample_scalar<T: CorrElem>(
+/// Scalar reference of one view's 196 samples for reference pixel `p` at level-0
+/// source position `(x, y)`.
+pub fn sample_scalar<T: CorrElem>(
     pyr: &CorrPyramid<'_, T>,
     p: usize,
     x: f32,
@@ -156,7 +175,7 @@ const PR: usize = WINDOW + 1;
 const PC: usize = WINDOW + 2;
 
 /// SIMD version of [`sample_scalar`].
-pub(crate) fn sample_simd<T: CorrElem>(
+pub fn sample_simd<T: CorrElem>(
     pyr: &CorrPyramid<'_, T>,
     p: usize,
     x: f32,

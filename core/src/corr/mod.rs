@@ -28,8 +28,8 @@
 mod build;
 mod lookup;
 
-pub use build::{build_scratch_len, Scales};
-pub use lookup::{lookup_fused, Fusion, ViewLookup};
+pub use build::{build_q8_scratch_len, build_scratch_len, Scales};
+pub use lookup::{lookup_fused, lookup_pixel, sample_scalar, sample_simd, Fusion, ViewLookup};
 
 use crate::arena::{bytes_for, Arena, Element};
 use crate::error::{check_len, Error};

@@ -1,0 +1,13 @@
+//! Network kernels: convolution ([`conv`]), upsampling, residual add and GRU gate
+//! arithmetic ([`ops`]), and the integer formats of the q8 path ([`quant`]).
+//!
+//! Maps are HWC (channels innermost), row-major. Every kernel comes as a scalar
+//! reference and (where it matters for speed) a SIMD version selected by
+//! [`crate::Kernel`]; tests hold them together (q8 bit-exactly).
+
+pub mod conv;
+pub mod ops;
+pub mod quant;
+
+pub use conv::{conv_float, conv_q8, conv_scratch_len, ConvShape, FloatElem, Part, QOut};
+pub use quant::Requant;

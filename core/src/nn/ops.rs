@@ -1,0 +1,209 @@
+//! Element-wise and resampling kernels over HWC maps: bilinear 2x upsampling,
+//! residual add + ReLU, and the GRU cell's gate arithmetic, each in float and q8.
+//!
+//! Upsampling follows the project's pixel-centre rule: output index `i` samples
+//! input position `(i + 0.5) / 2 - 0.5`, clamped to `[0, n - 1]`, bilinearly (the
+//! weights are 0, 1/4, 3/4 or 1). Float: `(1 - fy) ((1 - fx) v00 + fx v10) + fy
+//! ((1 - fx) v01 + fx v11)` in f32. q8: the same with the weights in quarters, the
+//! sum in sixteenths rounded by `(s + 8) >> 4` (ties toward +infinity); the scale
+//! is unchanged.
+
+use super::conv::FloatElem;
+use super::quant::{mul_q15, q15_to_i8, sigmoid_q, tanh_q};
+use crate::error::{check_len, Error};
+
+/// Source index pair and the weight of the second, in quarters, for output `i` of
+/// a 2x upsampling of `n` samples.
+#[inline]
+fn taps(i: usize, n: usize) -> (usize, usize, i32) {
+    // (i + 0.5) / 2 - 0.5 = (2i - 1) / 4.
+    let q = 2 * i as isize - 1; // position in quarters
+    if q <= 0 {
+        return (0, 0, 0);
+    }
+    let i0 = (q / 4) as usize;
+    let f = (q % 4) as i32;
+    if i0 >= n - 1 {
+        return (n - 1, n - 1, 0);
+    }
+    (i0, i0 + 1, f)
+}
+
+fn check_up<T, U>(h: usize, w: usize, c: usize, src: &[T], dst: &[U]) -> Result<(), Error> {
+    if h == 0 || w == 0 || c == 0 {
+        return Err(Error::BadDimensions {
+            what: "upsampling of an empty map",
+        });
+    }
+    check_len("upsample input", src, h * w * c)?;
+    check_len("upsample output", dst, 4 * h * w * c)
+}
+
+/// Bilinear 2x upsampling of a float `h x w x c` map into `2h x 2w x c`.
+pub fn up2_float<T: FloatElem, U: FloatElem>(
+    h: usize,
+    w: usize,
+    c: usize,
+    src: &[T],
+    dst: &mut [U],
+) -> Result<(), Error> {
+    check_up(h, w, c, src, dst)?;
+    for oy in 0..2 * h {
+        let (y0, y1, fy) = taps(oy, h);
+        let fy = fy as f32 * 0.25;
+        for ox in 0..2 * w {
+            let (x0, x1, fx) = taps(ox, w);
+            let fx = fx as f32 * 0.25;
+            let o = &mut dst[(oy * 2 * w + ox) * c..(oy * 2 * w + ox + 1) * c];
+            for (ch, v) in o.iter_mut().enumerate() {
+                let g = |y: usize, x: usize| src[(y * w + x) * c + ch].to_f32();
+                let top = (1.0 - fx) * g(y0, x0) + fx * g(y0, x1);
+                let bot = (1.0 - fx) * g(y1, x0) + fx * g(y1, x1);
+                *v = U::from_f32((1.0 - fy) * top + fy * bot);
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Bilinear 2x upsampling of an int8 map (same scale in and out).
+pub fn up2_i8(h: usize, w: usize, c: usize, src: &[i8], dst: &mut [i8]) -> Result<(), Error> {
+    check_up(h, w, c, src, dst)?;
+    for oy in 0..2 * h {
+        let (y0, y1, fy) = taps(oy, h);
+        for ox in 0..2 * w {
+            let (x0, x1, fx) = taps(ox, w);
+            let o = &mut dst[(oy * 2 * w + ox) * c..(oy * 2 * w + ox + 1) * c];
+            for (ch, v) in o.iter_mut().enumerate() {
+                let g = |y: usize, x: usize| src[(y * w + x) * c + ch] as i32;
+                let top = (4 - fx) * g(y0, x0) + fx * g(y0, x1);
+                let bot = (4 - fx) * g(y1, x0) + fx * g(y1, x1);
+                *v = (((4 - fy) * top + fy * bot + 8) >> 4).clamp(-127, 127) as i8;
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Residual block output, float: `y = relu(x + y)` in place.
+pub fn add_relu_float<T: FloatElem>(x: &[T], y: &mut [T]) -> Result<(), Error> {
+    check_len("residual output", y, x.len())?;
+    for (a, b) in x.iter().zip(y.iter_mut()) {
+        *b = T::from_f32((a.to_f32() + b.to_f32()).max(0.0));
+    }
+    Ok(())
+}
+
+/// Residual block output, q8: `y = clamp((x mx + y my + 2^15) >> 16, 0, 127)`
+/// (`mx = round(2^16 s_x / s_out)`, `my` likewise; the sum in i64).
+pub fn add_relu_q8(x: &[i8], y: &mut [i8], mx: i32, my: i32) -> Result<(), Error> {
+    check_len("residual output", y, x.len())?;
+    for (a, b) in x.iter().zip(y.iter_mut()) {
+        let s = *a as i64 * mx as i64 + *b as i64 * my as i64 + (1 << 15);
+        *b = (s >> 16).clamp(0, 127) as i8;
+    }
+    Ok(())
+}
+
+/// `sigmoid(x) = (1 + tanh(x / 2)) / 2` (the reference's form, no overflow).
+#[inline]
+pub fn sigmoid(x: f32) -> f32 {
+    0.5 * (1.0 + libm::tanhf(0.5 * x))
+}
+
+/// Float gate arithmetic, step 1: `z = sigmoid(z)`, `r = sigmoid(r)` in place, and
+/// `rh = r * h`.
+pub fn gru_gates_float<T: FloatElem>(
+    h: &[T],
+    z: &mut [T],
+    r: &mut [T],
+    rh: &mut [T],
+) -> Result<(), Error> {
+    let n = h.len();
+    check_len("gru z", z, n)?;
+    check_len("gru r", r, n)?;
+    check_len("gru rh", rh, n)?;
+    for i in 0..n {
+        z[i] = T::from_f32(sigmoid(z[i].to_f32()));
+        let rv = sigmoid(r[i].to_f32());
+        r[i] = T::from_f32(rv);
+        rh[i] = T::from_f32(rv * h[i].to_f32());
+    }
+    Ok(())
+}
+
+/// Float gate arithmetic, step 2: `h = h + z (tanh(q) - h)` in place.
+pub fn gru_update_float<T: FloatElem>(h: &mut [T], z: &[T], q: &[T]) -> Result<(), Error> {
+    let n = h.len();
+    check_len("gru z", z, n)?;
+    check_len("gru q", q, n)?;
+    for i in 0..n {
+        let hv = h[i].to_f32();
+        let qv = libm::tanhf(q[i].to_f32());
+        h[i] = T::from_f32(hv + z[i].to_f32() * (qv - hv));
+    }
+    Ok(())
+}
+
+/// q8 gate arithmetic, step 1: `z`, `r` (Q3.12 in) become Q0.15 gates in place;
+/// `rh8 = q15_to_i8(r h)` (the int8 input of `convq`).
+pub fn gru_gates_q8(h: &[i16], z: &mut [i16], r: &mut [i16], rh8: &mut [i8]) -> Result<(), Error> {
+    let n = h.len();
+    check_len("gru z", z, n)?;
+    check_len("gru r", r, n)?;
+    check_len("gru rh", rh8, n)?;
+    for i in 0..n {
+        z[i] = sigmoid_q(z[i]);
+        r[i] = sigmoid_q(r[i]);
+        rh8[i] = q15_to_i8(mul_q15(r[i] as i32, h[i] as i32) as i16);
+    }
+    Ok(())
+}
+
+/// q8 gate arithmetic, step 2: `h = sat(h + ((z (tanh(q) - h) + 2^14) >> 15))` in
+/// Q0.15, and `h8 = q15_to_i8(h)`.
+pub fn gru_update_q8(h: &mut [i16], z: &[i16], q: &[i16], h8: &mut [i8]) -> Result<(), Error> {
+    let n = h.len();
+    check_len("gru z", z, n)?;
+    check_len("gru q", q, n)?;
+    check_len("gru h8", h8, n)?;
+    for i in 0..n {
+        let hv = h[i] as i32;
+        let qv = tanh_q(q[i]) as i32;
+        let v = (hv + mul_q15(z[i] as i32, qv - hv)).clamp(-32767, 32767) as i16;
+        h[i] = v;
+        h8[i] = q15_to_i8(v);
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn upsampling_weights_follow_the_centre_rule() {
+        for n in [1usize, 2, 5, 20] {
+            for i in 0..2 * n {
+                let (a, b, f) = taps(i, n);
+                let s = crate::geometry::scale_coord(i as f32, 2.0).clamp(0.0, (n - 1) as f32);
+                let v = a as f32 + (b as f32 - a as f32) * f as f32 * 0.25;
+                assert!((v - s).abs() < 1e-6, "n {n} i {i}: {v} vs {s}");
+            }
+        }
+    }
+
+    #[test]
+    fn int_and_float_upsampling_agree() {
+        let (h, w, c) = (3, 5, 2);
+        let src: [i8; 30] = core::array::from_fn(|i| (i as i8 * 37) % 100 - 50);
+        let srcf: [f32; 30] = core::array::from_fn(|i| src[i] as f32);
+        let mut a = [0i8; 120];
+        let mut b = [0f32; 120];
+        up2_i8(h, w, c, &src, &mut a).unwrap();
+        up2_float(h, w, c, &srcf, &mut b).unwrap();
+        for (x, y) in a.iter().zip(&b) {
+            assert!((*x as f32 - y).abs() <= 0.5, "{x} vs {y}");
+        }
+    }
+}

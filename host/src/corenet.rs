@@ -1,0 +1,202 @@
+//! Running the no_std core ([`corrdepth_core::Engine`]) from the host: aligned
+//! weight buffers, an arena, cameras from manifest-style inputs, and taps
+//! collected into memory.
+
+use anyhow::{anyhow, ensure, Result};
+use corrdepth_core::engine::{Input, Tap, Taps};
+use corrdepth_core::{Engine, Kernel, Precision, RunStats};
+use std::collections::BTreeMap;
+
+/// Bytes on a 16-byte boundary (what [`Engine::new`] requires).
+#[derive(Clone)]
+pub struct AlignedBytes {
+    words: Vec<u128>,
+    len: usize,
+}
+
+impl AlignedBytes {
+    /// Copies `b`.
+    pub fn new(b: &[u8]) -> Self {
+        let mut words = vec![0u128; b.len().div_ceil(16)];
+        let len = b.len();
+        // SAFETY-free copy through the byte view.
+        let dst = bytes_mut(&mut words);
+        dst[..len].copy_from_slice(b);
+        AlignedBytes { words, len }
+    }
+
+    /// The bytes.
+    pub fn as_slice(&self) -> &[u8] {
+        let all = bytes(&self.words);
+        &all[..self.len]
+    }
+}
+
+fn bytes(w: &[u128]) -> &[u8] {
+    // SAFETY: u128 has no padding; any u128 memory is valid as bytes.
+    unsafe { std::slice::from_raw_parts(w.as_ptr().cast::<u8>(), w.len() * 16) }
+}
+
+fn bytes_mut(w: &mut [u128]) -> &mut [u8] {
+    // SAFETY: as above, and every byte pattern is a valid u128.
+    unsafe { std::slice::from_raw_parts_mut(w.as_mut_ptr().cast::<u8>(), w.len() * 16) }
+}
+
+/// A core network: its weights file and an arena sized for it.
+pub struct CoreNet {
+    bytes: AlignedBytes,
+    arena: Vec<u8>,
+    kernel: Kernel,
+}
+
+/// One inference's input in manifest form (reference first).
+pub struct CoreInput<'a> {
+    /// RGB8 images at the spec's size.
+    pub images: Vec<&'a [u8]>,
+    /// Intrinsics.
+    pub k: Vec<[f64; 4]>,
+    /// Camera-to-world poses.
+    pub poses: Vec<[[f64; 4]; 4]>,
+}
+
+impl CoreNet {
+    /// Parses and checks a core weights file.
+    pub fn new(file: &[u8]) -> Result<Self> {
+        let bytes = AlignedBytes::new(file);
+        let len = {
+            let e = Engine::new(bytes.as_slice()).map_err(|e| anyhow!("core weights: {e}"))?;
+            Engine::arena_len(e.spec(), e.precision())
+        };
+        let arena = vec![0u8; len];
+        Ok(CoreNet {
+            bytes,
+            arena,
+            kernel: Kernel::Simd,
+        })
+    }
+
+    /// Selects the kernels.
+    pub fn set_kernel(&mut self, k: Kernel) {
+        self.kernel = k;
+    }
+
+    /// The engine over the weights (cheap: parses the table).
+    pub fn engine(&self) -> Result<Engine<'_>> {
+        let mut e = Engine::new(self.bytes.as_slice()).map_err(|e| anyhow!("core weights: {e}"))?;
+        e.set_kernel(self.kernel);
+        Ok(e)
+    }
+
+    /// The precision.
+    pub fn precision(&self) -> Result<Precision> {
+        Ok(self.engine()?.precision())
+    }
+
+    /// Runs one inference; returns the depth (metres) and the run's stats.
+    pub fn run(
+        &mut self,
+        input: &CoreInput<'_>,
+        taps: &mut dyn Taps,
+    ) -> Result<(Vec<f32>, RunStats)> {
+        let mut e = Engine::new(self.bytes.as_slice()).map_err(|e| anyhow!("core weights: {e}"))?;
+        e.set_kernel(self.kernel);
+        let s = *e.spec();
+        ensure!(
+            input.images.len() == s.views as usize + 1,
+            "the spec needs {} images, got {}",
+            s.views as usize + 1,
+            input.images.len()
+        );
+        let cams = crate::reference::cameras(&input.k, &input.poses)?;
+        let mut depth = vec![0.0f32; s.width as usize * s.height as usize];
+        let inp = Input {
+            images: &input.images,
+            cameras: &cams,
+        };
+        let st = e
+            .run(&mut self.arena, &inp, &mut depth, taps)
+            .map_err(|e| anyhow!("core engine: {e}"))?;
+        Ok((depth, st))
+    }
+}
+
+/// RGB in `[0, 1]` to RGB8 (round to nearest), the core's input format.
+pub fn to_rgb8(rgb: &[f32]) -> Vec<u8> {
+    rgb.iter()
+        .map(|v| (v.clamp(0.0, 1.0) * 255.0).round() as u8)
+        .collect()
+}
+
+/// A collected tensor (HWC, real values).
+#[derive(Clone, Debug)]
+pub struct Tensor {
+    /// Height.
+    pub h: usize,
+    /// Width.
+    pub w: usize,
+    /// Channels.
+    pub c: usize,
+    /// Values.
+    pub v: Vec<f32>,
+}
+
+/// Collects every tap (or only names in `only`) keyed by (name, view, iter).
+#[derive(Default)]
+pub struct Collect {
+    /// Restrict to these names (empty: all, except per-pixel lookups).
+    pub only: Vec<&'static str>,
+    /// The tensors.
+    pub map: BTreeMap<(String, u8, u8), Tensor>,
+}
+
+impl Taps for Collect {
+    fn tap(&mut self, t: &Tap<'_>) {
+        if !self.only.is_empty() && !self.only.contains(&t.name) {
+            return;
+        }
+        if self.only.is_empty() && (t.name == "flow.corr" || t.name == "depth.corr") {
+            return;
+        }
+        let v = (0..t.data.len()).map(|i| t.data.get(i)).collect();
+        self.map.insert(
+            (t.name.to_string(), t.view, t.iter),
+            Tensor {
+                h: t.h,
+                w: t.w,
+                c: t.c,
+                v,
+            },
+        );
+    }
+}
+
+/// Largest absolute value seen per tap name (calibration).
+#[derive(Default, Debug, Clone)]
+pub struct AbsMax {
+    /// name -> max |value|.
+    pub max: BTreeMap<String, f32>,
+}
+
+impl Taps for AbsMax {
+    fn tap(&mut self, t: &Tap<'_>) {
+        if t.name == "corr.scale" {
+            // Per level: the float build's `max |C_l| / 127`.
+            for l in 0..t.data.len() {
+                let e = self.max.entry(format!("corr.scale.{l}")).or_insert(0.0);
+                *e = e.max(t.data.get(l));
+            }
+            return;
+        }
+        let mut m = 0.0f32;
+        for i in 0..t.data.len() {
+            let v = t.data.get(i).abs();
+            if v.is_finite() && v > m {
+                m = v;
+            }
+        }
+        let e = self.max.entry(t.name.to_string()).or_insert(0.0);
+        if m > *e {
+            *e = m;
+        }
+    }
+}

@@ -1,0 +1,87 @@
+//! The core engine against the float reference, stage by stage, on synthetic
+//! scenes with the committed weights.
+
+use corrdepth_core::engine::NoTaps;
+use corrdepth_core::weights::Precision;
+use corrdepth_core::Kernel;
+use corrdepth_host::corenet::{Collect, CoreInput, CoreNet};
+use corrdepth_host::export::export_float;
+use corrdepth_host::reference::{Inject, Input, Reference};
+use corrdepth_host::synth::{generate, SynthConfig};
+use corrdepth_host::weights::Weights;
+use std::path::Path;
+
+fn weights() -> Weights {
+    let p = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../fixtures/weights/tiny-wip/weights.safetensors");
+    Weights::load(&p).unwrap()
+}
+
+type Tuple = (Vec<Vec<u8>>, Vec<[f64; 4]>, Vec<[[f64; 4]; 4]>);
+
+fn tuple(seed: u64) -> Tuple {
+    let cfg = SynthConfig {
+        width: 160,
+        height: 128,
+        sources: 2,
+        supersample: 1,
+    };
+    let s = generate(&cfg, 2_000_000 + seed);
+    (
+        s.frames.iter().map(|f| f.rgb.clone()).collect(),
+        s.frames.iter().map(|f| f.k).collect(),
+        s.frames.iter().map(|f| f.pose).collect(),
+    )
+}
+
+fn max_rel(a: &[f32], b: &[f32]) -> f64 {
+    a.iter()
+        .zip(b)
+        .map(|(x, y)| ((x - y).abs() / y.abs().max(1e-6)) as f64)
+        .fold(0.0, f64::max)
+}
+
+#[test]
+fn core_f32_matches_the_reference() {
+    let w = weights();
+    let file = export_float(&w, Precision::F32).unwrap();
+    for kernel in [Kernel::Scalar, Kernel::Simd] {
+        let mut net = CoreNet::new(&file).unwrap();
+        net.set_kernel(kernel);
+        for seed in 0..2 {
+            let (imgs, k, poses) = tuple(seed);
+            let fimgs: Vec<Vec<f32>> = imgs
+                .iter()
+                .map(|v| v.iter().map(|&u| u as f32 / 255.0).collect())
+                .collect();
+            let rin = Input {
+                images: fimgs.iter().map(|v| v.as_slice()).collect(),
+                k: k.clone(),
+                poses: poses.clone(),
+            };
+            let out = Reference::new(&w)
+                .forward(&rin, &Inject::default())
+                .unwrap();
+            let cin = CoreInput {
+                images: imgs.iter().map(|v| v.as_slice()).collect(),
+                k,
+                poses,
+            };
+            let mut taps = Collect::default();
+            let (depth, stats) = net.run(&cin, &mut taps).unwrap();
+            let init = &taps.map[&("depth.init".to_string(), 0, 0)].v;
+            eprintln!(
+                "{kernel:?} seed {seed}: init max rel {:.2e}",
+                max_rel(init, &out.init_depth)
+            );
+            let rd = out.depth().unwrap();
+            let mr = max_rel(&depth, &rd);
+            eprintln!(
+                "{kernel:?} seed {seed}: final max rel {mr:.2e}; arena {}",
+                stats.arena_used
+            );
+            assert!(mr <= 1e-3, "final depth max relative difference {mr}");
+        }
+        let _ = NoTaps;
+    }
+}
