@@ -356,9 +356,9 @@ fn input_parts(s: &Spec, l: &Layer, sc: &dyn Fn(&str) -> Result<f32>) -> Result<
             let (stage, rest) = n[3..].split_at(2);
             let u = [u0, u1, u2][(stage.as_bytes()[1] - b'1') as usize];
             match rest {
-                ".fuse2" => vec![p(u, &format!("up{stage}.fuse1"))?],
-                ".head1" => vec![p(u, &format!("up{stage}.fuse2"))?],
-                ".head2" => vec![p(u / 2, &format!("up{stage}.head1"))?],
+                ".fuse2" => vec![p(u, &format!("up.{stage}.fuse1"))?],
+                ".head1" => vec![p(u, &format!("up.{stage}.fuse2"))?],
+                ".head2" => vec![p(u / 2, &format!("up.{stage}.head1"))?],
                 _ => bail!("unknown upsampling layer {n}"),
             }
         }

@@ -85,3 +85,119 @@ fn core_f32_matches_the_reference() {
         let _ = NoTaps;
     }
 }
+
+fn abs_rel(a: &[f32], b: &[f32]) -> (f64, f64) {
+    let mut s = 0.0;
+    let mut good = 0usize;
+    for (x, y) in a.iter().zip(b) {
+        s += ((x - y).abs() / y) as f64;
+        if (x / y).max(y / x) < 1.25 {
+            good += 1;
+        }
+    }
+    (s / a.len() as f64, good as f64 / a.len() as f64)
+}
+
+#[test]
+fn core_f16_and_q8_against_the_reference() {
+    use corrdepth_host::export::{
+        calibrate, calibration_inputs, export_q8, layer_errors, CALIB_SCENES, CALIB_SEED,
+    };
+    let w = weights();
+    let f32f = export_float(&w, Precision::F32).unwrap();
+    let f16f = export_float(&w, Precision::F16).unwrap();
+    let cal = calibration_inputs(&w.spec, CALIB_SCENES, CALIB_SEED);
+    let am = calibrate(&f32f, &cal, || {}).unwrap();
+    let q8f = export_q8(&w, &am).unwrap();
+    eprintln!(
+        "sizes f32 {} f16 {} q8 {}",
+        f32f.len(),
+        f16f.len(),
+        q8f.len()
+    );
+    for e in layer_errors(&q8f, &f32f, &cal[..2]).unwrap() {
+        eprintln!(
+            "{:24} scale {:.3e} rel {:.4} max {:.3e}",
+            e.name, e.scale, e.rel_rms, e.max_abs
+        );
+    }
+    for (name, file) in [("f16", &f16f), ("q8", &q8f)] {
+        let mut net = CoreNet::new(file).unwrap();
+        for seed in 0..2 {
+            let (imgs, k, poses) = tuple(seed);
+            let fimgs: Vec<Vec<f32>> = imgs
+                .iter()
+                .map(|v| v.iter().map(|&u| u as f32 / 255.0).collect())
+                .collect();
+            let rin = Input {
+                images: fimgs.iter().map(|v| v.as_slice()).collect(),
+                k: k.clone(),
+                poses: poses.clone(),
+            };
+            let rd = Reference::new(&w)
+                .forward(&rin, &Inject::default())
+                .unwrap()
+                .depth()
+                .unwrap();
+            let cin = CoreInput {
+                images: imgs.iter().map(|v| v.as_slice()).collect(),
+                k,
+                poses,
+            };
+            let (depth, st) = net.run(&cin, &mut NoTaps).unwrap();
+            let (ar, d1) = abs_rel(&depth, &rd);
+            eprintln!(
+                "{name} seed {seed}: AbsRel {ar:.5} delta1 {d1:.4} arena {}",
+                st.arena_used
+            );
+        }
+    }
+}
+
+struct CorrTap(Vec<f32>);
+impl corrdepth_core::engine::Taps for CorrTap {
+    fn tap(&mut self, t: &corrdepth_core::engine::Tap<'_>) {
+        if t.name == "flow.corr" && t.view == 0 && t.iter == 0 {
+            for i in 0..t.data.len() {
+                self.0.push(t.data.get(i));
+            }
+        }
+    }
+}
+
+#[test]
+fn debug_q8_corr() {
+    use corrdepth_host::export::{
+        calibrate, calibration_inputs, export_q8, CALIB_SCENES, CALIB_SEED,
+    };
+    let w = weights();
+    let f32f = export_float(&w, Precision::F32).unwrap();
+    let cal = calibration_inputs(&w.spec, CALIB_SCENES, CALIB_SEED);
+    let am = calibrate(&f32f, &cal, || {}).unwrap();
+    for (k, v) in &am.max {
+        eprintln!("absmax {k} {v}");
+    }
+    let q8f = export_q8(&w, &am).unwrap();
+    let (imgs, k, poses) = tuple(0);
+    let cin = CoreInput {
+        images: imgs.iter().map(|v| v.as_slice()).collect(),
+        k,
+        poses,
+    };
+    let mut a = CorrTap(vec![]);
+    let mut b = CorrTap(vec![]);
+    CoreNet::new(&q8f).unwrap().run(&cin, &mut a).unwrap();
+    CoreNet::new(&f32f).unwrap().run(&cin, &mut b).unwrap();
+    for l in 0..4 {
+        let (mut d2, mut r2) = (0.0f64, 0.0f64);
+        for p in 0..320 {
+            for j in 0..49 {
+                let i = p * 196 + l * 49 + j;
+                d2 += ((a.0[i] - b.0[i]) as f64).powi(2);
+                r2 += (b.0[i] as f64).powi(2);
+            }
+        }
+        eprintln!("level {l}: rel rms {:.4}", (d2 / r2).sqrt());
+    }
+    eprintln!("sample q8 {:?}\n f32 {:?}", &a.0[98..108], &b.0[98..108]);
+}

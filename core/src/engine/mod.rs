@@ -12,8 +12,9 @@
 //! # Memory
 //! [`Engine::arena_len`]`(spec, precision)` is a `const fn` (firmware declares
 //! `static mut ARENA: [u8; Engine::arena_len(&Spec::TINY, Precision::Q8)]`); the
-//! plan is [`layout::layout`]. [`RunStats::arena_used`] reports the bytes the run
-//! touched, which equals the plan.
+//! plan is [`layout::layout`]. [`RunStats::arena_used`] reports how far into the
+//! arena the run reached, which equals the plan; tests also check that no byte
+//! past it changes and that one byte less is refused with the size needed.
 //!
 //! # q8 specifics
 //! - Convolution inputs that are concatenations of tensors with different scales
@@ -42,7 +43,8 @@ pub mod layout;
 
 use crate::arena::{cast_mut, Element, ALIGN};
 use crate::corr::{
-    lookup_pixel, sample_scalar, sample_simd, CorrPyramid, Fusion, ViewLookup, CHANNELS, LEVELS,
+    lookup_pixel, sample_scalar, sample_simd, CorrElem, CorrPyramid, Fusion, ViewLookup, CHANNELS,
+    LEVELS,
 };
 use crate::error::Error;
 use crate::geometry::{
@@ -119,12 +121,19 @@ pub struct Tap<'a> {
 pub trait Taps {
     /// Called once per tensor (see the module docs for the names).
     fn tap(&mut self, t: &Tap<'_>);
+    /// Whether taps are wanted at all (lets the engine skip work only taps need).
+    fn wants(&self) -> bool {
+        true
+    }
 }
 
 /// No taps.
 pub struct NoTaps;
 impl Taps for NoTaps {
     fn tap(&mut self, _: &Tap<'_>) {}
+    fn wants(&self) -> bool {
+        false
+    }
 }
 
 /// One inference's input, at the spec's resolution.
@@ -139,7 +148,8 @@ pub struct Input<'a> {
 /// What a run reports besides the depth.
 #[derive(Clone, Copy, Debug)]
 pub struct RunStats {
-    /// Arena bytes touched (equals [`Engine::arena_len`] minus the lead-in).
+    /// One past the highest arena byte the run used, counted from the aligned
+    /// start (equals [`Engine::plan_len`]: the "hi" stack ends there).
     pub arena_used: usize,
     /// Triangulation of the flow initialisation at 1/8 resolution.
     pub triangulation: TriangulationStats,
@@ -233,12 +243,12 @@ pub struct Engine<'w> {
 }
 
 /// The region allocator of one run: hands out the plan's regions (several at a
-/// time, disjoint) and records the high-water marks of both stacks.
+/// time, disjoint) and records the highest byte handed out.
 struct Mem<'b> {
     buf: &'b mut [u8],
     total: usize,
-    lo_hw: usize,
-    hi_hw: usize,
+    /// One past the highest byte handed out.
+    hw: usize,
 }
 
 impl Mem<'_> {
@@ -252,11 +262,7 @@ impl Mem<'_> {
             order[i] = i;
             starts[i] = regs[i].start(self.total);
             if regs[i].len > 0 {
-                if regs[i].hi {
-                    self.hi_hw = self.hi_hw.max(regs[i].off);
-                } else {
-                    self.lo_hw = self.lo_hw.max(regs[i].off + regs[i].len);
-                }
+                self.hw = self.hw.max(starts[i] + regs[i].len);
             }
         }
         order.sort_unstable_by_key(|&i| starts[i]);
@@ -455,8 +461,7 @@ impl<'w> Engine<'w> {
         let mut mem = Mem {
             buf: &mut arena[lead..],
             total: lay.total,
-            lo_hw: 0,
-            hi_hw: 0,
+            hw: 0,
         };
         let (w1, h1) = (s.width as usize, s.height as usize);
         let (w2, h2, w4, h4) = (w1 / 2, h1 / 2, w1 / 4, h1 / 4);
@@ -671,7 +676,21 @@ impl<'w> Engine<'w> {
                 let src = &fsrc[v * n * d..(v + 1) * n * d];
                 B::build(k, q, &mut pyr, fref, src, build, bref, bsrc)?;
                 scales[v] = pyr.scales();
-                tap!("corr.scale", v, 0, 1, 1, LEVELS, TapData::F32(&scales[v]));
+                if taps.wants() {
+                    // Per-level max |C| / 127 (what a q8 build's scales should be).
+                    let mut m = [0.0f32; LEVELS];
+                    for p in 0..n {
+                        for (l, ml) in m.iter_mut().enumerate() {
+                            let a = p * rl + shape.level_offset(l);
+                            let b = p * rl + shape.level_offset(l + 1);
+                            for x in &pyr.data()[a..b] {
+                                *ml = ml.max(libm::fabsf(CorrElem::dequantize(*x, scales[v][l])));
+                            }
+                        }
+                    }
+                    let m = m.map(|x| x / 127.0);
+                    tap!("corr.scale", v, 0, 1, 1, LEVELS, TapData::F32(&m));
+                }
             }
         }
 
@@ -1294,7 +1313,7 @@ impl<'w> Engine<'w> {
         }
         let _ = col_n;
         Ok(RunStats {
-            arena_used: mem.lo_hw + mem.hi_hw,
+            arena_used: mem.hw,
             triangulation: tri,
         })
     }
