@@ -14,6 +14,7 @@
 
 pub mod corenet;
 pub mod export;
+pub mod golden;
 pub mod io;
 pub mod metrics;
 pub mod pipeline;

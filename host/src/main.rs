@@ -4,9 +4,14 @@
 use anyhow::{bail, Context, Result};
 use clap::{Parser, Subcommand};
 use corrdepth_core::spec::{conv_macs, corr_macs, layers, param_count, Spec};
+use corrdepth_core::Precision;
+use corrdepth_host::corenet::CoreNet;
+use corrdepth_host::export::{
+    calibrate, calibration_inputs, export_float, export_q8, layer_errors, CALIB_SCENES, CALIB_SEED,
+};
 use corrdepth_host::io::{write_all_atomic, write_atomic, Manifest};
 use corrdepth_host::metrics::Metrics;
-use corrdepth_host::pipeline::{estimate, outputs};
+use corrdepth_host::pipeline::{estimate, outputs, Net};
 use corrdepth_host::scene::{scene_dir_name, write_scene};
 use corrdepth_host::synth::{generate, SynthConfig};
 use corrdepth_host::weights::{spec_by_name, Weights};
@@ -75,12 +80,11 @@ enum Command {
         out: PathBuf,
         #[command(flatten)]
         net: WeightArgs,
+        #[command(flatten)]
+        backend: BackendArgs,
         /// Which tuple of the manifest.
         #[arg(long, default_value_t = 0)]
         tuple: usize,
-        /// Backend (only the float reference for now).
-        #[arg(long, default_value = "reference")]
-        backend: String,
     },
     /// Train the float reference on synthetic scenes generated on the fly. Writes
     /// weights.safetensors, optim.safetensors, log.csv, val.csv and curve.png into OUT.
@@ -120,10 +124,68 @@ enum Command {
         scenes: PathBuf,
         #[command(flatten)]
         net: WeightArgs,
+        #[command(flatten)]
+        backend: BackendArgs,
         /// Also write the per-scene and mean metrics as JSON here.
         #[arg(long)]
         json: Option<PathBuf>,
     },
+    /// Export float weights to the core's weights file (f32, f16, or q8 with
+    /// calibration on synthetic scenes); prints the per-layer scale and error.
+    Export {
+        #[command(flatten)]
+        net: WeightArgs,
+        /// `f32`, `f16` or `q8`.
+        #[arg(long, default_value = "q8")]
+        precision: String,
+        /// Output file (e.g. fixtures/weights/tiny-q8.cdw).
+        #[arg(long)]
+        out: PathBuf,
+        /// Calibration scenes for q8.
+        #[arg(long, default_value_t = corrdepth_host::export::CALIB_SCENES)]
+        calib_scenes: usize,
+    },
+    /// Run the float reference on the fixture scenes and write every stage's
+    /// tensors (HWC, .npy) for the core's golden tests.
+    Golden {
+        #[command(flatten)]
+        net: WeightArgs,
+        /// Folder of scene folders to run on (tuple 0 of each).
+        #[arg(long, default_value = "fixtures/scenes")]
+        scenes: PathBuf,
+        /// Output folder; scene S goes to OUT/S.
+        #[arg(long, default_value = "fixtures/golden")]
+        out: PathBuf,
+    },
+    /// Time the float reference and the core's three precisions on one scene and
+    /// print a side-by-side table (set RAYON_NUM_THREADS to fix candle's threads;
+    /// the core runs on one thread). Quick numbers; the criterion benches are the
+    /// reference measurements.
+    Bench {
+        /// Scene folder.
+        #[arg(long, default_value = "fixtures/scenes/scene_000042")]
+        scene: PathBuf,
+        #[command(flatten)]
+        net: WeightArgs,
+        /// Timed runs per backend (the median is reported).
+        #[arg(long, default_value_t = 5)]
+        runs: usize,
+    },
+}
+
+/// Which network runs an estimate.
+#[derive(clap::Args)]
+struct BackendArgs {
+    /// `core` (the no_std engine) or `reference` (the candle float network).
+    #[arg(long, default_value = "core")]
+    backend: String,
+    /// Core precision (`f32`, `f16`, `q8`) when the core weights are exported from
+    /// --weights on the fly.
+    #[arg(long, default_value = "q8")]
+    precision: String,
+    /// A core weights file from `corrdepth export` (its precision is used).
+    #[arg(long)]
+    core_weights: Option<PathBuf>,
 }
 
 /// Which weights a command runs with.
@@ -526,13 +588,14 @@ fn run(cli: Cli) -> Result<()> {
             tuple,
             backend,
         } => {
-            if backend != "reference" {
-                bail!("backend `{backend}` is not available yet (only `reference`)");
-            }
             let w = load_weights(&net)?;
             let (m, dir) = Manifest::load(&scene)?;
+            let mut core = make_core(&w, &backend)?;
             let pb = spinner("estimating depth");
-            let e = estimate(&m, &dir, tuple, &w);
+            let e = match core.as_mut() {
+                Some(c) => estimate(&m, &dir, tuple, &mut Net::Core(c)),
+                None => estimate(&m, &dir, tuple, &mut Net::Reference(&w)),
+            };
             pb.finish_and_clear();
             let e = e?;
             // Everything is encoded before anything is written; each file is atomic.
@@ -598,15 +661,24 @@ fn run(cli: Cli) -> Result<()> {
             val_scenes,
             resume,
         ),
-        Command::Eval { scenes, net, json } => {
+        Command::Eval {
+            scenes,
+            net,
+            backend,
+            json,
+        } => {
             let w = load_weights(&net)?;
+            let mut core = make_core(&w, &backend)?;
             let dirs = scene_dirs(&scenes)?;
             let pb = bar(dirs.len() as u64, "evaluating");
             let mut rows = Vec::new();
             for d in &dirs {
                 let (m, dir) = Manifest::load(d)?;
-                let e =
-                    estimate(&m, &dir, 0, &w).with_context(|| format!("scene {}", d.display()))?;
+                let e = match core.as_mut() {
+                    Some(c) => estimate(&m, &dir, 0, &mut Net::Core(c)),
+                    None => estimate(&m, &dir, 0, &mut Net::Reference(&w)),
+                }
+                .with_context(|| format!("scene {}", d.display()))?;
                 let mm = e.metrics.with_context(|| {
                     format!(
                         "scene {} has no ground truth for its reference view",
@@ -643,6 +715,118 @@ fn run(cli: Cli) -> Result<()> {
             warn_untrained(&w);
             Ok(())
         }
+        Command::Export {
+            net,
+            precision,
+            out,
+            calib_scenes,
+        } => {
+            let w = load_weights(&net)?;
+            let p = parse_precision(&precision)?;
+            anyhow::ensure!(calib_scenes >= 1, "--calib-scenes must be at least 1");
+            let bytes = export_bytes(&w, p, calib_scenes)?;
+            if p != Precision::F32 {
+                let f32b = export_float(&w, Precision::F32)?;
+                let cal = calibration_inputs(&w.spec, 2, CALIB_SEED + 1000);
+                let pb = spinner("measuring per-layer error against the core f32 path");
+                let errs = layer_errors(&bytes, &f32b, &cal);
+                pb.finish_and_clear();
+                println!(
+                    "{:<22} {:>11} {:>10} {:>11}   (against the core f32 path on 2 held-out calibration scenes)",
+                    "tensor", "out scale", "rel RMS", "max |diff|"
+                );
+                for e in errs? {
+                    println!(
+                        "{:<22} {:>11.4e} {:>10.5} {:>11.4e}",
+                        e.name, e.scale, e.rel_rms, e.max_abs
+                    );
+                }
+            }
+            write_atomic(&out, &bytes)?;
+            println!(
+                "wrote {} ({} bytes, {} precision, spec {}x{})",
+                out.display(),
+                bytes.len(),
+                p.name(),
+                w.spec.width,
+                w.spec.height
+            );
+            warn_untrained(&w);
+            Ok(())
+        }
+        Command::Golden { net, scenes, out } => {
+            let w = load_weights(&net)?;
+            let dirs = scene_dirs(&scenes)?;
+            let pb = bar(dirs.len() as u64, "golden");
+            for d in &dirs {
+                let name = d
+                    .file_name()
+                    .map(|n| n.to_string_lossy().into_owned())
+                    .context("scene folder name")?;
+                let files = corrdepth_host::golden::make(&w, d, net.weights.as_deref())?;
+                let list: Vec<(PathBuf, &[u8])> = files
+                    .iter()
+                    .map(|(n, b)| (out.join(&name).join(n), b.as_slice()))
+                    .collect();
+                write_all_atomic(&list)?;
+                pb.inc(1);
+            }
+            pb.finish_and_clear();
+            println!(
+                "wrote golden tensors of {} scene(s) to {}",
+                dirs.len(),
+                out.display()
+            );
+            warn_untrained(&w);
+            Ok(())
+        }
+        Command::Bench { scene, net, runs } => {
+            let w = load_weights(&net)?;
+            anyhow::ensure!(runs >= 1, "--runs must be at least 1");
+            corrdepth_host::golden::bench(&w, &scene, runs)?;
+            warn_untrained(&w);
+            Ok(())
+        }
+    }
+}
+
+fn parse_precision(p: &str) -> Result<Precision> {
+    Ok(match p {
+        "f32" => Precision::F32,
+        "f16" => Precision::F16,
+        "q8" => Precision::Q8,
+        _ => bail!("unknown precision `{p}` (f32, f16 or q8)"),
+    })
+}
+
+/// A core weights file for `w` at `p`, with a progress bar for q8 calibration.
+fn export_bytes(w: &Weights, p: Precision, calib_scenes: usize) -> Result<Vec<u8>> {
+    match p {
+        Precision::F32 | Precision::F16 => export_float(w, p),
+        Precision::Q8 => {
+            let f32b = export_float(w, Precision::F32)?;
+            let pb = bar(calib_scenes as u64, "calibrating q8");
+            let inputs = calibration_inputs(&w.spec, calib_scenes, CALIB_SEED);
+            let am = calibrate(&f32b, &inputs, || pb.inc(1))?;
+            pb.finish_and_clear();
+            export_q8(w, &am)
+        }
+    }
+}
+
+/// The core network a command asked for (`None` for the reference backend).
+fn make_core(w: &Weights, a: &BackendArgs) -> Result<Option<CoreNet>> {
+    match a.backend.as_str() {
+        "reference" => Ok(None),
+        "core" => {
+            let bytes = match &a.core_weights {
+                Some(p) => std::fs::read(p)
+                    .with_context(|| format!("cannot read core weights {}", p.display()))?,
+                None => export_bytes(w, parse_precision(&a.precision)?, CALIB_SCENES)?,
+            };
+            Ok(Some(CoreNet::new(&bytes)?))
+        }
+        b => bail!("unknown backend `{b}` (core or reference)"),
     }
 }
 

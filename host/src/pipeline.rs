@@ -1,6 +1,7 @@
 //! Running the network on a scene tuple, and turning results into files:
 //! shared by `corrdepth estimate` and `corrdepth eval`.
 
+use crate::corenet::{to_rgb8, Collect, CoreInput, CoreNet};
 use crate::io::{load_view, png_gray16, png_rgb8, Manifest, View};
 use crate::metrics::{compute, Metrics};
 use crate::reference::{Inject, Input, Reference};
@@ -8,6 +9,7 @@ use crate::supervision::low_res_depth;
 use crate::viz::{depth_picture, depth_range, Picture};
 use crate::weights::Weights;
 use anyhow::{ensure, Context, Result};
+use corrdepth_core::spec::Spec;
 use serde::Serialize;
 use std::path::Path;
 
@@ -34,9 +36,16 @@ pub struct StageMetrics {
     pub iterations_low: Vec<Option<Metrics>>,
 }
 
-/// Runs the reference network on tuple `t` of a scene folder.
-pub fn estimate(m: &Manifest, dir: &Path, t: usize, w: &Weights) -> Result<Estimate> {
-    let spec = w.spec;
+/// Which network runs an estimate.
+pub enum Net<'a> {
+    /// The candle float reference.
+    Reference(&'a Weights),
+    /// The no_std core engine (its weights file decides the precision).
+    Core(&'a mut CoreNet),
+}
+
+/// The reference view and its sources of tuple `t`, fitted to the spec's size.
+pub fn load_tuple(m: &Manifest, dir: &Path, t: usize, spec: &Spec) -> Result<Vec<View>> {
     let tuple = m
         .tuples
         .get(t)
@@ -48,24 +57,62 @@ pub fn estimate(m: &Manifest, dir: &Path, t: usize, w: &Weights) -> Result<Estim
         tuple.sources.len()
     );
     let (ww, hh) = (spec.width as usize, spec.height as usize);
-    let ids: Vec<usize> = std::iter::once(tuple.reference)
+    std::iter::once(tuple.reference)
         .chain(tuple.sources.iter().copied().take(nv))
-        .collect();
-    let views: Vec<View> = ids
-        .iter()
-        .map(|&i| Ok(load_view(m, dir, i)?.fit(ww, hh)))
-        .collect::<Result<_>>()?;
-    let input = Input {
-        images: views.iter().map(|v| v.rgb.as_slice()).collect(),
-        k: views.iter().map(|v| v.k).collect(),
-        poses: views.iter().map(|v| v.pose).collect(),
+        .map(|i| Ok(load_view(m, dir, i)?.fit(ww, hh)))
+        .collect()
+}
+
+/// Runs `net` on tuple `t` of a scene folder.
+pub fn estimate(m: &Manifest, dir: &Path, t: usize, net: &mut Net<'_>) -> Result<Estimate> {
+    let spec = match net {
+        Net::Reference(w) => w.spec,
+        Net::Core(c) => *c.engine()?.spec(),
     };
-    let out = Reference::new(w).forward(&input, &Inject::default())?;
-    let depth = out.depth()?;
-    let mut low_depths = vec![out.init_depth.clone()];
-    for d in &out.depths {
-        low_depths.push(d.flatten_all()?.to_vec1::<f32>()?);
-    }
+    let (ww, hh) = (spec.width as usize, spec.height as usize);
+    let views = load_tuple(m, dir, t, &spec)?;
+    let (depth, low_depths) = match net {
+        Net::Reference(w) => {
+            let input = Input {
+                images: views.iter().map(|v| v.rgb.as_slice()).collect(),
+                k: views.iter().map(|v| v.k).collect(),
+                poses: views.iter().map(|v| v.pose).collect(),
+            };
+            let out = Reference::new(w).forward(&input, &Inject::default())?;
+            let mut low = vec![out.init_depth.clone()];
+            for d in &out.depths {
+                low.push(d.flatten_all()?.to_vec1::<f32>()?);
+            }
+            (out.depth()?, low)
+        }
+        Net::Core(c) => {
+            let rgb8: Vec<Vec<u8>> = views.iter().map(|v| to_rgb8(&v.rgb)).collect();
+            let input = CoreInput {
+                images: rgb8.iter().map(|v| v.as_slice()).collect(),
+                k: views.iter().map(|v| v.k).collect(),
+                poses: views.iter().map(|v| v.pose).collect(),
+            };
+            let mut taps = Collect {
+                only: vec!["depth.init", "logd"],
+                ..Default::default()
+            };
+            let (depth, _) = c.run(&input, &mut taps)?;
+            let mut low = vec![taps
+                .map
+                .get(&("depth.init".to_string(), 0, 0))
+                .context("no initial depth")?
+                .v
+                .clone()];
+            for i in 0..spec.depth_iters {
+                let l = taps
+                    .map
+                    .get(&("logd".to_string(), 0, i))
+                    .context("missing refinement iteration")?;
+                low.push(l.v.iter().map(|x| x.exp()).collect());
+            }
+            (depth, low)
+        }
+    };
     let view = views.into_iter().next().context("no reference view")?;
     let metrics = match &view.depth {
         Some(gt) => {

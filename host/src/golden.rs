@@ -1,0 +1,247 @@
+//! Golden stage tensors of the float reference (`corrdepth golden`) and the quick
+//! side-by-side timing of `corrdepth bench`.
+//!
+//! # Golden files (one folder per scene, all `.npy` f32, HWC flattened to 2-D)
+//! | file | shape | what |
+//! |---|---|---|
+//! | `features.npy` | `(views + 1) h8, w8 D` | `fnet` output of every image, reference first |
+//! | `context.npy` | `h8, w8 (hidden + context)` | `cnet.out` (F3, before tanh / relu) |
+//! | `flow_v{k}_i{t}.npy` | `h8, w8 2` | flow of source view k after flow iteration t (x, y) |
+//! | `init_depth.npy` | `h8, w8` | triangulated, filled initial depth (metres) |
+//! | `depth_i{t}.npy` | `h8, w8` | depth after refinement iteration t (metres) |
+//! | `up_s1.npy`, `up_s2.npy` | `h/4, w/4`; `h/2, w/2` | depth after upsampling stages 1, 2 |
+//! | `depth.npy` | `h, w` | the final depth |
+//! | `meta.json` | | weights, spec, scene, triangulation counts |
+//!
+//! The input is tuple 0 of the scene, fitted to the spec's size and rounded to
+//! RGB8 (the core's input), given to the reference as `u / 255`.
+
+use crate::corenet::{to_rgb8, Collect, CoreInput, CoreNet};
+use crate::export::{
+    calibrate, calibration_inputs, export_float, export_q8, CALIB_SCENES, CALIB_SEED,
+};
+use crate::io::{npy_f32, Manifest};
+use crate::pipeline::load_tuple;
+use crate::reference::{Inject, Input, Reference};
+use crate::weights::{spec_to_json, Weights};
+use anyhow::{Context, Result};
+use candle_core::Tensor;
+use corrdepth_core::engine::NoTaps;
+use corrdepth_core::{Engine, Precision};
+use std::path::Path;
+use std::time::Instant;
+
+/// `[1, C, H, W]` (or `[C, H, W]`) to HWC values and `(h, w, c)`.
+pub fn to_hwc(t: &Tensor) -> Result<(usize, usize, usize, Vec<f32>)> {
+    let t = if t.rank() == 4 { t.get(0)? } else { t.clone() };
+    let (c, h, w) = t.dims3()?;
+    let v = t
+        .permute((1, 2, 0))?
+        .contiguous()?
+        .flatten_all()?
+        .to_vec1::<f32>()?;
+    Ok((h, w, c, v))
+}
+
+/// The inputs of tuple 0 of a scene folder: RGB8 images, K, poses.
+pub fn scene_input(
+    w: &Weights,
+    dir: &Path,
+) -> Result<(Vec<Vec<u8>>, Vec<[f64; 4]>, Vec<[[f64; 4]; 4]>)> {
+    let (m, d) = Manifest::load(dir)?;
+    let views = load_tuple(&m, &d, 0, &w.spec)?;
+    Ok((
+        views.iter().map(|v| to_rgb8(&v.rgb)).collect(),
+        views.iter().map(|v| v.k).collect(),
+        views.iter().map(|v| v.pose).collect(),
+    ))
+}
+
+/// The reference on RGB8 inputs (as `u / 255`).
+pub fn reference_run(
+    w: &Weights,
+    imgs: &[Vec<u8>],
+    k: &[[f64; 4]],
+    poses: &[[[f64; 4]; 4]],
+) -> Result<crate::reference::Output> {
+    let f: Vec<Vec<f32>> = imgs
+        .iter()
+        .map(|v| v.iter().map(|&u| u as f32 / 255.0).collect())
+        .collect();
+    let input = Input {
+        images: f.iter().map(|v| v.as_slice()).collect(),
+        k: k.to_vec(),
+        poses: poses.to_vec(),
+    };
+    Reference::new(w).forward(&input, &Inject::default())
+}
+
+/// The golden files of one scene folder.
+pub fn make(
+    w: &Weights,
+    dir: &Path,
+    weights_path: Option<&Path>,
+) -> Result<Vec<(String, Vec<u8>)>> {
+    let (imgs, k, poses) = scene_input(w, dir)?;
+    let out = reference_run(w, &imgs, &k, &poses)?;
+    let s = w.spec;
+    let (h, wd) = (s.low_h(), s.low_w());
+    let mut files = Vec::new();
+    let nv = s.views as usize + 1;
+    let mut feats = Vec::new();
+    for v in 0..nv {
+        let (_, _, c, x) = to_hwc(&out.features.get(v)?)?;
+        anyhow::ensure!(c == s.feat as usize, "feature channels");
+        feats.extend(x);
+    }
+    files.push((
+        "features.npy".into(),
+        npy_f32(nv * h, wd * s.feat as usize, &feats),
+    ));
+    let (_, _, c, ctx) = to_hwc(&out.context[2])?;
+    files.push(("context.npy".into(), npy_f32(h, wd * c, &ctx)));
+    for (vk, fl) in out.flows.iter().enumerate() {
+        for (t, f) in fl.iter().enumerate() {
+            let (_, _, _, x) = to_hwc(f)?;
+            files.push((format!("flow_v{vk}_i{t}.npy"), npy_f32(h, wd * 2, &x)));
+        }
+    }
+    files.push(("init_depth.npy".into(), npy_f32(h, wd, &out.init_depth)));
+    for (t, d) in out.depths.iter().enumerate() {
+        files.push((
+            format!("depth_i{t}.npy"),
+            npy_f32(h, wd, &d.flatten_all()?.to_vec1::<f32>()?),
+        ));
+    }
+    for (i, d) in out.up_depths.iter().enumerate() {
+        let (hh, ww, _, x) = to_hwc(d)?;
+        let name = if i == 2 {
+            "depth.npy".to_string()
+        } else {
+            format!("up_s{}.npy", i + 1)
+        };
+        files.push((name, npy_f32(hh, ww, &x)));
+    }
+    let meta = serde_json::json!({
+        "weights": weights_path.map(|p| p.display().to_string()),
+        "note": w.note,
+        "trained": w.trained,
+        "spec": serde_json::from_str::<serde_json::Value>(&spec_to_json(&s))?,
+        "scene": dir.file_name().map(|n| n.to_string_lossy().into_owned()),
+        "triangulation": {
+            "valid": out.init_stats.valid,
+            "fill_depth": out.init_stats.fill_depth,
+        },
+        "regenerate": "cargo run --release -p corrdepth-host -- golden --weights <weights>",
+    });
+    files.push((
+        "meta.json".into(),
+        (serde_json::to_string_pretty(&meta)? + "\n").into_bytes(),
+    ));
+    Ok(files)
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(|a, b| a.total_cmp(b));
+    v[v.len() / 2]
+}
+
+/// AbsRel and δ < 1.25 of `a` against `b`.
+pub fn agreement(a: &[f32], b: &[f32]) -> (f64, f64) {
+    let mut s = 0.0;
+    let mut good = 0usize;
+    let mut n = 0usize;
+    for (x, y) in a.iter().zip(b) {
+        if !(y.is_finite() && *y > 0.0) {
+            continue;
+        }
+        n += 1;
+        s += ((x - y).abs() / y) as f64;
+        if x.is_finite() && *x > 0.0 && (x / y).max(y / x) < 1.25 {
+            good += 1;
+        }
+    }
+    (s / n.max(1) as f64, good as f64 / n.max(1) as f64)
+}
+
+/// `corrdepth bench`: times the reference and the core in f32 / f16 / q8.
+pub fn bench(w: &Weights, scene: &Path, runs: usize) -> Result<()> {
+    let (imgs, k, poses) = scene_input(w, scene)?;
+    let threads = std::env::var("RAYON_NUM_THREADS").unwrap_or_else(|_| "all".into());
+    println!(
+        "scene {} ({}x{}, {} source views), {runs} runs each; candle threads: {threads}, core: 1 thread",
+        scene.display(),
+        w.spec.width,
+        w.spec.height,
+        w.spec.views
+    );
+    let mut times = Vec::new();
+    let mut reference = Vec::new();
+    for _ in 0..runs {
+        let t = Instant::now();
+        let out = reference_run(w, &imgs, &k, &poses)?;
+        times.push(t.elapsed().as_secs_f64() * 1e3);
+        reference = out.depth()?;
+    }
+    let ref_ms = median(times);
+    println!(
+        "{:<18} {:>10} {:>8} {:>10} {:>8} {:>12} {:>12}",
+        "backend", "median ms", "speedup", "AbsRel", "d<1.25", "arena bytes", "weights B"
+    );
+    println!(
+        "{:<18} {:>10.1} {:>8} {:>10} {:>8} {:>12} {:>12}",
+        "reference (candle)",
+        ref_ms,
+        "1.00",
+        "-",
+        "-",
+        "-",
+        w.to_bytes()?.len()
+    );
+    let f32b = export_float(w, Precision::F32)?;
+    let cal = calibration_inputs(&w.spec, CALIB_SCENES, CALIB_SEED);
+    let am = calibrate(&f32b, &cal, || {})?;
+    let files = [
+        ("core f32", f32b.clone()),
+        ("core f16", export_float(w, Precision::F16)?),
+        ("core q8", export_q8(w, &am)?),
+    ];
+    for (name, bytes) in files {
+        let mut net = CoreNet::new(&bytes)?;
+        let input = CoreInput {
+            images: imgs.iter().map(|v| v.as_slice()).collect(),
+            k: k.clone(),
+            poses: poses.clone(),
+        };
+        let mut times = Vec::new();
+        let mut depth = Vec::new();
+        for _ in 0..runs {
+            let t = Instant::now();
+            let (d, _) = net.run(&input, &mut NoTaps)?;
+            times.push(t.elapsed().as_secs_f64() * 1e3);
+            depth = d;
+        }
+        let ms = median(times);
+        let (ar, d1) = agreement(&depth, &reference);
+        let p = net.precision()?;
+        println!(
+            "{:<18} {:>10.1} {:>8.2} {:>10.5} {:>7.2}% {:>12} {:>12}",
+            name,
+            ms,
+            ref_ms / ms,
+            ar,
+            100.0 * d1,
+            Engine::arena_len(&w.spec, p),
+            bytes.len()
+        );
+    }
+    let _ = Collect::default();
+    Ok(())
+}
+
+/// Loads a golden `.npy` as `(rows, cols, values)`.
+pub fn load_npy(dir: &Path, name: &str) -> Result<(usize, usize, Vec<f32>)> {
+    let p = dir.join(name);
+    let b = std::fs::read(&p).with_context(|| format!("cannot read {}", p.display()))?;
+    crate::io::parse_npy(&b)
+}
