@@ -124,8 +124,8 @@ impl<'a> Arena<'a> {
 /// whatever an earlier phase left there). Errors when `bytes` is misaligned for
 /// `T` or shorter than `n` elements.
 pub fn cast_mut<T: Element>(bytes: &mut [u8], n: usize) -> Result<&mut [T], Error> {
-    let need = n.checked_mul(size_of::<T>()).unwrap_or(usize::MAX);
-    if need > bytes.len() || bytes.as_ptr() as usize % align_of::<T>() != 0 {
+    let need = n.saturating_mul(size_of::<T>());
+    if need > bytes.len() || !(bytes.as_ptr() as usize).is_multiple_of(align_of::<T>()) {
         return Err(Error::BadParameter {
             what: "arena region misaligned or too short (internal layout error)",
         });

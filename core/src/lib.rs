@@ -21,6 +21,8 @@
 #![no_std]
 #![forbid(unsafe_op_in_unsafe_fn)]
 #![warn(missing_docs)]
+// Index loops are the clearest form for the scalar reference kernels.
+#![allow(clippy::needless_range_loop)]
 
 pub mod arena;
 pub mod corr;

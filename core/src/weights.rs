@@ -346,7 +346,7 @@ impl<'w> WeightsFile<'w> {
         if crc32(&bytes[..total - 4]) != stored {
             return Err(bad("", "CRC mismatch: the file is corrupted"));
         }
-        if bytes.as_ptr() as usize % 16 != 0 {
+        if !(bytes.as_ptr() as usize).is_multiple_of(16) {
             return Err(bad("", "weights buffer must start on a 16-byte boundary"));
         }
         let precision =
@@ -424,7 +424,7 @@ impl<'w> WeightsFile<'w> {
         if elems.checked_mul(dtype.size()) != Some(nbytes) {
             return Err(bad("", "tensor byte length does not match its shape"));
         }
-        if off % 16 != 0 {
+        if !off.is_multiple_of(16) {
             return Err(bad("", "tensor data not 16-byte aligned"));
         }
         let table_end = HEADER + self.count * TABLE_ENTRY;
@@ -482,7 +482,7 @@ impl<'w> WeightsFile<'w> {
         let t = self
             .find(name)
             .ok_or(bad(label, "tensor missing from the weights file"))?;
-        if !(t.scale > 0.0) {
+        if t.scale.is_nan() || t.scale <= 0.0 {
             return Err(bad(label, "quantization scale must be > 0"));
         }
         Ok(t.scale)
@@ -492,7 +492,7 @@ impl<'w> WeightsFile<'w> {
 /// Reinterprets aligned, length-checked bytes (see [`WeightsFile::entry`]).
 fn cast<T: TensorElem>(b: &[u8]) -> &[T] {
     let n = b.len() / core::mem::size_of::<T>();
-    if n == 0 || b.as_ptr() as usize % core::mem::align_of::<T>() != 0 {
+    if n == 0 || !(b.as_ptr() as usize).is_multiple_of(core::mem::align_of::<T>()) {
         return &[];
     }
     // SAFETY: the data is 16-byte aligned (file start and offsets are checked),

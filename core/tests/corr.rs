@@ -403,3 +403,41 @@ fn lookup_kernels_agree_at_large_coordinates() {
         .fold(0.0f32, f32::max);
     assert!(worst <= 1e-6, "scalar and SIMD lookups differ by {worst}");
 }
+
+/// The patch sampler (the q8 engine's fast lookup) is bit-identical to the scalar
+/// reference, for int8 and f32 pyramids, at random and border positions.
+#[test]
+fn patch_sampler_is_bit_identical_to_scalar() {
+    use corrdepth_core::corr::{sample_patch, sample_scalar, Scales, CHANNELS};
+    let shape = Shape { h: 6, w: 9, d: 8 };
+    let n = shape.pixels();
+    let mut seed = 7u64;
+    let mut r = move || {
+        seed = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        ((seed >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
+    };
+    let e: Vec<f32> = (0..n * shape.d).map(|_| r()).collect();
+    let f: Vec<f32> = (0..n * shape.d).map(|_| r()).collect();
+    let mut scratch = vec![0.0f32; corrdepth_core::corr::build_scratch_len(shape, 4)];
+    let mut d8 = vec![0i8; CorrPyramid::<i8>::storage_len(shape)];
+    let mut p8 = CorrPyramid::new(shape, &mut d8).unwrap();
+    p8.build(&e, &f, Scales::Measure, Kernel::Scalar, &mut scratch)
+        .unwrap();
+    let mut d32 = vec![0.0f32; CorrPyramid::<f32>::storage_len(shape)];
+    let mut p32 = CorrPyramid::new(shape, &mut d32).unwrap();
+    p32.build(&e, &f, Scales::Measure, Kernel::Scalar, &mut scratch)
+        .unwrap();
+    let (mut a, mut b) = ([0.0f32; CHANNELS], [0.0f32; CHANNELS]);
+    for i in 0..2000 {
+        let p = i % n;
+        let (x, y) = (r() * 14.0 + 4.0, r() * 10.0 + 3.0);
+        sample_scalar(&p8, p, x, y, &mut a);
+        sample_patch(&p8, p, x, y, &mut b);
+        assert_eq!(a.map(f32::to_bits), b.map(f32::to_bits), "int8 at {x}, {y}");
+        sample_scalar(&p32, p, x, y, &mut a);
+        sample_patch(&p32, p, x, y, &mut b);
+        assert_eq!(a.map(f32::to_bits), b.map(f32::to_bits), "f32 at {x}, {y}");
+    }
+}

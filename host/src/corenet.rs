@@ -49,6 +49,9 @@ pub struct CoreNet {
     kernel: Kernel,
 }
 
+/// An owned tuple: RGB8 images, intrinsics and camera-to-world poses, reference first.
+pub type Views8 = (Vec<Vec<u8>>, Vec<[f64; 4]>, Vec<[[f64; 4]; 4]>);
+
 /// One inference's input in manifest form (reference first).
 pub struct CoreInput<'a> {
     /// RGB8 images at the spec's size.

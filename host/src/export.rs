@@ -24,7 +24,7 @@
 //!   `round(2^16 s_y / s_out)`; the pyramid gets per-level scales
 //!   (`max |C_l| / 127`) and the factor `s_f^2 / (sqrt(D) 4^l s_l)`.
 
-use crate::corenet::{AbsMax, AlignedBytes, Collect, CoreInput, CoreNet};
+use crate::corenet::{AbsMax, AlignedBytes, Collect, CoreInput, CoreNet, Views8};
 use crate::synth::{generate, SynthConfig};
 use crate::weights::Weights;
 use anyhow::{bail, Context, Result};
@@ -205,11 +205,7 @@ pub fn export_float(w: &Weights, p: Precision) -> Result<Vec<u8>> {
 }
 
 /// The calibration scenes' inputs: `(images RGB8, k, poses)`.
-pub fn calibration_inputs(
-    spec: &Spec,
-    count: usize,
-    seed0: u64,
-) -> Vec<(Vec<Vec<u8>>, Vec<[f64; 4]>, Vec<[[f64; 4]; 4]>)> {
+pub fn calibration_inputs(spec: &Spec, count: usize, seed0: u64) -> Vec<Views8> {
     let cfg = SynthConfig {
         width: spec.width as usize,
         height: spec.height as usize,
@@ -230,11 +226,7 @@ pub fn calibration_inputs(
 }
 
 /// Activation ranges of the f32 core engine over `inputs`.
-pub fn calibrate(
-    f32_file: &[u8],
-    inputs: &[(Vec<Vec<u8>>, Vec<[f64; 4]>, Vec<[[f64; 4]; 4]>)],
-    mut progress: impl FnMut(),
-) -> Result<AbsMax> {
+pub fn calibrate(f32_file: &[u8], inputs: &[Views8], mut progress: impl FnMut()) -> Result<AbsMax> {
     let mut net = CoreNet::new(f32_file)?;
     let mut am = AbsMax::default();
     for (imgs, k, poses) in inputs {
@@ -518,11 +510,7 @@ pub struct LayerError {
 }
 
 /// Runs `file` and the f32 `reference` file on `inputs` and compares every tap.
-pub fn layer_errors(
-    file: &[u8],
-    reference: &[u8],
-    inputs: &[(Vec<Vec<u8>>, Vec<[f64; 4]>, Vec<[[f64; 4]; 4]>)],
-) -> Result<Vec<LayerError>> {
+pub fn layer_errors(file: &[u8], reference: &[u8], inputs: &[Views8]) -> Result<Vec<LayerError>> {
     let mut a = CoreNet::new(file)?;
     let mut b = CoreNet::new(reference)?;
     let scales: BTreeMap<String, f32> = {

@@ -16,7 +16,7 @@
 //! The input is tuple 0 of the scene, fitted to the spec's size and rounded to
 //! RGB8 (the core's input), given to the reference as `u / 255`.
 
-use crate::corenet::{to_rgb8, Collect, CoreInput, CoreNet};
+use crate::corenet::{to_rgb8, Collect, CoreInput, CoreNet, Views8};
 use crate::export::{
     calibrate, calibration_inputs, export_float, export_q8, CALIB_SCENES, CALIB_SEED,
 };
@@ -44,10 +44,7 @@ pub fn to_hwc(t: &Tensor) -> Result<(usize, usize, usize, Vec<f32>)> {
 }
 
 /// The inputs of tuple 0 of a scene folder: RGB8 images, K, poses.
-pub fn scene_input(
-    w: &Weights,
-    dir: &Path,
-) -> Result<(Vec<Vec<u8>>, Vec<[f64; 4]>, Vec<[[f64; 4]; 4]>)> {
+pub fn scene_input(w: &Weights, dir: &Path) -> Result<Views8> {
     let (m, d) = Manifest::load(dir)?;
     let views = load_tuple(&m, &d, 0, &w.spec)?;
     Ok((

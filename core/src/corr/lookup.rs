@@ -93,6 +93,24 @@ pub fn lookup_pixel<T: CorrElem>(
     p: usize,
     o: &mut [f32; CHANNELS],
 ) -> u32 {
+    let f: Sampler<T> = match kernel {
+        Kernel::Scalar => sample_scalar,
+        Kernel::Simd => sample_simd,
+    };
+    lookup_pixel_with(f, views, fusion, p, o)
+}
+
+/// One view's 196 samples of reference pixel `p` at level-0 position `(x, y)`.
+pub type Sampler<T> = fn(&CorrPyramid<'_, T>, usize, f32, f32, &mut [f32; CHANNELS]);
+
+/// [`lookup_pixel`] with an explicit sampling kernel.
+pub fn lookup_pixel_with<T: CorrElem>(
+    sample: Sampler<T>,
+    views: &[ViewLookup<'_, '_, T>],
+    fusion: Fusion,
+    p: usize,
+    o: &mut [f32; CHANNELS],
+) -> u32 {
     let mut tmp = [0.0f32; CHANNELS];
     o.fill(0.0);
     let mut count = 0u32;
@@ -101,10 +119,7 @@ pub fn lookup_pixel<T: CorrElem>(
             continue;
         }
         let (x, y) = (v.coords[2 * p], v.coords[2 * p + 1]);
-        match kernel {
-            Kernel::Scalar => sample_scalar(v.pyramid, p, x, y, &mut tmp),
-            Kernel::Simd => sample_simd(v.pyramid, p, x, y, &mut tmp),
-        }
+        sample(v.pyramid, p, x, y, &mut tmp);
         match (fusion, count) {
             (Fusion::Mean, _) => o.iter_mut().zip(&tmp).for_each(|(a, b)| *a += b),
             (Fusion::Max, 0) => o.copy_from_slice(&tmp),
@@ -164,6 +179,56 @@ pub fn sample_scalar<T: CorrElem>(
                     + fx * (1.0 - fy) * v10
                     + (1.0 - fx) * fy * v01
                     + fx * fy * v11;
+            }
+        }
+    }
+}
+
+/// [`sample_scalar`] with the neighbourhood read once: the 8x8 patch around the
+/// centre is loaded (zero padded, dequantized exactly as [`CorrPyramid::value`])
+/// and every sample evaluates the scalar kernel's expression in the same order,
+/// so the result is **bit-identical** to [`sample_scalar`] (tested). The q8 engine
+/// uses it as its fast lookup, keeping q8 results the same for both kernels.
+pub fn sample_patch<T: CorrElem>(
+    pyr: &CorrPyramid<'_, T>,
+    p: usize,
+    x: f32,
+    y: f32,
+    out: &mut [f32; CHANNELS],
+) {
+    let s = pyr.shape();
+    let scales = pyr.scales();
+    for l in 0..LEVELS {
+        let o = &mut out[l * WINDOW_LEN..(l + 1) * WINDOW_LEN];
+        let (wl, hl) = (s.level_w(l), s.level_h(l));
+        let (cx, cy) = (level_centre(x, l), level_centre(y, l));
+        if !(near(cx, wl) && near(cy, hl)) {
+            o.fill(0.0);
+            continue;
+        }
+        let (x0, y0) = (libm::floorf(cx), libm::floorf(cy));
+        let (fx, fy) = (cx - x0, cy - y0);
+        let (px0, py0) = (x0 as isize - RADIUS as isize, y0 as isize - RADIUS as isize);
+        let mut patch = [[0.0f32; PR]; PR];
+        let level = pyr.level(p, l);
+        for (r, prow) in patch.iter_mut().enumerate() {
+            let yy = py0 + r as isize;
+            if yy < 0 || yy >= hl as isize {
+                continue;
+            }
+            for (c, v) in prow.iter_mut().enumerate() {
+                let xx = px0 + c as isize;
+                if xx >= 0 && xx < wl as isize {
+                    *v = level[yy as usize * wl + xx as usize].dequantize(scales[l]);
+                }
+            }
+        }
+        let (ax, ay) = (1.0 - fx, 1.0 - fy);
+        for dx in 0..WINDOW {
+            for dy in 0..WINDOW {
+                let (v00, v10) = (patch[dy][dx], patch[dy][dx + 1]);
+                let (v01, v11) = (patch[dy + 1][dx], patch[dy + 1][dx + 1]);
+                o[dx * WINDOW + dy] = ax * ay * v00 + fx * ay * v10 + ax * fy * v01 + fx * fy * v11;
             }
         }
     }

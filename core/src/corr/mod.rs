@@ -29,7 +29,10 @@ mod build;
 mod lookup;
 
 pub use build::{build_q8_scratch_len, build_scratch_len, Scales};
-pub use lookup::{lookup_fused, lookup_pixel, sample_scalar, sample_simd, Fusion, ViewLookup};
+pub use lookup::{
+    lookup_fused, lookup_pixel, lookup_pixel_with, sample_patch, sample_scalar, sample_simd,
+    Fusion, Sampler, ViewLookup,
+};
 
 use crate::arena::{bytes_for, Arena, Element};
 use crate::error::{check_len, Error};

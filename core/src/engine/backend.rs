@@ -4,7 +4,10 @@
 
 use super::{LayerRef, Tap, TapData};
 use crate::arena::Element;
-use crate::corr::{CorrElem, CorrPyramid, Scales, CHANNELS, LEVELS};
+use crate::corr::{
+    sample_patch, sample_scalar, sample_simd, CorrElem, CorrPyramid, Sampler, Scales, CHANNELS,
+    LEVELS,
+};
 use crate::error::Error;
 use crate::nn::conv::{conv_float, conv_q8, ConvShape, FloatElem, Part, QOut};
 use crate::nn::ops;
@@ -144,11 +147,6 @@ pub trait Backend {
     /// An f32 value as an activation (q8: quantized with the scale `q`).
     fn from_f32(q: &QParams, which: Quant, v: f32) -> Self::A;
 
-    /// A lookup value as an activation.
-    fn corr_value(q: &QParams, which: Quant, v: f32) -> Self::A {
-        Self::from_f32(q, which, v)
-    }
-
     /// An image byte as the network's input `2 u / 255 - 1` (q8: `u - 128`, scale
     /// `1 / 127.5`; the stem's bias absorbs the half-step offset).
     fn pixel(u: u8) -> Self::A;
@@ -196,10 +194,21 @@ pub trait Backend {
         src32: &mut [u8],
     ) -> Result<(), Error>;
 
-    /// The lookup kernel to use (q8 always samples with the scalar kernel so its
-    /// results are bit-identical everywhere).
-    fn lookup_kernel(k: Kernel) -> Kernel {
-        k
+    /// The lookup sampler for kernel `k`: float uses the scalar or the SIMD
+    /// sampler; q8 the scalar one or [`crate::corr::sample_patch`], which is
+    /// bit-identical to it (so q8 results do not depend on the kernel choice).
+    fn sampler(k: Kernel) -> Sampler<Self::C> {
+        match k {
+            Kernel::Scalar => sample_scalar,
+            Kernel::Simd => sample_simd,
+        }
+    }
+
+    /// The 196 lookup values of one pixel as activations.
+    fn corr_values(q: &QParams, which: Quant, v: &[f32; CHANNELS], out: &mut [Self::A; CHANNELS]) {
+        for (o, &c) in out.iter_mut().zip(v) {
+            *o = Self::from_f32(q, which, c);
+        }
     }
 
     /// A tap view of activations with the layer's output scale.
@@ -598,8 +607,21 @@ impl Backend for Q8 {
         )
     }
 
-    fn lookup_kernel(_: Kernel) -> Kernel {
-        Kernel::Scalar
+    fn sampler(k: Kernel) -> Sampler<i8> {
+        match k {
+            Kernel::Scalar => sample_scalar,
+            Kernel::Simd => sample_patch,
+        }
+    }
+
+    /// Vectorised quantization ([`CorrElem::store`] for int8, bit-identical to
+    /// the scalar rule).
+    fn corr_values(q: &QParams, which: Quant, v: &[f32; CHANNELS], out: &mut [i8; CHANNELS]) {
+        let s = match which {
+            Quant::DepthCorr => q.depth_corr,
+            _ => q.flow_corr,
+        };
+        <i8 as CorrElem>::store(v, out, 1.0 / s);
     }
 
     fn tap_act<'t>(a: &'t [i8], scale: f32) -> TapData<'t> {

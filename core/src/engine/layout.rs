@@ -248,10 +248,11 @@ pub const fn layout(s: &Spec, p: Precision) -> Layout {
         hi: 0,
         peak: 0,
     };
+    let row = crate::nn::conv::padded(max_row(s));
     let col = st.lo(if q8 {
-        bytes_for(max_row(s), 1)
+        bytes_for(crate::nn::conv::PIXELS * row, 1)
     } else {
-        bytes_for(5 * max_row(s), 4)
+        bytes_for((crate::nn::conv::PIXELS + 4) * row, 4)
     });
     let lo0 = st.lo;
 

@@ -42,10 +42,7 @@ pub mod backend;
 pub mod layout;
 
 use crate::arena::{cast_mut, Element, ALIGN};
-use crate::corr::{
-    lookup_pixel, sample_scalar, sample_simd, CorrElem, CorrPyramid, Fusion, ViewLookup, CHANNELS,
-    LEVELS,
-};
+use crate::corr::{lookup_pixel_with, CorrElem, CorrPyramid, Fusion, ViewLookup, CHANNELS, LEVELS};
 use crate::error::Error;
 use crate::geometry::{
     reproject, triangulate_map, Cameras, TriangulationConfig, TriangulationStats, MAX_SOURCE_VIEWS,
@@ -702,7 +699,7 @@ impl<'w> Engine<'w> {
                 ("flow.gru.convz2", "flow.gru.convr2", "flow.gru.convq2"),
             ],
         };
-        let lk = B::lookup_kernel(k);
+        let sampler = B::sampler(k);
         for v in 0..views {
             {
                 let [fctx, hh, h8, inp, flow] =
@@ -742,14 +739,9 @@ impl<'w> Engine<'w> {
                     for p in 0..n {
                         let x = (p % w) as f32 + flow[2 * p];
                         let y = (p / w) as f32 + flow[2 * p + 1];
-                        match lk {
-                            Kernel::Scalar => sample_scalar(&pyr, p, x, y, &mut vals),
-                            Kernel::Simd => sample_simd(&pyr, p, x, y, &mut vals),
-                        }
+                        sampler(&pyr, p, x, y, &mut vals);
                         tap!("flow.corr", v, it, 1, 1, CHANNELS, TapData::F32(&vals));
-                        for (o, &c) in qv.iter_mut().zip(&vals) {
-                            *o = B::corr_value(q, Quant::FlowCorr, c);
-                        }
+                        B::corr_values(q, Quant::FlowCorr, &vals, &mut qv);
                         let part = [Part {
                             data: &qv[..],
                             c: CHANNELS,
@@ -996,11 +988,9 @@ impl<'w> Engine<'w> {
                 let mut vals = [0.0f32; CHANNELS];
                 let mut qv = [B::A::default(); CHANNELS];
                 for p in 0..n {
-                    lookup_pixel(lk, &vl, Fusion::Mean, p, &mut vals);
+                    lookup_pixel_with(sampler, &vl, Fusion::Mean, p, &mut vals);
                     tap!("depth.corr", 0, it, 1, 1, CHANNELS, TapData::F32(&vals));
-                    for (o, &c) in qv.iter_mut().zip(&vals) {
-                        *o = B::corr_value(q, Quant::DepthCorr, c);
-                    }
+                    B::corr_values(q, Quant::DepthCorr, &vals, &mut qv);
                     let part = [Part {
                         data: &qv[..],
                         c: CHANNELS,

@@ -84,7 +84,7 @@ impl ConvShape {
                 what: "convolution with a zero dimension",
             });
         }
-        if self.kh == 0 || self.kw == 0 || self.kh % 2 == 0 || self.kw % 2 == 0 {
+        if self.kh == 0 || self.kw == 0 || self.kh.is_multiple_of(2) || self.kw.is_multiple_of(2) {
             return Err(Error::BadDimensions {
                 what: "convolution kernels must have odd sizes",
             });
@@ -139,17 +139,31 @@ impl ConvShape {
         conv: impl Fn(T) -> U,
     ) {
         let (ph, pw) = (self.kh / 2, self.kw / 2);
+        let x0 = (ox * self.stride) as isize - pw as isize;
+        // Valid kernel columns: input x = x0 + kx in [0, w).
+        let kx0 = (-x0).max(0) as usize;
+        let kx1 = ((self.w as isize - x0).max(0) as usize).min(self.kw);
         for ky in 0..self.kh {
             let iy = (oy * self.stride + ky) as isize - ph as isize;
-            for kx in 0..self.kw {
-                let ix = (ox * self.stride + kx) as isize - pw as isize;
-                let base = (ky * self.kw + kx) * self.cin;
-                let dst = &mut col[base..base + self.cin];
-                if iy < 0 || ix < 0 || iy as usize >= self.h || ix as usize >= self.w {
-                    dst.fill(zero);
-                    continue;
+            let row = &mut col[ky * self.kw * self.cin..(ky + 1) * self.kw * self.cin];
+            if iy < 0 || iy as usize >= self.h || kx0 >= kx1 {
+                row.fill(zero);
+                continue;
+            }
+            row[..kx0 * self.cin].fill(zero);
+            row[kx1 * self.cin..].fill(zero);
+            let pix0 = iy as usize * self.w + (x0 + kx0 as isize) as usize;
+            if let [p] = parts {
+                // One part: the valid columns are contiguous in the input row.
+                let src = &p.data[pix0 * p.c..(pix0 + kx1 - kx0) * p.c];
+                for (d, s) in row[kx0 * p.c..kx1 * p.c].iter_mut().zip(src) {
+                    *d = conv(*s);
                 }
-                let pix = iy as usize * self.w + ix as usize;
+                continue;
+            }
+            for kx in kx0..kx1 {
+                let pix = pix0 + kx - kx0;
+                let dst = &mut row[kx * self.cin..(kx + 1) * self.cin];
                 let mut off = 0;
                 for p in parts {
                     let src = &p.data[pix * p.c..(pix + 1) * p.c];
@@ -204,11 +218,24 @@ impl FloatElem for f16 {
     }
 }
 
-/// Scratch values the SIMD kernels need: the gathered column plus, for f16
-/// weights, four widened weight rows (the float kernel uses `5 * row_len`, q8
-/// `row_len`; callers provide the larger).
+/// Pixels per step of the SIMD kernels (each weight chunk is loaded once for them).
+pub const PIXELS: usize = 2;
+
+/// `n` rounded up to a multiple of 16 (the padded column length).
+pub const fn padded(n: usize) -> usize {
+    n.div_ceil(16) * 16
+}
+
+/// f32 scratch values the float SIMD kernel needs: [`PIXELS`] zero-padded
+/// gathered columns plus, for f16 weights, four widened weight rows:
+/// `(PIXELS + 4) * padded(row_len)`.
 pub const fn conv_scratch_len(shape: &ConvShape) -> usize {
-    5 * shape.row_len()
+    (PIXELS + 4) * padded(shape.row_len())
+}
+
+/// int8 scratch the q8 SIMD kernel needs: [`PIXELS`] zero-padded columns.
+pub const fn conv_q8_scratch_len(shape: &ConvShape) -> usize {
+    PIXELS * padded(shape.row_len())
 }
 
 /// Float convolution: `out = act(bias + sum w * x)` with `act` = ReLU when `relu`.
@@ -298,27 +325,49 @@ fn conv_float_impl<T: FloatElem, W: FloatElem>(
                     got: scratch.len(),
                 });
             }
-            let (col, wbuf) = scratch.split_at_mut(rl);
-            let wbuf = &mut wbuf[..4 * rl];
+            let rp = padded(rl);
+            let (cols, wbuf) = scratch.split_at_mut(PIXELS * rp);
+            let wbuf = &mut wbuf[..4 * rp];
+            // Zero tails: products past `rl` are 0 whatever the weights there.
+            cols.fill(0.0);
+            wbuf.fill(0.0);
             for oy in 0..oh {
-                for ox in 0..ow {
-                    s.gather(parts, oy, ox, col, 0.0, |v| v.to_f32());
-                    let base = (oy * ow + ox) * s.cout;
+                let mut ox = 0;
+                while ox < ow {
+                    let np = (ow - ox).min(PIXELS);
+                    for j in 0..np {
+                        s.gather(
+                            parts,
+                            oy,
+                            ox + j,
+                            &mut cols[j * rp..j * rp + rl],
+                            0.0,
+                            |v| v.to_f32(),
+                        );
+                    }
                     let mut co = 0;
                     while co < s.cout {
                         let nb = (s.cout - co).min(4);
-                        let rows = &weights[co * rl..(co + nb) * rl];
-                        let sums = if let Some(wf) = as_f32(rows) {
-                            dot4(col, wf, rl, nb)
+                        let sums = if let Some(wf) = as_f32(weights) {
+                            dot_block(cols, rp, np, wf, co * rl, rl, nb)
                         } else {
-                            W::widen(rows, &mut wbuf[..nb * rl]);
-                            dot4(col, &wbuf[..nb * rl], rl, nb)
+                            for j in 0..nb {
+                                W::widen(
+                                    &weights[(co + j) * rl..(co + j + 1) * rl],
+                                    &mut wbuf[j * rp..j * rp + rl],
+                                );
+                            }
+                            dot_block(cols, rp, np, wbuf, 0, rp, nb)
                         };
-                        for j in 0..nb {
-                            store(base + co + j, sums[j] + bias[co + j].to_f32());
+                        for (px, row) in sums.iter().enumerate().take(np) {
+                            let base = (oy * ow + ox + px) * s.cout;
+                            for j in 0..nb {
+                                store(base + co + j, row[j] + bias[co + j].to_f32());
+                            }
                         }
                         co += nb;
                     }
+                    ox += np;
                 }
             }
         }
@@ -326,49 +375,96 @@ fn conv_float_impl<T: FloatElem, W: FloatElem>(
     Ok(())
 }
 
+/// 8 f32 from `w[off..]`, zero padded past the end of `w`.
+#[inline(always)]
+fn ld_f32(w: &[f32], off: usize) -> f32x8 {
+    if off + 8 <= w.len() {
+        let a: [f32; 8] = w[off..off + 8].try_into().unwrap_or([0.0; 8]);
+        f32x8::new(a)
+    } else {
+        let mut a = [0.0f32; 8];
+        if off < w.len() {
+            let n = (w.len() - off).min(8);
+            a[..n].copy_from_slice(&w[off..off + n]);
+        }
+        f32x8::new(a)
+    }
+}
+
+/// Dot products of `np <= PIXELS` zero-padded columns (`cols[p * rp..]`, `rp`
+/// a multiple of 16) with `nb <= 4` weight rows starting at `w[w0 + j * ws]`.
+/// Weights past a row's end are read (they meet zero columns) but never past
+/// the end of `w`.
+#[inline(always)]
+fn dot_block(
+    cols: &[f32],
+    rp: usize,
+    np: usize,
+    w: &[f32],
+    w0: usize,
+    ws: usize,
+    nb: usize,
+) -> [[f32; 4]; PIXELS] {
+    let row = |j: usize| w0 + j.min(nb - 1) * ws;
+    let (r0, r1, r2, r3) = (row(0), row(1), row(2), row(3));
+    let c1 = if np > 1 { rp } else { 0 };
+    let z = f32x8::ZERO;
+    let (mut a0, mut a1, mut a2, mut a3) = (z, z, z, z);
+    let (mut b0, mut b1, mut b2, mut b3) = (z, z, z, z);
+    let slow = r3 + rp > w.len() || c1 + rp > cols.len();
+    let ld = |s: &[f32], i: usize| -> f32x8 {
+        if slow {
+            ld_f32(s, i)
+        } else {
+            let a: [f32; 8] = s[i..i + 8].try_into().unwrap_or([0.0; 8]);
+            f32x8::new(a)
+        }
+    };
+    let mut i = 0;
+    while i < rp {
+        let x0 = ld(cols, i);
+        let x1 = ld(cols, c1 + i);
+        let w_0 = ld(w, r0 + i);
+        a0 = x0.mul_add(w_0, a0);
+        b0 = x1.mul_add(w_0, b0);
+        let w_1 = ld(w, r1 + i);
+        a1 = x0.mul_add(w_1, a1);
+        b1 = x1.mul_add(w_1, b1);
+        let w_2 = ld(w, r2 + i);
+        a2 = x0.mul_add(w_2, a2);
+        b2 = x1.mul_add(w_2, b2);
+        let w_3 = ld(w, r3 + i);
+        a3 = x0.mul_add(w_3, a3);
+        b3 = x1.mul_add(w_3, b3);
+        i += 8;
+    }
+    [
+        [
+            a0.reduce_add(),
+            a1.reduce_add(),
+            a2.reduce_add(),
+            a3.reduce_add(),
+        ],
+        [
+            b0.reduce_add(),
+            b1.reduce_add(),
+            b2.reduce_add(),
+            b3.reduce_add(),
+        ],
+    ]
+}
+
 /// The slice as f32 when `W` is f32 (no copy), else `None`.
 #[inline(always)]
 pub(crate) fn as_f32<W: FloatElem>(w: &[W]) -> Option<&[f32]> {
     if core::mem::size_of::<W>() == 4 {
-        // f32 is the only 4-byte FloatElem.
         let p = w.as_ptr().cast::<f32>();
-        // SAFETY: W is f32 (the only FloatElem of size 4), so the cast is the identity.
+        // SAFETY: f32 is the only 4-byte FloatElem, so W is f32 and the cast is the
+        // identity.
         Some(unsafe { core::slice::from_raw_parts(p, w.len()) })
     } else {
         None
     }
-}
-
-/// `nb <= 4` dot products of `col` with consecutive rows of `rows` (`rl` each).
-#[inline(always)]
-fn dot4(col: &[f32], rows: &[f32], rl: usize, nb: usize) -> [f32; 4] {
-    let mut acc = [f32x8::ZERO; 4];
-    let chunks = rl / 8;
-    let r = |j: usize| &rows[(j.min(nb - 1)) * rl..(j.min(nb - 1) + 1) * rl];
-    let (r0, r1, r2, r3) = (r(0), r(1), r(2), r(3));
-    for i in 0..chunks {
-        let x = load8(&col[i * 8..]);
-        acc[0] = x.mul_add(load8(&r0[i * 8..]), acc[0]);
-        acc[1] = x.mul_add(load8(&r1[i * 8..]), acc[1]);
-        acc[2] = x.mul_add(load8(&r2[i * 8..]), acc[2]);
-        acc[3] = x.mul_add(load8(&r3[i * 8..]), acc[3]);
-    }
-    let mut out = [0.0f32; 4];
-    let rows4 = [r0, r1, r2, r3];
-    for j in 0..4 {
-        let mut t = acc[j].reduce_add();
-        for i in chunks * 8..rl {
-            t += col[i] * rows4[j][i];
-        }
-        out[j] = t;
-    }
-    out
-}
-
-#[inline(always)]
-fn load8(s: &[f32]) -> f32x8 {
-    let a: [f32; 8] = s[..8].try_into().unwrap_or([0.0; 8]);
-    f32x8::new(a)
 }
 
 /// What a q8 convolution writes.
@@ -485,32 +581,41 @@ pub fn conv_q8(
             }
         }
         Kernel::Simd => {
-            if scratch.len() < rl {
+            if scratch.len() < conv_q8_scratch_len(s) {
                 return Err(Error::BufferSize {
                     buffer: "conv scratch",
-                    expected: rl,
+                    expected: conv_q8_scratch_len(s),
                     got: scratch.len(),
                 });
             }
-            let col = &mut scratch[..rl];
+            let rp = padded(rl);
+            let cols = &mut scratch[..PIXELS * rp];
+            cols.fill(0);
             for oy in 0..oh {
-                for ox in 0..ow {
-                    s.gather(parts, oy, ox, col, 0, |v| v);
-                    let base = (oy * ow + ox) * s.cout;
+                let mut ox = 0;
+                while ox < ow {
+                    let np = (ow - ox).min(PIXELS);
+                    for j in 0..np {
+                        s.gather(parts, oy, ox + j, &mut cols[j * rp..j * rp + rl], 0, |v| v);
+                    }
                     let mut co = 0;
                     while co < s.cout {
                         let nb = (s.cout - co).min(4);
-                        let sums = dot4_i8(col, &weights[co * rl..(co + nb) * rl], rl, nb);
-                        for j in 0..nb {
-                            out.store(
-                                base + co + j,
-                                co + j,
-                                sums[j].wrapping_add(bias[co + j]),
-                                requant,
-                            );
+                        let sums = dot_block_i8(cols, rp, np, weights, co * rl, rl, nb);
+                        for (px, row) in sums.iter().enumerate().take(np) {
+                            let base = (oy * ow + ox + px) * s.cout;
+                            for j in 0..nb {
+                                out.store(
+                                    base + co + j,
+                                    co + j,
+                                    row[j].wrapping_add(bias[co + j]),
+                                    requant,
+                                );
+                            }
                         }
                         co += nb;
                     }
+                    ox += np;
                 }
             }
         }
@@ -518,12 +623,15 @@ pub fn conv_q8(
     Ok(())
 }
 
-/// `nb <= 4` exact int8 dot products of `col` with consecutive rows (`rl` each).
+/// `nb <= 4` exact int8 dot products of `col` with consecutive rows (`rl` each)
+/// (`col.len() == rl`; used by the q8 pyramid build).
 #[inline(always)]
 pub(crate) fn dot4_i8(col: &[i8], rows: &[i8], rl: usize, nb: usize) -> [i32; 4] {
-    let r = |j: usize| &rows[(j.min(nb - 1)) * rl..(j.min(nb - 1) + 1) * rl];
-    let rows4 = [r(0), r(1), r(2), r(3)];
-    dot4_i8_impl(col, rows4)
+    let mut out = [0i32; 4];
+    for (j, o) in out.iter_mut().enumerate().take(nb) {
+        *o = dot_i8(col, &rows[j * rl..(j + 1) * rl]);
+    }
+    out
 }
 
 /// Portable scalar dot, the tail of every fast version.
@@ -536,68 +644,219 @@ pub(crate) fn dot_i8_scalar(a: &[i8], b: &[i8]) -> i32 {
     acc
 }
 
+/// 16 int8 from `w[off..]` widened to i16, zero padded past the end of `w`.
 #[cfg(not(target_arch = "arm"))]
 #[inline(always)]
-fn dot4_i8_impl(col: &[i8], rows: [&[i8]; 4]) -> [i32; 4] {
-    use wide::{i16x16, i32x8, i8x16};
-    let n = col.len();
-    let chunks = n / 16;
-    let mut acc = [i32x8::ZERO; 4];
-    let ld = |s: &[i8], i: usize| -> i16x16 {
-        let a: [i8; 16] = s[i * 16..i * 16 + 16].try_into().unwrap_or([0; 16]);
-        i16x16::from_i8x16(i8x16::new(a))
-    };
-    for i in 0..chunks {
-        let x = ld(col, i);
-        for j in 0..4 {
-            acc[j] += x.dot(ld(rows[j], i));
+fn ld_i8(w: &[i8], off: usize) -> wide::i16x16 {
+    use wide::{i16x16, i8x16};
+    let a: [i8; 16] = if off + 16 <= w.len() {
+        w[off..off + 16].try_into().unwrap_or([0; 16])
+    } else {
+        let mut a = [0i8; 16];
+        if off < w.len() {
+            let n = (w.len() - off).min(16);
+            a[..n].copy_from_slice(&w[off..off + n]);
         }
+        a
+    };
+    i16x16::from_i8x16(i8x16::new(a))
+}
+
+/// 16 int8 at `s[i..]` (in bounds by the caller's check) widened to i16.
+#[cfg(not(target_arch = "arm"))]
+#[inline(always)]
+fn ld16(s: &[i8], i: usize) -> wide::i16x16 {
+    let a: [i8; 16] = s[i..i + 16].try_into().unwrap_or([0; 16]);
+    wide::i16x16::from_i8x16(wide::i8x16::new(a))
+}
+
+/// Exact dot product of two equal-length int8 slices.
+#[cfg(not(target_arch = "arm"))]
+#[inline(always)]
+fn dot_i8(a: &[i8], b: &[i8]) -> i32 {
+    use wide::i32x8;
+    let n = a.len().min(b.len());
+    let chunks = n / 16;
+    let mut acc = i32x8::ZERO;
+    for i in 0..chunks {
+        acc += ld_i8(a, i * 16).dot(ld_i8(b, i * 16));
     }
-    let mut out = [0i32; 4];
-    for j in 0..4 {
-        out[j] = acc[j]
-            .to_array()
-            .iter()
-            .fold(0i32, |a, b| a.wrapping_add(*b))
-            .wrapping_add(dot_i8_scalar(&col[chunks * 16..], &rows[j][chunks * 16..]));
+    acc.reduce_add()
+        .wrapping_add(dot_i8_scalar(&a[chunks * 16..n], &b[chunks * 16..n]))
+}
+
+/// The q8 block of [`dot_block`]: `i16x16` multiply-add pairs (`pmaddwd` /
+/// NEON `smlal`), i32 lanes, exact.
+#[cfg(not(target_arch = "arm"))]
+#[inline(always)]
+fn dot_block_i8(
+    cols: &[i8],
+    rp: usize,
+    np: usize,
+    w: &[i8],
+    w0: usize,
+    ws: usize,
+    nb: usize,
+) -> [[i32; 4]; PIXELS] {
+    use wide::i32x8;
+    let row = |j: usize| w0 + j.min(nb - 1) * ws;
+    let (r0, r1, r2, r3) = (row(0), row(1), row(2), row(3));
+    let c1 = if np > 1 { rp } else { 0 };
+    let (mut a0, mut a1, mut a2, mut a3) = (i32x8::ZERO, i32x8::ZERO, i32x8::ZERO, i32x8::ZERO);
+    let (mut b0, mut b1, mut b2, mut b3) = (i32x8::ZERO, i32x8::ZERO, i32x8::ZERO, i32x8::ZERO);
+    if r3 + rp > w.len() || c1 + rp > cols.len() {
+        // The layer's last rows: loads may pass the end of the weights (padded copies).
+        let mut i = 0;
+        while i < rp {
+            let (x0, x1) = (ld_i8(cols, i), ld_i8(cols, c1 + i));
+            let ws_ = [
+                ld_i8(w, r0 + i),
+                ld_i8(w, r1 + i),
+                ld_i8(w, r2 + i),
+                ld_i8(w, r3 + i),
+            ];
+            a0 += x0.dot(ws_[0]);
+            a1 += x0.dot(ws_[1]);
+            a2 += x0.dot(ws_[2]);
+            a3 += x0.dot(ws_[3]);
+            b0 += x1.dot(ws_[0]);
+            b1 += x1.dot(ws_[1]);
+            b2 += x1.dot(ws_[2]);
+            b3 += x1.dot(ws_[3]);
+            i += 16;
+        }
+        return [
+            [
+                a0.reduce_add(),
+                a1.reduce_add(),
+                a2.reduce_add(),
+                a3.reduce_add(),
+            ],
+            [
+                b0.reduce_add(),
+                b1.reduce_add(),
+                b2.reduce_add(),
+                b3.reduce_add(),
+            ],
+        ];
     }
-    out
+    let (c0s, c1s) = (&cols[..rp], &cols[c1..c1 + rp]);
+    let (w0s, w1s, w2s, w3s) = (
+        &w[r0..r0 + rp],
+        &w[r1..r1 + rp],
+        &w[r2..r2 + rp],
+        &w[r3..r3 + rp],
+    );
+    let mut i = 0;
+    while i < rp {
+        let x0 = ld16(c0s, i);
+        let x1 = ld16(c1s, i);
+        let w_0 = ld16(w0s, i);
+        a0 += x0.dot(w_0);
+        b0 += x1.dot(w_0);
+        let w_1 = ld16(w1s, i);
+        a1 += x0.dot(w_1);
+        b1 += x1.dot(w_1);
+        let w_2 = ld16(w2s, i);
+        a2 += x0.dot(w_2);
+        b2 += x1.dot(w_2);
+        let w_3 = ld16(w3s, i);
+        a3 += x0.dot(w_3);
+        b3 += x1.dot(w_3);
+        i += 16;
+    }
+    [
+        [
+            a0.reduce_add(),
+            a1.reduce_add(),
+            a2.reduce_add(),
+            a3.reduce_add(),
+        ],
+        [
+            b0.reduce_add(),
+            b1.reduce_add(),
+            b2.reduce_add(),
+            b3.reduce_add(),
+        ],
+    ]
 }
 
 /// Cortex-M4/M7: `SXTB16` splits four packed int8 into two pairs of int16 (bytes
 /// 0, 2 and, after a rotate by 8, bytes 1, 3); `SMLAD` multiplies both pairs and
-/// adds them to the accumulator: 4 MACs in 2 instructions per operand word.
-#[cfg(all(target_arch = "arm", target_feature = "dsp"))]
+/// adds them to the accumulator: 4 MACs in 6 instructions per operand word pair
+/// (the weight word's two `SXTB16` are shared by both pixels).
+#[cfg(target_arch = "arm")]
 #[inline(always)]
-fn dot4_i8_impl(col: &[i8], rows: [&[i8]; 4]) -> [i32; 4] {
-    let n = col.len();
-    let words = n / 4;
+fn dot_block_i8(
+    cols: &[i8],
+    rp: usize,
+    np: usize,
+    w: &[i8],
+    w0: usize,
+    ws: usize,
+    nb: usize,
+) -> [[i32; 4]; PIXELS] {
+    let mut out = [[0i32; 4]; PIXELS];
     let word = |s: &[i8], i: usize| -> u32 {
-        u32::from_le_bytes([
-            s[4 * i] as u8,
-            s[4 * i + 1] as u8,
-            s[4 * i + 2] as u8,
-            s[4 * i + 3] as u8,
-        ])
-    };
-    let mut out = [0i32; 4];
-    for j in 0..4 {
-        let mut acc = 0i32;
-        for i in 0..words {
-            acc = smlad4(word(col, i), word(rows[j], i), acc);
+        if i + 4 <= s.len() {
+            u32::from_le_bytes([s[i] as u8, s[i + 1] as u8, s[i + 2] as u8, s[i + 3] as u8])
+        } else {
+            let mut b = [0u8; 4];
+            for (k, v) in b.iter_mut().enumerate() {
+                *v = s.get(i + k).copied().unwrap_or(0) as u8;
+            }
+            u32::from_le_bytes(b)
         }
-        out[j] = acc.wrapping_add(dot_i8_scalar(&col[words * 4..], &rows[j][words * 4..]));
+    };
+    for j in 0..nb {
+        let r = w0 + j * ws;
+        let (mut a0, mut a1) = (0i32, 0i32);
+        for i in (0..rp).step_by(4) {
+            let wv = word(w, r + i);
+            a0 = mac4(word(cols, i), wv, a0);
+            if np > 1 {
+                a1 = mac4(word(cols, rp + i), wv, a1);
+            }
+        }
+        out[0][j] = a0;
+        out[1][j] = a1;
     }
     out
 }
 
-/// `acc + sum_{i<4} a_i * b_i` over the four packed int8 of `a` and `b` (DSP).
+/// Exact dot product of two equal-length int8 slices (Arm).
+#[cfg(target_arch = "arm")]
+#[inline(always)]
+fn dot_i8(a: &[i8], b: &[i8]) -> i32 {
+    let n = a.len().min(b.len());
+    let words = n / 4;
+    let mut acc = 0i32;
+    for i in 0..words {
+        let x = u32::from_le_bytes([
+            a[4 * i] as u8,
+            a[4 * i + 1] as u8,
+            a[4 * i + 2] as u8,
+            a[4 * i + 3] as u8,
+        ]);
+        let y = u32::from_le_bytes([
+            b[4 * i] as u8,
+            b[4 * i + 1] as u8,
+            b[4 * i + 2] as u8,
+            b[4 * i + 3] as u8,
+        ]);
+        acc = mac4(x, y, acc);
+    }
+    acc.wrapping_add(dot_i8_scalar(&a[words * 4..n], &b[words * 4..n]))
+}
+
+/// `acc + sum_{i<4} a_i * b_i` over the four packed int8 of `a` and `b`:
+/// `SXTB16` + `SMLAD` with the DSP extension.
 #[cfg(all(target_arch = "arm", target_feature = "dsp"))]
 #[inline(always)]
-fn smlad4(a: u32, b: u32, acc: i32) -> i32 {
+fn mac4(a: u32, b: u32, acc: i32) -> i32 {
     let mut r = acc;
-    // SAFETY: pure register arithmetic (SXTB16, SMLAD), no memory access, no flags
-    // beyond Q (which nothing reads).
+    // SAFETY: register-only arithmetic (SXTB16, SMLAD); SMLAD may set the Q flag,
+    // which nothing reads.
     unsafe {
         core::arch::asm!(
             "sxtb16 {a0}, {a}",
@@ -617,9 +876,14 @@ fn smlad4(a: u32, b: u32, acc: i32) -> i32 {
     r
 }
 
-/// 32-bit Arm without DSP (Cortex-M0/M3): the portable loop.
+/// 32-bit Arm without DSP (Cortex-M0/M3): the portable arithmetic.
 #[cfg(all(target_arch = "arm", not(target_feature = "dsp")))]
 #[inline(always)]
-fn dot4_i8_impl(col: &[i8], rows: [&[i8]; 4]) -> [i32; 4] {
-    rows.map(|r| dot_i8_scalar(col, r))
+fn mac4(a: u32, b: u32, acc: i32) -> i32 {
+    let (x, y) = (a.to_le_bytes(), b.to_le_bytes());
+    let mut r = acc;
+    for k in 0..4 {
+        r = r.wrapping_add(x[k] as i8 as i32 * y[k] as i8 as i32);
+    }
+    r
 }

@@ -1,0 +1,210 @@
+//! The network kernels: every SIMD kernel against its scalar reference (q8
+//! bit-exactly, float to a stated bound), and the scalar references against naive
+//! formulas.
+
+use corrdepth_core::corr::{build_q8_scratch_len, CorrPyramid, Shape, LEVELS};
+use corrdepth_core::nn::conv::{conv_q8_scratch_len, conv_scratch_len};
+use corrdepth_core::nn::quant::Requant;
+use corrdepth_core::nn::{conv_float, conv_q8, ConvShape, Part, QOut};
+use corrdepth_core::Kernel;
+use half::f16;
+use proptest::prelude::*;
+
+const KERNELS: [(usize, usize); 5] = [(1, 1), (3, 3), (7, 7), (1, 5), (5, 1)];
+
+fn lcg(seed: u64) -> impl FnMut() -> f32 {
+    let mut s = seed
+        .wrapping_mul(6364136223846793005)
+        .wrapping_add(1442695040888963407);
+    move || {
+        s = s
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
+        ((s >> 40) as f32 / (1u64 << 24) as f32) * 2.0 - 1.0
+    }
+}
+
+fn shape(k: usize, stride: usize, h: usize, w: usize, cin: usize, cout: usize) -> ConvShape {
+    let (kh, kw) = KERNELS[k];
+    ConvShape {
+        h,
+        w,
+        cin,
+        cout,
+        kh,
+        kw,
+        stride,
+    }
+}
+
+/// Splits `cin` channels into 1..=3 parts.
+fn split(cin: usize, parts: usize) -> Vec<usize> {
+    let parts = parts.clamp(1, cin.min(3));
+    let mut v = vec![cin / parts; parts];
+    v[0] += cin % parts;
+    v
+}
+
+proptest! {
+    #![proptest_config(ProptestConfig::with_cases(48))]
+
+    /// Float: SIMD within 1e-5 x (sum of |w x|) + 1e-6 of the scalar kernel (the
+    /// summation order differs), for f32 and f16 storage; the scalar kernel equals
+    /// a naive zero-padded convolution to the same bound.
+    #[test]
+    fn float_conv_simd_matches_scalar(k in 0usize..5, stride in 1usize..3, h in 1usize..9, w in 1usize..9,
+                                      cin in 1usize..40, cout in 1usize..11, np in 1usize..4, seed: u64, relu: bool) {
+        let s = shape(k, stride, h, w, cin, cout);
+        prop_assume!(h + 2 * (s.kh / 2) >= s.kh && w + 2 * (s.kw / 2) >= s.kw);
+        let mut r = lcg(seed);
+        let sizes = split(cin, np);
+        let data: Vec<Vec<f32>> = sizes.iter().map(|&c| (0..h * w * c).map(|_| r()).collect()).collect();
+        let wt: Vec<f32> = (0..s.weight_len()).map(|_| r()).collect();
+        let b: Vec<f32> = (0..cout).map(|_| r()).collect();
+        let parts: Vec<Part<f32>> = data.iter().zip(&sizes).map(|(d, &c)| Part { data: d, c }).collect();
+        let n = s.out_h() * s.out_w() * cout;
+        let mut scratch = vec![0.0f32; conv_scratch_len(&s)];
+        let mut a = vec![0.0f32; n];
+        let mut bb = vec![0.0f32; n];
+        conv_float(Kernel::Scalar, &s, &parts, &wt, &b, relu, &mut a, &mut scratch).unwrap();
+        conv_float(Kernel::Simd, &s, &parts, &wt, &b, relu, &mut bb, &mut scratch).unwrap();
+        // Naive reference over the concatenated input.
+        let cat = |y: isize, x: isize, c: usize| -> f32 {
+            if y < 0 || x < 0 || y >= h as isize || x >= w as isize { return 0.0; }
+            let mut c = c;
+            for (d, &pc) in data.iter().zip(&sizes) {
+                if c < pc { return d[(y as usize * w + x as usize) * pc + c]; }
+                c -= pc;
+            }
+            0.0
+        };
+        for oy in 0..s.out_h() {
+            for ox in 0..s.out_w() {
+                for co in 0..cout {
+                    let mut acc = b[co] as f64;
+                    let mut mag = b[co].abs() as f64;
+                    for ky in 0..s.kh {
+                        for kx in 0..s.kw {
+                            for c in 0..cin {
+                                let v = cat((oy * stride + ky) as isize - (s.kh / 2) as isize, (ox * stride + kx) as isize - (s.kw / 2) as isize, c);
+                                let wv = wt[((co * s.kh + ky) * s.kw + kx) * cin + c];
+                                acc += (v * wv) as f64;
+                                mag += (v * wv).abs() as f64;
+                            }
+                        }
+                    }
+                    let want = if relu { acc.max(0.0) } else { acc };
+                    let i = (oy * s.out_w() + ox) * cout + co;
+                    let tol = 1e-5 * mag + 1e-6;
+                    prop_assert!((a[i] as f64 - want).abs() <= tol, "scalar {} vs naive {want}", a[i]);
+                    prop_assert!((bb[i] as f64 - a[i] as f64).abs() <= tol, "simd {} vs scalar {}", bb[i], a[i]);
+                }
+            }
+        }
+        // f16 storage: the same comparison between its two kernels.
+        let d16: Vec<Vec<f16>> = data.iter().map(|v| v.iter().map(|&x| f16::from_f32(x)).collect()).collect();
+        let w16: Vec<f16> = wt.iter().map(|&x| f16::from_f32(x)).collect();
+        let b16: Vec<f16> = b.iter().map(|&x| f16::from_f32(x)).collect();
+        let p16: Vec<Part<f16>> = d16.iter().zip(&sizes).map(|(d, &c)| Part { data: d, c }).collect();
+        let mut a16 = vec![f16::ZERO; n];
+        let mut b16o = vec![f16::ZERO; n];
+        conv_float(Kernel::Scalar, &s, &p16, &w16, &b16, relu, &mut a16, &mut scratch).unwrap();
+        conv_float(Kernel::Simd, &s, &p16, &w16, &b16, relu, &mut b16o, &mut scratch).unwrap();
+        for (x, y) in a16.iter().zip(&b16o) {
+            // One f16 rounding step of the result apart at most (plus the f32 order).
+            let tol = (x.to_f32().abs() * 2e-3).max(1e-3);
+            prop_assert!((x.to_f32() - y.to_f32()).abs() <= tol, "f16 simd {y} vs scalar {x}");
+        }
+    }
+
+    /// q8: the SIMD kernel (pmaddwd / NEON here, SMLAD on Cortex-M) equals the
+    /// scalar kernel bit for bit, for int8, int16 and f32 outputs.
+    #[test]
+    fn q8_conv_simd_is_bit_exact(k in 0usize..5, stride in 1usize..3, h in 1usize..9, w in 1usize..9,
+                                 cin in 1usize..60, cout in 1usize..11, np in 1usize..4, seed: u64, relu: bool) {
+        let s = shape(k, stride, h, w, cin, cout);
+        prop_assume!(h + 2 * (s.kh / 2) >= s.kh && w + 2 * (s.kw / 2) >= s.kw);
+        let mut r = lcg(seed);
+        let mut q = move || (r() * 127.0).round() as i8;
+        let sizes = split(cin, np);
+        let data: Vec<Vec<i8>> = sizes.iter().map(|&c| (0..h * w * c).map(|_| q()).collect()).collect();
+        let wt: Vec<i8> = (0..s.weight_len()).map(|_| q()).collect();
+        let b: Vec<i32> = (0..cout).map(|i| (i as i32 - 3) * 1000).collect();
+        let rq: Vec<Requant> = (0..cout).map(|i| Requant::from_scale(1.0 / (50.0 + 37.0 * i as f64)).unwrap()).collect();
+        let sc: Vec<f32> = (0..cout).map(|i| 0.01 * (i + 1) as f32).collect();
+        let parts: Vec<Part<i8>> = data.iter().zip(&sizes).map(|(d, &c)| Part { data: d, c }).collect();
+        let n = s.out_h() * s.out_w() * cout;
+        let mut scratch = vec![0i8; conv_q8_scratch_len(&s)];
+        let (mut a, mut bb) = (vec![0i8; n], vec![0i8; n]);
+        conv_q8(Kernel::Scalar, &s, &parts, &wt, &b, &rq, QOut::I8 { out: &mut a, relu }, &mut scratch).unwrap();
+        conv_q8(Kernel::Simd, &s, &parts, &wt, &b, &rq, QOut::I8 { out: &mut bb, relu }, &mut scratch).unwrap();
+        prop_assert_eq!(&a, &bb);
+        let (mut a, mut bb) = (vec![0i16; n], vec![0i16; n]);
+        conv_q8(Kernel::Scalar, &s, &parts, &wt, &b, &rq, QOut::I16 { out: &mut a }, &mut scratch).unwrap();
+        conv_q8(Kernel::Simd, &s, &parts, &wt, &b, &rq, QOut::I16 { out: &mut bb }, &mut scratch).unwrap();
+        prop_assert_eq!(&a, &bb);
+        let (mut a, mut bb) = (vec![0.5f32; n], vec![0.5f32; n]);
+        conv_q8(Kernel::Scalar, &s, &parts, &wt, &b, &[], QOut::F32 { out: &mut a, scale: &sc, add: true }, &mut scratch).unwrap();
+        conv_q8(Kernel::Simd, &s, &parts, &wt, &b, &[], QOut::F32 { out: &mut bb, scale: &sc, add: true }, &mut scratch).unwrap();
+        prop_assert_eq!(a.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), bb.iter().map(|v| v.to_bits()).collect::<Vec<_>>());
+    }
+
+    /// The int8 pyramid: both kernels bit-identical; level 0 is the requantized
+    /// exact dot product.
+    #[test]
+    fn q8_pyramid_kernels_agree(h in 1usize..7, w in 1usize..9, d in 1usize..70, seed: u64) {
+        let shape = Shape { h, w, d };
+        let n = h * w;
+        let mut r = lcg(seed);
+        let mut q = move || (r() * 127.0).round() as i8;
+        let e: Vec<i8> = (0..n * d).map(|_| q()).collect();
+        let f: Vec<i8> = (0..n * d).map(|_| q()).collect();
+        let rq: [Requant; LEVELS] = core::array::from_fn(|l| Requant::from_scale(1.0 / (500.0 * (l + 1) as f64)).unwrap());
+        let scales = [0.1f32, 0.2, 0.3, 0.4];
+        let mut row = vec![0i32; build_q8_scratch_len(shape)];
+        let len = CorrPyramid::<i8>::storage_len(shape);
+        let (mut da, mut db) = (vec![0i8; len], vec![0i8; len]);
+        let mut pa = CorrPyramid::new(shape, &mut da).unwrap();
+        pa.build_q8(Kernel::Scalar, &e, &f, &rq, scales, &mut row).unwrap();
+        let mut pb = CorrPyramid::new(shape, &mut db).unwrap();
+        pb.build_q8(Kernel::Simd, &e, &f, &rq, scales, &mut row).unwrap();
+        prop_assert_eq!(pa.data(), pb.data());
+        for p in 0..n {
+            for qq in 0..n {
+                let acc: i32 = (0..d).map(|c| e[p * d + c] as i32 * f[qq * d + c] as i32).sum();
+                let want = rq[0].to_i8(acc, -127) as f32 * scales[0];
+                prop_assert_eq!(pa.value(p, 0, (qq % w) as isize, (qq / w) as isize), want);
+            }
+        }
+    }
+}
+
+#[test]
+fn conv_rejects_bad_shapes() {
+    let s = ConvShape {
+        h: 4,
+        w: 4,
+        cin: 3,
+        cout: 2,
+        kh: 3,
+        kw: 3,
+        stride: 1,
+    };
+    let x = [0.0f32; 48];
+    let wt = vec![0.0f32; s.weight_len()];
+    let b = vec![0.0f32; 2];
+    let mut out = vec![0.0f32; 32];
+    let mut sc = vec![0.0f32; conv_scratch_len(&s)];
+    let p = [Part { data: &x[..], c: 3 }];
+    assert!(conv_float(Kernel::Simd, &s, &p, &wt, &b, false, &mut out, &mut sc).is_ok());
+    assert!(conv_float(Kernel::Simd, &s, &p, &wt[1..], &b, false, &mut out, &mut sc).is_err());
+    assert!(conv_float(Kernel::Simd, &s, &p, &wt, &b, false, &mut out[1..], &mut sc).is_err());
+    assert!(conv_float(Kernel::Simd, &s, &p, &wt, &b, false, &mut out, &mut sc[1..]).is_err());
+    let p2 = [Part {
+        data: &x[..32],
+        c: 2,
+    }];
+    assert!(conv_float(Kernel::Simd, &s, &p2, &wt, &b, false, &mut out, &mut sc).is_err());
+    let even = ConvShape { kh: 2, ..s };
+    assert!(conv_float(Kernel::Scalar, &even, &p, &wt, &b, false, &mut out, &mut sc).is_err());
+}
