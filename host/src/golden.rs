@@ -73,14 +73,79 @@ pub fn reference_run(
     Reference::new(w).forward(&input, &Inject::default())
 }
 
-/// The golden files of one scene folder.
+/// FNV-1a (64-bit) of the little-endian bytes of `v`: the digest the
+/// cross-target q8 test compares.
+pub fn digest(v: &[f32]) -> u64 {
+    let mut h = 0xcbf2_9ce4_8422_2325u64;
+    for x in v {
+        for b in x.to_le_bytes() {
+            h ^= b as u64;
+            h = h.wrapping_mul(0x0100_0000_01b3);
+        }
+    }
+    h
+}
+
+/// `input.bin`: what the core-only tests (no image decoder there) run on.
+/// Little-endian: magic `b"CDIN"`, u32 images, u32 width, u32 height; per image
+/// `fx fy cx cy` and the 4x4 camera-to-world pose row-major (20 f32); then the
+/// RGB8 images (HWC) one after another.
+pub fn input_bin(
+    imgs: &[Vec<u8>],
+    k: &[[f64; 4]],
+    poses: &[[[f64; 4]; 4]],
+    w: usize,
+    h: usize,
+) -> Vec<u8> {
+    let mut b = b"CDIN".to_vec();
+    for v in [imgs.len() as u32, w as u32, h as u32] {
+        b.extend_from_slice(&v.to_le_bytes());
+    }
+    for (kk, p) in k.iter().zip(poses) {
+        for v in kk {
+            b.extend_from_slice(&(*v as f32).to_le_bytes());
+        }
+        for r in p {
+            for v in r {
+                b.extend_from_slice(&(*v as f32).to_le_bytes());
+            }
+        }
+    }
+    for im in imgs {
+        b.extend_from_slice(im);
+    }
+    b
+}
+
+/// The golden files of one scene folder; with `core_q8` (a q8 weights file) also
+/// `input.bin` and `q8.digest` (the digest of that file's depth on this input,
+/// which every target must reproduce bit for bit).
 pub fn make(
     w: &Weights,
     dir: &Path,
     weights_path: Option<&Path>,
+    core_q8: Option<&[u8]>,
 ) -> Result<Vec<(String, Vec<u8>)>> {
     let (imgs, k, poses) = scene_input(w, dir)?;
     let out = reference_run(w, &imgs, &k, &poses)?;
+    let mut q8_digest = None;
+    if let Some(q8) = core_q8 {
+        let mut net = CoreNet::new(q8)?;
+        {
+            let e = net.engine()?;
+            anyhow::ensure!(
+                e.precision() == Precision::Q8 && *e.spec() == w.spec,
+                "--core-weights must be a q8 file of the same spec"
+            );
+        }
+        let input = CoreInput {
+            images: imgs.iter().map(|v| v.as_slice()).collect(),
+            k: k.clone(),
+            poses: poses.clone(),
+        };
+        let (d, _) = net.run(&input, &mut NoTaps)?;
+        q8_digest = Some(digest(&d));
+    }
     let s = w.spec;
     let (h, wd) = (s.low_h(), s.low_w());
     let mut files = Vec::new();
@@ -119,6 +184,13 @@ pub fn make(
         };
         files.push((name, npy_f32(hh, ww, &x)));
     }
+    if let Some(dg) = q8_digest {
+        files.push((
+            "input.bin".into(),
+            input_bin(&imgs, &k, &poses, s.width as usize, s.height as usize),
+        ));
+        files.push(("q8.digest".into(), format!("{dg:016x}\n").into_bytes()));
+    }
     let meta = serde_json::json!({
         "weights": weights_path.map(|p| p.display().to_string()),
         "note": w.note,
@@ -129,7 +201,7 @@ pub fn make(
             "valid": out.init_stats.valid,
             "fill_depth": out.init_stats.fill_depth,
         },
-        "regenerate": "cargo run --release -p corrdepth-host -- golden --weights <weights>",
+        "regenerate": "./scripts/fixtures (corrdepth golden --weights <weights> --core-weights <q8 file>)",
     });
     files.push((
         "meta.json".into(),

@@ -156,6 +156,10 @@ enum Command {
         /// Output folder; scene S goes to OUT/S.
         #[arg(long, default_value = "fixtures/golden")]
         out: PathBuf,
+        /// A q8 core weights file: also write input.bin and the digest of its
+        /// depth, which the cross-target tests reproduce.
+        #[arg(long)]
+        core_weights: Option<PathBuf>,
     },
     /// Time the float reference and the core's three precisions on one scene and
     /// print a side-by-side table (set RAYON_NUM_THREADS to fix candle's threads;
@@ -754,8 +758,19 @@ fn run(cli: Cli) -> Result<()> {
             warn_untrained(&w);
             Ok(())
         }
-        Command::Golden { net, scenes, out } => {
+        Command::Golden {
+            net,
+            scenes,
+            out,
+            core_weights,
+        } => {
             let w = load_weights(&net)?;
+            let q8 = match &core_weights {
+                Some(p) => {
+                    Some(std::fs::read(p).with_context(|| format!("cannot read {}", p.display()))?)
+                }
+                None => None,
+            };
             let dirs = scene_dirs(&scenes)?;
             let pb = bar(dirs.len() as u64, "golden");
             for d in &dirs {
@@ -763,7 +778,8 @@ fn run(cli: Cli) -> Result<()> {
                     .file_name()
                     .map(|n| n.to_string_lossy().into_owned())
                     .context("scene folder name")?;
-                let files = corrdepth_host::golden::make(&w, d, net.weights.as_deref())?;
+                let files =
+                    corrdepth_host::golden::make(&w, d, net.weights.as_deref(), q8.as_deref())?;
                 let list: Vec<(PathBuf, &[u8])> = files
                     .iter()
                     .map(|(n, b)| (out.join(&name).join(n), b.as_slice()))

@@ -6,7 +6,13 @@ use corrdepth_host::synth::{generate, SynthConfig};
 use std::path::Path;
 
 #[test]
-fn bundled_scene_is_what_the_generator_renders() {
+fn bundled_scenes_are_what_the_generator_renders() {
+    for seed in [42u64, 7] {
+        check_scene(seed);
+    }
+}
+
+fn check_scene(seed: u64) {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../fixtures");
     let cfg = SynthConfig {
         width: 160,
@@ -14,9 +20,10 @@ fn bundled_scene_is_what_the_generator_renders() {
         sources: 2,
         supersample: 3,
     };
-    let tmp = std::env::temp_dir().join(format!("corrdepth-fixture-{}", std::process::id()));
-    write_scene(&generate(&cfg, 42), &tmp, true).unwrap();
-    let committed = root.join("scenes/scene_000042");
+    let tmp = std::env::temp_dir().join(format!("corrdepth-fixture-{}-{seed}", std::process::id()));
+    write_scene(&generate(&cfg, seed), &tmp, true).unwrap();
+    let name = format!("scene_{seed:06}");
+    let committed = root.join("scenes").join(&name);
     for f in [
         "manifest.json",
         "preview.png",
@@ -32,8 +39,12 @@ fn bundled_scene_is_what_the_generator_renders() {
         let b = std::fs::read(tmp.join(f)).unwrap();
         assert!(
             a == b,
-            "fixtures/scenes/scene_000042/{f} differs from a fresh render: run ./scripts/fixtures"
+            "fixtures/scenes/{name}/{f} differs from a fresh render: run ./scripts/fixtures"
         );
+    }
+    if seed != 42 {
+        let _ = std::fs::remove_dir_all(&tmp);
+        return;
     }
     let pic = std::fs::read(root.join("pictures/scene_000042.png")).unwrap();
     assert!(
