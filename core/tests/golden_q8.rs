@@ -48,6 +48,11 @@ fn input() -> (Cameras, Vec<&'static [u8]>) {
     )
 }
 
+/// 16 bytes on a 16-byte boundary (`u128` is only 8-aligned on 32-bit Arm).
+#[derive(Clone, Copy)]
+#[repr(C, align(16))]
+struct Block([u8; 16]);
+
 fn digest(v: &[f32]) -> u64 {
     let mut h = 0xcbf2_9ce4_8422_2325u64;
     for x in v {
@@ -126,7 +131,7 @@ fn arena_plan_is_exact() {
         "bytes past the plan were written"
     );
     // One byte short of the plan (aligned start, so the lead-in is 0).
-    let mut words = vec![0u128; plan.div_ceil(16)];
+    let mut words = vec![Block([0; 16]); plan.div_ceil(16)];
     let bytes: &mut [u8] =
         unsafe { core::slice::from_raw_parts_mut(words.as_mut_ptr().cast(), plan - 1) };
     match e.run(bytes, &inp, &mut depth, &mut NoTaps) {
@@ -149,8 +154,8 @@ fn parse(b: &[u8]) -> Result<Engine<'_>, Error> {
     Engine::new(b)
 }
 
-fn aligned(b: Vec<u8>) -> Vec<u128> {
-    let mut w = vec![0u128; b.len().div_ceil(16)];
+fn aligned(b: Vec<u8>) -> Vec<Block> {
+    let mut w = vec![Block([0; 16]); b.len().div_ceil(16)];
     let dst: &mut [u8] = unsafe { core::slice::from_raw_parts_mut(w.as_mut_ptr().cast(), b.len()) };
     dst.copy_from_slice(&b);
     w

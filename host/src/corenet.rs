@@ -7,17 +7,22 @@ use corrdepth_core::engine::{Input, Tap, Taps};
 use corrdepth_core::{Engine, Kernel, Precision, RunStats};
 use std::collections::BTreeMap;
 
+/// 16 bytes on a 16-byte boundary (`u128` is only 8-aligned on some targets).
+#[derive(Clone, Copy)]
+#[repr(C, align(16))]
+struct Block([u8; 16]);
+
 /// Bytes on a 16-byte boundary (what [`Engine::new`] requires).
 #[derive(Clone)]
 pub struct AlignedBytes {
-    words: Vec<u128>,
+    words: Vec<Block>,
     len: usize,
 }
 
 impl AlignedBytes {
     /// Copies `b`.
     pub fn new(b: &[u8]) -> Self {
-        let mut words = vec![0u128; b.len().div_ceil(16)];
+        let mut words = vec![Block([0; 16]); b.len().div_ceil(16)];
         let len = b.len();
         // SAFETY-free copy through the byte view.
         let dst = bytes_mut(&mut words);
@@ -32,13 +37,13 @@ impl AlignedBytes {
     }
 }
 
-fn bytes(w: &[u128]) -> &[u8] {
-    // SAFETY: u128 has no padding; any u128 memory is valid as bytes.
+fn bytes(w: &[Block]) -> &[u8] {
+    // SAFETY: Block is 16 plain bytes without padding.
     unsafe { std::slice::from_raw_parts(w.as_ptr().cast::<u8>(), w.len() * 16) }
 }
 
-fn bytes_mut(w: &mut [u128]) -> &mut [u8] {
-    // SAFETY: as above, and every byte pattern is a valid u128.
+fn bytes_mut(w: &mut [Block]) -> &mut [u8] {
+    // SAFETY: as above, and every byte pattern is a valid Block.
     unsafe { std::slice::from_raw_parts_mut(w.as_mut_ptr().cast::<u8>(), w.len() * 16) }
 }
 

@@ -18,8 +18,8 @@
 //!   with four output channels' contiguous weight rows at a time: `wide::f32x8`
 //!   FMAs for float (equal to the scalar kernel up to summation order), and for q8
 //!   `i16x16` multiply-add pairs (`pmaddwd` / NEON) on x86-64 and aarch64, and the
-//!   DSP instructions `SXTB16` + `SMLAD` on Cortex-M (`target_arch = "arm"` with the
-//!   `dsp` target feature). Integer sums are exact, so q8 is bit-identical to the
+//!   DSP instructions `SXTB16` + `SMLAD` on Cortex-M4/M7 (`cfg(corrdepth_dsp)`, set
+//!   by the build script for `thumbv7em-*`). Integer sums are exact, so q8 is bit-identical to the
 //!   scalar kernel on every target.
 
 use super::quant::Requant;
@@ -851,7 +851,7 @@ fn dot_i8(a: &[i8], b: &[i8]) -> i32 {
 
 /// `acc + sum_{i<4} a_i * b_i` over the four packed int8 of `a` and `b`:
 /// `SXTB16` + `SMLAD` with the DSP extension.
-#[cfg(all(target_arch = "arm", target_feature = "dsp"))]
+#[cfg(all(target_arch = "arm", corrdepth_dsp))]
 #[inline(always)]
 fn mac4(a: u32, b: u32, acc: i32) -> i32 {
     let mut r = acc;
@@ -877,7 +877,7 @@ fn mac4(a: u32, b: u32, acc: i32) -> i32 {
 }
 
 /// 32-bit Arm without DSP (Cortex-M0/M3): the portable arithmetic.
-#[cfg(all(target_arch = "arm", not(target_feature = "dsp")))]
+#[cfg(all(target_arch = "arm", not(corrdepth_dsp)))]
 #[inline(always)]
 fn mac4(a: u32, b: u32, acc: i32) -> i32 {
     let (x, y) = (a.to_le_bytes(), b.to_le_bytes());
