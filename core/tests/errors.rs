@@ -396,7 +396,11 @@ fn arena_plan_is_exact_and_too_small_is_an_error() {
         Ok(arena.used())
     };
     // An aligned buffer of exactly `plan` bytes.
-    let mut backing = vec![0u128; plan / 16 + 1];
+    // (A 16-byte aligned element type: u128 is only 8-aligned on 32-bit Arm.)
+    #[derive(Clone, Copy)]
+    #[repr(C, align(16))]
+    struct Block([u8; 16]);
+    let mut backing = vec![Block([0; 16]); plan / 16 + 1];
     let bytes: &mut [u8] =
         unsafe { std::slice::from_raw_parts_mut(backing.as_mut_ptr().cast(), plan) };
     assert_eq!(run(bytes), Ok(plan));

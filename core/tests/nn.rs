@@ -134,7 +134,7 @@ proptest! {
         let sc: Vec<f32> = (0..cout).map(|i| 0.01 * (i + 1) as f32).collect();
         let parts: Vec<Part<i8>> = data.iter().zip(&sizes).map(|(d, &c)| Part { data: d, c }).collect();
         let n = s.out_h() * s.out_w() * cout;
-        let mut scratch = vec![0i8; conv_q8_scratch_len(&s)];
+        let mut scratch = vec![0i16; conv_q8_scratch_len(&s)];
         let (mut a, mut bb) = (vec![0i8; n], vec![0i8; n]);
         conv_q8(Kernel::Scalar, &s, &parts, &wt, &b, &rq, QOut::I8 { out: &mut a, relu }, &mut scratch).unwrap();
         conv_q8(Kernel::Simd, &s, &parts, &wt, &b, &rq, QOut::I8 { out: &mut bb, relu }, &mut scratch).unwrap();

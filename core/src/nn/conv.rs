@@ -233,7 +233,8 @@ pub const fn conv_scratch_len(shape: &ConvShape) -> usize {
     (PIXELS + 4) * padded(shape.row_len())
 }
 
-/// int8 scratch the q8 SIMD kernel needs: [`PIXELS`] zero-padded columns.
+/// int16 scratch the q8 SIMD kernel needs: [`PIXELS`] zero-padded columns,
+/// widened once per pixel (the weights are widened as they are loaded).
 pub const fn conv_q8_scratch_len(shape: &ConvShape) -> usize {
     PIXELS * padded(shape.row_len())
 }
@@ -522,7 +523,8 @@ impl QOut<'_> {
 /// q8 convolution: `acc = bias[co] + sum w * x` (int32, exact), then stored by
 /// `out` with `requant[co]` ([`QOut`]). `requant` may be empty for [`QOut::F32`].
 ///
-/// `scratch` (at least `row_len` int8) holds the gathered column for the SIMD kernel.
+/// `scratch` (at least [`conv_q8_scratch_len`] int16) holds the gathered columns
+/// for the SIMD kernel.
 #[allow(clippy::too_many_arguments)]
 pub fn conv_q8(
     kernel: Kernel,
@@ -532,7 +534,7 @@ pub fn conv_q8(
     bias: &[i32],
     requant: &[Requant],
     mut out: QOut<'_>,
-    scratch: &mut [i8],
+    scratch: &mut [i16],
 ) -> Result<(), Error> {
     s.check(parts, weights.len(), out.len())?;
     check_len("conv bias", bias, s.cout)?;
@@ -596,7 +598,15 @@ pub fn conv_q8(
                 while ox < ow {
                     let np = (ow - ox).min(PIXELS);
                     for j in 0..np {
-                        s.gather(parts, oy, ox + j, &mut cols[j * rp..j * rp + rl], 0, |v| v);
+                        let c = &mut cols[j * rp..j * rp + rl];
+                        s.gather(parts, oy, ox + j, c, 0i16, |v| v as i16);
+                        #[cfg(target_arch = "arm")]
+                        {
+                            // The last quad may straddle `rl`: re-zero the padding
+                            // (an earlier swap moved data into it), then swap.
+                            cols[j * rp + rl..(j + 1) * rp].fill(0);
+                            swap_quads(&mut cols[j * rp..(j + 1) * rp]);
+                        }
                     }
                     let mut co = 0;
                     while co < s.cout {
@@ -670,6 +680,24 @@ fn ld16(s: &[i8], i: usize) -> wide::i16x16 {
     wide::i16x16::from_i8x16(wide::i8x16::new(a))
 }
 
+/// 16 int16 at `s[i..]`, zero padded past the end.
+#[cfg(not(target_arch = "arm"))]
+#[inline(always)]
+fn ld_i16(s: &[i16], i: usize) -> wide::i16x16 {
+    let a: [i16; 16] = match s.get(i..i + 16) {
+        Some(v) => v.try_into().unwrap_or([0; 16]),
+        None => {
+            let mut a = [0i16; 16];
+            if i < s.len() {
+                let n = (s.len() - i).min(16);
+                a[..n].copy_from_slice(&s[i..i + n]);
+            }
+            a
+        }
+    };
+    wide::i16x16::new(a)
+}
+
 /// Exact dot product of two equal-length int8 slices.
 #[cfg(not(target_arch = "arm"))]
 #[inline(always)]
@@ -690,7 +718,7 @@ fn dot_i8(a: &[i8], b: &[i8]) -> i32 {
 #[cfg(not(target_arch = "arm"))]
 #[inline(always)]
 fn dot_block_i8(
-    cols: &[i8],
+    cols: &[i16],
     rp: usize,
     np: usize,
     w: &[i8],
@@ -708,7 +736,7 @@ fn dot_block_i8(
         // The layer's last rows: loads may pass the end of the weights (padded copies).
         let mut i = 0;
         while i < rp {
-            let (x0, x1) = (ld_i8(cols, i), ld_i8(cols, c1 + i));
+            let (x0, x1) = (ld_i16(cols, i), ld_i16(cols, c1 + i));
             let ws_ = [
                 ld_i8(w, r0 + i),
                 ld_i8(w, r1 + i),
@@ -749,8 +777,8 @@ fn dot_block_i8(
     );
     let mut i = 0;
     while i < rp {
-        let x0 = ld16(c0s, i);
-        let x1 = ld16(c1s, i);
+        let x0 = ld_i16(c0s, i);
+        let x1 = ld_i16(c1s, i);
         let w_0 = ld16(w0s, i);
         a0 += x0.dot(w_0);
         b0 += x1.dot(w_0);
@@ -781,14 +809,24 @@ fn dot_block_i8(
     ]
 }
 
-/// Cortex-M4/M7: `SXTB16` splits four packed int8 into two pairs of int16 (bytes
-/// 0, 2 and, after a rotate by 8, bytes 1, 3); `SMLAD` multiplies both pairs and
-/// adds them to the accumulator: 4 MACs in 6 instructions per operand word pair
-/// (the weight word's two `SXTB16` are shared by both pixels).
+/// On 32-bit Arm the int16 columns are stored with the middle two of every four
+/// values swapped (`c0 c2 c1 c3`), so that one 32-bit word holds the pair
+/// `(c0, c2)` and the next `(c1, c3)`, the pairs `SXTB16` extracts from four packed
+/// int8 weights (bytes 0, 2 and, rotated by 8, bytes 1, 3).
+#[cfg(target_arch = "arm")]
+#[inline(always)]
+fn swap_quads(c: &mut [i16]) {
+    for q in c.chunks_exact_mut(4) {
+        q.swap(1, 2);
+    }
+}
+
+/// Cortex-M4/M7: per four weights, two `SXTB16` (shared by both pixels) and one
+/// `SMLAD` per pixel and pair: 4 MACs per 2 `SMLAD`.
 #[cfg(target_arch = "arm")]
 #[inline(always)]
 fn dot_block_i8(
-    cols: &[i8],
+    cols: &[i16],
     rp: usize,
     np: usize,
     w: &[i8],
@@ -798,30 +836,89 @@ fn dot_block_i8(
 ) -> [[i32; 4]; PIXELS] {
     let mut out = [[0i32; 4]; PIXELS];
     let word = |s: &[i8], i: usize| -> u32 {
-        if i + 4 <= s.len() {
-            u32::from_le_bytes([s[i] as u8, s[i + 1] as u8, s[i + 2] as u8, s[i + 3] as u8])
-        } else {
-            let mut b = [0u8; 4];
-            for (k, v) in b.iter_mut().enumerate() {
-                *v = s.get(i + k).copied().unwrap_or(0) as u8;
-            }
-            u32::from_le_bytes(b)
-        }
+        let b = |k: usize| s.get(i + k).copied().unwrap_or(0) as u8;
+        u32::from_le_bytes([b(0), b(1), b(2), b(3)])
     };
+    let pair = |s: &[i16], i: usize| -> u32 {
+        let lo = s.get(i).copied().unwrap_or(0) as u16 as u32;
+        let hi = s.get(i + 1).copied().unwrap_or(0) as u16 as u32;
+        lo | (hi << 16)
+    };
+    let c1 = if np > 1 { rp } else { 0 };
     for j in 0..nb {
         let r = w0 + j * ws;
         let (mut a0, mut a1) = (0i32, 0i32);
         for i in (0..rp).step_by(4) {
             let wv = word(w, r + i);
-            a0 = mac4(word(cols, i), wv, a0);
+            let (w02, w13) = (sxtb16(wv), sxtb16(wv.rotate_right(8)));
+            a0 = smlad(pair(cols, i), w02, a0);
+            a0 = smlad(pair(cols, i + 2), w13, a0);
             if np > 1 {
-                a1 = mac4(word(cols, rp + i), wv, a1);
+                a1 = smlad(pair(cols, c1 + i), w02, a1);
+                a1 = smlad(pair(cols, c1 + i + 2), w13, a1);
             }
         }
         out[0][j] = a0;
         out[1][j] = a1;
     }
     out
+}
+
+/// `SXTB16`: bytes 0 and 2 of `x`, sign-extended into the two halfwords.
+#[cfg(all(target_arch = "arm", corrdepth_dsp))]
+#[inline(always)]
+fn sxtb16(x: u32) -> u32 {
+    let r: u32;
+    // SAFETY: register-only arithmetic.
+    unsafe {
+        core::arch::asm!("sxtb16 {r}, {x}", x = in(reg) x, r = lateout(reg) r, options(pure, nomem, nostack));
+    }
+    r
+}
+
+/// `SMLAD`: `acc + lo(a) lo(b) + hi(a) hi(b)` over signed halfwords (may set Q,
+/// which nothing reads; the q8 sums never overflow i32).
+#[cfg(all(target_arch = "arm", corrdepth_dsp))]
+#[inline(always)]
+fn smlad(a: u32, b: u32, acc: i32) -> i32 {
+    let r: i32;
+    // SAFETY: register-only arithmetic.
+    unsafe {
+        core::arch::asm!(
+            "smlad {r}, {a}, {b}, {c}",
+            a = in(reg) a,
+            b = in(reg) b,
+            c = in(reg) acc,
+            r = lateout(reg) r,
+            options(pure, nomem, nostack),
+        );
+    }
+    r
+}
+
+/// Portable `SXTB16` (Cortex-M0/M3 and other Arm cores without DSP).
+#[cfg(all(target_arch = "arm", not(corrdepth_dsp)))]
+#[inline(always)]
+fn sxtb16(x: u32) -> u32 {
+    let lo = (x as u8 as i8 as i16) as u16 as u32;
+    let hi = ((x >> 16) as u8 as i8 as i16) as u16 as u32;
+    lo | (hi << 16)
+}
+
+/// Portable `SMLAD`.
+#[cfg(all(target_arch = "arm", not(corrdepth_dsp)))]
+#[inline(always)]
+fn smlad(a: u32, b: u32, acc: i32) -> i32 {
+    let p = |x: u32, y: u32| (x as u16 as i16 as i32) * (y as u16 as i16 as i32);
+    acc.wrapping_add(p(a, b)).wrapping_add(p(a >> 16, b >> 16))
+}
+
+/// `acc + sum_{i<4} a_i * b_i` over four packed int8 (the pyramid build's dot).
+#[cfg(target_arch = "arm")]
+#[inline(always)]
+fn mac4(a: u32, b: u32, acc: i32) -> i32 {
+    let acc = smlad(sxtb16(a), sxtb16(b), acc);
+    smlad(sxtb16(a.rotate_right(8)), sxtb16(b.rotate_right(8)), acc)
 }
 
 /// Exact dot product of two equal-length int8 slices (Arm).
@@ -847,43 +944,4 @@ fn dot_i8(a: &[i8], b: &[i8]) -> i32 {
         acc = mac4(x, y, acc);
     }
     acc.wrapping_add(dot_i8_scalar(&a[words * 4..n], &b[words * 4..n]))
-}
-
-/// `acc + sum_{i<4} a_i * b_i` over the four packed int8 of `a` and `b`:
-/// `SXTB16` + `SMLAD` with the DSP extension.
-#[cfg(all(target_arch = "arm", corrdepth_dsp))]
-#[inline(always)]
-fn mac4(a: u32, b: u32, acc: i32) -> i32 {
-    let mut r = acc;
-    // SAFETY: register-only arithmetic (SXTB16, SMLAD); SMLAD may set the Q flag,
-    // which nothing reads.
-    unsafe {
-        core::arch::asm!(
-            "sxtb16 {a0}, {a}",
-            "sxtb16 {b0}, {b}",
-            "smlad {r}, {a0}, {b0}, {r}",
-            "sxtb16 {a0}, {a}, ror #8",
-            "sxtb16 {b0}, {b}, ror #8",
-            "smlad {r}, {a0}, {b0}, {r}",
-            a = in(reg) a,
-            b = in(reg) b,
-            a0 = out(reg) _,
-            b0 = out(reg) _,
-            r = inout(reg) r,
-            options(pure, nomem, nostack),
-        );
-    }
-    r
-}
-
-/// 32-bit Arm without DSP (Cortex-M0/M3): the portable arithmetic.
-#[cfg(all(target_arch = "arm", not(corrdepth_dsp)))]
-#[inline(always)]
-fn mac4(a: u32, b: u32, acc: i32) -> i32 {
-    let (x, y) = (a.to_le_bytes(), b.to_le_bytes());
-    let mut r = acc;
-    for k in 0..4 {
-        r = r.wrapping_add(x[k] as i8 as i32 * y[k] as i8 as i32);
-    }
-    r
 }
