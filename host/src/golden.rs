@@ -17,9 +17,7 @@
 //! RGB8 (the core's input), given to the reference as `u / 255`.
 
 use crate::corenet::{to_rgb8, Collect, CoreInput, CoreNet, Views8};
-use crate::export::{
-    calibrate, calibration_inputs, export_float, export_q8, CALIB_SCENES, CALIB_SEED,
-};
+use crate::export::{calibrate, calibration_inputs, export_float, export_q8, CALIB_SEED};
 use crate::io::{npy_f32, Manifest};
 use crate::pipeline::load_tuple;
 use crate::reference::{Inject, Input, Reference};
@@ -234,7 +232,7 @@ pub fn agreement(a: &[f32], b: &[f32]) -> (f64, f64) {
 }
 
 /// `corrdepth bench`: times the reference and the core in f32 / f16 / q8.
-pub fn bench(w: &Weights, scene: &Path, runs: usize) -> Result<()> {
+pub fn bench(w: &Weights, scene: &Path, runs: usize, calib_scenes: usize) -> Result<()> {
     let (imgs, k, poses) = scene_input(w, scene)?;
     let threads = std::env::var("RAYON_NUM_THREADS").unwrap_or_else(|_| "all".into());
     println!(
@@ -268,7 +266,7 @@ pub fn bench(w: &Weights, scene: &Path, runs: usize) -> Result<()> {
         w.to_bytes()?.len()
     );
     let f32b = export_float(w, Precision::F32)?;
-    let cal = calibration_inputs(&w.spec, CALIB_SCENES, CALIB_SEED);
+    let cal = calibration_inputs(&w.spec, calib_scenes, CALIB_SEED);
     let am = calibrate(&f32b, &cal, || {})?;
     let files = [
         ("core f32", f32b.clone()),

@@ -174,6 +174,9 @@ enum Command {
         /// Timed runs per backend (the median is reported).
         #[arg(long, default_value_t = 5)]
         runs: usize,
+        /// Calibration scenes for the q8 export.
+        #[arg(long, default_value_t = corrdepth_host::export::CALIB_SCENES)]
+        calib_scenes: usize,
     },
 }
 
@@ -268,6 +271,20 @@ fn info(spec: &Spec, name: &str, list: bool) {
         param_count(spec),
         conv_macs(spec) + corr_macs(spec)
     );
+    println!("core arena (Engine::arena_len) and weights file per precision:");
+    for p in [Precision::F32, Precision::F16, Precision::Q8] {
+        let wbytes = match p {
+            Precision::F32 => 4 * param_count(spec),
+            Precision::F16 => 2 * param_count(spec),
+            Precision::Q8 => param_count(spec),
+        };
+        println!(
+            "  {:<4} arena {:>12} bytes   weights about {:>10} bytes (+ table and, for q8, per-channel parameters)",
+            p.name(),
+            corrdepth_core::Engine::arena_len(spec, p),
+            wbytes
+        );
+    }
     if list {
         println!();
         for l in ls.iter() {
@@ -796,10 +813,16 @@ fn run(cli: Cli) -> Result<()> {
             warn_untrained(&w);
             Ok(())
         }
-        Command::Bench { scene, net, runs } => {
+        Command::Bench {
+            scene,
+            net,
+            runs,
+            calib_scenes,
+        } => {
             let w = load_weights(&net)?;
             anyhow::ensure!(runs >= 1, "--runs must be at least 1");
-            corrdepth_host::golden::bench(&w, &scene, runs)?;
+            anyhow::ensure!(calib_scenes >= 1, "--calib-scenes must be at least 1");
+            corrdepth_host::golden::bench(&w, &scene, runs, calib_scenes)?;
             warn_untrained(&w);
             Ok(())
         }

@@ -1,0 +1,284 @@
+//! corrdepth on a Cortex-M4F / M7 under QEMU: the `tiny` q8 network on the
+//! bundled scene `fixtures/scenes/scene_000042`, everything static.
+//!
+//! - Weights (`fixtures/weights/tiny-q8.cdw`), the scene's images and cameras
+//!   (`fixtures/golden/scene_000042/input.bin`) and its ground-truth depth are in
+//!   flash (`include_bytes!`).
+//! - The arena is a `static` of exactly `Engine::arena_len(&Spec::TINY, Q8)` bytes.
+//! - Prints over semihosting: the digest of the depth buffer (FNV-1a 64 of its
+//!   little-endian f32 bytes, the same as the host's `q8.digest`), AbsRel against
+//!   the ground truth, instructions per stage, instructions per multiply-accumulate
+//!   of the q8 3x3 convolution (DSP and scalar kernels), sizes and the peak stack.
+//!
+//! Instructions are counted with QEMU's `-icount shift=0` (one instruction = 1 ns of
+//! virtual time) on the CMSDK APB timer 0 at 0x4000_0000, clocked at 25 MHz:
+//! `instructions = ticks * 40`. QEMU counts instructions, not cycles: a real
+//! Cortex-M4 takes about 1-2 cycles per instruction here (loads, multiplies and
+//! taken branches cost more), and the board's memory wait states are not modelled.
+#![no_std]
+#![no_main]
+
+use core::fmt::Write as _;
+use core::ptr::{addr_of, addr_of_mut};
+use corrdepth_core::engine::{Input, Tap, Taps};
+use corrdepth_core::geometry::{Cameras, Intrinsics, Pose};
+use corrdepth_core::nn::conv::conv_q8_scratch_len;
+use corrdepth_core::nn::{conv_q8, ConvShape, Part, QOut, Requant};
+use corrdepth_core::spec::Spec;
+use corrdepth_core::weights::Aligned;
+use corrdepth_core::{Engine, Kernel, Precision};
+use cortex_m_rt::entry;
+use cortex_m_semihosting::{debug, hio};
+
+static WEIGHTS: &Aligned<[u8]> = &Aligned(*include_bytes!("../../fixtures/weights/tiny-q8.cdw"));
+static INPUT: &[u8] = include_bytes!("../../fixtures/golden/scene_000042/input.bin");
+static GT: &Aligned<[u8]> =
+    &Aligned(*include_bytes!("../../fixtures/scenes/scene_000042/frames/000.depth.npy"));
+
+const W: usize = 160;
+const H: usize = 128;
+const ARENA_LEN: usize = Engine::arena_len(&Spec::TINY, Precision::Q8);
+
+static mut ARENA: [u8; ARENA_LEN] = [0; ARENA_LEN];
+static mut DEPTH: [f32; W * H] = [0.0; W * H];
+
+/// CMSDK APB timer 0 (down counter at 25 MHz).
+const TIMER: *mut u32 = 0x4000_0000 as *mut u32;
+/// Instructions per timer tick at `-icount shift=0` (1 ns per instruction).
+const INSN_PER_TICK: u64 = 40;
+
+fn timer_start() {
+    // SAFETY: the CMSDK timer's CTRL (0x0), VALUE (0x4), RELOAD (0x8) registers.
+    unsafe {
+        TIMER.add(2).write_volatile(u32::MAX);
+        TIMER.add(1).write_volatile(u32::MAX);
+        TIMER.write_volatile(1);
+    }
+}
+
+fn ticks() -> u32 {
+    // SAFETY: reading the timer's VALUE register.
+    u32::MAX - unsafe { TIMER.add(1).read_volatile() }
+}
+
+fn insns(from: u32, to: u32) -> u64 {
+    to.wrapping_sub(from) as u64 * INSN_PER_TICK
+}
+
+/// Records the timer at the end of each stage (from the engine's taps).
+struct Stages {
+    marks: [(&'static str, u32); 8],
+    n: usize,
+    flow_started: bool,
+    views: u8,
+    depth_iters: u8,
+}
+
+impl Stages {
+    fn mark(&mut self, name: &'static str) {
+        if self.n < self.marks.len() {
+            self.marks[self.n] = (name, ticks());
+            self.n += 1;
+        }
+    }
+}
+
+impl Taps for Stages {
+    fn wants(&self) -> bool {
+        false
+    }
+    fn tap(&mut self, t: &Tap<'_>) {
+        match t.name {
+            "flow.ctx" => self.mark("context encoder (cnet)"),
+            "fnet.out" if t.view == self.views => self.mark("feature encoder (fnet, 3 images)"),
+            "flow.corr" if !self.flow_started => {
+                self.flow_started = true;
+                self.mark("correlation pyramids (2 views)");
+            }
+            "depth.init" => self.mark("flow init (3 iters x 2 views) + triangulation"),
+            "logd" if t.iter + 1 == self.depth_iters => self.mark("depth refinement (4 iters)"),
+            "up.s3.out" => self.mark("upsampling (3 stages)"),
+            _ => {}
+        }
+    }
+}
+
+fn f32_at(b: &[u8], o: usize) -> f32 {
+    f32::from_le_bytes([b[o], b[o + 1], b[o + 2], b[o + 3]])
+}
+
+/// Cameras and images from `input.bin` (format in `corrdepth_host::golden`).
+fn input() -> Option<(Cameras, [&'static [u8]; 3])> {
+    let b = INPUT;
+    if &b[..4] != b"CDIN" {
+        return None;
+    }
+    let mut cams = [(Intrinsics::new(1.0, 1.0, 0.0, 0.0).ok()?, Pose::IDENTITY); 3];
+    for (i, c) in cams.iter_mut().enumerate() {
+        let o = 16 + i * 80;
+        let k = Intrinsics::new(f32_at(b, o), f32_at(b, o + 4), f32_at(b, o + 8), f32_at(b, o + 12)).ok()?;
+        let m: [[f32; 4]; 4] =
+            core::array::from_fn(|r| core::array::from_fn(|col| f32_at(b, o + 16 + 4 * (4 * r + col))));
+        *c = (k, Pose::from_matrix(&m, i).ok()?);
+    }
+    let img0 = 16 + 3 * 80;
+    let n = W * H * 3;
+    let imgs = [&b[img0..img0 + n], &b[img0 + n..img0 + 2 * n], &b[img0 + 2 * n..img0 + 3 * n]];
+    let cams = Cameras::new(cams[0].0, &cams[0].1, &cams[1..]).ok()?;
+    Some((cams, imgs))
+}
+
+/// FNV-1a 64 of the little-endian bytes (the host's `golden::digest`).
+fn digest(v: &[f32]) -> u64 {
+    let mut h = 0xcbf2_9ce4_8422_2325u64;
+    for x in v {
+        for b in x.to_le_bytes() {
+            h ^= b as u64;
+            h = h.wrapping_mul(0x0100_0000_01b3);
+        }
+    }
+    h
+}
+
+/// AbsRel of `d` against the `.npy` ground truth (valid pixels: finite, > 0).
+fn abs_rel(d: &[f32]) -> f32 {
+    let g = &GT.0;
+    let hl = u16::from_le_bytes([g[8], g[9]]) as usize;
+    let data = &g[10 + hl..];
+    let (mut s, mut n) = (0.0f32, 0u32);
+    for (i, x) in d.iter().enumerate() {
+        let t = f32_at(data, 4 * i);
+        if t.is_finite() && t > 0.0 {
+            s += (x - t).abs() / t;
+            n += 1;
+        }
+    }
+    if n > 0 { s / n as f32 } else { f32::NAN }
+}
+
+extern "C" {
+    static __sheap: u8;
+    static _stack_start: u8;
+}
+
+const PAINT: u32 = 0xC0DE_D00D;
+
+/// Paints the free stack (from the end of .bss to just below the current stack
+/// pointer) so that the peak use can be measured afterwards.
+fn paint_stack() {
+    let lo = addr_of!(__sheap) as usize;
+    let sp = cortex_m::register::msp::read() as usize;
+    let mut p = (lo + 3) & !3;
+    while p + 64 < sp {
+        // SAFETY: between the end of .bss and the live stack: unused memory.
+        unsafe { (p as *mut u32).write_volatile(PAINT) };
+        p += 4;
+    }
+}
+
+/// Bytes of stack ever used: from the top down to the lowest overwritten word.
+fn peak_stack() -> usize {
+    let lo = (addr_of!(__sheap) as usize + 3) & !3;
+    let top = addr_of!(_stack_start) as usize;
+    let mut p = lo;
+    // SAFETY: reading the painted region.
+    while p < top && unsafe { (p as *const u32).read_volatile() } == PAINT {
+        p += 4;
+    }
+    top - p
+}
+
+// The q8 3x3 convolution micro-benchmark: 20x16, 24 -> 24 channels (a depth-GRU
+// sized layer).
+const CB: ConvShape = ConvShape { h: 16, w: 20, cin: 24, cout: 24, kh: 3, kw: 3, stride: 1 };
+static mut CB_X: [i8; 16 * 20 * 24] = [0; 16 * 20 * 24];
+static mut CB_W: [i8; 24 * 9 * 24] = [0; 24 * 9 * 24];
+static mut CB_OUT: [i8; 16 * 20 * 24] = [0; 16 * 20 * 24];
+static mut CB_SCRATCH: [i16; conv_q8_scratch_len(&CB)] = [0; conv_q8_scratch_len(&CB)];
+
+fn conv_bench(k: Kernel) -> Option<(u64, u64)> {
+    // SAFETY: single-threaded firmware; these statics are only used here.
+    let (x, w, out, scratch) = unsafe {
+        (&mut *addr_of_mut!(CB_X), &mut *addr_of_mut!(CB_W), &mut *addr_of_mut!(CB_OUT), &mut *addr_of_mut!(CB_SCRATCH))
+    };
+    let mut s = 12345u32;
+    for v in x.iter_mut().chain(w.iter_mut()) {
+        s = s.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
+        *v = ((s >> 24) as i32 - 128).clamp(-127, 127) as i8;
+    }
+    let bias = [100i32; 24];
+    let rq = [Requant::from_scale(1.0 / 256.0)?; 24];
+    let t0 = ticks();
+    conv_q8(k, &CB, &[Part { data: &x[..], c: 24 }], w, &bias, &rq, QOut::I8 { out, relu: true }, scratch).ok()?;
+    let t1 = ticks();
+    let macs = (CB.out_h() * CB.out_w() * CB.cout * CB.row_len()) as u64;
+    Some((insns(t0, t1), macs))
+}
+
+struct Out;
+impl core::fmt::Write for Out {
+    fn write_str(&mut self, s: &str) -> core::fmt::Result {
+        match hio::hstdout() {
+            Ok(mut o) => o.write_str(s),
+            Err(_) => Err(core::fmt::Error),
+        }
+    }
+}
+
+macro_rules! say {
+    ($($t:tt)*) => {{ let _ = writeln!(Out, $($t)*); }};
+}
+
+fn run() -> Result<(), &'static str> {
+    paint_stack();
+    timer_start();
+    let board = if cfg!(feature = "an500") { "mps2-an500 (Cortex-M7)" } else { "mps2-an386 (Cortex-M4F)" };
+    say!("corrdepth firmware on {board}");
+    let engine = Engine::with_spec(&WEIGHTS.0, &Spec::TINY).map_err(|_| "weights rejected")?;
+    let (cams, imgs) = input().ok_or("bad input.bin")?;
+    // SAFETY: single-threaded firmware; the statics are borrowed once, here.
+    let (arena, depth) = unsafe { (&mut *addr_of_mut!(ARENA), &mut *addr_of_mut!(DEPTH)) };
+    let mut stages = Stages { marks: [("", 0); 8], n: 0, flow_started: false, views: 2, depth_iters: 4 };
+    let t0 = ticks();
+    let st = engine
+        .run(arena, &Input { images: &imgs, cameras: &cams }, depth, &mut stages)
+        .map_err(|_| "engine error")?;
+    let t1 = ticks();
+    say!("depth digest: {:016x}", digest(depth));
+    say!("AbsRel vs ground truth: {:.5}", abs_rel(depth));
+    say!("instructions per inference: {}", insns(t0, t1));
+    let mut prev = t0;
+    for &(name, t) in &stages.marks[..stages.n] {
+        say!("  stage {name}: {}", insns(prev, t));
+        prev = t;
+    }
+    say!("  stage rest (final exp, bookkeeping): {}", insns(prev, t1));
+    say!("triangulation: {} valid of 320", st.triangulation.valid);
+    for (name, k) in [("dsp", Kernel::Simd), ("scalar", Kernel::Scalar)] {
+        let (i, m) = conv_bench(k).ok_or("conv bench failed")?;
+        say!("conv3x3 q8 {name}: {i} instructions for {m} MACs = {:.3} instructions/MAC", i as f32 / m as f32);
+    }
+    say!("weights bytes: {}", WEIGHTS.0.len());
+    say!("arena bytes: {} (plan {})", ARENA_LEN, st.arena_used);
+    say!("peak stack bytes: {}", peak_stack());
+    Ok(())
+}
+
+#[entry]
+fn main() -> ! {
+    match run() {
+        Ok(()) => debug::exit(debug::EXIT_SUCCESS),
+        Err(e) => {
+            say!("error: {e}");
+            debug::exit(debug::EXIT_FAILURE)
+        }
+    }
+    loop {}
+}
+
+#[panic_handler]
+fn panic(info: &core::panic::PanicInfo) -> ! {
+    say!("panic: {info}");
+    debug::exit(debug::EXIT_FAILURE);
+    loop {}
+}
