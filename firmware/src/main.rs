@@ -42,6 +42,20 @@ const ARENA_LEN: usize = Engine::arena_len(&Spec::TINY, Precision::Q8);
 static mut ARENA: [u8; ARENA_LEN] = [0; ARENA_LEN];
 static mut DEPTH: [f32; W * H] = [0.0; W * H];
 
+struct Out;
+impl core::fmt::Write for Out {
+    fn write_str(&mut self, s: &str) -> core::fmt::Result {
+        match hio::hstdout() {
+            Ok(mut o) => o.write_str(s),
+            Err(_) => Err(core::fmt::Error),
+        }
+    }
+}
+
+macro_rules! say {
+    ($($t:tt)*) => {{ let _ = writeln!(Out, $($t)*); }};
+}
+
 /// CMSDK APB timer 0 (down counter at 25 MHz).
 const TIMER: *mut u32 = 0x4000_0000 as *mut u32;
 /// Instructions per timer tick at `-icount shift=0` (1 ns per instruction).
@@ -67,7 +81,7 @@ fn insns(from: u32, to: u32) -> u64 {
 
 /// Records the timer at the end of each stage (from the engine's taps).
 struct Stages {
-    marks: [(&'static str, u32); 8],
+    marks: [(&'static str, u32); 12],
     n: usize,
     flow_started: bool,
     views: u8,
@@ -77,8 +91,10 @@ struct Stages {
 impl Stages {
     fn mark(&mut self, name: &'static str) {
         if self.n < self.marks.len() {
-            self.marks[self.n] = (name, ticks());
+            let t = ticks();
+            self.marks[self.n] = (name, t);
             self.n += 1;
+            say!("  .. {name} done at {} instructions", t as u64 * INSN_PER_TICK);
         }
     }
 }
@@ -97,7 +113,10 @@ impl Taps for Stages {
             }
             "depth.init" => self.mark("flow init (3 iters x 2 views) + triangulation"),
             "logd" if t.iter + 1 == self.depth_iters => self.mark("depth refinement (4 iters)"),
-            "up.s3.out" => self.mark("upsampling (3 stages)"),
+            "up.s1.out" => self.mark("upsampling stage 1 (1/4)"),
+            "up.s2.out" => self.mark("upsampling stage 2 (1/2)"),
+            "up.s3.fuse1" => self.mark("upsampling stage 3 fuse1"),
+            "up.s3.out" => self.mark("upsampling stage 3 (full resolution)"),
             _ => {}
         }
     }
@@ -189,18 +208,22 @@ fn peak_stack() -> usize {
 }
 
 // The q8 3x3 convolution micro-benchmark: 20x16, 24 -> 24 channels (a depth-GRU
-// sized layer).
+// sized layer), in the arena (free once the inference is done).
 const CB: ConvShape = ConvShape { h: 16, w: 20, cin: 24, cout: 24, kh: 3, kw: 3, stride: 1 };
-static mut CB_X: [i8; 16 * 20 * 24] = [0; 16 * 20 * 24];
-static mut CB_W: [i8; 24 * 9 * 24] = [0; 24 * 9 * 24];
-static mut CB_OUT: [i8; 16 * 20 * 24] = [0; 16 * 20 * 24];
-static mut CB_SCRATCH: [i16; conv_q8_scratch_len(&CB)] = [0; conv_q8_scratch_len(&CB)];
 
-fn conv_bench(k: Kernel) -> Option<(u64, u64)> {
-    // SAFETY: single-threaded firmware; these statics are only used here.
-    let (x, w, out, scratch) = unsafe {
-        (&mut *addr_of_mut!(CB_X), &mut *addr_of_mut!(CB_W), &mut *addr_of_mut!(CB_OUT), &mut *addr_of_mut!(CB_SCRATCH))
-    };
+fn conv_bench(k: Kernel, arena: &mut [u8]) -> Option<(u64, u64)> {
+    let nx = CB.h * CB.w * CB.cin;
+    let nw = CB.weight_len();
+    let ns = conv_q8_scratch_len(&CB);
+    let (x, rest) = arena.split_at_mut(nx);
+    let (w, rest) = rest.split_at_mut(nw);
+    let (out, rest) = rest.split_at_mut(CB.out_h() * CB.out_w() * CB.cout);
+    let off = rest.as_ptr().align_offset(2);
+    let scratch = corrdepth_core::arena::cast_mut::<i16>(&mut rest[off..], ns).ok()?;
+    // SAFETY-free reinterpretation of bytes as int8 through casts below.
+    let x = corrdepth_core::arena::cast_mut::<i8>(x, nx).ok()?;
+    let w = corrdepth_core::arena::cast_mut::<i8>(w, nw).ok()?;
+    let out = corrdepth_core::arena::cast_mut::<i8>(out, CB.out_h() * CB.out_w() * CB.cout).ok()?;
     let mut s = 12345u32;
     for v in x.iter_mut().chain(w.iter_mut()) {
         s = s.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
@@ -209,24 +232,11 @@ fn conv_bench(k: Kernel) -> Option<(u64, u64)> {
     let bias = [100i32; 24];
     let rq = [Requant::from_scale(1.0 / 256.0)?; 24];
     let t0 = ticks();
-    conv_q8(k, &CB, &[Part { data: &x[..], c: 24 }], w, &bias, &rq, QOut::I8 { out, relu: true }, scratch).ok()?;
+    conv_q8(k, &CB, &[Part { data: &x[..], c: 24 }], w, &bias, &rq, QOut::I8 { out, relu: true }, scratch)
+        .ok()?;
     let t1 = ticks();
     let macs = (CB.out_h() * CB.out_w() * CB.cout * CB.row_len()) as u64;
     Some((insns(t0, t1), macs))
-}
-
-struct Out;
-impl core::fmt::Write for Out {
-    fn write_str(&mut self, s: &str) -> core::fmt::Result {
-        match hio::hstdout() {
-            Ok(mut o) => o.write_str(s),
-            Err(_) => Err(core::fmt::Error),
-        }
-    }
-}
-
-macro_rules! say {
-    ($($t:tt)*) => {{ let _ = writeln!(Out, $($t)*); }};
 }
 
 fn run() -> Result<(), &'static str> {
@@ -238,7 +248,7 @@ fn run() -> Result<(), &'static str> {
     let (cams, imgs) = input().ok_or("bad input.bin")?;
     // SAFETY: single-threaded firmware; the statics are borrowed once, here.
     let (arena, depth) = unsafe { (&mut *addr_of_mut!(ARENA), &mut *addr_of_mut!(DEPTH)) };
-    let mut stages = Stages { marks: [("", 0); 8], n: 0, flow_started: false, views: 2, depth_iters: 4 };
+    let mut stages = Stages { marks: [("", 0); 12], n: 0, flow_started: false, views: 2, depth_iters: 4 };
     let t0 = ticks();
     let st = engine
         .run(arena, &Input { images: &imgs, cameras: &cams }, depth, &mut stages)
@@ -255,7 +265,7 @@ fn run() -> Result<(), &'static str> {
     say!("  stage rest (final exp, bookkeeping): {}", insns(prev, t1));
     say!("triangulation: {} valid of 320", st.triangulation.valid);
     for (name, k) in [("dsp", Kernel::Simd), ("scalar", Kernel::Scalar)] {
-        let (i, m) = conv_bench(k).ok_or("conv bench failed")?;
+        let (i, m) = conv_bench(k, &mut arena[..]).ok_or("conv bench failed")?;
         say!("conv3x3 q8 {name}: {i} instructions for {m} MACs = {:.3} instructions/MAC", i as f32 / m as f32);
     }
     say!("weights bytes: {}", WEIGHTS.0.len());

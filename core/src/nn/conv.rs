@@ -845,7 +845,44 @@ fn dot_block_i8(
         lo | (hi << 16)
     };
     let c1 = if np > 1 { rp } else { 0 };
-    for j in 0..nb {
+    // Fast path: both columns as 32-bit words (pairs of int16; each column starts
+    // on a 4-byte boundary since `rp` is a multiple of 16 and the scratch is
+    // aligned) and the weight rows in bounds; two output channels at a time.
+    let mut start = 0;
+    if let (Some(xa), Some(xb)) = (words(cols, 0, rp), words(cols, c1, rp)) {
+        while start < nb {
+            let j = start;
+            let (r0, r1) = (w0 + j * ws, w0 + (j + 1).min(nb - 1) * ws);
+            if r0.max(r1) + rp > w.len() {
+                break;
+            }
+            let (wa, wb) = (&w[r0..r0 + rp], &w[r1..r1 + rp]);
+            let (mut a0, mut a1, mut b0, mut b1) = (0i32, 0i32, 0i32, 0i32);
+            for (((qa, qb), pa), pb) in wa
+                .chunks_exact(4)
+                .zip(wb.chunks_exact(4))
+                .zip(xa.chunks_exact(2))
+                .zip(xb.chunks_exact(2))
+            {
+                let va = u32::from_le_bytes([qa[0] as u8, qa[1] as u8, qa[2] as u8, qa[3] as u8]);
+                let vb = u32::from_le_bytes([qb[0] as u8, qb[1] as u8, qb[2] as u8, qb[3] as u8]);
+                let (a02, a13) = (sxtb16(va), sxtb16(va.rotate_right(8)));
+                let (b02, b13) = (sxtb16(vb), sxtb16(vb.rotate_right(8)));
+                a0 = smlad(pa[1], a13, smlad(pa[0], a02, a0));
+                a1 = smlad(pb[1], a13, smlad(pb[0], a02, a1));
+                b0 = smlad(pa[1], b13, smlad(pa[0], b02, b0));
+                b1 = smlad(pb[1], b13, smlad(pb[0], b02, b1));
+            }
+            out[0][j] = a0;
+            out[1][j] = a1;
+            if j + 1 < nb {
+                out[0][j + 1] = b0;
+                out[1][j + 1] = b1;
+            }
+            start += 2;
+        }
+    }
+    for j in start.min(nb)..nb {
         let r = w0 + j * ws;
         let (mut a0, mut a1) = (0i32, 0i32);
         for i in (0..rp).step_by(4) {
@@ -862,6 +899,20 @@ fn dot_block_i8(
         out[1][j] = a1;
     }
     out
+}
+
+/// `n` int16 of `s` from `at` as `n / 2` little-endian words (`None` when out of
+/// bounds or not 4-byte aligned).
+#[cfg(target_arch = "arm")]
+#[inline(always)]
+fn words(s: &[i16], at: usize, n: usize) -> Option<&[u32]> {
+    let v = s.get(at..at + n)?;
+    if v.as_ptr() as usize % 4 != 0 || n % 2 != 0 {
+        return None;
+    }
+    // SAFETY: aligned for u32, `n` int16 = `n / 2` u32 in bounds, any bits valid;
+    // the target is little-endian, so word k holds (v[2k], v[2k + 1]).
+    Some(unsafe { core::slice::from_raw_parts(v.as_ptr().cast::<u32>(), n / 2) })
 }
 
 /// `SXTB16`: bytes 0 and 2 of `x`, sign-extended into the two halfwords.
