@@ -32,8 +32,9 @@ use cortex_m_semihosting::{debug, hio};
 
 static WEIGHTS: &Aligned<[u8]> = &Aligned(*include_bytes!("../../fixtures/weights/tiny-q8.cdw"));
 static INPUT: &[u8] = include_bytes!("../../fixtures/golden/scene_000042/input.bin");
-static GT: &Aligned<[u8]> =
-    &Aligned(*include_bytes!("../../fixtures/scenes/scene_000042/frames/000.depth.npy"));
+static GT: &Aligned<[u8]> = &Aligned(*include_bytes!(
+    "../../fixtures/scenes/scene_000042/frames/000.depth.npy"
+));
 
 const W: usize = 160;
 const H: usize = 128;
@@ -94,7 +95,10 @@ impl Stages {
             let t = ticks();
             self.marks[self.n] = (name, t);
             self.n += 1;
-            say!("  .. {name} done at {} instructions", t as u64 * INSN_PER_TICK);
+            say!(
+                "  .. {name} done at {} instructions",
+                t as u64 * INSN_PER_TICK
+            );
         }
     }
 }
@@ -135,14 +139,25 @@ fn input() -> Option<(Cameras, [&'static [u8]; 3])> {
     let mut cams = [(Intrinsics::new(1.0, 1.0, 0.0, 0.0).ok()?, Pose::IDENTITY); 3];
     for (i, c) in cams.iter_mut().enumerate() {
         let o = 16 + i * 80;
-        let k = Intrinsics::new(f32_at(b, o), f32_at(b, o + 4), f32_at(b, o + 8), f32_at(b, o + 12)).ok()?;
-        let m: [[f32; 4]; 4] =
-            core::array::from_fn(|r| core::array::from_fn(|col| f32_at(b, o + 16 + 4 * (4 * r + col))));
+        let k = Intrinsics::new(
+            f32_at(b, o),
+            f32_at(b, o + 4),
+            f32_at(b, o + 8),
+            f32_at(b, o + 12),
+        )
+        .ok()?;
+        let m: [[f32; 4]; 4] = core::array::from_fn(|r| {
+            core::array::from_fn(|col| f32_at(b, o + 16 + 4 * (4 * r + col)))
+        });
         *c = (k, Pose::from_matrix(&m, i).ok()?);
     }
     let img0 = 16 + 3 * 80;
     let n = W * H * 3;
-    let imgs = [&b[img0..img0 + n], &b[img0 + n..img0 + 2 * n], &b[img0 + 2 * n..img0 + 3 * n]];
+    let imgs = [
+        &b[img0..img0 + n],
+        &b[img0 + n..img0 + 2 * n],
+        &b[img0 + 2 * n..img0 + 3 * n],
+    ];
     let cams = Cameras::new(cams[0].0, &cams[0].1, &cams[1..]).ok()?;
     Some((cams, imgs))
 }
@@ -172,7 +187,11 @@ fn abs_rel(d: &[f32]) -> f32 {
             n += 1;
         }
     }
-    if n > 0 { s / n as f32 } else { f32::NAN }
+    if n > 0 {
+        s / n as f32
+    } else {
+        f32::NAN
+    }
 }
 
 extern "C" {
@@ -209,16 +228,25 @@ fn peak_stack() -> usize {
 
 // The q8 3x3 convolution micro-benchmark: 20x16, 24 -> 24 channels (a depth-GRU
 // sized layer), in the arena (free once the inference is done).
-const CB: ConvShape = ConvShape { h: 16, w: 20, cin: 24, cout: 24, kh: 3, kw: 3, stride: 1 };
+const CB: ConvShape = ConvShape {
+    h: 16,
+    w: 20,
+    cin: 24,
+    cout: 24,
+    kh: 3,
+    kw: 3,
+    stride: 1,
+};
 
 fn conv_bench(k: Kernel, arena: &mut [u8]) -> Option<(u64, u64)> {
     let nx = CB.h * CB.w * CB.cin;
     let nw = CB.weight_len();
     let ns = conv_q8_scratch_len(&CB);
-    let (x, rest) = arena.split_at_mut(nx);
+    let lead = arena.as_ptr().align_offset(16);
+    let (x, rest) = arena[lead..].split_at_mut(nx);
     let (w, rest) = rest.split_at_mut(nw);
     let (out, rest) = rest.split_at_mut(CB.out_h() * CB.out_w() * CB.cout);
-    let off = rest.as_ptr().align_offset(2);
+    let off = rest.as_ptr().align_offset(16);
     let scratch = corrdepth_core::arena::cast_mut::<i16>(&mut rest[off..], ns).ok()?;
     // SAFETY-free reinterpretation of bytes as int8 through casts below.
     let x = corrdepth_core::arena::cast_mut::<i8>(x, nx).ok()?;
@@ -232,8 +260,20 @@ fn conv_bench(k: Kernel, arena: &mut [u8]) -> Option<(u64, u64)> {
     let bias = [100i32; 24];
     let rq = [Requant::from_scale(1.0 / 256.0)?; 24];
     let t0 = ticks();
-    conv_q8(k, &CB, &[Part { data: &x[..], c: 24 }], w, &bias, &rq, QOut::I8 { out, relu: true }, scratch)
-        .ok()?;
+    conv_q8(
+        k,
+        &CB,
+        &[Part {
+            data: &x[..],
+            c: 24,
+        }],
+        w,
+        &bias,
+        &rq,
+        QOut::I8 { out, relu: true },
+        scratch,
+    )
+    .ok()?;
     let t1 = ticks();
     let macs = (CB.out_h() * CB.out_w() * CB.cout * CB.row_len()) as u64;
     Some((insns(t0, t1), macs))
@@ -242,16 +282,41 @@ fn conv_bench(k: Kernel, arena: &mut [u8]) -> Option<(u64, u64)> {
 fn run() -> Result<(), &'static str> {
     paint_stack();
     timer_start();
-    let board = if cfg!(feature = "an500") { "mps2-an500 (Cortex-M7)" } else { "mps2-an386 (Cortex-M4F)" };
+    let board = if cfg!(feature = "an500") {
+        "mps2-an500 (Cortex-M7)"
+    } else {
+        "mps2-an386 (Cortex-M4F)"
+    };
     say!("corrdepth firmware on {board}");
     let engine = Engine::with_spec(&WEIGHTS.0, &Spec::TINY).map_err(|_| "weights rejected")?;
     let (cams, imgs) = input().ok_or("bad input.bin")?;
     // SAFETY: single-threaded firmware; the statics are borrowed once, here.
     let (arena, depth) = unsafe { (&mut *addr_of_mut!(ARENA), &mut *addr_of_mut!(DEPTH)) };
-    let mut stages = Stages { marks: [("", 0); 12], n: 0, flow_started: false, views: 2, depth_iters: 4 };
+    for (name, k) in [("dsp", Kernel::Simd), ("scalar", Kernel::Scalar)] {
+        let (i, m) = conv_bench(k, &mut arena[..]).ok_or("conv bench failed")?;
+        say!(
+            "conv3x3 q8 {name}: {i} instructions for {m} MACs = {:.3} instructions/MAC",
+            i as f32 / m as f32
+        );
+    }
+    let mut stages = Stages {
+        marks: [("", 0); 12],
+        n: 0,
+        flow_started: false,
+        views: 2,
+        depth_iters: 4,
+    };
     let t0 = ticks();
     let st = engine
-        .run(arena, &Input { images: &imgs, cameras: &cams }, depth, &mut stages)
+        .run(
+            arena,
+            &Input {
+                images: &imgs,
+                cameras: &cams,
+            },
+            depth,
+            &mut stages,
+        )
         .map_err(|_| "engine error")?;
     let t1 = ticks();
     say!("depth digest: {:016x}", digest(depth));
@@ -264,10 +329,6 @@ fn run() -> Result<(), &'static str> {
     }
     say!("  stage rest (final exp, bookkeeping): {}", insns(prev, t1));
     say!("triangulation: {} valid of 320", st.triangulation.valid);
-    for (name, k) in [("dsp", Kernel::Simd), ("scalar", Kernel::Scalar)] {
-        let (i, m) = conv_bench(k, &mut arena[..]).ok_or("conv bench failed")?;
-        say!("conv3x3 q8 {name}: {i} instructions for {m} MACs = {:.3} instructions/MAC", i as f32 / m as f32);
-    }
     say!("weights bytes: {}", WEIGHTS.0.len());
     say!("arena bytes: {} (plan {})", ARENA_LEN, st.arena_used);
     say!("peak stack bytes: {}", peak_stack());

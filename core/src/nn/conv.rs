@@ -856,16 +856,16 @@ fn dot_block_i8(
             if r0.max(r1) + rp > w.len() {
                 break;
             }
-            let (wa, wb) = (&w[r0..r0 + rp], &w[r1..r1 + rp]);
+            let (Some(wa), Some(wb)) = (words_i8(w, r0, rp), words_i8(w, r1, rp)) else {
+                break;
+            };
             let (mut a0, mut a1, mut b0, mut b1) = (0i32, 0i32, 0i32, 0i32);
-            for (((qa, qb), pa), pb) in wa
-                .chunks_exact(4)
-                .zip(wb.chunks_exact(4))
+            for (((&va, &vb), pa), pb) in wa
+                .iter()
+                .zip(wb.iter())
                 .zip(xa.chunks_exact(2))
                 .zip(xb.chunks_exact(2))
             {
-                let va = u32::from_le_bytes([qa[0] as u8, qa[1] as u8, qa[2] as u8, qa[3] as u8]);
-                let vb = u32::from_le_bytes([qb[0] as u8, qb[1] as u8, qb[2] as u8, qb[3] as u8]);
                 let (a02, a13) = (sxtb16(va), sxtb16(va.rotate_right(8)));
                 let (b02, b13) = (sxtb16(vb), sxtb16(vb.rotate_right(8)));
                 a0 = smlad(pa[1], a13, smlad(pa[0], a02, a0));
@@ -913,6 +913,19 @@ fn words(s: &[i16], at: usize, n: usize) -> Option<&[u32]> {
     // SAFETY: aligned for u32, `n` int16 = `n / 2` u32 in bounds, any bits valid;
     // the target is little-endian, so word k holds (v[2k], v[2k + 1]).
     Some(unsafe { core::slice::from_raw_parts(v.as_ptr().cast::<u32>(), n / 2) })
+}
+
+/// `n` int8 of `s` from `at` as `n / 4` little-endian words (`None` when out of
+/// bounds or not 4-byte aligned).
+#[cfg(target_arch = "arm")]
+#[inline(always)]
+fn words_i8(s: &[i8], at: usize, n: usize) -> Option<&[u32]> {
+    let v = s.get(at..at + n)?;
+    if v.as_ptr() as usize % 4 != 0 || n % 4 != 0 {
+        return None;
+    }
+    // SAFETY: aligned for u32, `n` bytes = `n / 4` u32 in bounds, any bits valid.
+    Some(unsafe { core::slice::from_raw_parts(v.as_ptr().cast::<u32>(), n / 4) })
 }
 
 /// `SXTB16`: bytes 0 and 2 of `x`, sign-extended into the two halfwords.

@@ -1,0 +1,207 @@
+//! The example firmware under QEMU (mps2-an386 Cortex-M4F and mps2-an500
+//! Cortex-M7): its depth digest and AbsRel must equal the host's q8 run of the
+//! same scene and weights, and its sizes must stay within 5 % of
+//! `firmware/expected-size.txt`. Needs `qemu-system-arm` (CI installs it; set
+//! CORRDEPTH_SKIP_FIRMWARE=1 to skip on a machine without it).
+//!
+//! The runs here are without `-icount` (fast); `./scripts/firmware` runs with
+//! `-icount shift=0` for the instruction counts of BENCHMARKS.md.
+
+use corrdepth_host::corenet::{CoreInput, CoreNet};
+use corrdepth_host::golden::{digest, scene_input};
+use corrdepth_host::io::parse_npy;
+use corrdepth_host::weights::Weights;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::Duration;
+
+fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+fn skip() -> bool {
+    if std::env::var("CORRDEPTH_SKIP_FIRMWARE").is_ok_and(|v| v == "1") {
+        eprintln!("SKIPPED: CORRDEPTH_SKIP_FIRMWARE=1");
+        return true;
+    }
+    false
+}
+
+/// Builds the firmware for `board` and returns the ELF path.
+fn build(board: &str) -> PathBuf {
+    let fw = root().join("firmware");
+    let st = Command::new(env!("CARGO"))
+        .current_dir(&fw)
+        .args([
+            "build",
+            "--release",
+            "--no-default-features",
+            "--features",
+            board,
+        ])
+        .status()
+        .expect("cargo build of the firmware");
+    assert!(st.success(), "firmware build for {board} failed");
+    let elf = fw.join("target/thumbv7em-none-eabihf/release/corrdepth-firmware");
+    let copy = fw.join(format!("target/corrdepth-firmware-{board}.elf"));
+    std::fs::copy(&elf, &copy).unwrap();
+    copy
+}
+
+/// Runs an ELF under QEMU (semihosting) with a timeout; returns stdout.
+fn run(board: &str, cpu: &str, elf: &Path) -> String {
+    let mut child = Command::new("qemu-system-arm")
+        .args(["-machine", &format!("mps2-{board}"), "-cpu", cpu, "-nographic"])
+        .args(["-semihosting-config", "enable=on,target=native", "-kernel"])
+        .arg(elf)
+        .stdout(std::process::Stdio::piped())
+        .spawn()
+        .expect("qemu-system-arm not found (apt-get install qemu-system-arm, or CORRDEPTH_SKIP_FIRMWARE=1)");
+    let start = std::time::Instant::now();
+    loop {
+        if let Some(st) = child.try_wait().unwrap() {
+            let out = child.wait_with_output().unwrap();
+            let text = String::from_utf8_lossy(&out.stdout).into_owned();
+            assert!(st.success(), "firmware on {board} failed ({st}):\n{text}");
+            return text;
+        }
+        if start.elapsed() > Duration::from_secs(300) {
+            let _ = child.kill();
+            panic!("firmware on {board} did not finish within 300 s");
+        }
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+fn field<'a>(out: &'a str, key: &str) -> &'a str {
+    out.lines()
+        .find_map(|l| l.trim().strip_prefix(key))
+        .unwrap_or_else(|| panic!("no `{key}` in the firmware output:\n{out}"))
+        .trim()
+}
+
+/// The host's q8 run of the firmware's scene: (digest, AbsRel vs ground truth).
+fn host_q8() -> (String, f64) {
+    let q8 = std::fs::read(root().join("fixtures/weights/tiny-q8.cdw")).unwrap();
+    let w = Weights::init(&corrdepth_core::spec::Spec::TINY, 0).unwrap();
+    let (imgs, k, poses) = scene_input(&w, &root().join("fixtures/scenes/scene_000042")).unwrap();
+    let mut net = CoreNet::new(&q8).unwrap();
+    let input = CoreInput {
+        images: imgs.iter().map(|v| v.as_slice()).collect(),
+        k,
+        poses,
+    };
+    let (d, _) = net
+        .run(&input, &mut corrdepth_core::engine::NoTaps)
+        .unwrap();
+    let npy =
+        std::fs::read(root().join("fixtures/scenes/scene_000042/frames/000.depth.npy")).unwrap();
+    let (_, _, gt) = parse_npy(&npy).unwrap();
+    // The firmware's formula: mean over valid pixels, summed in f32.
+    let (mut s, mut n) = (0.0f32, 0u32);
+    for (x, t) in d.iter().zip(&gt) {
+        if t.is_finite() && *t > 0.0 {
+            s += (x - t).abs() / t;
+            n += 1;
+        }
+    }
+    (format!("{:016x}", digest(&d)), (s / n as f32) as f64)
+}
+
+#[test]
+fn firmware_output_is_bit_identical_to_the_host_on_both_boards() {
+    if skip() {
+        return;
+    }
+    let (want, want_ar) = host_q8();
+    for (board, cpu) in [("an386", "cortex-m4"), ("an500", "cortex-m7")] {
+        let elf = build(board);
+        let out = run(board, cpu, &elf);
+        eprintln!("{out}");
+        let got = field(&out, "depth digest:");
+        assert_eq!(
+            got, want,
+            "{board}: firmware digest {got}, host q8 digest {want}"
+        );
+        let ar: f64 = field(&out, "AbsRel vs ground truth:").parse().unwrap();
+        assert!(
+            (ar - want_ar).abs() < 1e-5,
+            "{board}: firmware AbsRel {ar}, host {want_ar}"
+        );
+        if board == "an386" {
+            check_sizes(&elf, &out);
+        }
+    }
+}
+
+/// Berkeley `size` of an ELF32: (text, data, bss) = allocated read-only,
+/// allocated writable with contents, allocated writable without.
+fn elf_sizes(elf: &Path) -> (u64, u64, u64) {
+    let b = std::fs::read(elf).unwrap();
+    let u16_at = |o: usize| u16::from_le_bytes([b[o], b[o + 1]]) as usize;
+    let u32_at = |o: usize| u32::from_le_bytes([b[o], b[o + 1], b[o + 2], b[o + 3]]) as u64;
+    assert_eq!(&b[..5], b"\x7fELF\x01", "not an ELF32 file");
+    let (shoff, shentsize, shnum) = (u32_at(0x20) as usize, u16_at(0x2e), u16_at(0x30));
+    let (mut text, mut data, mut bss) = (0, 0, 0);
+    for i in 0..shnum {
+        let s = shoff + i * shentsize;
+        let (ty, flags, size) = (u32_at(s + 4), u32_at(s + 8), u32_at(s + 20));
+        const ALLOC: u64 = 2;
+        const WRITE: u64 = 1;
+        const NOBITS: u64 = 8;
+        if flags & ALLOC == 0 {
+            continue;
+        }
+        if flags & WRITE == 0 {
+            text += size;
+        } else if ty == NOBITS {
+            bss += size;
+        } else {
+            data += size;
+        }
+    }
+    (text, data, bss)
+}
+
+fn check_sizes(elf: &Path, out: &str) {
+    let (text, data, bss) = elf_sizes(elf);
+    let stack: u64 = field(out, "peak stack bytes:").parse().unwrap();
+    let now = [
+        ("text", text),
+        ("data", data),
+        ("bss", bss),
+        ("stack", stack),
+    ];
+    let line = now
+        .iter()
+        .map(|(k, v)| format!("{k} {v}"))
+        .collect::<Vec<_>>()
+        .join(" ");
+    eprintln!("firmware sizes (an386): {line}");
+    // The budgets of the issue.
+    assert!(text + data <= 1 << 20, "flash {} > 1 MiB", text + data);
+    assert!(
+        data + bss + stack <= 640 << 10,
+        "RAM {} > 640 KiB",
+        data + bss + stack
+    );
+    let exp = std::fs::read_to_string(root().join("firmware/expected-size.txt")).unwrap();
+    let expected: Vec<(String, u64)> = exp
+        .split_whitespace()
+        .collect::<Vec<_>>()
+        .chunks(2)
+        .map(|c| (c[0].to_string(), c[1].parse().unwrap()))
+        .collect();
+    for (k, v) in now {
+        let e = expected
+            .iter()
+            .find(|(n, _)| n == k)
+            .map(|x| x.1)
+            .unwrap_or(0);
+        assert!(
+            v as f64 <= e as f64 * 1.05,
+            "firmware {k} grew more than 5 %: {v} bytes against {e} expected. If intended, \
+             set firmware/expected-size.txt to:\n{line}"
+        );
+    }
+}
