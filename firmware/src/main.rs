@@ -95,10 +95,6 @@ impl Stages {
             let t = ticks();
             self.marks[self.n] = (name, t);
             self.n += 1;
-            say!(
-                "  .. {name} done at {} instructions",
-                t as u64 * INSN_PER_TICK
-            );
         }
     }
 }

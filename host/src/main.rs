@@ -195,10 +195,14 @@ struct BackendArgs {
     core_weights: Option<PathBuf>,
 }
 
+/// The shipped float weights, used when --weights is not given.
+const SHIPPED: &str = "fixtures/weights/tiny.safetensors";
+
 /// Which weights a command runs with.
 #[derive(clap::Args)]
 struct WeightArgs {
-    /// Weights (safetensors). Without it, random weights of --spec (untrained!).
+    /// Weights (safetensors). Default: fixtures/weights/tiny.safetensors when it
+    /// exists (and --spec is tiny), else random weights of --spec (untrained!).
     #[arg(long)]
     weights: Option<PathBuf>,
     /// Spec of random weights when --weights is not given.
@@ -212,9 +216,21 @@ struct WeightArgs {
 fn load_weights(a: &WeightArgs) -> Result<Weights> {
     let w = match &a.weights {
         Some(p) => Weights::load(p)?,
+        None if a.spec == "tiny" && Path::new(SHIPPED).is_file() => {
+            Weights::load(Path::new(SHIPPED))?
+        }
         None => Weights::init(&spec_by_name(&a.spec)?, a.seed)?,
     };
     Ok(w)
+}
+
+/// The shipped core file for `precision` when the shipped float weights are in use.
+fn shipped_core(a: &WeightArgs, precision: &str) -> Option<PathBuf> {
+    if a.weights.is_some() || a.spec != "tiny" || !Path::new(SHIPPED).is_file() {
+        return None;
+    }
+    let p = PathBuf::from(format!("fixtures/weights/tiny-{precision}.cdw"));
+    p.is_file().then_some(p)
 }
 
 /// The loud warning for untrained weights, printed once the command has succeeded
@@ -611,7 +627,7 @@ fn run(cli: Cli) -> Result<()> {
         } => {
             let w = load_weights(&net)?;
             let (m, dir) = Manifest::load(&scene)?;
-            let mut core = make_core(&w, &backend)?;
+            let mut core = make_core(&w, &net, &backend)?;
             let pb = spinner("estimating depth");
             let e = match core.as_mut() {
                 Some(c) => estimate(&m, &dir, tuple, &mut Net::Core(c)),
@@ -689,7 +705,7 @@ fn run(cli: Cli) -> Result<()> {
             json,
         } => {
             let w = load_weights(&net)?;
-            let mut core = make_core(&w, &backend)?;
+            let mut core = make_core(&w, &net, &backend)?;
             let dirs = scene_dirs(&scenes)?;
             let pb = bar(dirs.len() as u64, "evaluating");
             let mut rows = Vec::new();
@@ -854,11 +870,15 @@ fn export_bytes(w: &Weights, p: Precision, calib_scenes: usize) -> Result<Vec<u8
 }
 
 /// The core network a command asked for (`None` for the reference backend).
-fn make_core(w: &Weights, a: &BackendArgs) -> Result<Option<CoreNet>> {
+fn make_core(w: &Weights, wa: &WeightArgs, a: &BackendArgs) -> Result<Option<CoreNet>> {
     match a.backend.as_str() {
         "reference" => Ok(None),
         "core" => {
-            let bytes = match &a.core_weights {
+            let file = a
+                .core_weights
+                .clone()
+                .or_else(|| shipped_core(wa, &a.precision));
+            let bytes = match &file {
                 Some(p) => std::fs::read(p)
                     .with_context(|| format!("cannot read core weights {}", p.display()))?,
                 None => export_bytes(w, parse_precision(&a.precision)?, CALIB_SCENES)?,
