@@ -284,6 +284,7 @@ fn run() -> Result<(), &'static str> {
         "mps2-an386 (Cortex-M4F)"
     };
     say!("corrdepth firmware on {board}");
+    say!("(instruction counts assume QEMU -icount shift=0; without it they are timer ticks x 40)");
     let engine = Engine::with_spec(&WEIGHTS.0, &Spec::TINY).map_err(|_| "weights rejected")?;
     let (cams, imgs) = input().ok_or("bad input.bin")?;
     // SAFETY: single-threaded firmware; the statics are borrowed once, here.
@@ -294,6 +295,9 @@ fn run() -> Result<(), &'static str> {
             "conv3x3 q8 {name}: {i} instructions for {m} MACs = {:.3} instructions/MAC",
             i as f32 / m as f32
         );
+    }
+    if cfg!(feature = "kernels-only") {
+        return Ok(());
     }
     let mut stages = Stages {
         marks: [("", 0); 12],

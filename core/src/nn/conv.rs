@@ -853,10 +853,11 @@ fn dot_block_i8(
         while start < nb {
             let j = start;
             let (r0, r1) = (w0 + j * ws, w0 + (j + 1).min(nb - 1) * ws);
-            if r0.max(r1) + rp > w.len() {
-                break;
-            }
-            let (Some(wa), Some(wb)) = (words_i8(w, r0, rp), words_i8(w, r1, rp)) else {
+            // Only the row's own weights (`ws` = row length, rounded up to whole
+            // words): the columns are zero past it, and the layer's last row stays
+            // in bounds.
+            let n = ws.next_multiple_of(4).min(rp);
+            let (Some(wa), Some(wb)) = (words_i8(w, r0, n), words_i8(w, r1, n)) else {
                 break;
             };
             let (mut a0, mut a1, mut b0, mut b1) = (0i32, 0i32, 0i32, 0i32);
@@ -866,12 +867,15 @@ fn dot_block_i8(
                 .zip(xa.chunks_exact(2))
                 .zip(xb.chunks_exact(2))
             {
-                let (a02, a13) = (sxtb16(va), sxtb16(va.rotate_right(8)));
-                let (b02, b13) = (sxtb16(vb), sxtb16(vb.rotate_right(8)));
-                a0 = smlad(pa[1], a13, smlad(pa[0], a02, a0));
-                a1 = smlad(pb[1], a13, smlad(pb[0], a02, a1));
-                b0 = smlad(pa[1], b13, smlad(pa[0], b02, b0));
-                b1 = smlad(pb[1], b13, smlad(pb[0], b02, b1));
+                // One weight word at a time keeps the live registers within the
+                // 13 a Cortex-M offers (no accumulator spills).
+                let (x0, x1, y0, y1) = (pa[0], pa[1], pb[0], pb[1]);
+                let (t02, t13) = (sxtb16(va), sxtb16_ror8(va));
+                a0 = smlad(x1, t13, smlad(x0, t02, a0));
+                a1 = smlad(y1, t13, smlad(y0, t02, a1));
+                let (t02, t13) = (sxtb16(vb), sxtb16_ror8(vb));
+                b0 = smlad(x1, t13, smlad(x0, t02, b0));
+                b1 = smlad(y1, t13, smlad(y0, t02, b1));
             }
             out[0][j] = a0;
             out[1][j] = a1;
@@ -938,6 +942,25 @@ fn sxtb16(x: u32) -> u32 {
         core::arch::asm!("sxtb16 {r}, {x}", x = in(reg) x, r = lateout(reg) r, options(pure, nomem, nostack));
     }
     r
+}
+
+/// `SXTB16 ..., ROR #8`: bytes 1 and 3 of `x`, sign-extended.
+#[cfg(all(target_arch = "arm", corrdepth_dsp))]
+#[inline(always)]
+fn sxtb16_ror8(x: u32) -> u32 {
+    let r: u32;
+    // SAFETY: register-only arithmetic.
+    unsafe {
+        core::arch::asm!("sxtb16 {r}, {x}, ror #8", x = in(reg) x, r = lateout(reg) r, options(pure, nomem, nostack));
+    }
+    r
+}
+
+/// Portable `SXTB16 ..., ROR #8`.
+#[cfg(all(target_arch = "arm", not(corrdepth_dsp)))]
+#[inline(always)]
+fn sxtb16_ror8(x: u32) -> u32 {
+    sxtb16(x.rotate_right(8))
 }
 
 /// `SMLAD`: `acc + lo(a) lo(b) + hi(a) hi(b)` over signed halfwords (may set Q,
