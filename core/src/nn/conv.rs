@@ -857,16 +857,19 @@ fn dot_block_i8(
             // words): the columns are zero past it, and the layer's last row stays
             // in bounds.
             let n = ws.next_multiple_of(4).min(rp);
-            let (Some(wa), Some(wb)) = (words_i8(w, r0, n), words_i8(w, r1, n)) else {
+            let (Some(wa), Some(wb)) = (w.get(r0..r0 + n), w.get(r1..r1 + n)) else {
                 break;
             };
             let (mut a0, mut a1, mut b0, mut b1) = (0i32, 0i32, 0i32, 0i32);
-            for (((&va, &vb), pa), pb) in wa
-                .iter()
-                .zip(wb.iter())
+            for ((((qa, qb), pa), pb)) in wa
+                .chunks_exact(4)
+                .zip(wb.chunks_exact(4))
                 .zip(xa.chunks_exact(2))
                 .zip(xb.chunks_exact(2))
             {
+                // Rows start anywhere (row length x channel): unaligned word loads,
+                // which ARMv7-M performs in one LDR.
+                let (va, vb) = (load_u32(qa), load_u32(qb));
                 // One weight word at a time keeps the live registers within the
                 // 13 a Cortex-M offers (no accumulator spills).
                 let (x0, x1, y0, y1) = (pa[0], pa[1], pb[0], pb[1]);
@@ -919,17 +922,16 @@ fn words(s: &[i16], at: usize, n: usize) -> Option<&[u32]> {
     Some(unsafe { core::slice::from_raw_parts(v.as_ptr().cast::<u32>(), n / 2) })
 }
 
-/// `n` int8 of `s` from `at` as `n / 4` little-endian words (`None` when out of
-/// bounds or not 4-byte aligned).
+/// The first four int8 of `q` as a little-endian word (one unaligned LDR).
 #[cfg(target_arch = "arm")]
 #[inline(always)]
-fn words_i8(s: &[i8], at: usize, n: usize) -> Option<&[u32]> {
-    let v = s.get(at..at + n)?;
-    if v.as_ptr() as usize % 4 != 0 || n % 4 != 0 {
-        return None;
+fn load_u32(q: &[i8]) -> u32 {
+    if q.len() < 4 {
+        return 0;
     }
-    // SAFETY: aligned for u32, `n` bytes = `n / 4` u32 in bounds, any bits valid.
-    Some(unsafe { core::slice::from_raw_parts(v.as_ptr().cast::<u32>(), n / 4) })
+    // SAFETY: at least 4 readable bytes; `read_unaligned` has no alignment
+    // requirement, and any bits are a valid u32.
+    unsafe { q.as_ptr().cast::<u32>().read_unaligned() }
 }
 
 /// `SXTB16`: bytes 0 and 2 of `x`, sign-extended into the two halfwords.
