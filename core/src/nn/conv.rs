@@ -861,7 +861,7 @@ fn dot_block_i8(
                 break;
             };
             let (mut a0, mut a1, mut b0, mut b1) = (0i32, 0i32, 0i32, 0i32);
-            for ((((qa, qb), pa), pb)) in wa
+            for (((qa, qb), pa), pb) in wa
                 .chunks_exact(4)
                 .zip(wb.chunks_exact(4))
                 .zip(xa.chunks_exact(2))
