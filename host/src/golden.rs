@@ -16,7 +16,7 @@
 //! The input is tuple 0 of the scene, fitted to the spec's size and rounded to
 //! RGB8 (the core's input), given to the reference as `u / 255`.
 
-use crate::corenet::{to_rgb8, Collect, CoreInput, CoreNet, Views8};
+use crate::corenet::{to_rgb8, CoreInput, CoreNet, Views8};
 use crate::export::{calibrate, calibration_inputs, export_float, export_q8, CALIB_SEED};
 use crate::io::{npy_f32, Manifest};
 use crate::pipeline::load_tuple;
@@ -302,7 +302,6 @@ pub fn bench(w: &Weights, scene: &Path, runs: usize, calib_scenes: usize) -> Res
             bytes.len()
         );
     }
-    let _ = Collect::default();
     Ok(())
 }
 

@@ -82,7 +82,6 @@ fn core_f32_matches_the_reference() {
             );
             assert!(mr <= 1e-3, "final depth max relative difference {mr}");
         }
-        let _ = NoTaps;
     }
 }
 

@@ -2,7 +2,7 @@
 //! once over [`Backend`]; `Float<f32>`, `Float<f16>` and [`Q8`] supply the storage
 //! types and the kernels.
 
-use super::{LayerRef, Tap, TapData};
+use super::{LayerRef, TapData};
 use crate::arena::Element;
 use crate::corr::{
     sample_patch, sample_scalar, sample_simd, CorrElem, CorrPyramid, Sampler, Scales, CHANNELS,
@@ -632,10 +632,3 @@ impl Backend for Q8 {
         TapData::I16(h, 1.0 / 32768.0)
     }
 }
-
-/// Silences "unused" for the tap type in builds without taps.
-#[allow(dead_code)]
-fn _tap_is_used(_: Tap<'_>) {}
-
-/// Number of lookup channels (re-exported for the pipeline).
-pub const LOOKUP: usize = CHANNELS;

@@ -475,7 +475,6 @@ impl<'w> Engine<'w> {
         let [u0, u1, u2] = s.up.map(|c| c as usize);
         let shape = corr_shape(&s);
         let rl = shape.row_len();
-        let col_n = lay.col.len;
         let low = input.cameras.scaled(8.0);
 
         macro_rules! tap {
@@ -1301,7 +1300,6 @@ impl<'w> Engine<'w> {
                 *v = libm::expf(*v);
             }
         }
-        let _ = col_n;
         Ok(RunStats {
             arena_used: mem.hw,
             triangulation: tri,

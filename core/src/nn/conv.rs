@@ -126,6 +126,41 @@ impl ConvShape {
         Ok(())
     }
 
+    /// The scalar kernels' loop: calls `f(x, wi)` for every input value `x` of
+    /// output pixel `(oy, ox)` inside the input (zero padding contributes
+    /// nothing), in OHWI order, with `wi` the index of its weight for channel `co`.
+    #[inline(always)]
+    fn each_input<T: Copy>(
+        &self,
+        parts: &[Part<'_, T>],
+        oy: usize,
+        ox: usize,
+        co: usize,
+        mut f: impl FnMut(T, usize),
+    ) {
+        let (ph, pw) = (self.kh / 2, self.kw / 2);
+        for ky in 0..self.kh {
+            let iy = (oy * self.stride + ky) as isize - ph as isize;
+            if iy < 0 || iy as usize >= self.h {
+                continue;
+            }
+            for kx in 0..self.kw {
+                let ix = (ox * self.stride + kx) as isize - pw as isize;
+                if ix < 0 || ix as usize >= self.w {
+                    continue;
+                }
+                let pix = iy as usize * self.w + ix as usize;
+                let mut wi = ((co * self.kh + ky) * self.kw + kx) * self.cin;
+                for p in parts {
+                    for &x in &p.data[pix * p.c..(pix + 1) * p.c] {
+                        f(x, wi);
+                        wi += 1;
+                    }
+                }
+            }
+        }
+    }
+
     /// Gathers the receptive field of output pixel `(oy, ox)` into `col`
     /// (`row_len` values, OHWI order without the O), zeros outside the input.
     #[inline]
@@ -288,31 +323,13 @@ fn conv_float_impl<T: FloatElem, W: FloatElem>(
     let (oh, ow, rl) = (s.out_h(), s.out_w(), s.row_len());
     match kernel {
         Kernel::Scalar => {
-            let (ph, pw) = (s.kh / 2, s.kw / 2);
             for oy in 0..oh {
                 for ox in 0..ow {
                     for co in 0..s.cout {
                         let mut acc = bias[co].to_f32();
-                        for ky in 0..s.kh {
-                            let iy = (oy * s.stride + ky) as isize - ph as isize;
-                            if iy < 0 || iy as usize >= s.h {
-                                continue;
-                            }
-                            for kx in 0..s.kw {
-                                let ix = (ox * s.stride + kx) as isize - pw as isize;
-                                if ix < 0 || ix as usize >= s.w {
-                                    continue;
-                                }
-                                let pix = iy as usize * s.w + ix as usize;
-                                let mut ci = ((co * s.kh + ky) * s.kw + kx) * s.cin;
-                                for p in parts {
-                                    for &x in &p.data[pix * p.c..(pix + 1) * p.c] {
-                                        acc += x.to_f32() * weights[ci].to_f32();
-                                        ci += 1;
-                                    }
-                                }
-                            }
-                        }
+                        s.each_input(parts, oy, ox, co, |x, wi| {
+                            acc += x.to_f32() * weights[wi].to_f32();
+                        });
                         store((oy * ow + ox) * s.cout + co, acc);
                     }
                 }
@@ -552,31 +569,13 @@ pub fn conv_q8(
     let (oh, ow, rl) = (s.out_h(), s.out_w(), s.row_len());
     match kernel {
         Kernel::Scalar => {
-            let (ph, pw) = (s.kh / 2, s.kw / 2);
             for oy in 0..oh {
                 for ox in 0..ow {
                     for co in 0..s.cout {
                         let mut acc = bias[co];
-                        for ky in 0..s.kh {
-                            let iy = (oy * s.stride + ky) as isize - ph as isize;
-                            if iy < 0 || iy as usize >= s.h {
-                                continue;
-                            }
-                            for kx in 0..s.kw {
-                                let ix = (ox * s.stride + kx) as isize - pw as isize;
-                                if ix < 0 || ix as usize >= s.w {
-                                    continue;
-                                }
-                                let pix = iy as usize * s.w + ix as usize;
-                                let mut ci = ((co * s.kh + ky) * s.kw + kx) * s.cin;
-                                for p in parts {
-                                    for &x in &p.data[pix * p.c..(pix + 1) * p.c] {
-                                        acc = acc.wrapping_add(x as i32 * weights[ci] as i32);
-                                        ci += 1;
-                                    }
-                                }
-                            }
-                        }
+                        s.each_input(parts, oy, ox, co, |x, wi| {
+                            acc = acc.wrapping_add(x as i32 * weights[wi] as i32);
+                        });
                         out.store((oy * ow + ox) * s.cout + co, co, acc, requant);
                     }
                 }
