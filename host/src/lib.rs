@@ -7,11 +7,14 @@
 //!   a network input size, atomic writes;
 //! - [`metrics`]: AbsRel, Abs, SqRel, RMSE, δ thresholds;
 //! - [`viz`]: colour-mapped depth pictures with a scale bar;
+//! - [`accuracy`]: the comparison table of `corrdepth eval --compare` (networks and
+//!   baselines on the same tuples, error per refinement iteration);
 //! - the `corrdepth` command line (`src/main.rs`).
 //!
 //! The float reference network follows (see the issues); the benchmark comparing
 //! the core's correlation volume with `candle-core` lives in `benches/`.
 
+pub mod accuracy;
 pub mod corenet;
 pub mod export;
 pub mod golden;

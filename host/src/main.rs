@@ -92,7 +92,9 @@ enum Command {
         /// Run folder.
         #[arg(long)]
         out: PathBuf,
-        /// Total optimiser steps of the run (a resumed run continues up to this).
+        /// Total optimiser steps of the run (a resumed run continues up to this; it may
+        /// differ from the first call, which changes the learning-rate decay from the
+        /// checkpoint on).
         #[arg(long, default_value_t = 20000)]
         steps: u64,
         /// Spec to train.
@@ -129,6 +131,12 @@ enum Command {
         /// Also write the per-scene and mean metrics as JSON here.
         #[arg(long)]
         json: Option<PathBuf>,
+        /// Compare instead of evaluating one backend: the float reference, the core
+        /// at f16 and q8, and the triangulated-init and median-constant baselines on
+        /// the same tuples; prints a Markdown table and writes table.md,
+        /// metrics.json and iterations.png (error per refinement iteration) to OUT.
+        #[arg(long, value_name = "OUT")]
+        compare: Option<PathBuf>,
     },
     /// Export float weights to the core's weights file (f32, f16, or q8 with
     /// calibration on synthetic scenes); prints the per-layer scale and error.
@@ -352,8 +360,20 @@ fn train_cmd(
             bail!("{} holds another spec than `{spec}`", wpath.display());
         }
         if let Some(stored) = AdamW::stored_run(&opath)? {
-            if stored != run {
+            // The schedule's length may change on resume (the learning rate then
+            // follows the new total from the checkpoint's step on); every other
+            // argument must match.
+            let fixed = |r: &str| {
+                r.split(' ')
+                    .filter(|a| !a.starts_with("steps="))
+                    .collect::<Vec<_>>()
+                    .join(" ")
+            };
+            if fixed(&stored) != fixed(&run) {
                 bail!("--resume with other arguments than the run was started with: it has `{stored}`, this call `{run}`");
+            }
+            if stored != run {
+                println!("schedule changed on resume: `{stored}` -> `{run}`");
             }
         }
         let o = AdamW::load(&opath, &w)?;
@@ -543,6 +563,37 @@ fn draw_curve(out: &Path) -> Result<()> {
     )
 }
 
+/// `corrdepth eval --compare`: see [`corrdepth_host::accuracy`].
+fn compare_cmd(w: &Weights, net: &WeightArgs, dirs: &[PathBuf], out: &Path) -> Result<()> {
+    use corrdepth_host::accuracy::{
+        compare, markdown, median_training_depth, write_report, Contender, MEDIAN_SCENES,
+    };
+    let mut contenders = vec![Contender::Reference(w)];
+    for p in ["f16", "q8"] {
+        let bytes = match shipped_core(net, p) {
+            Some(f) => std::fs::read(&f)
+                .with_context(|| format!("cannot read core weights {}", f.display()))?,
+            None => export_bytes(w, parse_precision(p)?, CALIB_SCENES)?,
+        };
+        contenders.push(Contender::Core(format!("core {p}"), CoreNet::new(&bytes)?));
+    }
+    let sp = spinner("median depth of the training scenes");
+    let median =
+        median_training_depth(w.spec.width as usize, w.spec.height as usize, MEDIAN_SCENES);
+    sp.finish_and_clear();
+    let pb = bar(dirs.len() as u64, "comparing");
+    let rows = compare(dirs, &mut contenders, median, || pb.inc(1))?;
+    pb.finish_and_clear();
+    print!("{}", markdown(&rows));
+    write_report(out, &rows, &w.note)?;
+    println!(
+        "wrote table.md, metrics.json and iterations.png to {}",
+        out.display()
+    );
+    warn_untrained(w);
+    Ok(())
+}
+
 fn scene_dirs(root: &Path) -> Result<Vec<PathBuf>> {
     let mut dirs: Vec<PathBuf> = std::fs::read_dir(root)
         .with_context(|| format!("cannot list {}", root.display()))?
@@ -703,10 +754,14 @@ fn run(cli: Cli) -> Result<()> {
             net,
             backend,
             json,
+            compare,
         } => {
             let w = load_weights(&net)?;
-            let mut core = make_core(&w, &net, &backend)?;
             let dirs = scene_dirs(&scenes)?;
+            if let Some(out) = compare {
+                return compare_cmd(&w, &net, &dirs, &out);
+            }
+            let mut core = make_core(&w, &net, &backend)?;
             let pb = bar(dirs.len() as u64, "evaluating");
             let mut rows = Vec::new();
             for d in &dirs {

@@ -1,0 +1,305 @@
+//! The accuracy comparison behind `corrdepth eval --compare`: the float reference,
+//! the core at f16 and q8, and two baselines, all on the same tuples, with the
+//! paper's metrics (see [`crate::metrics`]) and the error after each refinement
+//! iteration (the paper's Fig. 7).
+//!
+//! # Baselines
+//! - **Triangulated flow init**: the reference's 1/8-resolution depth after the
+//!   flow stage and closed-form triangulation, before any depth refinement,
+//!   bilinearly upsampled to full resolution ([`upsample_bilinear`]).
+//! - **Median constant**: every pixel of every tuple gets one depth, the median
+//!   ground-truth depth of [`MEDIAN_SCENES`] *training* scenes (seeds
+//!   [`crate::train::TRAIN_SEEDS`]+), so the baseline sees nothing of the test set.
+
+use crate::corenet::CoreNet;
+use crate::io::Manifest;
+use crate::metrics::{compute, Metrics};
+use crate::pipeline::{estimate, Net};
+use crate::supervision::low_res_depth;
+use crate::synth::{generate, SynthConfig};
+use crate::train::TRAIN_SEEDS;
+use crate::viz::{line_chart, Picture};
+use crate::weights::Weights;
+use anyhow::{Context, Result};
+use serde::Serialize;
+use std::path::{Path, PathBuf};
+
+/// Training scenes whose pooled ground truth gives the median-constant baseline.
+pub const MEDIAN_SCENES: u64 = 64;
+
+/// One row of the comparison.
+#[derive(Clone, Debug, Serialize)]
+pub struct Row {
+    /// What produced the depth.
+    pub name: String,
+    /// Mean over tuples of the final full-resolution metrics.
+    pub metrics: Metrics,
+    /// Mean 1/8-resolution AbsRel after triangulation (index 0) and after each
+    /// refinement iteration (empty for the baselines).
+    pub iter_abs_rel: Vec<f64>,
+    /// Tuples evaluated.
+    pub tuples: usize,
+}
+
+/// Bilinear upsampling of a `lw x lh` map by `f` with the pixel-centre convention:
+/// full-resolution pixel `u` samples the low map at `(u + 0.5) / f - 0.5`, clamped
+/// to the border. Output is `lw*f x lh*f`, row-major.
+pub fn upsample_bilinear(low: &[f32], lw: usize, lh: usize, f: usize) -> Vec<f32> {
+    let (w, h) = (lw * f, lh * f);
+    let coord = |u: usize, n: usize| {
+        let x = ((u as f64 + 0.5) / f as f64 - 0.5).clamp(0.0, (n - 1) as f64);
+        let i = (x.floor() as usize).min(n.saturating_sub(2));
+        (i, x - i as f64)
+    };
+    let mut out = vec![0.0f32; w * h];
+    if lw == 0 || lh == 0 {
+        return out;
+    }
+    for y in 0..h {
+        let (y0, fy) = if lh == 1 { (0, 0.0) } else { coord(y, lh) };
+        let y1 = (y0 + 1).min(lh - 1);
+        for x in 0..w {
+            let (x0, fx) = if lw == 1 { (0, 0.0) } else { coord(x, lw) };
+            let x1 = (x0 + 1).min(lw - 1);
+            let at = |yy: usize, xx: usize| low[yy * lw + xx] as f64;
+            let top = at(y0, x0) * (1.0 - fx) + at(y0, x1) * fx;
+            let bot = at(y1, x0) * (1.0 - fx) + at(y1, x1) * fx;
+            out[y * w + x] = (top * (1.0 - fy) + bot * fy) as f32;
+        }
+    }
+    out
+}
+
+/// The median valid ground-truth depth (metres) over `n` training scenes rendered at
+/// `width x height`.
+pub fn median_training_depth(width: usize, height: usize, n: u64) -> f32 {
+    let cfg = SynthConfig {
+        width,
+        height,
+        sources: 0,
+        supersample: 1,
+    };
+    let mut all: Vec<f32> = (0..n)
+        .flat_map(|i| generate(&cfg, TRAIN_SEEDS + i).frames[0].depth.clone())
+        .filter(|d| d.is_finite() && *d > 0.0)
+        .collect();
+    if all.is_empty() {
+        return 1.0;
+    }
+    let mid = all.len() / 2;
+    all.select_nth_unstable_by(mid, f32::total_cmp);
+    all[mid]
+}
+
+/// A network under comparison: a row name and how to run it.
+pub enum Contender<'a> {
+    /// The candle float reference.
+    Reference(&'a Weights),
+    /// A core network (precision from its weights file).
+    Core(String, CoreNet),
+}
+
+/// Evaluates every contender and both baselines on tuple 0 of every scene folder in
+/// `dirs`; `tick` is called once per scene. The baselines come from the first
+/// contender, which must be the reference. Rows: contenders in order, then the
+/// triangulated-init and median-constant baselines.
+pub fn compare(
+    dirs: &[PathBuf],
+    contenders: &mut [Contender<'_>],
+    median: f32,
+    mut tick: impl FnMut(),
+) -> Result<Vec<Row>> {
+    let names: Vec<String> = contenders
+        .iter()
+        .map(|c| match c {
+            Contender::Reference(_) => "float reference".to_string(),
+            Contender::Core(n, _) => n.clone(),
+        })
+        .collect();
+    let n = contenders.len();
+    let mut finals: Vec<Vec<Metrics>> = vec![Vec::new(); n + 2];
+    let mut iters: Vec<Vec<Vec<f64>>> = vec![Vec::new(); n];
+    for d in dirs {
+        let (m, dir) = Manifest::load(d)?;
+        for (ci, c) in contenders.iter_mut().enumerate() {
+            let mut net = match c {
+                Contender::Reference(w) => Net::Reference(w),
+                Contender::Core(_, core) => Net::Core(core),
+            };
+            let e = estimate(&m, &dir, 0, &mut net)
+                .with_context(|| format!("{} on scene {}", names[ci], d.display()))?;
+            let sm = e.metrics.with_context(|| {
+                format!(
+                    "scene {} has no ground truth for its reference view",
+                    d.display()
+                )
+            })?;
+            finals[ci].push(sm.final_depth);
+            let mut it = vec![sm.init_low.map_or(f64::NAN, |m| m.abs_rel)];
+            it.extend(
+                sm.iterations_low
+                    .iter()
+                    .map(|m| m.map_or(f64::NAN, |m| m.abs_rel)),
+            );
+            iters[ci].push(it);
+            if ci == 0 {
+                let gt = e.view.depth.as_deref().context("no ground truth")?;
+                let (w, h) = (e.view.width, e.view.height);
+                let (lw, lh, _) = low_res_depth(gt, w, h, 8);
+                let up = upsample_bilinear(&e.low_depths[0], lw, lh, 8);
+                if let Some(mm) = compute(&up, gt) {
+                    finals[n].push(mm);
+                }
+                if let Some(mm) = compute(&vec![median; gt.len()], gt) {
+                    finals[n + 1].push(mm);
+                }
+            }
+        }
+        tick();
+    }
+    let mut rows = Vec::new();
+    let all_names = names.iter().cloned().chain([
+        "baseline: triangulated flow init".to_string(),
+        format!("baseline: median constant ({median:.2} m)"),
+    ]);
+    for (i, name) in all_names.enumerate() {
+        let metrics = Metrics::mean(&finals[i]).context("no tuple had ground truth")?;
+        let iter_abs_rel = iters.get(i).map_or(Vec::new(), |v| {
+            let k = v.first().map_or(0, Vec::len);
+            (0..k)
+                .map(|j| v.iter().map(|r| r[j]).sum::<f64>() / v.len() as f64)
+                .collect()
+        });
+        rows.push(Row {
+            name,
+            metrics,
+            iter_abs_rel,
+            tuples: finals[i].len(),
+        });
+    }
+    Ok(rows)
+}
+
+/// The comparison as a Markdown table (AbsRel, SqRel, RMSE, δ thresholds in %), then
+/// the per-iteration 1/8 AbsRel of the networks.
+pub fn markdown(rows: &[Row]) -> String {
+    let mut s = String::from(
+        "| method | AbsRel | SqRel (m) | RMSE (m) | δ<1.25 | δ<1.25² | δ<1.25³ |\n|---|---:|---:|---:|---:|---:|---:|\n",
+    );
+    for r in rows {
+        let m = &r.metrics;
+        s += &format!(
+            "| {} | {:.4} | {:.4} | {:.4} | {:.1} % | {:.1} % | {:.1} % |\n",
+            r.name,
+            m.abs_rel,
+            m.sq_rel,
+            m.rmse,
+            100.0 * m.delta1,
+            100.0 * m.delta2,
+            100.0 * m.delta3
+        );
+    }
+    let nets: Vec<&Row> = rows.iter().filter(|r| !r.iter_abs_rel.is_empty()).collect();
+    if let Some(k) = nets.iter().map(|r| r.iter_abs_rel.len()).max() {
+        s += "\n| 1/8 AbsRel | init |";
+        for i in 1..k {
+            s += &format!(" iter {i} |");
+        }
+        s += "\n|---|";
+        s += &"---:|".repeat(k);
+        s += "\n";
+        for r in nets {
+            s += &format!("| {} |", r.name);
+            for v in &r.iter_abs_rel {
+                s += &format!(" {v:.4} |");
+            }
+            s += "\n";
+        }
+    }
+    s
+}
+
+/// The iteration plot (Fig. 7 of the paper): mean 1/8 AbsRel after triangulation
+/// (x = 0) and each refinement iteration, one line per network in `colours` order,
+/// with a legend.
+pub fn iteration_chart(rows: &[Row]) -> Picture {
+    const COLOURS: [[u8; 3]; 4] = [[40, 80, 200], [40, 160, 60], [200, 40, 40], [150, 60, 170]];
+    let pts: Vec<Vec<(f64, f64)>> = rows
+        .iter()
+        .filter(|r| !r.iter_abs_rel.is_empty())
+        .map(|r| {
+            r.iter_abs_rel
+                .iter()
+                .enumerate()
+                .map(|(i, &v)| (i as f64, v))
+                .collect()
+        })
+        .collect();
+    let series: Vec<_> = pts
+        .iter()
+        .zip(COLOURS.iter().cycle())
+        .map(|(p, &c)| (p.as_slice(), c))
+        .collect();
+    let chart = line_chart(480, 300, &series, false);
+    let names: Vec<&str> = rows
+        .iter()
+        .filter(|r| !r.iter_abs_rel.is_empty())
+        .map(|r| r.name.as_str())
+        .collect();
+    let mut pic = Picture::new(chart.width, chart.height + 24 + 14 * names.len());
+    pic.rgb.fill(255);
+    pic.text(
+        4,
+        2,
+        "1/8 ABSREL PER REFINEMENT ITERATION (0 = INIT)",
+        2,
+        [0, 0, 0],
+    );
+    pic.blit(&chart, 0, 16);
+    for (i, (n, c)) in names.iter().zip(COLOURS.iter().cycle()).enumerate() {
+        pic.text(6, chart.height + 22 + 14 * i, &format!("-- {n}"), 2, *c);
+    }
+    pic
+}
+
+/// Writes `table.md`, `metrics.json` and `iterations.png` into `out` (each file
+/// atomically).
+pub fn write_report(out: &Path, rows: &[Row], note: &str) -> Result<()> {
+    use crate::io::{png_rgb8, write_atomic};
+    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    let pic = iteration_chart(rows);
+    let png = png_rgb8(pic.width, pic.height, &pic.rgb)?;
+    let json = serde_json::to_string_pretty(&serde_json::json!({ "weights": note, "rows": rows }))?;
+    write_atomic(&out.join("table.md"), markdown(rows).as_bytes())?;
+    write_atomic(&out.join("metrics.json"), (json + "\n").as_bytes())?;
+    write_atomic(&out.join("iterations.png"), &png)?;
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn upsampling_keeps_constants_and_interpolates_ramps() {
+        let c = upsample_bilinear(&[2.5; 6], 3, 2, 8);
+        assert_eq!(c.len(), 24 * 16);
+        assert!(c.iter().all(|&v| (v - 2.5).abs() < 1e-6));
+        // A ramp in x: low pixel i has value i; full-res pixel 8i+3.5 sits on its centre.
+        let r = upsample_bilinear(&[0.0, 1.0, 2.0, 3.0], 4, 1, 8);
+        for i in 0..4 {
+            let centre = (r[8 * i + 3] + r[8 * i + 4]) / 2.0;
+            assert!((centre - i as f32).abs() < 1e-6, "pixel {i}: {centre}");
+        }
+        // Halfway between centres 0 and 1 (x = 8): value 0.5 + 1/16 step.
+        assert!((r[8] - (8.5 / 8.0 - 0.5)).abs() < 1e-6);
+        assert_eq!(r[0], 0.0);
+        assert_eq!(r[31], 3.0);
+    }
+
+    #[test]
+    fn median_depth_is_a_plausible_room_depth() {
+        let m = median_training_depth(40, 32, 4);
+        assert!(m > 0.5 && m < 20.0, "median {m}");
+    }
+}
