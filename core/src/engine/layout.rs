@@ -250,7 +250,7 @@ pub const fn layout(s: &Spec, p: Precision) -> Layout {
     };
     let row = crate::nn::conv::padded(max_row(s));
     let col = st.lo(if q8 {
-        bytes_for(crate::nn::conv::PIXELS * row, 2)
+        bytes_for(crate::nn::conv::Q8_PIXELS * row, 2)
     } else {
         bytes_for((crate::nn::conv::PIXELS + 4) * row, 4)
     });

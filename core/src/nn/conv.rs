@@ -17,9 +17,11 @@
 //!   a zero-padded column (`kh * kw * cin` values, im2col of one pixel) and dotted
 //!   with four output channels' contiguous weight rows at a time: `wide::f32x8`
 //!   FMAs for float (equal to the scalar kernel up to summation order), and for q8
-//!   `i16x16` multiply-add pairs (`pmaddwd` / NEON) on x86-64 and aarch64, and the
-//!   DSP instructions `SXTB16` + `SMLAD` on Cortex-M4/M7 (`cfg(corrdepth_dsp)`, set
-//!   by the build script for `thumbv7em-*`). Integer sums are exact, so q8 is bit-identical to the
+//!   `i16x16` multiply-add pairs (`pmaddwd` / NEON) on x86-64 and aarch64, and on
+//!   32-bit Arm four pixels' columns interleaved so that two `LDM`s, two `SXTB16`
+//!   and eight `SMLAD` do 16 MACs per weight word (DSP instructions on Cortex-M4/M7,
+//!   `cfg(corrdepth_dsp)`, set by the build script for `thumbv7em-*`; a portable
+//!   version elsewhere). Integer sums are exact, so q8 is bit-identical to the
 //!   scalar kernel on every target.
 
 use super::quant::Requant;
@@ -268,10 +270,19 @@ pub const fn conv_scratch_len(shape: &ConvShape) -> usize {
     (PIXELS + 4) * padded(shape.row_len())
 }
 
-/// int16 scratch the q8 SIMD kernel needs: [`PIXELS`] zero-padded columns,
+/// Pixels per step of the q8 SIMD kernel: 4 on 32-bit Arm (the `LDM`/`SMLAD`
+/// kernel, one weight word feeds four pixels), else [`PIXELS`].
+#[cfg(target_arch = "arm")]
+pub const Q8_PIXELS: usize = 4;
+/// Pixels per step of the q8 SIMD kernel: 4 on 32-bit Arm (the `LDM`/`SMLAD`
+/// kernel, one weight word feeds four pixels), else [`PIXELS`].
+#[cfg(not(target_arch = "arm"))]
+pub const Q8_PIXELS: usize = PIXELS;
+
+/// int16 scratch the q8 SIMD kernel needs: [`Q8_PIXELS`] zero-padded columns,
 /// widened once per pixel (the weights are widened as they are loaded).
 pub const fn conv_q8_scratch_len(shape: &ConvShape) -> usize {
-    PIXELS * padded(shape.row_len())
+    Q8_PIXELS * padded(shape.row_len())
 }
 
 /// Float convolution: `out = act(bias + sum w * x)` with `act` = ReLU when `relu`.
@@ -520,6 +531,56 @@ impl QOut<'_> {
         }
     }
 
+    /// Stores a block of sums: `sums[px][j]` (plus `bias[co + j]`) goes to
+    /// `base + px * stride + j`, for `j < nb`. The variant is matched once per
+    /// block, not per value.
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    fn store_block(
+        &mut self,
+        base: usize,
+        stride: usize,
+        co: usize,
+        sums: &[[i32; 4]],
+        nb: usize,
+        bias: &[i32],
+        rq: &[Requant],
+    ) {
+        let (Some(b), nb) = (bias.get(co..co + nb), nb.min(4)) else {
+            return;
+        };
+        let rq = rq.get(co..co + nb).unwrap_or(&[]);
+        match self {
+            QOut::I8 { out, relu } => {
+                let lo = if *relu { 0 } else { -127 };
+                for (px, row) in sums.iter().enumerate() {
+                    let o = &mut out[base + px * stride..base + px * stride + nb];
+                    for (((d, &a), &bb), r) in o.iter_mut().zip(row).zip(b).zip(rq) {
+                        *d = r.to_i8(a.wrapping_add(bb), lo);
+                    }
+                }
+            }
+            QOut::I16 { out } => {
+                for (px, row) in sums.iter().enumerate() {
+                    let o = &mut out[base + px * stride..base + px * stride + nb];
+                    for (((d, &a), &bb), r) in o.iter_mut().zip(row).zip(b).zip(rq) {
+                        *d = r.to_i16(a.wrapping_add(bb));
+                    }
+                }
+            }
+            QOut::F32 { out, scale, add } => {
+                let sc = &scale[co..co + nb];
+                for (px, row) in sums.iter().enumerate() {
+                    let o = &mut out[base + px * stride..base + px * stride + nb];
+                    for (((d, &a), &bb), &k) in o.iter_mut().zip(row).zip(b).zip(sc) {
+                        let v = a.wrapping_add(bb) as f32 * k;
+                        *d = if *add { *d + v } else { v };
+                    }
+                }
+            }
+        }
+    }
+
     #[inline(always)]
     fn store(&mut self, i: usize, co: usize, acc: i32, rq: &[Requant]) {
         match self {
@@ -589,39 +650,36 @@ pub fn conv_q8(
                     got: scratch.len(),
                 });
             }
+            #[cfg(target_arch = "arm")]
+            if !(scratch.as_ptr() as usize).is_multiple_of(4) {
+                return Err(Error::BadParameter {
+                    what: "q8 convolution scratch not 4-byte aligned (the Arm kernel loads words)",
+                });
+            }
             let rp = padded(rl);
-            let cols = &mut scratch[..PIXELS * rp];
+            let cols = &mut scratch[..Q8_PIXELS * rp];
             cols.fill(0);
             for oy in 0..oh {
                 let mut ox = 0;
                 while ox < ow {
-                    let np = (ow - ox).min(PIXELS);
+                    let np = (ow - ox).min(Q8_PIXELS);
                     for j in 0..np {
-                        let c = &mut cols[j * rp..j * rp + rl];
-                        s.gather(parts, oy, ox + j, c, 0i16, |v| v as i16);
-                        #[cfg(target_arch = "arm")]
+                        #[cfg(not(target_arch = "arm"))]
                         {
-                            // The last quad may straddle `rl`: re-zero the padding
-                            // (an earlier swap moved data into it), then swap.
-                            cols[j * rp + rl..(j + 1) * rp].fill(0);
-                            swap_quads(&mut cols[j * rp..(j + 1) * rp]);
+                            let c = &mut cols[j * rp..j * rp + rl];
+                            s.gather(parts, oy, ox + j, c, 0i16, |v| v as i16);
                         }
+                        // Interleaved slots (see `gather_slot`); when `np < 4` the
+                        // unused slots keep stale values whose sums are not stored.
+                        #[cfg(target_arch = "arm")]
+                        gather_slot(s, parts, oy, ox + j, j, cols);
                     }
                     let mut co = 0;
                     while co < s.cout {
                         let nb = (s.cout - co).min(4);
                         let sums = dot_block_i8(cols, rp, np, weights, co * rl, rl, nb);
-                        for (px, row) in sums.iter().enumerate().take(np) {
-                            let base = (oy * ow + ox + px) * s.cout;
-                            for j in 0..nb {
-                                out.store(
-                                    base + co + j,
-                                    co + j,
-                                    row[j].wrapping_add(bias[co + j]),
-                                    requant,
-                                );
-                            }
-                        }
+                        let base = (oy * ow + ox) * s.cout + co;
+                        out.store_block(base, s.cout, co, &sums[..np], nb, bias, requant);
                         co += nb;
                     }
                     ox += np;
@@ -808,117 +866,234 @@ fn dot_block_i8(
     ]
 }
 
-/// On 32-bit Arm the int16 columns are stored with the middle two of every four
-/// values swapped (`c0 c2 c1 c3`), so that one 32-bit word holds the pair
-/// `(c0, c2)` and the next `(c1, c3)`, the pairs `SXTB16` extracts from four packed
-/// int8 weights (bytes 0, 2 and, rotated by 8, bytes 1, 3).
+/// 32-bit Arm column layout: the [`Q8_PIXELS`] = 4 pixels' int16 columns are
+/// interleaved by quads of four row values. Quad `q` (row values `4q..4q+4`)
+/// occupies words `8q..8q+8` of the scratch: for pixel `j`, word `8q + 2j` holds
+/// `(c0, c2)` and word `8q + 2j + 1` holds `(c1, c3)` — the pairs `SXTB16` extracts
+/// from four packed int8 weights (bytes 0, 2 and, rotated by 8, bytes 1, 3) — so
+/// two `LDM` load all four pixels' operands for one weight word. Values past the
+/// row length stay zero.
 #[cfg(target_arch = "arm")]
-#[inline(always)]
-fn swap_quads(c: &mut [i16]) {
-    for q in c.chunks_exact_mut(4) {
-        q.swap(1, 2);
+const SWAP: [usize; 4] = [0, 2, 1, 3];
+
+/// Gathers the receptive field of output pixel `(oy, ox)` into slot `j` of the
+/// interleaved columns (layout above); zeros outside the input. Parts whose
+/// channels come in whole quads are widened four at a time (one word load, two
+/// `SXTB16`); other parts value by value. `cols` must be 4-byte aligned (checked
+/// by [`conv_q8`]; otherwise nothing is written).
+#[cfg(target_arch = "arm")]
+fn gather_slot(
+    s: &ConvShape,
+    parts: &[Part<'_, i8>],
+    oy: usize,
+    ox: usize,
+    j: usize,
+    cols: &mut [i16],
+) {
+    // SAFETY: any bits are valid for u32 and i16; `align_to_mut` only hands out the
+    // correctly aligned middle.
+    let (pre, words, _) = unsafe { cols.align_to_mut::<u32>() };
+    if !pre.is_empty() || j >= Q8_PIXELS {
+        return;
+    }
+    let put = |words: &mut [u32], i: usize, v: i16| {
+        let idx = (i / 4) * 16 + 4 * j + SWAP[i % 4];
+        let w = &mut words[idx / 2];
+        *w = if idx.is_multiple_of(2) {
+            (*w & 0xFFFF_0000) | (v as u16 as u32)
+        } else {
+            (*w & 0x0000_FFFF) | ((v as u16 as u32) << 16)
+        };
+    };
+    let (ph, pw) = (s.kh / 2, s.kw / 2);
+    let mut i = 0;
+    for ky in 0..s.kh {
+        let iy = (oy * s.stride + ky) as isize - ph as isize;
+        for kx in 0..s.kw {
+            let ix = (ox * s.stride + kx) as isize - pw as isize;
+            let inside = iy >= 0 && (iy as usize) < s.h && ix >= 0 && (ix as usize) < s.w;
+            let pix = if inside {
+                iy as usize * s.w + ix as usize
+            } else {
+                0
+            };
+            for p in parts {
+                let quads = i % 4 == 0 && p.c % 4 == 0;
+                match (inside, quads) {
+                    (false, true) => {
+                        for d in words[i * 2..(i + p.c) * 2].chunks_exact_mut(8) {
+                            d[2 * j] = 0;
+                            d[2 * j + 1] = 0;
+                        }
+                    }
+                    (false, false) => {
+                        for k in i..i + p.c {
+                            put(words, k, 0);
+                        }
+                    }
+                    (true, true) => {
+                        let src = &p.data[pix * p.c..(pix + 1) * p.c];
+                        let dst = words[i * 2..(i + p.c) * 2].chunks_exact_mut(8);
+                        for (d, q4) in dst.zip(src.chunks_exact(4)) {
+                            let v = load_u32(q4);
+                            d[2 * j] = sxtb16(v);
+                            d[2 * j + 1] = sxtb16_ror8(v);
+                        }
+                    }
+                    (true, false) => {
+                        let src = &p.data[pix * p.c..(pix + 1) * p.c];
+                        for (k, &v) in src.iter().enumerate() {
+                            put(words, i + k, v as i16);
+                        }
+                    }
+                }
+                i += p.c;
+            }
+        }
     }
 }
 
-/// Cortex-M4/M7: per four weights, two `SXTB16` (shared by both pixels) and one
-/// `SMLAD` per pixel and pair: 4 MACs per 2 `SMLAD`.
+/// The four pixels' dot products with one weight row `w` over the interleaved
+/// columns as words (`words.len() >= 8 * ceil(w.len() / 4)`).
+#[cfg(target_arch = "arm")]
+#[inline(always)]
+fn dot_slots(words: &[u32], w: &[i8]) -> [i32; 4] {
+    let quads = w.len().div_ceil(4);
+    if words.len() < quads * 8 {
+        return [0; 4];
+    }
+    let oct = w.len() / 8;
+    let mut acc = dot_octets(&words[..oct * 16], &w[..oct * 8]);
+    for q in 2 * oct..quads {
+        // The row's tail: at most 7 values, the word zero-padded past the row.
+        let v = {
+            let g = |k: usize| w.get(4 * q + k).copied().unwrap_or(0) as u8;
+            u32::from_le_bytes([g(0), g(1), g(2), g(3)])
+        };
+        let (t02, t13) = (sxtb16(v), sxtb16_ror8(v));
+        for (j, a) in acc.iter_mut().enumerate() {
+            let x = &words[8 * q + 2 * j..8 * q + 2 * j + 2];
+            *a = smlad(x[1], t13, smlad(x[0], t02, *a));
+        }
+    }
+    acc
+}
+
+/// Sums over whole octets (8 row values: two quads, 16 column words, 2 weight
+/// words): `words.len() == 16 n`, `w.len() == 8 n`. Cortex-M4/M7, per octet: two
+/// weight `LDR`, four `SXTB16`, four `LDM` (two per quad: pixels 0-1, 2-3), 16
+/// `SMLAD`; then reload the end from the stack, compare and branch: 29
+/// instructions for 32 MACs. (Twelve registers hold the loop; the end pointer
+/// lives on the stack because Rust reserves r6, r7 / r11, sp and pc.)
+#[cfg(all(target_arch = "arm", corrdepth_dsp))]
+#[inline(always)]
+fn dot_octets(words: &[u32], w: &[i8]) -> [i32; 4] {
+    let (mut a0, mut a1, mut a2, mut a3) = (0i32, 0i32, 0i32, 0i32);
+    if words.is_empty() || words.len() != 2 * w.len() {
+        return [0; 4];
+    }
+    let mut c = words.as_ptr();
+    let mut wp = w.as_ptr();
+    // SAFETY: the loop reads `words.len()` words from `c` and `w.len()` bytes from
+    // `wp` (unaligned word loads, which ARMv7 performs in one LDR), both in bounds,
+    // `w.len() / 8 >= 1` times round; `end` is one past the columns and is kept in
+    // an 8-byte slot pushed below sp and popped before the block ends. Registers
+    // r0-r3 are declared clobbered; no memory is written other than that slot.
+    unsafe {
+        let end = c.add(words.len());
+        core::arch::asm!(
+            "str {t}, [sp, #-8]!",
+            "2:",
+            "ldr {v}, [{w}], #4",
+            "sxtb16 {t}, {v}, ror #8",
+            "sxtb16 {v}, {v}",
+            "ldm {c}!, {{r0, r1, r2, r3}}",
+            "smlad {a0}, r0, {v}, {a0}",
+            "smlad {a1}, r2, {v}, {a1}",
+            "smlad {a0}, r1, {t}, {a0}",
+            "smlad {a1}, r3, {t}, {a1}",
+            "ldm {c}!, {{r0, r1, r2, r3}}",
+            "smlad {a2}, r0, {v}, {a2}",
+            "smlad {a3}, r2, {v}, {a3}",
+            "smlad {a2}, r1, {t}, {a2}",
+            "smlad {a3}, r3, {t}, {a3}",
+            "ldr {v}, [{w}], #4",
+            "sxtb16 {t}, {v}, ror #8",
+            "sxtb16 {v}, {v}",
+            "ldm {c}!, {{r0, r1, r2, r3}}",
+            "smlad {a0}, r0, {v}, {a0}",
+            "smlad {a1}, r2, {v}, {a1}",
+            "smlad {a0}, r1, {t}, {a0}",
+            "smlad {a1}, r3, {t}, {a1}",
+            "ldm {c}!, {{r0, r1, r2, r3}}",
+            "smlad {a2}, r0, {v}, {a2}",
+            "smlad {a3}, r2, {v}, {a3}",
+            "smlad {a2}, r1, {t}, {a2}",
+            "smlad {a3}, r3, {t}, {a3}",
+            "ldr {t}, [sp]",
+            "cmp {c}, {t}",
+            "bne 2b",
+            "add sp, sp, #8",
+            c = inout(reg) c,
+            w = inout(reg) wp,
+            t = inout(reg) end => _,
+            v = out(reg) _,
+            a0 = inout(reg) a0,
+            a1 = inout(reg) a1,
+            a2 = inout(reg) a2,
+            a3 = inout(reg) a3,
+            out("r0") _,
+            out("r1") _,
+            out("r2") _,
+            out("r3") _,
+            options(readonly),
+        );
+    }
+    let _ = (c, wp);
+    [a0, a1, a2, a3]
+}
+
+/// Portable version of the octet loop (Arm cores without DSP instructions).
+#[cfg(all(target_arch = "arm", not(corrdepth_dsp)))]
+#[inline(always)]
+fn dot_octets(words: &[u32], w: &[i8]) -> [i32; 4] {
+    let mut acc = [0i32; 4];
+    for (x, q) in words.chunks_exact(8).zip(w.chunks_exact(4)) {
+        let v = load_u32(q);
+        let (t02, t13) = (sxtb16(v), sxtb16_ror8(v));
+        for (j, a) in acc.iter_mut().enumerate() {
+            *a = smlad(x[2 * j + 1], t13, smlad(x[2 * j], t02, *a));
+        }
+    }
+    acc
+}
+
+/// Cortex-M4/M7: one output channel at a time for all four pixels ([`dot_slots`]).
 #[cfg(target_arch = "arm")]
 #[inline(always)]
 fn dot_block_i8(
     cols: &[i16],
-    rp: usize,
-    np: usize,
+    _rp: usize,
+    _np: usize,
     w: &[i8],
     w0: usize,
     ws: usize,
     nb: usize,
-) -> [[i32; 4]; PIXELS] {
-    let mut out = [[0i32; 4]; PIXELS];
-    let word = |s: &[i8], i: usize| -> u32 {
-        let b = |k: usize| s.get(i + k).copied().unwrap_or(0) as u8;
-        u32::from_le_bytes([b(0), b(1), b(2), b(3)])
-    };
-    let pair = |s: &[i16], i: usize| -> u32 {
-        let lo = s.get(i).copied().unwrap_or(0) as u16 as u32;
-        let hi = s.get(i + 1).copied().unwrap_or(0) as u16 as u32;
-        lo | (hi << 16)
-    };
-    let c1 = if np > 1 { rp } else { 0 };
-    // Fast path: both columns as 32-bit words (pairs of int16; each column starts
-    // on a 4-byte boundary since `rp` is a multiple of 16 and the scratch is
-    // aligned) and the weight rows in bounds; two output channels at a time.
-    let mut start = 0;
-    if let (Some(xa), Some(xb)) = (words(cols, 0, rp), words(cols, c1, rp)) {
-        while start < nb {
-            let j = start;
-            let (r0, r1) = (w0 + j * ws, w0 + (j + 1).min(nb - 1) * ws);
-            // Only the row's own weights (`ws` = row length, rounded up to whole
-            // words): the columns are zero past it, and the layer's last row stays
-            // in bounds.
-            let n = ws.next_multiple_of(4).min(rp);
-            let (Some(wa), Some(wb)) = (w.get(r0..r0 + n), w.get(r1..r1 + n)) else {
-                break;
-            };
-            let (mut a0, mut a1, mut b0, mut b1) = (0i32, 0i32, 0i32, 0i32);
-            for (((qa, qb), pa), pb) in wa
-                .chunks_exact(4)
-                .zip(wb.chunks_exact(4))
-                .zip(xa.chunks_exact(2))
-                .zip(xb.chunks_exact(2))
-            {
-                // Rows start anywhere (row length x channel): unaligned word loads,
-                // which ARMv7-M performs in one LDR.
-                let (va, vb) = (load_u32(qa), load_u32(qb));
-                // One weight word at a time keeps the live registers within the
-                // 13 a Cortex-M offers (no accumulator spills).
-                let (x0, x1, y0, y1) = (pa[0], pa[1], pb[0], pb[1]);
-                let (t02, t13) = (sxtb16(va), sxtb16_ror8(va));
-                a0 = smlad(x1, t13, smlad(x0, t02, a0));
-                a1 = smlad(y1, t13, smlad(y0, t02, a1));
-                let (t02, t13) = (sxtb16(vb), sxtb16_ror8(vb));
-                b0 = smlad(x1, t13, smlad(x0, t02, b0));
-                b1 = smlad(y1, t13, smlad(y0, t02, b1));
-            }
-            out[0][j] = a0;
-            out[1][j] = a1;
-            if j + 1 < nb {
-                out[0][j + 1] = b0;
-                out[1][j + 1] = b1;
-            }
-            start += 2;
-        }
+) -> [[i32; 4]; Q8_PIXELS] {
+    let mut out = [[0i32; 4]; Q8_PIXELS];
+    // SAFETY: see `gather_slot`.
+    let (pre, words, _) = unsafe { cols.align_to::<u32>() };
+    if !pre.is_empty() {
+        return out;
     }
-    for j in start.min(nb)..nb {
-        let r = w0 + j * ws;
-        let (mut a0, mut a1) = (0i32, 0i32);
-        for i in (0..rp).step_by(4) {
-            let wv = word(w, r + i);
-            let (w02, w13) = (sxtb16(wv), sxtb16(wv.rotate_right(8)));
-            a0 = smlad(pair(cols, i), w02, a0);
-            a0 = smlad(pair(cols, i + 2), w13, a0);
-            if np > 1 {
-                a1 = smlad(pair(cols, c1 + i), w02, a1);
-                a1 = smlad(pair(cols, c1 + i + 2), w13, a1);
+    for j in 0..nb {
+        if let Some(row) = w.get(w0 + j * ws..w0 + (j + 1) * ws) {
+            for (px, a) in dot_slots(words, row).into_iter().enumerate() {
+                out[px][j] = a;
             }
         }
-        out[0][j] = a0;
-        out[1][j] = a1;
     }
     out
-}
-
-/// `n` int16 of `s` from `at` as `n / 2` little-endian words (`None` when out of
-/// bounds or not 4-byte aligned).
-#[cfg(target_arch = "arm")]
-#[inline(always)]
-fn words(s: &[i16], at: usize, n: usize) -> Option<&[u32]> {
-    let v = s.get(at..at + n)?;
-    if v.as_ptr() as usize % 4 != 0 || n % 2 != 0 {
-        return None;
-    }
-    // SAFETY: aligned for u32, `n` int16 = `n / 2` u32 in bounds, any bits valid;
-    // the target is little-endian, so word k holds (v[2k], v[2k + 1]).
-    Some(unsafe { core::slice::from_raw_parts(v.as_ptr().cast::<u32>(), n / 2) })
 }
 
 /// The first four int8 of `q` as a little-endian word (one unaligned LDR).

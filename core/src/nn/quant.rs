@@ -91,19 +91,39 @@ impl Requant {
     #[inline(always)]
     pub fn apply(&self, x: i32) -> i64 {
         let sh = (self.sh as u32).clamp(1, 62);
-        ((x as i64) * (self.m as i64) + (1i64 << (sh - 1))) >> sh
+        let p = (x as i64) * (self.m as i64);
+        if sh >= 33 {
+            // The same value from the high word alone (one SMULL, an add and a shift
+            // on 32-bit cores): with p = H 2^32 + L, 0 <= L < 2^32,
+            // floor((p + 2^(sh-1)) / 2^sh) = floor((H + 2^(sh-33)) / 2^(sh-32)),
+            // since adding L / 2^32 < 1 to an integer numerator cannot change the
+            // floor of its quotient by an integer. |H| < 2^30, so no overflow.
+            let h = (p >> 32) as i32;
+            (h.wrapping_add(1 << (sh - 33)) >> (sh - 32)) as i64
+        } else {
+            (p + (1i64 << (sh - 1))) >> sh
+        }
     }
 
     /// [`Requant::apply`] saturated to int8 `[lo, 127]` (`lo` = -127, or 0 for ReLU).
     #[inline(always)]
     pub fn to_i8(&self, x: i32, lo: i8) -> i8 {
-        self.apply(x).clamp(lo as i64, 127) as i8
+        if self.sh >= 33 && self.sh <= 62 {
+            // The fast branch of `apply` fits i32: saturate in 32 bits.
+            (self.apply(x) as i32).clamp(lo as i32, 127) as i8
+        } else {
+            self.apply(x).clamp(lo as i64, 127) as i8
+        }
     }
 
     /// [`Requant::apply`] saturated to int16 `[-32767, 32767]`.
     #[inline(always)]
     pub fn to_i16(&self, x: i32) -> i16 {
-        self.apply(x).clamp(-32767, 32767) as i16
+        if self.sh >= 33 && self.sh <= 62 {
+            (self.apply(x) as i32).clamp(-32767, 32767) as i16
+        } else {
+            self.apply(x).clamp(-32767, 32767) as i16
+        }
     }
 }
 
@@ -248,6 +268,34 @@ mod tests {
         // Linear interpolation over 1/16 segments: |f''| h^2 / 8 plus rounding.
         assert!(worst.0 < 1.5e-4, "sigmoid error {}", worst.0);
         assert!(worst.1 < 5e-4, "tanh error {}", worst.1);
+    }
+
+    /// Both branches of `apply` equal the defining formula, evaluated in i128.
+    #[test]
+    fn requant_matches_the_wide_formula() {
+        let mut st = 0x1234_5678_9abc_def0u64;
+        let mut next = || {
+            st ^= st << 13;
+            st ^= st >> 7;
+            st ^= st << 17;
+            st
+        };
+        for sh in 1..=62 {
+            for k in 0..2000 {
+                let x = match k {
+                    0 => i32::MIN,
+                    1 => i32::MAX,
+                    2 => 0,
+                    _ => next() as i32 >> (next() % 31),
+                };
+                let m = ((next() >> 33) as i32).max(1);
+                let r = Requant { m, sh };
+                let want = ((x as i128 * m as i128 + (1i128 << (sh - 1))) >> sh) as i64;
+                assert_eq!(r.apply(x), want, "x {x} m {m} sh {sh}");
+                assert_eq!(r.to_i8(x, -127), want.clamp(-127, 127) as i8);
+                assert_eq!(r.to_i16(x), want.clamp(-32767, 32767) as i16);
+            }
+        }
     }
 
     #[test]
