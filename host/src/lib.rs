@@ -9,6 +9,7 @@
 //! - [`viz`]: colour-mapped depth pictures with a scale bar;
 //! - [`accuracy`]: the comparison table of `corrdepth eval --compare` (networks and
 //!   baselines on the same tuples, error per refinement iteration);
+//! - [`report`]: the generated sections of `BENCHMARKS.md` (firmware output, ELF sizes);
 //! - the `corrdepth` command line (`src/main.rs`).
 //!
 //! The float reference network follows (see the issues); the benchmark comparing
@@ -22,6 +23,7 @@ pub mod io;
 pub mod metrics;
 pub mod pipeline;
 pub mod reference;
+pub mod report;
 pub mod rng;
 pub mod scene;
 pub mod supervision;

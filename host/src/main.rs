@@ -118,6 +118,15 @@ enum Command {
         /// Continue the run in OUT from its last checkpoint.
         #[arg(long)]
         resume: bool,
+        /// Stop after this step (checkpointing there) without changing the
+        /// schedule, which still runs to --steps: a short rerun of a long run.
+        #[arg(long)]
+        until: Option<u64>,
+        /// After training, compare this run's loss per step with a logged
+        /// log.csv (e.g. fixtures/weights/tiny-train/log.csv): prints the two
+        /// curves side by side and fails when they differ by more than 5 %.
+        #[arg(long)]
+        compare_log: Option<PathBuf>,
     },
     /// Evaluate on every scene folder under a directory: a table of the metrics.
     Eval {
@@ -168,6 +177,28 @@ enum Command {
         /// depth, which the cross-target tests reproduce.
         #[arg(long)]
         core_weights: Option<PathBuf>,
+    },
+    /// Measure and write the generated sections of BENCHMARKS.md: the example
+    /// firmware under QEMU with -icount (instructions per stage and per MAC on each
+    /// board, ELF sizes, peak stack) and, with --host, the tiny host timings with 1
+    /// and 2 candle threads. Run from the repository root; needs qemu-system-arm
+    /// and the thumbv7em-none-eabihf target. About 4 minutes per board.
+    Benchmarks {
+        /// The Markdown file whose marked sections are replaced.
+        #[arg(long, default_value = "BENCHMARKS.md")]
+        out: PathBuf,
+        /// Boards to run (an386 = Cortex-M4F, an500 = Cortex-M7).
+        #[arg(long, value_delimiter = ',', default_value = "an386,an500")]
+        boards: Vec<String>,
+        /// Also time the host (`corrdepth bench` with 1 and 2 candle threads).
+        #[arg(long)]
+        host: bool,
+        /// Also write the first board's sizes to firmware/expected-size.txt.
+        #[arg(long)]
+        update_expected_size: bool,
+        /// QEMU time limit per board, seconds.
+        #[arg(long, default_value_t = 1800)]
+        timeout: u64,
     },
     /// Time the float reference and the core's three precisions on one scene and
     /// print a side-by-side table (set RAYON_NUM_THREADS to fix candle's threads;
@@ -344,6 +375,7 @@ fn train_cmd(
     val_every: u64,
     val_scenes: u64,
     resume: bool,
+    until: Option<u64>,
 ) -> Result<()> {
     use corrdepth_host::reference::{Inject, Input, Reference};
     use corrdepth_host::train::{learning_rate, loss, train_example, validate, AdamW, VAL_SEEDS};
@@ -454,7 +486,8 @@ fn train_cmd(
     let t0 = std::time::Instant::now();
     let mut log = std::fs::OpenOptions::new().append(true).open(&log_path)?;
     let mut avg = None::<f64>;
-    for step in start..steps {
+    let stop = until.map_or(steps, |u| u.min(steps));
+    for step in start..stop {
         let ex = rx.recv().context("the data thread stopped")?;
         let input = Input {
             images: ex.images.iter().map(|v| v.as_slice()).collect(),
@@ -527,7 +560,74 @@ fn train_cmd(
         }
     }
     pb.finish_and_clear();
-    println!("trained to step {steps}; weights in {}", wpath.display());
+    if stop < steps && stop > start && stop % val_every != 0 {
+        // Stopped early by --until: checkpoint here (no validation).
+        w.trained = true;
+        w.note = format!("corrdepth train --spec {spec} --seed {seed} --lr {lr} --warmup {warmup} --steps {steps}: step {stop}");
+        let (wb, ob) = (w.to_bytes()?, opt.to_bytes(&run)?);
+        write_all_atomic(&[(wpath.clone(), &wb[..]), (opath.clone(), &ob[..])])?;
+        draw_curve(out)?;
+    }
+    println!(
+        "trained to step {stop} of {steps}; weights in {}",
+        wpath.display()
+    );
+    Ok(())
+}
+
+/// The loss column of a training log: step -> loss.
+fn read_losses(p: &Path) -> Result<std::collections::BTreeMap<u64, f64>> {
+    let text =
+        std::fs::read_to_string(p).with_context(|| format!("cannot read {}", p.display()))?;
+    Ok(text
+        .lines()
+        .skip(1)
+        .filter_map(|l| {
+            let mut f = l.split(',');
+            Some((f.next()?.parse().ok()?, f.next()?.parse().ok()?))
+        })
+        .collect())
+}
+
+/// `train --compare-log`: this run's losses against a logged run's, at the common
+/// steps. Fails above 5 % (relative) at any step: bit-identical on the machine that
+/// logged the run; on other CPUs candle's gemm sums in another order and the curves
+/// drift apart slowly, well within that at a few hundred steps.
+fn compare_logs(mine: &Path, logged: &Path) -> Result<()> {
+    let (a, b) = (read_losses(mine)?, read_losses(logged)?);
+    let common: Vec<u64> = a.keys().filter(|k| b.contains_key(k)).copied().collect();
+    anyhow::ensure!(
+        !common.is_empty(),
+        "{} and {} share no step",
+        mine.display(),
+        logged.display()
+    );
+    println!(
+        "{:>6} {:>12} {:>12} {:>10}",
+        "step", "this run", "logged", "rel diff"
+    );
+    let mut worst = (common[0], 0.0f64);
+    let n = common.len();
+    for (i, st) in common.iter().enumerate() {
+        let (x, y) = (a[st], b[st]);
+        let rel = (x - y).abs() / y.abs().max(1e-12);
+        if rel > worst.1 {
+            worst = (*st, rel);
+        }
+        if i < 5 || i + 1 == n || st % 50 == 0 {
+            println!("{st:>6} {x:>12.6} {y:>12.6} {rel:>10.2e}");
+        }
+    }
+    println!(
+        "{n} common steps; largest relative difference {:.2e} at step {}",
+        worst.1, worst.0
+    );
+    anyhow::ensure!(
+        worst.1 <= 0.05,
+        "the rerun does not reproduce the logged loss curve: {:.1} % apart at step {}",
+        100.0 * worst.1,
+        worst.0
+    );
     Ok(())
 }
 
@@ -591,6 +691,136 @@ fn compare_cmd(w: &Weights, net: &WeightArgs, dirs: &[PathBuf], out: &Path) -> R
         out.display()
     );
     warn_untrained(w);
+    Ok(())
+}
+
+/// `corrdepth benchmarks`: see the command's help.
+fn benchmarks_cmd(
+    out: &Path,
+    boards: &[String],
+    host: bool,
+    update_expected: bool,
+    timeout: u64,
+) -> Result<()> {
+    use corrdepth_host::report::{
+        elf_sizes, instructions_markdown, parse_firmware, replace_section, sizes_markdown,
+    };
+    use std::process::Command;
+    let doc = std::fs::read_to_string(out).with_context(|| {
+        format!(
+            "cannot read {} (run from the repository root)",
+            out.display()
+        )
+    })?;
+    anyhow::ensure!(
+        Path::new("firmware/Cargo.toml").is_file(),
+        "no firmware/Cargo.toml here: run from the repository root"
+    );
+    let mut runs = Vec::new();
+    let mut sizes = Vec::new();
+    for b in boards {
+        let cpu = match b.as_str() {
+            "an386" => "cortex-m4",
+            "an500" => "cortex-m7",
+            _ => bail!("unknown board `{b}` (an386 or an500)"),
+        };
+        let sp = spinner(&format!("building the firmware for mps2-{b}"));
+        let st = Command::new("cargo")
+            .args([
+                "build",
+                "--release",
+                "-q",
+                "--no-default-features",
+                "--features",
+                b,
+            ])
+            .current_dir("firmware")
+            .status()
+            .context("cannot run cargo")?;
+        sp.finish_and_clear();
+        anyhow::ensure!(st.success(), "the firmware build for {b} failed");
+        let elf = PathBuf::from(format!("firmware/target/corrdepth-firmware-{b}.elf"));
+        std::fs::copy(
+            "firmware/target/thumbv7em-none-eabihf/release/corrdepth-firmware",
+            &elf,
+        )
+        .context("cannot copy the firmware ELF")?;
+        let (text, data, bss) = elf_sizes(&std::fs::read(&elf)?)?;
+        let sp = spinner(&format!(
+            "running on QEMU mps2-{b} with -icount (about 4 minutes)"
+        ));
+        let o = Command::new("timeout")
+            .arg(timeout.to_string())
+            .arg("qemu-system-arm")
+            .args(["-machine", &format!("mps2-{b}"), "-cpu", cpu, "-nographic"])
+            .args(["-semihosting-config", "enable=on,target=native"])
+            .args(["-icount", "shift=0,sleep=off", "-kernel"])
+            .arg(&elf)
+            .output()
+            .context("cannot run qemu-system-arm (Debian: apt-get install qemu-system-arm)")?;
+        sp.finish_and_clear();
+        let text_out = String::from_utf8_lossy(&o.stdout).into_owned();
+        anyhow::ensure!(
+            o.status.success(),
+            "QEMU run on {b} failed ({}): {}{}",
+            o.status,
+            text_out,
+            String::from_utf8_lossy(&o.stderr)
+        );
+        let r = parse_firmware(&text_out)?;
+        println!(
+            "{}: {} instructions per inference, digest {}, flash {}, RAM {}",
+            r.board,
+            r.total,
+            r.digest,
+            text + data,
+            data + bss + r.stack
+        );
+        sizes.push((format!("mps2-{b}"), text, data, bss, r.stack));
+        runs.push(r);
+    }
+    let mut doc = doc;
+    if !runs.is_empty() {
+        doc = replace_section(&doc, "firmware-instructions", &instructions_markdown(&runs))?;
+        let mut sz = String::new();
+        for ((board, text, data, bss, _), r) in sizes.iter().zip(&runs) {
+            sz += &sizes_markdown(board, *text, *data, *bss, r);
+            sz += "\n";
+        }
+        doc = replace_section(&doc, "firmware-sizes", &sz)?;
+    }
+    if host {
+        let exe = std::env::current_exe().context("cannot find the corrdepth executable")?;
+        let mut body = String::new();
+        for threads in ["1", "2"] {
+            let sp = spinner(&format!("timing the host with {threads} candle thread(s)"));
+            let o = Command::new(&exe)
+                .args(["bench", "--runs", "5"])
+                .env("RAYON_NUM_THREADS", threads)
+                .output()
+                .context("cannot run corrdepth bench")?;
+            sp.finish_and_clear();
+            anyhow::ensure!(
+                o.status.success(),
+                "corrdepth bench failed: {}",
+                String::from_utf8_lossy(&o.stderr)
+            );
+            body += &format!(
+                "`RAYON_NUM_THREADS={threads} corrdepth bench --runs 5`:\n\n```text\n{}```\n\n",
+                String::from_utf8_lossy(&o.stdout)
+            );
+        }
+        doc = replace_section(&doc, "host-tiny", &body)?;
+    }
+    write_atomic(out, doc.as_bytes())?;
+    if update_expected {
+        if let Some((_, text, data, bss, stack)) = sizes.first() {
+            let line = format!("text {text} data {data} bss {bss} stack {stack}\n");
+            write_atomic(Path::new("firmware/expected-size.txt"), line.as_bytes())?;
+            print!("firmware/expected-size.txt: {line}");
+        }
+    }
+    println!("wrote {}", out.display());
     Ok(())
 }
 
@@ -738,17 +968,26 @@ fn run(cli: Cli) -> Result<()> {
             val_every,
             val_scenes,
             resume,
-        } => train_cmd(
-            &out,
-            steps,
-            &spec,
-            seed,
-            lr,
-            warmup,
-            val_every.max(1),
-            val_scenes,
-            resume,
-        ),
+            until,
+            compare_log,
+        } => {
+            train_cmd(
+                &out,
+                steps,
+                &spec,
+                seed,
+                lr,
+                warmup,
+                val_every.max(1),
+                val_scenes,
+                resume,
+                until,
+            )?;
+            match compare_log {
+                Some(p) => compare_logs(&out.join("log.csv"), &p),
+                None => Ok(()),
+            }
+        }
         Command::Eval {
             scenes,
             net,
@@ -807,6 +1046,13 @@ fn run(cli: Cli) -> Result<()> {
             warn_untrained(&w);
             Ok(())
         }
+        Command::Benchmarks {
+            out,
+            boards,
+            host,
+            update_expected_size,
+            timeout,
+        } => benchmarks_cmd(&out, &boards, host, update_expected_size, timeout),
         Command::Export {
             net,
             precision,

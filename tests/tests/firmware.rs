@@ -134,33 +134,9 @@ fn firmware_output_is_bit_identical_to_the_host_on_both_boards() {
     }
 }
 
-/// Berkeley `size` of an ELF32: (text, data, bss) = allocated read-only,
-/// allocated writable with contents, allocated writable without.
+/// Berkeley `size` of the ELF (the same function `corrdepth benchmarks` uses).
 fn elf_sizes(elf: &Path) -> (u64, u64, u64) {
-    let b = std::fs::read(elf).unwrap();
-    let u16_at = |o: usize| u16::from_le_bytes([b[o], b[o + 1]]) as usize;
-    let u32_at = |o: usize| u32::from_le_bytes([b[o], b[o + 1], b[o + 2], b[o + 3]]) as u64;
-    assert_eq!(&b[..5], b"\x7fELF\x01", "not an ELF32 file");
-    let (shoff, shentsize, shnum) = (u32_at(0x20) as usize, u16_at(0x2e), u16_at(0x30));
-    let (mut text, mut data, mut bss) = (0, 0, 0);
-    for i in 0..shnum {
-        let s = shoff + i * shentsize;
-        let (ty, flags, size) = (u32_at(s + 4), u32_at(s + 8), u32_at(s + 20));
-        const ALLOC: u64 = 2;
-        const WRITE: u64 = 1;
-        const NOBITS: u64 = 8;
-        if flags & ALLOC == 0 {
-            continue;
-        }
-        if flags & WRITE == 0 {
-            text += size;
-        } else if ty == NOBITS {
-            bss += size;
-        } else {
-            data += size;
-        }
-    }
-    (text, data, bss)
+    corrdepth_host::report::elf_sizes(&std::fs::read(elf).unwrap()).unwrap()
 }
 
 fn check_sizes(elf: &Path, out: &str) {
@@ -201,7 +177,8 @@ fn check_sizes(elf: &Path, out: &str) {
         assert!(
             v as f64 <= e as f64 * 1.05,
             "firmware {k} grew more than 5 %: {v} bytes against {e} expected. If intended, \
-             set firmware/expected-size.txt to:\n{line}"
+             set firmware/expected-size.txt to (or run `corrdepth benchmarks \
+             --update-expected-size`):\n{line}"
         );
     }
 }

@@ -1,0 +1,291 @@
+//! The measured sections of `BENCHMARKS.md`, written by `corrdepth benchmarks`:
+//! parsing the example firmware's QEMU output, ELF sizes, and replacing a marked
+//! section of a Markdown file (`<!-- begin NAME -->` ... `<!-- end NAME -->`).
+
+use anyhow::{bail, Context, Result};
+
+/// Berkeley `size` of an ELF32 file: `(text, data, bss)` = allocated read-only
+/// sections, allocated writable sections with contents, allocated writable
+/// sections without (NOBITS).
+pub fn elf_sizes(b: &[u8]) -> Result<(u64, u64, u64)> {
+    if b.len() < 0x34 || &b[..5] != b"\x7fELF\x01" {
+        bail!("not an ELF32 file");
+    }
+    let u16_at = |o: usize| -> Result<usize> {
+        Ok(u16::from_le_bytes([
+            *b.get(o).context("truncated ELF")?,
+            *b.get(o + 1).context("truncated ELF")?,
+        ]) as usize)
+    };
+    let u32_at = |o: usize| -> Result<u64> {
+        let s = b.get(o..o + 4).context("truncated ELF")?;
+        Ok(u32::from_le_bytes([s[0], s[1], s[2], s[3]]) as u64)
+    };
+    let (shoff, shentsize, shnum) = (u32_at(0x20)? as usize, u16_at(0x2e)?, u16_at(0x30)?);
+    let (mut text, mut data, mut bss) = (0, 0, 0);
+    for i in 0..shnum {
+        let s = shoff + i * shentsize;
+        let (ty, flags, size) = (u32_at(s + 4)?, u32_at(s + 8)?, u32_at(s + 20)?);
+        const ALLOC: u64 = 2;
+        const WRITE: u64 = 1;
+        const NOBITS: u64 = 8;
+        if flags & ALLOC == 0 {
+            continue;
+        }
+        if flags & WRITE == 0 {
+            text += size;
+        } else if ty == NOBITS {
+            bss += size;
+        } else {
+            data += size;
+        }
+    }
+    Ok((text, data, bss))
+}
+
+/// What one firmware run printed (see `firmware/src/main.rs`).
+#[derive(Clone, Debug, Default)]
+pub struct FirmwareRun {
+    /// Board line, e.g. `mps2-an386 (Cortex-M4F)`.
+    pub board: String,
+    /// Depth digest, hex.
+    pub digest: String,
+    /// AbsRel against the scene's ground truth.
+    pub abs_rel: f64,
+    /// Instructions per inference.
+    pub total: u64,
+    /// Instructions per stage, in order.
+    pub stages: Vec<(String, u64)>,
+    /// q8 3x3 convolution benchmark: (kernel, instructions, MACs).
+    pub conv: Vec<(String, u64, u64)>,
+    /// Core weights bytes.
+    pub weights: u64,
+    /// Arena bytes.
+    pub arena: u64,
+    /// Painted peak stack bytes.
+    pub stack: u64,
+}
+
+/// Parses the firmware's semihosting output.
+pub fn parse_firmware(out: &str) -> Result<FirmwareRun> {
+    let mut r = FirmwareRun::default();
+    let num = |s: &str| -> Result<u64> {
+        s.split_whitespace()
+            .next()
+            .and_then(|v| v.parse().ok())
+            .with_context(|| format!("no number in `{s}`"))
+    };
+    for l in out.lines() {
+        if let Some(b) = l.strip_prefix("corrdepth firmware on ") {
+            r.board = b.trim().to_string();
+        } else if let Some(v) = l.strip_prefix("depth digest: ") {
+            r.digest = v.trim().to_string();
+        } else if let Some(v) = l.strip_prefix("AbsRel vs ground truth: ") {
+            r.abs_rel = v.trim().parse().context("bad AbsRel")?;
+        } else if let Some(v) = l.strip_prefix("instructions per inference: ") {
+            r.total = num(v)?;
+        } else if let Some(v) = l.strip_prefix("  stage ") {
+            let (name, n) = v.rsplit_once(": ").context("bad stage line")?;
+            r.stages.push((name.to_string(), num(n)?));
+        } else if let Some(v) = l.strip_prefix("conv3x3 q8 ") {
+            // `dsp: N instructions for M MACs = X instructions/MAC`
+            let (k, rest) = v.split_once(": ").context("bad conv line")?;
+            let w: Vec<&str> = rest.split_whitespace().collect();
+            let (i, m) = (
+                w.first().and_then(|s| s.parse().ok()),
+                w.get(3).and_then(|s| s.parse().ok()),
+            );
+            r.conv.push((
+                k.to_string(),
+                i.context("bad conv line")?,
+                m.context("bad conv line")?,
+            ));
+        } else if let Some(v) = l.strip_prefix("weights bytes: ") {
+            r.weights = num(v)?;
+        } else if let Some(v) = l.strip_prefix("arena bytes: ") {
+            r.arena = num(v)?;
+        } else if let Some(v) = l.strip_prefix("peak stack bytes: ") {
+            r.stack = num(v)?;
+        } else if let Some(v) = l.strip_prefix("error: ") {
+            bail!("the firmware failed: {v}");
+        }
+    }
+    if r.total == 0 || r.digest.is_empty() {
+        bail!("the firmware output has no inference result:\n{out}");
+    }
+    Ok(r)
+}
+
+/// `1234567` as `1,234,567`.
+pub fn thousands(v: u64) -> String {
+    let s = v.to_string();
+    let mut out = String::new();
+    for (i, c) in s.chars().enumerate() {
+        if i > 0 && (s.len() - i) % 3 == 0 {
+            out.push(',');
+        }
+        out.push(c);
+    }
+    out
+}
+
+/// Clock and cycles-per-instruction assumed for the implied M4F time.
+pub const ASSUMED_MHZ: f64 = 168.0;
+/// See [`ASSUMED_MHZ`].
+pub const ASSUMED_CPI: f64 = 1.5;
+
+/// The instruction-count section: per stage and board, the implied time, and the
+/// q8 3x3 kernel per MAC.
+pub fn instructions_markdown(runs: &[FirmwareRun]) -> String {
+    let mut s = String::from("| stage |");
+    for r in runs {
+        s += &format!(" {} |", r.board);
+    }
+    s += "\n|---|";
+    s += &"---:|".repeat(runs.len());
+    s += "\n";
+    if let Some(first) = runs.first() {
+        for (i, (name, _)) in first.stages.iter().enumerate() {
+            s += &format!("| {name} |");
+            for r in runs {
+                let v = r.stages.get(i).map_or(0, |x| x.1);
+                s += &format!(" {} |", thousands(v));
+            }
+            s += "\n";
+        }
+        s += "| **total** |";
+        for r in runs {
+            s += &format!(" **{}** |", thousands(r.total));
+        }
+        s += "\n\n";
+        let secs = first.total as f64 * ASSUMED_CPI / (ASSUMED_MHZ * 1e6);
+        s += &format!(
+            "At an assumed {ASSUMED_CPI} cycles per instruction (a typical figure for this mix of \
+             loads, `SMLAD`s and branches on a Cortex-M4 running from zero-wait-state SRAM; \
+             flash wait states would add more), the {} inference takes about {secs:.1} s at \
+             {ASSUMED_MHZ:.0} MHz.\n\n",
+            first.board
+        );
+        s += "Depth digest and AbsRel against the ground truth: ";
+        s += &runs
+            .iter()
+            .map(|r| format!("{} `{}`, {:.5}", r.board, r.digest, r.abs_rel))
+            .collect::<Vec<_>>()
+            .join("; ");
+        s += ".\n\n";
+        if let Some((_, _, macs)) = first.conv.first() {
+            s += &format!(
+                "q8 3x3 convolution, 20x16 pixels, 24 -> 24 channels ({} MACs), in the same run:\n\n| kernel |",
+                thousands(*macs)
+            );
+            for r in runs {
+                s += &format!(" {} instructions / MAC |", r.board);
+            }
+            s += "\n|---|";
+            s += &"---:|".repeat(runs.len());
+            s += "\n";
+            for (i, (k, _, _)) in first.conv.iter().enumerate() {
+                let label = match k.as_str() {
+                    "dsp" => "DSP (`LDM` + `SXTB16` + `SMLAD`, `Kernel::Simd`)",
+                    "scalar" => "portable scalar (`Kernel::Scalar`)",
+                    other => other,
+                };
+                s += &format!("| {label} |");
+                for r in runs {
+                    let v = r
+                        .conv
+                        .get(i)
+                        .map_or(f64::NAN, |c| c.1 as f64 / c.2.max(1) as f64);
+                    s += &format!(" {v:.3} |");
+                }
+                s += "\n";
+            }
+        }
+    }
+    s
+}
+
+/// The size section for one board's ELF and run.
+pub fn sizes_markdown(board: &str, text: u64, data: u64, bss: u64, r: &FirmwareRun) -> String {
+    let flash = text + data;
+    let ram = data + bss + r.stack;
+    format!(
+        "Board {board}:\n\n| | bytes | budget |\n|---|---:|---:|\n\
+         | text (code + read-only data: weights, scene, ground truth) | {} | |\n\
+         | data | {} | |\n\
+         | **flash (text + data)** | **{}** | 1 MiB = 1,048,576 |\n\
+         | bss (arena + depth output + statics) | {} | |\n\
+         | peak stack (painted and measured) | {} | |\n\
+         | **RAM (data + bss + stack)** | **{}** | 640 KiB = 655,360 |\n\
+         | core weights file | {} | |\n\
+         | arena (`Engine::arena_len(&Spec::TINY, Precision::Q8)` on this target) | {} | |\n",
+        thousands(text),
+        thousands(data),
+        thousands(flash),
+        thousands(bss),
+        thousands(r.stack),
+        thousands(ram),
+        thousands(r.weights),
+        thousands(r.arena),
+    )
+}
+
+/// Replaces the body between `<!-- begin NAME -->` and `<!-- end NAME -->` in `doc`.
+pub fn replace_section(doc: &str, name: &str, body: &str) -> Result<String> {
+    let (b, e) = (
+        format!("<!-- begin {name} -->"),
+        format!("<!-- end {name} -->"),
+    );
+    let i = doc
+        .find(&b)
+        .with_context(|| format!("no `{b}` marker in the document"))?;
+    let j = doc[i..]
+        .find(&e)
+        .with_context(|| format!("no `{e}` marker after `{b}`"))?
+        + i;
+    Ok(format!("{}{b}\n{}{}", &doc[..i], body, &doc[j..]))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const OUT: &str = "corrdepth firmware on mps2-an386 (Cortex-M4F)\n\
+        conv3x3 q8 dsp: 2310800 instructions for 1658880 MACs = 1.393 instructions/MAC\n\
+        conv3x3 q8 scalar: 19508240 instructions for 1658880 MACs = 11.760 instructions/MAC\n\
+        depth digest: ed9841589416886c\n\
+        AbsRel vs ground truth: 0.24058\n\
+        instructions per inference: 1338445600\n\
+        \x20 stage context encoder (cnet): 84773520\n\
+        \x20 stage rest (final exp, bookkeeping): 1171960\n\
+        weights bytes: 256980\n\
+        arena bytes: 522895 (plan 522880)\n\
+        peak stack bytes: 45816\n";
+
+    #[test]
+    fn firmware_output_parses() {
+        let r = parse_firmware(OUT).unwrap();
+        assert_eq!(r.board, "mps2-an386 (Cortex-M4F)");
+        assert_eq!(r.digest, "ed9841589416886c");
+        assert_eq!(r.total, 1_338_445_600);
+        assert_eq!(r.stages.len(), 2);
+        assert_eq!(r.stages[0], ("context encoder (cnet)".into(), 84_773_520));
+        assert_eq!(r.conv[0], ("dsp".into(), 2_310_800, 1_658_880));
+        assert_eq!((r.weights, r.arena, r.stack), (256_980, 522_895, 45_816));
+        let md = instructions_markdown(&[r.clone(), r]);
+        assert!(md.contains("| **total** | **1,338,445,600** | **1,338,445,600** |"));
+        assert!(md.contains(" 1.393 |"));
+        assert!(parse_firmware("error: weights rejected\n").is_err());
+        assert!(parse_firmware("nothing").is_err());
+    }
+
+    #[test]
+    fn sections_are_replaced_between_markers() {
+        let doc = "a\n<!-- begin x -->\nold\n<!-- end x -->\nb\n";
+        let new = replace_section(doc, "x", "new\n").unwrap();
+        assert_eq!(new, "a\n<!-- begin x -->\nnew\n<!-- end x -->\nb\n");
+        assert!(replace_section(doc, "y", "z").is_err());
+        assert_eq!(thousands(1234567), "1,234,567");
+        assert_eq!(thousands(12), "12");
+    }
+}
