@@ -9,6 +9,8 @@
 //!   little-endian f32 bytes, the same as the host's `q8.digest`), AbsRel against
 //!   the ground truth, instructions per stage, instructions per multiply-accumulate
 //!   of the q8 3x3 convolution (DSP and scalar kernels), sizes and the peak stack.
+//!   With the `defmt` feature the same lines go out as defmt frames (decode them
+//!   with `defmt-print -e <ELF>`).
 //!
 //! Instructions are counted with QEMU's `-icount shift=0` (one instruction = 1 ns of
 //! virtual time) on the CMSDK APB timer 0 at 0x4000_0000, clocked at 25 MHz:
@@ -28,7 +30,9 @@ use corrdepth_core::spec::Spec;
 use corrdepth_core::weights::Aligned;
 use corrdepth_core::{Engine, Kernel, Precision};
 use cortex_m_rt::entry;
-use cortex_m_semihosting::{debug, hio};
+use cortex_m_semihosting::debug;
+#[cfg(not(feature = "defmt"))]
+use cortex_m_semihosting::hio;
 
 static WEIGHTS: &Aligned<[u8]> = &Aligned(*include_bytes!("../../fixtures/weights/tiny-q8.cdw"));
 static INPUT: &[u8] = include_bytes!("../../fixtures/golden/scene_000042/input.bin");
@@ -43,7 +47,9 @@ const ARENA_LEN: usize = Engine::arena_len(&Spec::TINY, Precision::Q8);
 static mut ARENA: [u8; ARENA_LEN] = [0; ARENA_LEN];
 static mut DEPTH: [f32; W * H] = [0.0; W * H];
 
+#[cfg(not(feature = "defmt"))]
 struct Out;
+#[cfg(not(feature = "defmt"))]
 impl core::fmt::Write for Out {
     fn write_str(&mut self, s: &str) -> core::fmt::Result {
         match hio::hstdout() {
@@ -53,9 +59,24 @@ impl core::fmt::Write for Out {
     }
 }
 
+/// Prints one line: plain text over semihosting, or with the `defmt` feature the
+/// same line as one defmt frame (formatted here, sent as `{=str}`).
+#[cfg(not(feature = "defmt"))]
 macro_rules! say {
     ($($t:tt)*) => {{ let _ = writeln!(Out, $($t)*); }};
 }
+
+#[cfg(feature = "defmt")]
+macro_rules! say {
+    ($($t:tt)*) => {{
+        let mut line = heapless::String::<192>::new();
+        let _ = write!(line, $($t)*);
+        defmt::println!("{=str}", line.as_str());
+    }};
+}
+
+#[cfg(feature = "defmt")]
+use defmt_semihosting as _;
 
 /// CMSDK APB timer 0 (down counter at 25 MHz).
 const TIMER: *mut u32 = 0x4000_0000 as *mut u32;

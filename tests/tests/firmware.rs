@@ -28,7 +28,7 @@ fn skip() -> bool {
 }
 
 /// Builds the firmware for `board` and returns the ELF path.
-fn build(board: &str) -> PathBuf {
+fn build(features: &str) -> PathBuf {
     let fw = root().join("firmware");
     let st = Command::new(env!("CARGO"))
         .current_dir(&fw)
@@ -37,13 +37,14 @@ fn build(board: &str) -> PathBuf {
             "--release",
             "--no-default-features",
             "--features",
-            board,
+            features,
         ])
         .status()
         .expect("cargo build of the firmware");
-    assert!(st.success(), "firmware build for {board} failed");
+    assert!(st.success(), "firmware build with {features} failed");
     let elf = fw.join("target/thumbv7em-none-eabihf/release/corrdepth-firmware");
-    let copy = fw.join(format!("target/corrdepth-firmware-{board}.elf"));
+    let tag = features.replace(',', "-");
+    let copy = fw.join(format!("target/corrdepth-firmware-{tag}.elf"));
     std::fs::copy(&elf, &copy).unwrap();
     copy
 }
@@ -132,6 +133,16 @@ fn firmware_output_is_bit_identical_to_the_host_on_both_boards() {
             check_sizes(&elf, &out);
         }
     }
+    // The `defmt` build: the same lines as defmt frames. Each frame carries its line
+    // as a `{=str}` argument, which rzCOBS leaves readable past its first bytes, so
+    // the digest shows in the raw stream (decoding proper needs `defmt-print`).
+    let elf = build("an386,defmt");
+    let out = run("an386", "cortex-m4", &elf);
+    let needle = format!("igest: {want}");
+    assert!(
+        out.contains(&needle),
+        "the defmt firmware's output lacks `{needle}`"
+    );
 }
 
 /// Berkeley `size` of the ELF (the same function `corrdepth benchmarks` uses).
