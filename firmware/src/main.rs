@@ -60,7 +60,8 @@ impl core::fmt::Write for Out {
 }
 
 /// Prints one line: plain text over semihosting, or with the `defmt` feature the
-/// same line as one defmt frame (formatted here, sent as `{=str}`).
+/// same line as one defmt frame (formatted here, sent as `{=str}`; lines past 256
+/// bytes are cut there).
 #[cfg(not(feature = "defmt"))]
 macro_rules! say {
     ($($t:tt)*) => {{ let _ = writeln!(Out, $($t)*); }};
@@ -69,7 +70,7 @@ macro_rules! say {
 #[cfg(feature = "defmt")]
 macro_rules! say {
     ($($t:tt)*) => {{
-        let mut line = heapless::String::<192>::new();
+        let mut line = heapless::String::<256>::new();
         let _ = write!(line, $($t)*);
         defmt::println!("{=str}", line.as_str());
     }};

@@ -48,12 +48,7 @@ fn bench_spec(c: &mut Criterion, name: &str, w: &Weights, t: &Tuple, samples: us
 
 fn engine(c: &mut Criterion) {
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
-    let trained = root.join("fixtures/weights/tiny.safetensors");
-    let w = if trained.is_file() {
-        Weights::load(&trained).unwrap()
-    } else {
-        Weights::load(&root.join("fixtures/weights/tiny-wip/weights.safetensors")).unwrap()
-    };
+    let w = Weights::load(&root.join("fixtures/weights/tiny.safetensors")).unwrap();
     let t = scene_input(&w, &root.join("fixtures/scenes/scene_000042")).unwrap();
     bench_spec(c, "tiny", &w, &t, 20);
     if std::env::var("CORRDEPTH_BENCH_PAPER").is_ok_and(|v| v == "1") {

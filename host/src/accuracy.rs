@@ -116,6 +116,10 @@ pub fn compare(
             Contender::Core(n, _) => n.clone(),
         })
         .collect();
+    anyhow::ensure!(
+        matches!(contenders.first(), Some(Contender::Reference(_))),
+        "the first contender must be the float reference (the baselines come from it)"
+    );
     let n = contenders.len();
     let mut finals: Vec<Vec<Metrics>> = vec![Vec::new(); n + 2];
     let mut iters: Vec<Vec<Vec<f64>>> = vec![Vec::new(); n];
@@ -146,6 +150,10 @@ pub fn compare(
                 let gt = e.view.depth.as_deref().context("no ground truth")?;
                 let (w, h) = (e.view.width, e.view.height);
                 let (lw, lh, _) = low_res_depth(gt, w, h, 8);
+                anyhow::ensure!(
+                    lw * 8 == w && lh * 8 == h,
+                    "the input size {w}x{h} is not a multiple of 8"
+                );
                 let up = upsample_bilinear(&e.low_depths[0], lw, lh, 8);
                 if let Some(mm) = compute(&up, gt) {
                     finals[n].push(mm);

@@ -487,6 +487,10 @@ fn train_cmd(
     let mut log = std::fs::OpenOptions::new().append(true).open(&log_path)?;
     let mut avg = None::<f64>;
     let stop = until.map_or(steps, |u| u.min(steps));
+    if stop <= start {
+        bail!("--until {stop} is not past the run's step {start}");
+    }
+    pb.set_length(stop);
     for step in start..stop {
         let ex = rx.recv().context("the data thread stopped")?;
         let input = Input {
@@ -716,6 +720,9 @@ fn benchmarks_cmd(
         Path::new("firmware/Cargo.toml").is_file(),
         "no firmware/Cargo.toml here: run from the repository root"
     );
+    if update_expected && !boards.iter().any(|b| b == "an386") {
+        bail!("--update-expected-size needs the an386 board among --boards");
+    }
     let mut runs = Vec::new();
     let mut sizes = Vec::new();
     for b in boards {
@@ -814,11 +821,13 @@ fn benchmarks_cmd(
     }
     write_atomic(out, doc.as_bytes())?;
     if update_expected {
-        if let Some((_, text, data, bss, stack)) = sizes.first() {
-            let line = format!("text {text} data {data} bss {bss} stack {stack}\n");
-            write_atomic(Path::new("firmware/expected-size.txt"), line.as_bytes())?;
-            print!("firmware/expected-size.txt: {line}");
-        }
+        // The firmware test checks the Cortex-M4F build against this file.
+        let Some((_, text, data, bss, stack)) = sizes.iter().find(|s| s.0 == "mps2-an386") else {
+            bail!("--update-expected-size needs the an386 board among --boards");
+        };
+        let line = format!("text {text} data {data} bss {bss} stack {stack}\n");
+        write_atomic(Path::new("firmware/expected-size.txt"), line.as_bytes())?;
+        print!("firmware/expected-size.txt: {line}");
     }
     println!("wrote {}", out.display());
     Ok(())
@@ -998,6 +1007,13 @@ fn run(cli: Cli) -> Result<()> {
             let w = load_weights(&net)?;
             let dirs = scene_dirs(&scenes)?;
             if let Some(out) = compare {
+                if backend.backend != "core"
+                    || backend.precision != "q8"
+                    || backend.core_weights.is_some()
+                    || json.is_some()
+                {
+                    bail!("--compare runs every backend itself: drop --backend, --precision, --core-weights and --json (it writes metrics.json)");
+                }
                 return compare_cmd(&w, &net, &dirs, &out);
             }
             let mut core = make_core(&w, &net, &backend)?;

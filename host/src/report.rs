@@ -8,8 +8,8 @@ use anyhow::{bail, Context, Result};
 /// sections, allocated writable sections with contents, allocated writable
 /// sections without (NOBITS).
 pub fn elf_sizes(b: &[u8]) -> Result<(u64, u64, u64)> {
-    if b.len() < 0x34 || &b[..5] != b"\x7fELF\x01" {
-        bail!("not an ELF32 file");
+    if b.len() < 0x34 || &b[..6] != b"\x7fELF\x01\x01" {
+        bail!("not a little-endian ELF32 file");
     }
     let u16_at = |o: usize| -> Result<usize> {
         Ok(u16::from_le_bytes([
@@ -121,7 +121,7 @@ pub fn thousands(v: u64) -> String {
     let s = v.to_string();
     let mut out = String::new();
     for (i, c) in s.chars().enumerate() {
-        if i > 0 && (s.len() - i) % 3 == 0 {
+        if i > 0 && (s.len() - i).is_multiple_of(3) {
             out.push(',');
         }
         out.push(c);
@@ -161,7 +161,7 @@ pub fn instructions_markdown(runs: &[FirmwareRun]) -> String {
         let secs = first.total as f64 * ASSUMED_CPI / (ASSUMED_MHZ * 1e6);
         s += &format!(
             "At an assumed {ASSUMED_CPI} cycles per instruction (a typical figure for this mix of \
-             loads, `SMLAD`s and branches on a Cortex-M4 running from zero-wait-state SRAM; \
+             loads, `SMLAD`s and branches on a Cortex-M core running from zero-wait-state SRAM; \
              flash wait states would add more), the {} inference takes about {secs:.1} s at \
              {ASSUMED_MHZ:.0} MHz.\n\n",
             first.board

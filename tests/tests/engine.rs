@@ -12,8 +12,7 @@ use corrdepth_host::weights::Weights;
 use std::path::Path;
 
 fn weights() -> Weights {
-    let p = Path::new(env!("CARGO_MANIFEST_DIR"))
-        .join("../fixtures/weights/tiny-wip/weights.safetensors");
+    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../fixtures/weights/tiny.safetensors");
     Weights::load(&p).unwrap()
 }
 

@@ -27,7 +27,8 @@ fn skip() -> bool {
     false
 }
 
-/// Builds the firmware for `board` and returns the ELF path.
+/// Builds the firmware with `features` (a board, optionally `,defmt`) and returns
+/// a copy of the ELF named after them.
 fn build(features: &str) -> PathBuf {
     let fw = root().join("firmware");
     let st = Command::new(env!("CARGO"))

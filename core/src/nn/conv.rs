@@ -876,6 +876,31 @@ fn dot_block_i8(
 #[cfg(target_arch = "arm")]
 const SWAP: [usize; 4] = [0, 2, 1, 3];
 
+/// The int16 columns as little-endian words (word k = `(cols[2k], cols[2k+1])`);
+/// `None` unless 4-byte aligned (which [`conv_q8`] checks up front).
+#[cfg(target_arch = "arm")]
+#[inline(always)]
+fn words(cols: &[i16]) -> Option<&[u32]> {
+    if !(cols.as_ptr() as usize).is_multiple_of(4) {
+        return None;
+    }
+    // SAFETY: aligned for u32, `len / 2` words lie inside `cols`, any bits are valid.
+    Some(unsafe { core::slice::from_raw_parts(cols.as_ptr().cast::<u32>(), cols.len() / 2) })
+}
+
+/// Mutable [`words`].
+#[cfg(target_arch = "arm")]
+#[inline(always)]
+fn words_mut(cols: &mut [i16]) -> Option<&mut [u32]> {
+    if !(cols.as_ptr() as usize).is_multiple_of(4) {
+        return None;
+    }
+    // SAFETY: as in `words`, and the borrow of `cols` is exclusive for the result's life.
+    Some(unsafe {
+        core::slice::from_raw_parts_mut(cols.as_mut_ptr().cast::<u32>(), cols.len() / 2)
+    })
+}
+
 /// Gathers the receptive field of output pixel `(oy, ox)` into slot `j` of the
 /// interleaved columns (layout above); zeros outside the input. Parts whose
 /// channels come in whole quads are widened four at a time (one word load, two
@@ -890,10 +915,10 @@ fn gather_slot(
     j: usize,
     cols: &mut [i16],
 ) {
-    // SAFETY: any bits are valid for u32 and i16; `align_to_mut` only hands out the
-    // correctly aligned middle.
-    let (pre, words, _) = unsafe { cols.align_to_mut::<u32>() };
-    if !pre.is_empty() || j >= Q8_PIXELS {
+    let Some(words) = words_mut(cols) else {
+        return;
+    };
+    if j >= Q8_PIXELS {
         return;
     }
     let put = |words: &mut [u32], i: usize, v: i16| {
@@ -984,12 +1009,13 @@ fn dot_slots(words: &[u32], w: &[i8]) -> [i32; 4] {
 /// weight `LDR`, four `SXTB16`, four `LDM` (two per quad: pixels 0-1, 2-3), 16
 /// `SMLAD`; then reload the end from the stack, compare and branch: 29
 /// instructions for 32 MACs. (Twelve registers hold the loop; the end pointer
-/// lives on the stack because Rust reserves r6, r7 / r11, sp and pc.)
+/// lives on the stack because Rust reserves r6, r7 / r11, sp and pc; a target that
+/// also reserves r9 (RWPI) would need the portable version.)
 #[cfg(all(target_arch = "arm", corrdepth_dsp))]
 #[inline(always)]
 fn dot_octets(words: &[u32], w: &[i8]) -> [i32; 4] {
     let (mut a0, mut a1, mut a2, mut a3) = (0i32, 0i32, 0i32, 0i32);
-    if words.is_empty() || words.len() != 2 * w.len() {
+    if words.is_empty() || words.len() != 2 * w.len() || !w.len().is_multiple_of(8) {
         return [0; 4];
     }
     let mut c = words.as_ptr();
@@ -1081,11 +1107,9 @@ fn dot_block_i8(
     nb: usize,
 ) -> [[i32; 4]; Q8_PIXELS] {
     let mut out = [[0i32; 4]; Q8_PIXELS];
-    // SAFETY: see `gather_slot`.
-    let (pre, words, _) = unsafe { cols.align_to::<u32>() };
-    if !pre.is_empty() {
+    let Some(words) = words(cols) else {
         return out;
-    }
+    };
     for j in 0..nb {
         if let Some(row) = w.get(w0 + j * ws..w0 + (j + 1) * ws) {
             for (px, a) in dot_slots(words, row).into_iter().enumerate() {

@@ -97,7 +97,8 @@ impl Requant {
             // on 32-bit cores): with p = H 2^32 + L, 0 <= L < 2^32,
             // floor((p + 2^(sh-1)) / 2^sh) = floor((H + 2^(sh-33)) / 2^(sh-32)),
             // since adding L / 2^32 < 1 to an integer numerator cannot change the
-            // floor of its quotient by an integer. |H| < 2^30, so no overflow.
+            // floor of its quotient by an integer. |H| <= 2^30 and 2^(sh-33) <= 2^29, so
+            // the add cannot overflow.
             let h = (p >> 32) as i32;
             (h.wrapping_add(1 << (sh - 33)) >> (sh - 32)) as i64
         } else {
