@@ -293,9 +293,10 @@ mod tests {
         let c = upsample_bilinear(&[2.5; 6], 3, 2, 8);
         assert_eq!(c.len(), 24 * 16);
         assert!(c.iter().all(|&v| (v - 2.5).abs() < 1e-6));
-        // A ramp in x: low pixel i has value i; full-res pixel 8i+3.5 sits on its centre.
+        // A ramp in x: low pixel i has value i; full-res position 8i+3.5 sits on its
+        // centre (interior pixels; the border half-pixels are clamped).
         let r = upsample_bilinear(&[0.0, 1.0, 2.0, 3.0], 4, 1, 8);
-        for i in 0..4 {
+        for i in 1..3 {
             let centre = (r[8 * i + 3] + r[8 * i + 4]) / 2.0;
             assert!((centre - i as f32).abs() < 1e-6, "pixel {i}: {centre}");
         }

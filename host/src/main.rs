@@ -564,7 +564,7 @@ fn train_cmd(
         }
     }
     pb.finish_and_clear();
-    if stop < steps && stop > start && stop % val_every != 0 {
+    if stop < steps && stop > start && !stop.is_multiple_of(val_every) {
         // Stopped early by --until: checkpoint here (no validation).
         w.trained = true;
         w.note = format!("corrdepth train --spec {spec} --seed {seed} --lr {lr} --warmup {warmup} --steps {steps}: step {stop}");
