@@ -188,18 +188,20 @@ pub fn compare(
     Ok(rows)
 }
 
-/// The comparison as a Markdown table (AbsRel, SqRel, RMSE, δ thresholds in %), then
+/// The comparison as a Markdown table (the paper's AbsRel, Abs, SqRel, RMSE, δ<1.25, plus
+/// δ<1.25² and δ<1.25³, in %), then
 /// the per-iteration 1/8 AbsRel of the networks.
 pub fn markdown(rows: &[Row]) -> String {
     let mut s = String::from(
-        "| method | AbsRel | SqRel (m) | RMSE (m) | δ<1.25 | δ<1.25² | δ<1.25³ |\n|---|---:|---:|---:|---:|---:|---:|\n",
+        "| method | AbsRel | Abs (m) | SqRel (m) | RMSE (m) | δ<1.25 | δ<1.25² | δ<1.25³ |\n|---|---:|---:|---:|---:|---:|---:|---:|\n",
     );
     for r in rows {
         let m = &r.metrics;
         s += &format!(
-            "| {} | {:.4} | {:.4} | {:.4} | {:.1} % | {:.1} % | {:.1} % |\n",
+            "| {} | {:.4} | {:.4} | {:.4} | {:.4} | {:.1} % | {:.1} % | {:.1} % |\n",
             r.name,
             m.abs_rel,
+            m.abs,
             m.sq_rel,
             m.rmse,
             100.0 * m.delta1,

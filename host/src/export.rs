@@ -36,8 +36,11 @@ use corrdepth_core::weights::{
 };
 use std::collections::BTreeMap;
 
-/// Calibration scenes for q8.
-pub const CALIB_SCENES: usize = 8;
+/// Calibration scenes for q8. 32: with the trained weights, 8 scenes under-sampled
+/// the activation ranges (q8 against float AbsRel 0.021 on the bundled scene 42,
+/// 0.013 on scene 7); 32 give 0.018 and 0.013. The spread between calibration draws
+/// is about 0.005 (measured with `corrdepth bench --calib-scenes N`).
+pub const CALIB_SCENES: usize = 32;
 /// Seed of the first calibration scene (training range).
 pub const CALIB_SEED: u64 = 15_000_000;
 

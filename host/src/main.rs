@@ -725,7 +725,7 @@ fn benchmarks_cmd(
     }
     let mut runs = Vec::new();
     let mut sizes = Vec::new();
-    for b in boards {
+    for b in boards.iter().filter(|b| !b.is_empty()) {
         let cpu = match b.as_str() {
             "an386" => "cortex-m4",
             "an500" => "cortex-m7",
