@@ -14,7 +14,9 @@
 use crate::corenet::CoreNet;
 use crate::io::Manifest;
 use crate::metrics::{compute, Metrics};
-use crate::pipeline::{estimate, Net};
+use crate::parallax::{label, parallax_map, Binned, EDGES};
+use crate::pipeline::{estimate, load_tuple, Net};
+use crate::reference::cameras;
 use crate::supervision::low_res_depth;
 use crate::synth::{generate, SynthConfig};
 use crate::train::TRAIN_SEEDS;
@@ -39,6 +41,8 @@ pub struct Row {
     pub iter_abs_rel: Vec<f64>,
     /// Tuples evaluated.
     pub tuples: usize,
+    /// The final depth's errors pooled by ground-truth parallax ([`crate::parallax`]).
+    pub by_parallax: Binned,
 }
 
 /// Bilinear upsampling of a `lw x lh` map by `f` with the pixel-centre convention:
@@ -122,9 +126,27 @@ pub fn compare(
     );
     let n = contenders.len();
     let mut finals: Vec<Vec<Metrics>> = vec![Vec::new(); n + 2];
+    let mut binned: Vec<Binned> = vec![Binned::default(); n + 2];
+    let spec = match contenders.first() {
+        Some(Contender::Reference(w)) => w.spec,
+        _ => unreachable!("checked above"),
+    };
     let mut iters: Vec<Vec<Vec<f64>>> = vec![Vec::new(); n];
     for d in dirs {
         let (m, dir) = Manifest::load(d)?;
+        let views = load_tuple(&m, &dir, 0, &spec)?;
+        let gt = views[0].depth.as_deref().with_context(|| {
+            format!(
+                "scene {} has no ground truth for its reference view",
+                d.display()
+            )
+        })?;
+        let cams = cameras(
+            &views.iter().map(|v| v.k).collect::<Vec<_>>(),
+            &views.iter().map(|v| v.pose).collect::<Vec<_>>(),
+        )
+        .with_context(|| format!("cameras of scene {}", d.display()))?;
+        let par = parallax_map(gt, views[0].width, views[0].height, &cams);
         for (ci, c) in contenders.iter_mut().enumerate() {
             let mut net = match c {
                 Contender::Reference(w) => Net::Reference(w),
@@ -139,6 +161,7 @@ pub fn compare(
                 )
             })?;
             finals[ci].push(sm.final_depth);
+            binned[ci].add(&e.depth, gt, &par);
             let mut it = vec![sm.init_low.map_or(f64::NAN, |m| m.abs_rel)];
             it.extend(
                 sm.iterations_low
@@ -147,7 +170,6 @@ pub fn compare(
             );
             iters[ci].push(it);
             if ci == 0 {
-                let gt = e.view.depth.as_deref().context("no ground truth")?;
                 let (w, h) = (e.view.width, e.view.height);
                 let (lw, lh, _) = low_res_depth(gt, w, h, 8);
                 anyhow::ensure!(
@@ -158,9 +180,12 @@ pub fn compare(
                 if let Some(mm) = compute(&up, gt) {
                     finals[n].push(mm);
                 }
-                if let Some(mm) = compute(&vec![median; gt.len()], gt) {
+                binned[n].add(&up, gt, &par);
+                let constant = vec![median; gt.len()];
+                if let Some(mm) = compute(&constant, gt) {
                     finals[n + 1].push(mm);
                 }
+                binned[n + 1].add(&constant, gt, &par);
             }
         }
         tick();
@@ -183,6 +208,7 @@ pub fn compare(
             metrics,
             iter_abs_rel,
             tuples: finals[i].len(),
+            by_parallax: binned[i].clone(),
         });
     }
     Ok(rows)
@@ -226,7 +252,43 @@ pub fn markdown(rows: &[Row]) -> String {
             s += "\n";
         }
     }
+    s += &parallax_markdown(rows);
     s
+}
+
+/// The final depth's pixel-pooled AbsRel and δ<1.25 per ground-truth parallax bin
+/// ([`crate::parallax`]), with each bin's share of the valid pixels.
+pub fn parallax_markdown(rows: &[Row]) -> String {
+    let Some(first) = rows.first() else {
+        return String::new();
+    };
+    let total: usize = first.by_parallax.pixels.iter().sum();
+    let mut s = String::from("\n| parallax | pixels |");
+    for r in rows {
+        s += &format!(" {} AbsRel / δ<1.25 |", r.name);
+    }
+    s += "\n|---|---:|";
+    s += &"---:|".repeat(rows.len());
+    s += "\n";
+    let cell = |a: f64, d: f64| format!(" {a:.3} / {:.1} % |", 100.0 * d);
+    for b in 0..EDGES.len() {
+        let px = first.by_parallax.pixels[b];
+        s += &format!(
+            "| {} | {:.1} % |",
+            label(b),
+            100.0 * px as f64 / total.max(1) as f64
+        );
+        for r in rows {
+            s += &cell(r.by_parallax.abs_rel(b), r.by_parallax.delta1(b));
+        }
+        s += "\n";
+    }
+    s += "| all (pixel-pooled) | 100 % |";
+    for r in rows {
+        let (a, d) = r.by_parallax.pooled();
+        s += &cell(a, d);
+    }
+    s + "\n"
 }
 
 /// The iteration plot (Fig. 7 of the paper): mean 1/8 AbsRel after triangulation

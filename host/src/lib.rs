@@ -21,6 +21,7 @@ pub mod export;
 pub mod golden;
 pub mod io;
 pub mod metrics;
+pub mod parallax;
 pub mod pipeline;
 pub mod reference;
 pub mod report;

@@ -127,6 +127,11 @@ enum Command {
         /// curves side by side and fails when they differ by more than 5 %.
         #[arg(long)]
         compare_log: Option<PathBuf>,
+        /// Examples per optimiser step, each run forward and backward on its own
+        /// thread (gradients averaged): 2 keeps both cores busy. 1 (the default) is
+        /// the single-example step of the shipped run. May change on --resume.
+        #[arg(long, default_value_t = 1)]
+        batch: u64,
     },
     /// Evaluate on every scene folder under a directory: a table of the metrics.
     Eval {
@@ -368,6 +373,7 @@ fn print_row(name: &str, m: &Metrics) {
 fn train_cmd(
     out: &Path,
     steps: u64,
+    batch: u64,
     spec: &str,
     seed: u64,
     lr: f64,
@@ -377,27 +383,36 @@ fn train_cmd(
     resume: bool,
     until: Option<u64>,
 ) -> Result<()> {
-    use corrdepth_host::reference::{Inject, Input, Reference};
-    use corrdepth_host::train::{learning_rate, loss, train_example, validate, AdamW, VAL_SEEDS};
+    use corrdepth_host::train::{
+        batch_gradients, learning_rate, train_example, validate, AdamW, VAL_SEEDS,
+    };
     use std::io::Write;
     let wpath = out.join("weights.safetensors");
     let opath = out.join("optim.safetensors");
     let (log_path, val_path) = (out.join("log.csv"), out.join("val.csv"));
     let spec_v = spec_by_name(spec)?;
     // The arguments that define the run; a resumed run must be given the same.
-    let run = format!("spec={spec} seed={seed} lr={lr} warmup={warmup} steps={steps}");
+    if batch == 0 {
+        bail!("--batch must be at least 1");
+    }
+    let mut run = format!("spec={spec} seed={seed} lr={lr} warmup={warmup} steps={steps}");
+    if batch != 1 {
+        // Only a batched run records it, so single-example checkpoints keep their
+        // original run string.
+        run += &format!(" batch={batch}");
+    }
     let (mut w, mut opt) = if resume {
         let w = Weights::load(&wpath)?;
         if w.spec != spec_v {
             bail!("{} holds another spec than `{spec}`", wpath.display());
         }
         if let Some(stored) = AdamW::stored_run(&opath)? {
-            // The schedule's length may change on resume (the learning rate then
-            // follows the new total from the checkpoint's step on); every other
-            // argument must match.
+            // The schedule's length and the batch may change on resume (the learning
+            // rate then follows the new total from the checkpoint's step on); every
+            // other argument must match.
             let fixed = |r: &str| {
                 r.split(' ')
-                    .filter(|a| !a.starts_with("steps="))
+                    .filter(|a| !a.starts_with("steps=") && !a.starts_with("batch="))
                     .collect::<Vec<_>>()
                     .join(" ")
             };
@@ -465,17 +480,21 @@ fn train_cmd(
         .map(|i| generate(&cfg, VAL_SEEDS + i))
         .collect();
     let data_seed = seed;
-    let (tx, rx) = std::sync::mpsc::sync_channel(3);
+    // Example `step * batch + j` is the j-th of step `step`: with batch 1 the
+    // example of step `step`, and a batch raised on resume never repeats one.
+    let (tx, rx) = std::sync::mpsc::sync_channel(3 * batch as usize);
     std::thread::spawn(move || {
-        for st in start..steps {
-            if tx
-                .send(train_example(ww, hh, views, data_seed, st))
-                .is_err()
-            {
+        for i in start * batch..steps * batch {
+            if tx.send(train_example(ww, hh, views, data_seed, i)).is_err() {
                 break;
             }
         }
     });
+    let batch_arg = if batch == 1 {
+        String::new()
+    } else {
+        format!(" --batch {batch}")
+    };
     let pb = ProgressBar::new(steps);
     pb.set_style(
         ProgressStyle::with_template("train [{bar:30}] {pos}/{len} {msg} (eta {eta})")
@@ -492,19 +511,15 @@ fn train_cmd(
     }
     pb.set_length(stop);
     for step in start..stop {
-        let ex = rx.recv().context("the data thread stopped")?;
-        let input = Input {
-            images: ex.images.iter().map(|v| v.as_slice()).collect(),
-            k: ex.k.clone(),
-            poses: ex.poses.clone(),
-        };
-        let o = Reference::for_training(&w).forward(&input, &Inject::default())?;
-        let (l, fl, dl) = loss(&o, &ex, ww, hh)?;
+        let exs = (0..batch)
+            .map(|_| rx.recv().context("the data thread stopped"))
+            .collect::<Result<Vec<_>>>()?;
+        let (fl, dl, grads) = batch_gradients(&w, &exs, ww, hh)?;
         let lv = (fl + dl) as f64;
         let rate = learning_rate(lr, step, warmup, steps);
-        let applied = lv.is_finite() && {
-            let grads = l.backward()?;
-            opt.step(&w, &grads, rate)?
+        let applied = match grads {
+            Some(g) => opt.step(&w, &g, rate)?,
+            None => false,
         };
         if applied {
             avg = Some(avg.map_or(lv, |a| 0.98 * a + 0.02 * lv));
@@ -515,11 +530,16 @@ fn train_cmd(
                 step + 1
             )?;
             let done = (step + 1 - start) as f64;
-            pb.set_message(format!(
-                "loss {:.3} | {:.2} steps/s",
-                avg.unwrap_or(lv),
-                done / secs.max(1e-9)
-            ));
+            let rate = done / secs.max(1e-9);
+            pb.set_message(if batch == 1 {
+                format!("loss {:.3} | {rate:.2} steps/s", avg.unwrap_or(lv))
+            } else {
+                format!(
+                    "loss {:.3} | {rate:.2} steps/s, {:.2} examples/s",
+                    avg.unwrap_or(lv),
+                    rate * batch as f64
+                )
+            });
         } else {
             if !lv.is_finite() {
                 opt.t += 1;
@@ -532,7 +552,7 @@ fn train_cmd(
         pb.inc(1);
         if (step + 1) % val_every == 0 || step + 1 == steps {
             w.trained = true;
-            w.note = format!("corrdepth train --spec {spec} --seed {seed} --lr {lr} --warmup {warmup} --steps {steps}: step {}", step + 1);
+            w.note = format!("corrdepth train --spec {spec} --seed {seed} --lr {lr} --warmup {warmup} --steps {steps}{batch_arg}: step {}", step + 1);
             let (m, iters) = validate(&w, &val)?;
             let it: Vec<String> = iters.iter().map(|m| format!("{:.4}", m.abs_rel)).collect();
             let row = format!(
@@ -567,7 +587,7 @@ fn train_cmd(
     if stop < steps && stop > start && !stop.is_multiple_of(val_every) {
         // Stopped early by --until: checkpoint here (no validation).
         w.trained = true;
-        w.note = format!("corrdepth train --spec {spec} --seed {seed} --lr {lr} --warmup {warmup} --steps {steps}: step {stop}");
+        w.note = format!("corrdepth train --spec {spec} --seed {seed} --lr {lr} --warmup {warmup} --steps {steps}{batch_arg}: step {stop}");
         let (wb, ob) = (w.to_bytes()?, opt.to_bytes(&run)?);
         write_all_atomic(&[(wpath.clone(), &wb[..]), (opath.clone(), &ob[..])])?;
         draw_curve(out)?;
@@ -979,10 +999,12 @@ fn run(cli: Cli) -> Result<()> {
             resume,
             until,
             compare_log,
+            batch,
         } => {
             train_cmd(
                 &out,
                 steps,
+                batch,
                 &spec,
                 seed,
                 lr,

@@ -190,6 +190,87 @@ pub fn loss(out: &Output, ex: &Example, width: usize, height: usize) -> Result<(
     Ok(((flow_loss + depth_loss)?, fl, dl))
 }
 
+/// Forward and backward pass of one example: (flow loss, depth loss, gradients), the
+/// gradients `None` when the loss is not finite (no backward pass then).
+pub fn example_gradients(
+    w: &Weights,
+    ex: &Example,
+    width: usize,
+    height: usize,
+) -> Result<(f32, f32, Option<GradStore>)> {
+    let input = Input {
+        images: ex.images.iter().map(|v| v.as_slice()).collect(),
+        k: ex.k.clone(),
+        poses: ex.poses.clone(),
+    };
+    let o = Reference::for_training(w).forward(&input, &Inject::default())?;
+    let (l, fl, dl) = loss(&o, ex, width, height)?;
+    if !(fl + dl).is_finite() {
+        return Ok((fl, dl, None));
+    }
+    Ok((fl, dl, Some(l.backward()?)))
+}
+
+/// One optimiser step's gradients over `exs`: each example's forward and backward
+/// pass on its own thread (one example runs on the calling thread, bit-identical to
+/// [`example_gradients`]), then the mean of the losses and of the gradients. The
+/// gradients are `None` when any example's loss is not finite.
+///
+/// candle's CPU convolutions and their backward passes keep about one core busy for
+/// maps this small, so two examples per step use the second core instead of leaving
+/// it idle.
+pub fn batch_gradients(
+    w: &Weights,
+    exs: &[Example],
+    width: usize,
+    height: usize,
+) -> Result<(f32, f32, Option<GradStore>)> {
+    let parts: Vec<(f32, f32, Option<GradStore>)> = match exs {
+        [] => anyhow::bail!("an optimiser step needs at least one example"),
+        [one] => vec![example_gradients(w, one, width, height)?],
+        many => std::thread::scope(|s| {
+            let handles: Vec<_> = many
+                .iter()
+                .map(|ex| s.spawn(move || example_gradients(w, ex, width, height)))
+                .collect();
+            handles
+                .into_iter()
+                .map(|h| {
+                    h.join()
+                        .map_err(|_| anyhow::anyhow!("a training thread panicked"))?
+                })
+                .collect::<Result<Vec<_>>>()
+        })?,
+    };
+    let n = parts.len() as f32;
+    let fl = parts.iter().map(|p| p.0).sum::<f32>() / n;
+    let dl = parts.iter().map(|p| p.1).sum::<f32>() / n;
+    let mut stores = Vec::with_capacity(parts.len());
+    for (_, _, g) in parts {
+        match g {
+            Some(g) => stores.push(g),
+            None => return Ok((fl, dl, None)),
+        }
+    }
+    let mut stores = stores.into_iter();
+    let mut sum = stores.next().context("no gradients")?;
+    if n > 1.0 {
+        let rest: Vec<GradStore> = stores.collect();
+        for var in w.vars.values() {
+            let t = var.as_tensor();
+            let Some(first) = sum.get(t) else { continue };
+            let mut acc = first.detach();
+            for g in &rest {
+                if let Some(gi) = g.get(t) {
+                    acc = (acc + gi.detach())?;
+                }
+            }
+            sum.insert(t, (acc / n as f64)?);
+        }
+    }
+    Ok((fl, dl, Some(sum)))
+}
+
 /// AdamW with checkpointable state.
 pub struct AdamW {
     /// Step count (number of updates applied).
@@ -447,5 +528,53 @@ mod tests {
             assert!((TRAIN_SEEDS..VAL_SEEDS).contains(&s));
         }
         const { assert!(TRAIN_SEEDS + TRAIN_RANGE <= VAL_SEEDS && VAL_SEEDS + 1_000_000 <= TEST_SEEDS) };
+    }
+
+    /// A batch's losses and gradients are the means of its examples' (computed on
+    /// two threads), and a batch of one is the single-example step.
+    #[test]
+    fn batch_gradients_are_the_mean_of_the_examples() {
+        let spec = Spec::TINY;
+        let (w_, h_) = (spec.width as usize, spec.height as usize);
+        let w = Weights::init(&spec, 3).unwrap();
+        let exs: Vec<Example> = (0..2).map(|i| train_example(w_, h_, 2, 3, i)).collect();
+        let singles: Vec<_> = exs
+            .iter()
+            .map(|ex| example_gradients(&w, ex, w_, h_).unwrap())
+            .collect();
+        let (fl, dl, g) = batch_gradients(&w, &exs, w_, h_).unwrap();
+        let g = g.expect("finite loss");
+        assert!((fl - (singles[0].0 + singles[1].0) / 2.0).abs() <= 1e-6 * fl.abs());
+        assert!((dl - (singles[0].1 + singles[1].1) / 2.0).abs() <= 1e-6 * dl.abs());
+        let flat = |t: &Tensor| t.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        let mut checked = 0;
+        for (n, var) in &w.vars {
+            let t = var.as_tensor();
+            let (Some(a), Some(b)) = (
+                singles[0].2.as_ref().unwrap().get(t),
+                singles[1].2.as_ref().unwrap().get(t),
+            ) else {
+                continue;
+            };
+            let (a, b, m) = (flat(a), flat(b), flat(g.get(t).unwrap()));
+            for i in 0..m.len() {
+                let want = (a[i] + b[i]) / 2.0;
+                assert!(
+                    (m[i] - want).abs() <= 1e-6 * (a[i].abs() + b[i].abs()) + 1e-12,
+                    "{n}[{i}]: {} vs {want}",
+                    m[i]
+                );
+            }
+            checked += 1;
+        }
+        assert!(checked > 10, "only {checked} gradients compared");
+        let (f1, d1, g1) = batch_gradients(&w, &exs[..1], w_, h_).unwrap();
+        assert_eq!((f1, d1), (singles[0].0, singles[0].1));
+        let (_, any) = w.vars.iter().next().unwrap();
+        assert_eq!(
+            flat(g1.unwrap().get(any.as_tensor()).unwrap()),
+            flat(singles[0].2.as_ref().unwrap().get(any.as_tensor()).unwrap())
+        );
+        assert!(batch_gradients(&w, &[], w_, h_).is_err());
     }
 }
