@@ -39,6 +39,9 @@ pub struct Row {
     /// Mean 1/8-resolution AbsRel after triangulation (index 0) and after each
     /// refinement iteration (empty for the baselines).
     pub iter_abs_rel: Vec<f64>,
+    /// Mean full-resolution AbsRel of the output after 0, 1, ..., N refinement
+    /// iterations (the float reference only; empty otherwise).
+    pub iter_abs_rel_full: Vec<f64>,
     /// Tuples evaluated.
     pub tuples: usize,
     /// The final depth's errors pooled by ground-truth parallax ([`crate::parallax`]).
@@ -132,6 +135,7 @@ pub fn compare(
         _ => unreachable!("checked above"),
     };
     let mut iters: Vec<Vec<Vec<f64>>> = vec![Vec::new(); n];
+    let mut iters_full: Vec<Vec<Vec<f64>>> = vec![Vec::new(); n];
     for d in dirs {
         let (m, dir) = Manifest::load(d)?;
         let views = load_tuple(&m, &dir, 0, &spec)?;
@@ -169,6 +173,14 @@ pub fn compare(
                     .map(|m| m.map_or(f64::NAN, |m| m.abs_rel)),
             );
             iters[ci].push(it);
+            if !sm.iterations_full.is_empty() {
+                iters_full[ci].push(
+                    sm.iterations_full
+                        .iter()
+                        .map(|m| m.map_or(f64::NAN, |m| m.abs_rel))
+                        .collect(),
+                );
+            }
             if ci == 0 {
                 let (w, h) = (e.view.width, e.view.height);
                 let (lw, lh, _) = low_res_depth(gt, w, h, 8);
@@ -197,16 +209,19 @@ pub fn compare(
     ]);
     for (i, name) in all_names.enumerate() {
         let metrics = Metrics::mean(&finals[i]).context("no tuple had ground truth")?;
-        let iter_abs_rel = iters.get(i).map_or(Vec::new(), |v| {
+        let mean_columns = |v: &Vec<Vec<f64>>| -> Vec<f64> {
             let k = v.first().map_or(0, Vec::len);
             (0..k)
                 .map(|j| v.iter().map(|r| r[j]).sum::<f64>() / v.len() as f64)
                 .collect()
-        });
+        };
+        let iter_abs_rel = iters.get(i).map_or(Vec::new(), mean_columns);
+        let iter_abs_rel_full = iters_full.get(i).map_or(Vec::new(), mean_columns);
         rows.push(Row {
             name,
             metrics,
             iter_abs_rel,
+            iter_abs_rel_full,
             tuples: finals[i].len(),
             by_parallax: binned[i].clone(),
         });
@@ -215,8 +230,9 @@ pub fn compare(
 }
 
 /// The comparison as a Markdown table (the paper's AbsRel, Abs, SqRel, RMSE, δ<1.25, plus
-/// δ<1.25² and δ<1.25³, in %), then
-/// the per-iteration 1/8 AbsRel of the networks.
+/// δ<1.25² and δ<1.25³, in %), then the per-iteration 1/8 AbsRel of the networks
+/// (and the float reference's full-resolution output after each iteration), then the
+/// errors by parallax ([`parallax_markdown`]).
 pub fn markdown(rows: &[Row]) -> String {
     let mut s = String::from(
         "| method | AbsRel | Abs (m) | SqRel (m) | RMSE (m) | δ<1.25 | δ<1.25² | δ<1.25³ |\n|---|---:|---:|---:|---:|---:|---:|---:|\n",
@@ -244,9 +260,16 @@ pub fn markdown(rows: &[Row]) -> String {
         s += "\n|---|";
         s += &"---:|".repeat(k);
         s += "\n";
-        for r in nets {
+        for r in &nets {
             s += &format!("| {} |", r.name);
             for v in &r.iter_abs_rel {
+                s += &format!(" {v:.4} |");
+            }
+            s += "\n";
+        }
+        for r in nets.iter().filter(|r| !r.iter_abs_rel_full.is_empty()) {
+            s += &format!("| {}, full-resolution output |", r.name);
+            for v in &r.iter_abs_rel_full {
                 s += &format!(" {v:.4} |");
             }
             s += "\n";
@@ -291,44 +314,52 @@ pub fn parallax_markdown(rows: &[Row]) -> String {
     s + "\n"
 }
 
-/// The iteration plot (Fig. 7 of the paper): mean 1/8 AbsRel after triangulation
-/// (x = 0) and each refinement iteration, one line per network in `colours` order,
-/// with a legend.
+/// The iteration plot (Fig. 7 of the paper): mean AbsRel after triangulation
+/// (x = 0) and each refinement iteration: every network's 1/8 depth, and the float
+/// reference's full-resolution output, one line each, with a legend.
 pub fn iteration_chart(rows: &[Row]) -> Picture {
-    const COLOURS: [[u8; 3]; 4] = [[40, 80, 200], [40, 160, 60], [200, 40, 40], [150, 60, 170]];
-    let pts: Vec<Vec<(f64, f64)>> = rows
+    const COLOURS: [[u8; 3]; 5] = [
+        [40, 80, 200],
+        [40, 160, 60],
+        [200, 40, 40],
+        [150, 60, 170],
+        [230, 140, 20],
+    ];
+    let points = |v: &[f64]| -> Vec<(f64, f64)> {
+        v.iter().enumerate().map(|(i, &y)| (i as f64, y)).collect()
+    };
+    let mut lines: Vec<(String, Vec<(f64, f64)>)> = rows
         .iter()
         .filter(|r| !r.iter_abs_rel.is_empty())
-        .map(|r| {
-            r.iter_abs_rel
-                .iter()
-                .enumerate()
-                .map(|(i, &v)| (i as f64, v))
-                .collect()
-        })
+        .map(|r| (format!("{} (1/8)", r.name), points(&r.iter_abs_rel)))
         .collect();
-    let series: Vec<_> = pts
+    lines.extend(
+        rows.iter()
+            .filter(|r| !r.iter_abs_rel_full.is_empty())
+            .map(|r| {
+                (
+                    format!("{} (full res)", r.name),
+                    points(&r.iter_abs_rel_full),
+                )
+            }),
+    );
+    let series: Vec<_> = lines
         .iter()
         .zip(COLOURS.iter().cycle())
-        .map(|(p, &c)| (p.as_slice(), c))
+        .map(|((_, p), &c)| (p.as_slice(), c))
         .collect();
     let chart = line_chart(480, 300, &series, false);
-    let names: Vec<&str> = rows
-        .iter()
-        .filter(|r| !r.iter_abs_rel.is_empty())
-        .map(|r| r.name.as_str())
-        .collect();
-    let mut pic = Picture::new(chart.width, chart.height + 24 + 14 * names.len());
+    let mut pic = Picture::new(chart.width, chart.height + 24 + 14 * lines.len());
     pic.rgb.fill(255);
     pic.text(
         4,
         2,
-        "1/8 ABSREL PER REFINEMENT ITERATION (0 = INIT)",
+        "ABSREL PER REFINEMENT ITERATION (0 = INIT)",
         2,
         [0, 0, 0],
     );
     pic.blit(&chart, 0, 16);
-    for (i, (n, c)) in names.iter().zip(COLOURS.iter().cycle()).enumerate() {
+    for (i, ((n, _), c)) in lines.iter().zip(COLOURS.iter().cycle()).enumerate() {
         pic.text(6, chart.height + 22 + 14 * i, &format!("-- {n}"), 2, *c);
     }
     pic

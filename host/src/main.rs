@@ -982,6 +982,11 @@ fn run(cli: Cli) -> Result<()> {
                         print_row(&format!("refinement iter {} (1/8)", k + 1), it);
                     }
                 }
+                for (k, it) in sm.iterations_full.iter().enumerate() {
+                    if let Some(it) = it {
+                        print_row(&format!("output after {k} iters (1/1)"), it);
+                    }
+                }
                 print_row("final (full resolution)", &sm.final_depth);
             }
             warn_untrained(&w);

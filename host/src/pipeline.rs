@@ -21,6 +21,10 @@ pub struct Estimate {
     pub depth: Vec<f32>,
     /// Depth at 1/8 after triangulation and after each refinement iteration.
     pub low_depths: Vec<Vec<f32>>,
+    /// Reference backend only (empty for the core): the full-resolution depth the
+    /// network outputs after 0, 1, ..., N refinement iterations
+    /// ([`Reference::full_res_per_iteration`]).
+    pub full_depths: Vec<Vec<f32>>,
     /// Per-stage metrics (when the reference has ground truth).
     pub metrics: Option<StageMetrics>,
 }
@@ -34,6 +38,9 @@ pub struct StageMetrics {
     pub init_low: Option<Metrics>,
     /// 1/8-resolution depth after each refinement iteration.
     pub iterations_low: Vec<Option<Metrics>>,
+    /// Reference backend only (empty for the core): the full-resolution output after
+    /// 0, 1, ..., N refinement iterations.
+    pub iterations_full: Vec<Option<Metrics>>,
 }
 
 /// Which network runs an estimate.
@@ -71,19 +78,21 @@ pub fn estimate(m: &Manifest, dir: &Path, t: usize, net: &mut Net<'_>) -> Result
     };
     let (ww, hh) = (spec.width as usize, spec.height as usize);
     let views = load_tuple(m, dir, t, &spec)?;
-    let (depth, low_depths) = match net {
+    let (depth, low_depths, full_depths) = match net {
         Net::Reference(w) => {
             let input = Input {
                 images: views.iter().map(|v| v.rgb.as_slice()).collect(),
                 k: views.iter().map(|v| v.k).collect(),
                 poses: views.iter().map(|v| v.pose).collect(),
             };
-            let out = Reference::new(w).forward(&input, &Inject::default())?;
+            let net = Reference::new(w);
+            let out = net.forward(&input, &Inject::default())?;
             let mut low = vec![out.init_depth.clone()];
             for d in &out.depths {
                 low.push(d.flatten_all()?.to_vec1::<f32>()?);
             }
-            (out.depth()?, low)
+            let full = net.full_res_per_iteration(&out)?;
+            (out.depth()?, low, full)
         }
         Net::Core(c) => {
             let rgb8: Vec<Vec<u8>> = views.iter().map(|v| to_rgb8(&v.rgb)).collect();
@@ -110,7 +119,7 @@ pub fn estimate(m: &Manifest, dir: &Path, t: usize, net: &mut Net<'_>) -> Result
                     .context("missing refinement iteration")?;
                 low.push(l.v.iter().map(|x| x.exp()).collect());
             }
-            (depth, low)
+            (depth, low, Vec::new())
         }
     };
     let view = views.into_iter().next().context("no reference view")?;
@@ -124,6 +133,7 @@ pub fn estimate(m: &Manifest, dir: &Path, t: usize, net: &mut Net<'_>) -> Result
                     .iter()
                     .map(|d| compute(d, &gt_low))
                     .collect(),
+                iterations_full: full_depths.iter().map(|d| compute(d, gt)).collect(),
             })
         }
         None => None,
@@ -132,6 +142,7 @@ pub fn estimate(m: &Manifest, dir: &Path, t: usize, net: &mut Net<'_>) -> Result
         view,
         depth,
         low_depths,
+        full_depths,
         metrics,
     })
 }

@@ -63,6 +63,8 @@ pub struct Inject {
 pub struct Output {
     /// `fnet` outputs, `[views + 1, D, h, w]`.
     pub features: Tensor,
+    /// The reference image as the network sees it, `[1, 3, H, W]` in [-1, 1].
+    pub image: Tensor,
     /// Context features F1 (1/2), F2 (1/4), F3 (1/8).
     pub context: [Tensor; 3],
     /// Per source view, the correlation pyramid.
@@ -526,28 +528,12 @@ impl<'w> Reference<'w> {
         }
 
         // 5. Upsampling 1/8 -> 1/4 -> 1/2 -> 1/1.
-        let context = [f1.clone(), f2.clone(), f3.clone()];
-        let skips = [f2, f1, ref_img];
-        let mut feat = f3;
-        let mut up_depths = Vec::new();
-        for (i, skip) in skips.iter().enumerate() {
-            let p = format!("up.s{}", i + 1);
-            let lu = up2(&logd)?;
-            let fu = up2(&feat)?;
-            let x = Tensor::cat(&[&lu, &fu, skip], 1)?;
-            let x = self.relu_conv(&format!("{p}.fuse1"), &x, 1)?;
-            feat = self.relu_conv(&format!("{p}.fuse2"), &x, 1)?;
-            let dl = self.conv(
-                &format!("{p}.head2"),
-                &self.relu_conv(&format!("{p}.head1"), &feat, 1)?,
-                1,
-            )?;
-            logd = (lu + dl)?;
-            up_depths.push(logd.exp()?);
-        }
+        let context = [f1, f2, f3];
+        let up_depths = self.upsample(&logd, &context, &ref_img)?;
 
         Ok(Output {
             features,
+            image: ref_img,
             context,
             pyramids,
             flows,
@@ -558,6 +544,61 @@ impl<'w> Reference<'w> {
             depths,
             up_depths,
         })
+    }
+}
+
+impl Reference<'_> {
+    /// The upsampling module (1/8 -> 1/4 -> 1/2 -> 1/1, DESIGN.md) on a 1/8
+    /// log-depth `[1, 1, h, w]`, with the context features `[F1, F2, F3]` and the
+    /// reference image `[1, 3, H, W]` (in [-1, 1]) as skips: the depth after each
+    /// stage, metres.
+    pub fn upsample(
+        &self,
+        logd: &Tensor,
+        context: &[Tensor; 3],
+        image: &Tensor,
+    ) -> Result<Vec<Tensor>> {
+        let [f1, f2, f3] = context;
+        let skips = [f2, f1, image];
+        let mut feat = f3.clone();
+        let mut logd = logd.clone();
+        let mut up_depths = Vec::new();
+        for (i, skip) in skips.iter().enumerate() {
+            let p = format!("up.s{}", i + 1);
+            let lu = up2(&logd)?;
+            let fu = up2(&feat)?;
+            let x = Tensor::cat(&[&lu, &fu, *skip], 1)?;
+            let x = self.relu_conv(&format!("{p}.fuse1"), &x, 1)?;
+            feat = self.relu_conv(&format!("{p}.fuse2"), &x, 1)?;
+            let dl = self.conv(
+                &format!("{p}.head2"),
+                &self.relu_conv(&format!("{p}.head1"), &feat, 1)?,
+                1,
+            )?;
+            logd = (lu + dl)?;
+            up_depths.push(logd.exp()?);
+        }
+        Ok(up_depths)
+    }
+
+    /// The full-resolution depth (metres, row-major) the network would output after
+    /// 0, 1, ..., `depth_iters` refinement iterations: the upsampling module run on
+    /// the triangulated initial depth and on each iteration's 1/8 depth of `out`
+    /// (the last entry is [`Output::depth`] up to rounding of exp/ln).
+    pub fn full_res_per_iteration(&self, out: &Output) -> Result<Vec<Vec<f32>>> {
+        let (_, _, h, w) = out.context[2].dims4()?;
+        let log0: Vec<f32> = out.init_depth.iter().map(|d| d.max(1e-3).ln()).collect();
+        let mut lows = vec![Tensor::from_vec(log0, (1, 1, h, w), &self.dev)?];
+        for d in &out.depths {
+            lows.push(d.log()?);
+        }
+        lows.iter()
+            .map(|l| {
+                let ups = self.upsample(l, &out.context, &out.image)?;
+                let last = ups.last().context("no upsampling stage")?;
+                Ok(last.flatten_all()?.to_vec1::<f32>()?)
+            })
+            .collect()
     }
 }
 

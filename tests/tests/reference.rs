@@ -192,3 +192,38 @@ fn reference_pyramid_and_lookup_equal_the_core() {
     println!("reference vs core: max abs difference {worst:e}");
     assert!(worst <= 1e-4, "max abs difference {worst}");
 }
+
+/// The output after N iterations, recomputed by `full_res_per_iteration` (one
+/// upsampling pass per iteration count), is the forward pass's own output; the
+/// earlier entries are full-resolution maps of positive depths.
+#[test]
+fn per_iteration_outputs_end_at_the_final_depth() {
+    let w = Weights::init(&Spec::TINY, 2).unwrap();
+    let net = Reference::new(&w);
+    let s = scene(3);
+    let (imgs, k, poses) = input(&s);
+    let inp = Input {
+        images: imgs.iter().map(|v| v.as_slice()).collect(),
+        k,
+        poses,
+    };
+    let out = net.forward(&inp, &Inject::default()).unwrap();
+    let per = net.full_res_per_iteration(&out).unwrap();
+    assert_eq!(per.len(), Spec::TINY.depth_iters as usize + 1);
+    let last = out.depth().unwrap();
+    for (i, p) in per.iter().enumerate() {
+        assert_eq!(p.len(), 160 * 128, "iteration {i}");
+        assert!(p.iter().all(|&d| d.is_finite() && d > 0.0), "iteration {i}");
+    }
+    let worst = per[per.len() - 1]
+        .iter()
+        .zip(&last)
+        .map(|(a, b)| ((a - b) / b).abs())
+        .fold(0.0f32, f32::max);
+    // exp then ln of the last 1/8 log-depth: rounding only.
+    assert!(worst < 1e-5, "relative difference {worst}");
+    assert!(
+        per[0] != last,
+        "the initial depth's output equals the final one"
+    );
+}
