@@ -123,17 +123,15 @@ pub fn compare(
             Contender::Core(n, _) => n.clone(),
         })
         .collect();
-    anyhow::ensure!(
-        matches!(contenders.first(), Some(Contender::Reference(_))),
-        "the first contender must be the float reference (the baselines come from it)"
-    );
+    let Some(Contender::Reference(first)) = contenders.first() else {
+        anyhow::bail!(
+            "the first contender must be the float reference (the baselines come from it)"
+        );
+    };
+    let spec = first.spec;
     let n = contenders.len();
     let mut finals: Vec<Vec<Metrics>> = vec![Vec::new(); n + 2];
     let mut binned: Vec<Binned> = vec![Binned::default(); n + 2];
-    let spec = match contenders.first() {
-        Some(Contender::Reference(w)) => w.spec,
-        _ => unreachable!("checked above"),
-    };
     let mut iters: Vec<Vec<Vec<f64>>> = vec![Vec::new(); n];
     let mut iters_full: Vec<Vec<Vec<f64>>> = vec![Vec::new(); n];
     for d in dirs {
