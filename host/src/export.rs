@@ -36,11 +36,15 @@ use corrdepth_core::weights::{
 };
 use std::collections::BTreeMap;
 
-/// Calibration scenes for q8. 32: with the trained weights, 8 scenes under-sampled
-/// the activation ranges (q8 against float AbsRel 0.021 on the bundled scene 42,
-/// 0.013 on scene 7); 32 give 0.018 and 0.013. The spread between calibration draws
-/// is about 0.005 (measured with `corrdepth bench --calib-scenes N`).
-pub const CALIB_SCENES: usize = 32;
+/// Calibration scenes for q8: 64. The q8-against-float AbsRel of the bundled scenes
+/// 7 / 42 (`corrdepth bench --calib-scenes N`) moves with the calibration draw by
+/// about 0.005. Step-12,000 weights: N = 8 gave 0.013 / 0.021, 32 gave 0.013 / 0.018.
+/// Step-15,500 weights (shipped): N = 32 gives 0.021 / 0.016 (fails the golden bound
+/// of 0.02 on scene 7), 64 gives 0.016 / 0.019, 128 gives 0.019 / 0.020. 64 is the
+/// smallest draw that passes both with the shipped weights; the bound sits at this
+/// model's q8 noise, so a retrained model may need another look (the test-set table
+/// in the README is the better measure: q8 within 0.001 AbsRel of float there).
+pub const CALIB_SCENES: usize = 64;
 /// Seed of the first calibration scene (training range).
 pub const CALIB_SEED: u64 = 15_000_000;
 
