@@ -15,7 +15,7 @@ use crate::corenet::CoreNet;
 use crate::io::Manifest;
 use crate::metrics::{compute, Metrics};
 use crate::parallax::{label, parallax_map, Binned, EDGES};
-use crate::pipeline::{estimate, load_tuple, Net};
+use crate::pipeline::{estimate_views, load_tuple, Net};
 use crate::reference::cameras;
 use crate::supervision::low_res_depth;
 use crate::synth::{generate, SynthConfig};
@@ -154,7 +154,12 @@ pub fn compare(
                 Contender::Reference(w) => Net::Reference(w),
                 Contender::Core(_, core) => Net::Core(core),
             };
-            let e = estimate(&m, &dir, 0, &mut net)
+            anyhow::ensure!(
+                net.spec()? == spec,
+                "{} has another spec than the float reference",
+                names[ci]
+            );
+            let e = estimate_views(views.clone(), &mut net)
                 .with_context(|| format!("{} on scene {}", names[ci], d.display()))?;
             let sm = e.metrics.with_context(|| {
                 format!(
@@ -205,14 +210,15 @@ pub fn compare(
         "baseline: triangulated flow init".to_string(),
         format!("baseline: median constant ({median:.2} m)"),
     ]);
+    // Per-tuple rows -> the mean of each column.
+    let mean_columns = |v: &Vec<Vec<f64>>| -> Vec<f64> {
+        let k = v.first().map_or(0, Vec::len);
+        (0..k)
+            .map(|j| v.iter().map(|r| r[j]).sum::<f64>() / v.len() as f64)
+            .collect()
+    };
     for (i, name) in all_names.enumerate() {
         let metrics = Metrics::mean(&finals[i]).context("no tuple had ground truth")?;
-        let mean_columns = |v: &Vec<Vec<f64>>| -> Vec<f64> {
-            let k = v.first().map_or(0, Vec::len);
-            (0..k)
-                .map(|j| v.iter().map(|r| r[j]).sum::<f64>() / v.len() as f64)
-                .collect()
-        };
         let iter_abs_rel = iters.get(i).map_or(Vec::new(), mean_columns);
         let iter_abs_rel_full = iters_full.get(i).map_or(Vec::new(), mean_columns);
         rows.push(Row {

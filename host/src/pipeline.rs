@@ -70,14 +70,28 @@ pub fn load_tuple(m: &Manifest, dir: &Path, t: usize, spec: &Spec) -> Result<Vec
         .collect()
 }
 
+impl Net<'_> {
+    /// The spec of the network.
+    pub fn spec(&self) -> Result<Spec> {
+        Ok(match self {
+            Net::Reference(w) => w.spec,
+            Net::Core(c) => *c.engine()?.spec(),
+        })
+    }
+}
+
 /// Runs `net` on tuple `t` of a scene folder.
 pub fn estimate(m: &Manifest, dir: &Path, t: usize, net: &mut Net<'_>) -> Result<Estimate> {
-    let spec = match net {
-        Net::Reference(w) => w.spec,
-        Net::Core(c) => *c.engine()?.spec(),
-    };
+    let views = load_tuple(m, dir, t, &net.spec()?)?;
+    estimate_views(views, net)
+}
+
+/// Runs `net` on loaded views (reference first, fitted to the spec's size as
+/// [`load_tuple`] returns them), so that callers comparing several networks on
+/// one tuple decode its images once.
+pub fn estimate_views(views: Vec<View>, net: &mut Net<'_>) -> Result<Estimate> {
+    let spec = net.spec()?;
     let (ww, hh) = (spec.width as usize, spec.height as usize);
-    let views = load_tuple(m, dir, t, &spec)?;
     let (depth, low_depths, full_depths) = match net {
         Net::Reference(w) => {
             let input = Input {
