@@ -12,10 +12,11 @@
 //!   [`crate::train::TRAIN_SEEDS`]+), so the baseline sees nothing of the test set.
 
 use crate::corenet::CoreNet;
-use crate::io::Manifest;
+use crate::datasets::open_scene;
 use crate::metrics::{compute, Metrics};
 use crate::parallax::{label, parallax_map, Binned, EDGES};
 use crate::pipeline::{estimate_views, load_tuple, Net};
+use crate::plane_sweep::{plane_sweep, SweepConfig};
 use crate::reference::cameras;
 use crate::supervision::low_res_depth;
 use crate::synth::{generate, SynthConfig};
@@ -98,6 +99,27 @@ pub fn median_training_depth(width: usize, height: usize, n: u64) -> f32 {
     all[mid]
 }
 
+/// The median valid ground-truth depth (metres) over every frame with depth of a
+/// scene (e.g. a real data set's training split), each fitted to `width x height`.
+pub fn median_scene_depth(scene: &Path, width: usize, height: usize) -> Result<f32> {
+    let (m, dir) = open_scene(scene)?;
+    let mut all = Vec::new();
+    for i in 0..m.frames.len() {
+        if m.frames[i].depth.is_some() {
+            let v = crate::io::load_view(&m, &dir, i)?.fit(width, height);
+            all.extend(v.depth.unwrap_or_default().into_iter().filter(|d| *d > 0.0));
+        }
+    }
+    anyhow::ensure!(
+        !all.is_empty(),
+        "{} has no ground-truth depth",
+        scene.display()
+    );
+    let mid = all.len() / 2;
+    all.select_nth_unstable_by(mid, f32::total_cmp);
+    Ok(all[mid])
+}
+
 /// A network under comparison: a row name and how to run it.
 pub enum Contender<'a> {
     /// The candle float reference.
@@ -106,14 +128,15 @@ pub enum Contender<'a> {
     Core(String, CoreNet),
 }
 
-/// Evaluates every contender and both baselines on tuple 0 of every scene folder in
-/// `dirs`; `tick` is called once per scene. The baselines come from the first
-/// contender, which must be the reference. Rows: contenders in order, then the
-/// triangulated-init and median-constant baselines.
+/// Evaluates every contender and the three baselines on every tuple of every scene in
+/// `dirs`; `tick` is called once per tuple. The triangulated-init baseline comes from
+/// the first contender, which must be the reference. Rows: contenders in order, then
+/// the triangulated-init, plane-sweep ([`crate::plane_sweep`]) and constant baselines.
 pub fn compare(
     dirs: &[PathBuf],
     contenders: &mut [Contender<'_>],
     median: f32,
+    sweep: &SweepConfig,
     mut tick: impl FnMut(),
 ) -> Result<Vec<Row>> {
     let names: Vec<String> = contenders
@@ -130,84 +153,99 @@ pub fn compare(
     };
     let spec = first.spec;
     let n = contenders.len();
-    let mut finals: Vec<Vec<Metrics>> = vec![Vec::new(); n + 2];
-    let mut binned: Vec<Binned> = vec![Binned::default(); n + 2];
+    // Rows: the contenders, then the baselines (triangulated init, plane sweep, constant).
+    let mut finals: Vec<Vec<Metrics>> = vec![Vec::new(); n + 3];
+    let mut binned: Vec<Binned> = vec![Binned::default(); n + 3];
     let mut iters: Vec<Vec<Vec<f64>>> = vec![Vec::new(); n];
     let mut iters_full: Vec<Vec<Vec<f64>>> = vec![Vec::new(); n];
     for d in dirs {
-        let (m, dir) = Manifest::load(d)?;
-        let views = load_tuple(&m, &dir, 0, &spec)?;
-        let gt = views[0].depth.as_deref().with_context(|| {
-            format!(
-                "scene {} has no ground truth for its reference view",
-                d.display()
-            )
-        })?;
-        let cams = cameras(
-            &views.iter().map(|v| v.k).collect::<Vec<_>>(),
-            &views.iter().map(|v| v.pose).collect::<Vec<_>>(),
-        )
-        .with_context(|| format!("cameras of scene {}", d.display()))?;
-        let par = parallax_map(gt, views[0].width, views[0].height, &cams);
-        for (ci, c) in contenders.iter_mut().enumerate() {
-            let mut net = match c {
-                Contender::Reference(w) => Net::Reference(w),
-                Contender::Core(_, core) => Net::Core(core),
-            };
-            anyhow::ensure!(
-                net.spec()? == spec,
-                "{} has another spec than the float reference",
-                names[ci]
-            );
-            let e = estimate_views(views.clone(), &mut net)
-                .with_context(|| format!("{} on scene {}", names[ci], d.display()))?;
-            let sm = e.metrics.with_context(|| {
+        let (m, dir) = open_scene(d)?;
+        for t in 0..m.tuples.len() {
+            let views = load_tuple(&m, &dir, t, &spec)?;
+            let gt = views[0].depth.as_deref().with_context(|| {
                 format!(
                     "scene {} has no ground truth for its reference view",
                     d.display()
                 )
             })?;
-            finals[ci].push(sm.final_depth);
-            binned[ci].add(&e.depth, gt, &par);
-            let mut it = vec![sm.init_low.map_or(f64::NAN, |m| m.abs_rel)];
-            it.extend(
-                sm.iterations_low
-                    .iter()
-                    .map(|m| m.map_or(f64::NAN, |m| m.abs_rel)),
-            );
-            iters[ci].push(it);
-            if !sm.iterations_full.is_empty() {
-                iters_full[ci].push(
-                    sm.iterations_full
-                        .iter()
-                        .map(|m| m.map_or(f64::NAN, |m| m.abs_rel))
-                        .collect(),
-                );
-            }
-            if ci == 0 {
-                let (w, h) = (e.view.width, e.view.height);
-                let (lw, lh, _) = low_res_depth(gt, w, h, 8);
+            let cams = cameras(
+                &views.iter().map(|v| v.k).collect::<Vec<_>>(),
+                &views.iter().map(|v| v.pose).collect::<Vec<_>>(),
+            )
+            .with_context(|| format!("cameras of scene {}", d.display()))?;
+            let par = parallax_map(gt, views[0].width, views[0].height, &cams);
+            for (ci, c) in contenders.iter_mut().enumerate() {
+                let mut net = match c {
+                    Contender::Reference(w) => Net::Reference(w),
+                    Contender::Core(_, core) => Net::Core(core),
+                };
                 anyhow::ensure!(
-                    lw * 8 == w && lh * 8 == h,
-                    "the input size {w}x{h} is not a multiple of 8"
+                    net.spec()? == spec,
+                    "{} has another spec than the float reference",
+                    names[ci]
                 );
-                let up = upsample_bilinear(&e.low_depths[0], lw, lh, 8);
-                if let Some(mm) = compute(&up, gt) {
-                    finals[n].push(mm);
+                let e = estimate_views(views.clone(), &mut net)
+                    .with_context(|| format!("{} on scene {}", names[ci], d.display()))?;
+                let sm = e.metrics.with_context(|| {
+                    format!(
+                        "scene {} has no ground truth for its reference view",
+                        d.display()
+                    )
+                })?;
+                finals[ci].push(sm.final_depth);
+                binned[ci].add(&e.depth, gt, &par);
+                let mut it = vec![sm.init_low.map_or(f64::NAN, |m| m.abs_rel)];
+                it.extend(
+                    sm.iterations_low
+                        .iter()
+                        .map(|m| m.map_or(f64::NAN, |m| m.abs_rel)),
+                );
+                iters[ci].push(it);
+                if !sm.iterations_full.is_empty() {
+                    iters_full[ci].push(
+                        sm.iterations_full
+                            .iter()
+                            .map(|m| m.map_or(f64::NAN, |m| m.abs_rel))
+                            .collect(),
+                    );
                 }
-                binned[n].add(&up, gt, &par);
-                let constant = vec![median; gt.len()];
-                if let Some(mm) = compute(&constant, gt) {
-                    finals[n + 1].push(mm);
+                if ci == 0 {
+                    let (w, h) = (e.view.width, e.view.height);
+                    let (lw, lh, _) = low_res_depth(gt, w, h, 8);
+                    anyhow::ensure!(
+                        lw * 8 == w && lh * 8 == h,
+                        "the input size {w}x{h} is not a multiple of 8"
+                    );
+                    let up = upsample_bilinear(&e.low_depths[0], lw, lh, 8);
+                    if let Some(mm) = compute(&up, gt) {
+                        finals[n].push(mm);
+                    }
+                    binned[n].add(&up, gt, &par);
+                    let swept = plane_sweep(&views, sweep);
+                    if let Some(mm) = compute(&swept, gt) {
+                        finals[n + 1].push(mm);
+                    }
+                    binned[n + 1].add(&swept, gt, &par);
+                    let constant = vec![median; gt.len()];
+                    if let Some(mm) = compute(&constant, gt) {
+                        finals[n + 2].push(mm);
+                    }
+                    binned[n + 2].add(&constant, gt, &par);
                 }
-                binned[n + 1].add(&constant, gt, &par);
             }
+            tick();
         }
-        tick();
     }
     let mut rows = Vec::new();
     let all_names = names.iter().cloned().chain([
         "baseline: triangulated flow init".to_string(),
+        format!(
+            "baseline: plane sweep (ZNCC {w}x{w}, {p} planes {a}-{b} m)",
+            w = sweep.window,
+            p = sweep.planes,
+            a = sweep.near,
+            b = sweep.far
+        ),
         format!("baseline: median constant ({median:.2} m)"),
     ]);
     // Per-tuple rows -> the mean of each column.

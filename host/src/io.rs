@@ -21,6 +21,11 @@
 //!   0.001 for millimetre PNGs as in ScanNet/TUM). 0 or non-finite = no value.
 //! - `k` in pixels at the image's resolution, pixel centres at integers.
 //! - `pose` is camera-to-world, row-major.
+//! - Optional per frame: `depth_invalid` (a stored value meaning no depth, e.g. 65535
+//!   in 7-Scenes) and `depth_k` (the depth map's own intrinsics when its size differs
+//!   from the image's, as in ScanNet exports).
+//! - Paths may be absolute: `corrdepth import` writes manifests that point at a
+//!   dataset's original files instead of copying them.
 //! - `seed` is present for synthetic scenes only.
 
 use anyhow::{bail, Context, Result};
@@ -44,6 +49,15 @@ pub struct FrameEntry {
     /// Metres per stored depth unit.
     #[serde(default = "one")]
     pub depth_scale: f64,
+    /// A stored depth value that means "no value" besides 0 (7-Scenes writes 65535).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub depth_invalid: Option<f64>,
+    /// Intrinsics of the depth map when it has another size than the image (ScanNet
+    /// exports 640x480 depth beside 1296x968 colour); the depth is then resampled onto
+    /// the image's pixel grid through the two intrinsics (same camera centre and pose,
+    /// nearest depth pixel). Absent: the depth map is the image's size.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub depth_k: Option<[f64; 4]>,
     /// Intrinsics `(fx, fy, cx, cy)`, pixels.
     pub k: [f64; 4],
     /// Camera-to-world, row-major 4x4.
@@ -304,8 +318,13 @@ pub fn parse_npy(bytes: &[u8]) -> Result<(usize, usize, Vec<f32>)> {
 }
 
 /// Reads a depth map in metres: `.npy` (f32/f64) or a 16-bit PNG, times `scale`.
-/// Returns `(width, height, depth)`; no-value pixels are 0.
-pub fn read_depth(path: &Path, scale: f64) -> Result<(usize, usize, Vec<f32>)> {
+/// Returns `(width, height, depth)`; no-value pixels (stored 0, non-finite, or equal to
+/// `invalid`) are 0.
+pub fn read_depth(
+    path: &Path,
+    scale: f64,
+    invalid: Option<f64>,
+) -> Result<(usize, usize, Vec<f32>)> {
     let ext = path
         .extension()
         .and_then(|e| e.to_str())
@@ -336,7 +355,7 @@ pub fn read_depth(path: &Path, scale: f64) -> Result<(usize, usize, Vec<f32>)> {
         .into_iter()
         .map(|v| {
             let d = (v as f64 * scale) as f32;
-            if d.is_finite() && d > 0.0 {
+            if d.is_finite() && d > 0.0 && Some(v as f64) != invalid {
                 d
             } else {
                 0.0
@@ -369,11 +388,12 @@ pub fn load_view(m: &Manifest, dir: &Path, i: usize) -> Result<View> {
     let (w, h, rgb) = read_rgb8(&dir.join(&f.image))?;
     let depth = match &f.depth {
         Some(p) => {
-            let (dw, dh, d) = read_depth(&dir.join(p), f.depth_scale)?;
-            if (dw, dh) != (w, h) {
-                bail!("frame {i}: depth is {dw}x{dh} but the image is {w}x{h}");
+            let (dw, dh, d) = read_depth(&dir.join(p), f.depth_scale, f.depth_invalid)?;
+            match f.depth_k {
+                Some(dk) => Some(resample_depth(&d, dw, dh, &dk, w, h, &f.k)),
+                None if (dw, dh) == (w, h) => Some(d),
+                None => bail!("frame {i}: depth is {dw}x{dh} but the image is {w}x{h} (and the frame has no depth_k)"),
             }
-            Some(d)
         }
         None => None,
     };
@@ -385,6 +405,33 @@ pub fn load_view(m: &Manifest, dir: &Path, i: usize) -> Result<View> {
         k: f.k,
         pose: f.pose,
     })
+}
+
+/// Resamples a `dw x dh` depth map with intrinsics `dk` onto a `w x h` grid with
+/// intrinsics `k` of the same camera (same centre and orientation): image pixel
+/// `(u, v)` takes the nearest depth pixel on its ray, `dk (K^-1 (u, v, 1))`; rays that
+/// leave the depth map get 0 (no value).
+pub fn resample_depth(
+    d: &[f32],
+    dw: usize,
+    dh: usize,
+    dk: &[f64; 4],
+    w: usize,
+    h: usize,
+    k: &[f64; 4],
+) -> Vec<f32> {
+    let mut out = vec![0.0f32; w * h];
+    for v in 0..h {
+        for u in 0..w {
+            let x = (u as f64 - k[2]) / k[0] * dk[0] + dk[2];
+            let y = (v as f64 - k[3]) / k[1] * dk[1] + dk[3];
+            let (xi, yi) = (x.round(), y.round());
+            if xi >= 0.0 && yi >= 0.0 && (xi as usize) < dw && (yi as usize) < dh {
+                out[v * w + u] = d[yi as usize * dw + xi as usize];
+            }
+        }
+    }
+    out
 }
 
 impl View {

@@ -17,12 +17,14 @@
 
 pub mod accuracy;
 pub mod corenet;
+pub mod datasets;
 pub mod export;
 pub mod golden;
 pub mod io;
 pub mod metrics;
 pub mod parallax;
 pub mod pipeline;
+pub mod plane_sweep;
 pub mod reference;
 pub mod report;
 pub mod rng;
@@ -30,6 +32,7 @@ pub mod scene;
 pub mod supervision;
 pub mod synth;
 pub mod train;
+pub mod training_data;
 pub mod viz;
 pub mod weights;
 

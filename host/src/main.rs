@@ -6,10 +6,11 @@ use clap::{Parser, Subcommand};
 use corrdepth_core::spec::{conv_macs, corr_macs, layers, param_count, Spec};
 use corrdepth_core::Precision;
 use corrdepth_host::corenet::CoreNet;
+use corrdepth_host::datasets::open_scene;
 use corrdepth_host::export::{
     calibrate, calibration_inputs, export_float, export_q8, layer_errors, CALIB_SCENES, CALIB_SEED,
 };
-use corrdepth_host::io::{write_all_atomic, write_atomic, Manifest};
+use corrdepth_host::io::{write_all_atomic, write_atomic};
 use corrdepth_host::metrics::Metrics;
 use corrdepth_host::pipeline::{estimate, outputs, Net};
 use corrdepth_host::scene::{scene_dir_name, write_scene};
@@ -59,6 +60,20 @@ enum Command {
         /// Replace scene folders that already exist.
         #[arg(long)]
         force: bool,
+    },
+    /// Import a real RGB-D sequence in its native layout: writes OUT/manifest.json
+    /// pointing at the original files (no copies), with tuples chosen from the poses.
+    Import {
+        /// `7scenes`, `tum`, `scannet` or `redwood` (also ICL-NUIM / Open3D).
+        #[arg(long)]
+        format: String,
+        /// The dataset folder.
+        src: PathBuf,
+        /// Output scene folder (its manifest.json is written).
+        #[arg(long)]
+        out: PathBuf,
+        #[command(flatten)]
+        select: SelectionArgs,
     },
     /// Parameters and multiply-accumulates per stage of a spec.
     Info {
@@ -132,6 +147,8 @@ enum Command {
         /// the single-example step of the shipped run. May change on --resume.
         #[arg(long, default_value_t = 1)]
         batch: u64,
+        #[command(flatten)]
+        mix: MixArgs,
     },
     /// Evaluate on every scene folder under a directory: a table of the metrics.
     Eval {
@@ -151,6 +168,13 @@ enum Command {
         /// metrics.json and iterations.png (error per refinement iteration) to OUT.
         #[arg(long, value_name = "OUT")]
         compare: Option<PathBuf>,
+        /// With --compare: the constant baseline is the median depth of this scene's
+        /// frames (a real data set's training split) instead of synthetic training scenes.
+        #[arg(long)]
+        median_scene: Option<PathBuf>,
+        /// With --compare: the plane sweep's prior depth range, metres (A..B).
+        #[arg(long, default_value = "0.5..8")]
+        sweep_range: String,
     },
     /// Export float weights to the core's weights file (f32, f16, or q8 with
     /// calibration on synthetic scenes); prints the per-layer scale and error.
@@ -237,6 +261,114 @@ struct BackendArgs {
     /// A core weights file from `corrdepth export` (its precision is used).
     #[arg(long)]
     core_weights: Option<PathBuf>,
+}
+
+/// What `corrdepth train` trains and validates on besides synthetic scenes
+/// (`corrdepth_host::training_data`).
+#[derive(clap::Args, Clone, Default)]
+struct MixArgs {
+    /// A real training scene (imported manifest or dataset folder); repeat for several.
+    #[arg(long)]
+    real: Vec<PathBuf>,
+    /// Fraction of examples drawn from the --real scenes.
+    #[arg(long, default_value_t = 0.5)]
+    real_ratio: f64,
+    /// Camera effects (exposure, vignetting, blur, noise) on the synthetic images.
+    #[arg(long)]
+    sensor_effects: bool,
+    /// A real validation scene; repeat for several. Validation on them is written to
+    /// val-real.csv, and the checkpoint with the lowest mean AbsRel over them is kept
+    /// as best.safetensors (checkpoints are chosen on validation data only).
+    #[arg(long)]
+    val_real: Vec<PathBuf>,
+    /// Start a new run from these weights (fine-tuning) instead of a seeded
+    /// initialisation; fresh optimiser state and schedule.
+    #[arg(long)]
+    init: Option<PathBuf>,
+}
+
+impl MixArgs {
+    /// The part of the run string these options add (empty when all are default).
+    fn run_string(&self) -> String {
+        let mut s = String::new();
+        if let Some(i) = &self.init {
+            s += &format!(" init={}", i.display());
+        }
+        if !self.real.is_empty() {
+            let names: Vec<String> = self.real.iter().map(|p| p.display().to_string()).collect();
+            s += &format!(" real={} ratio={}", names.join(","), self.real_ratio);
+        }
+        if self.sensor_effects {
+            s += " sensor_effects";
+        }
+        s
+    }
+
+    /// The same options as command-line flags (for the weights' note).
+    fn flags(&self) -> String {
+        let mut s = String::new();
+        if let Some(i) = &self.init {
+            s += &format!(" --init {}", i.display());
+        }
+        for r in &self.real {
+            s += &format!(" --real {}", r.display());
+        }
+        if !self.real.is_empty() {
+            s += &format!(" --real-ratio {}", self.real_ratio);
+        }
+        if self.sensor_effects {
+            s += " --sensor-effects";
+        }
+        s
+    }
+}
+
+/// How tuples are chosen from a sequence's poses (`corrdepth_host::datasets::tuples`).
+#[derive(clap::Args)]
+struct SelectionArgs {
+    /// Inclusive frame range A..B (positions in capture order) for references and
+    /// sources, e.g. a split.
+    #[arg(long)]
+    frames: Option<String>,
+    /// A reference every N frames, from the first of the range.
+    #[arg(long, default_value_t = 10)]
+    every: usize,
+    /// Fixed sources, this many frames before the reference (comma-separated, e.g.
+    /// 10,20); the pose thresholds below are then not used.
+    #[arg(long, value_delimiter = ',')]
+    back: Vec<usize>,
+    /// Baseline range reference-source, metres (A..B).
+    #[arg(long, default_value = "0.05..0.5")]
+    baseline: String,
+    /// Largest rotation reference-source, degrees.
+    #[arg(long, default_value_t = 20.0)]
+    max_rotation: f64,
+    /// `earlier` (online: sources before the reference) or `both`.
+    #[arg(long, default_value = "earlier")]
+    sides: String,
+    /// Sources per tuple (pose-based selection).
+    #[arg(long, default_value_t = 2)]
+    sources: usize,
+}
+
+impl SelectionArgs {
+    fn selection(&self) -> Result<corrdepth_host::datasets::Selection> {
+        use corrdepth_host::datasets::tuples::{parse_float_range, parse_range};
+        use corrdepth_host::datasets::{Selection, Sides};
+        Ok(Selection {
+            frames: self.frames.as_deref().map(parse_range).transpose()?,
+            every: self.every,
+            back: self.back.clone(),
+            baseline: parse_float_range(&self.baseline)?,
+            max_rotation: self.max_rotation,
+            sides: match self.sides.as_str() {
+                "earlier" => Sides::Earlier,
+                "both" => Sides::Both,
+                o => bail!("--sides must be `earlier` or `both`, got `{o}`"),
+            },
+            sources: self.sources,
+        })
+    }
 }
 
 /// The shipped float weights, used when --weights is not given.
@@ -382,10 +514,12 @@ fn train_cmd(
     val_scenes: u64,
     resume: bool,
     until: Option<u64>,
+    mix: &MixArgs,
 ) -> Result<()> {
     use corrdepth_host::train::{
-        batch_gradients, learning_rate, train_example, validate, AdamW, VAL_SEEDS,
+        batch_gradients, eval_example, learning_rate, validate, AdamW, VAL_SEEDS,
     };
+    use corrdepth_host::training_data::{DataMix, RealSet};
     use std::io::Write;
     let wpath = out.join("weights.safetensors");
     let opath = out.join("optim.safetensors");
@@ -401,6 +535,11 @@ fn train_cmd(
         // original run string.
         run += &format!(" batch={batch}");
     }
+    run += &mix.run_string();
+    anyhow::ensure!(
+        (0.0..=1.0).contains(&mix.real_ratio),
+        "--real-ratio must be in 0..=1"
+    );
     let (mut w, mut opt) = if resume {
         let w = Weights::load(&wpath)?;
         if w.spec != spec_v {
@@ -432,7 +571,13 @@ fn train_cmd(
                 wpath.display()
             );
         }
-        let w = Weights::init(&spec_v, seed)?;
+        let w = match &mix.init {
+            Some(p) => Weights::load(p)?,
+            None => Weights::init(&spec_v, seed)?,
+        };
+        if w.spec != spec_v {
+            bail!("--init weights hold another spec than `{spec}`");
+        }
         let o = AdamW::new(&w)?;
         (w, o)
     };
@@ -477,15 +622,32 @@ fn train_cmd(
         supersample: 2,
     };
     let val: Vec<_> = (0..val_scenes)
-        .map(|i| generate(&cfg, VAL_SEEDS + i))
+        .map(|i| eval_example(&generate(&cfg, VAL_SEEDS + i), views))
         .collect();
-    let data_seed = seed;
+    let mut val_real = Vec::new();
+    for p in &mix.val_real {
+        val_real.extend(RealSet::open(p)?.eval_examples(views, ww, hh)?);
+    }
+    let val_real_path = out.join("val-real.csv");
+    let data = DataMix {
+        width: ww,
+        height: hh,
+        views,
+        seed,
+        ratio: mix.real_ratio,
+        real: mix
+            .real
+            .iter()
+            .map(|p| RealSet::open(p))
+            .collect::<Result<_>>()?,
+        sensor_effects: mix.sensor_effects,
+    };
     // Example `step * batch + j` is the j-th of step `step`: with batch 1 the
     // example of step `step`, and a batch raised on resume never repeats one.
     let (tx, rx) = std::sync::mpsc::sync_channel(3 * batch as usize);
     std::thread::spawn(move || {
         for i in start * batch..steps * batch {
-            if tx.send(train_example(ww, hh, views, data_seed, i)).is_err() {
+            if tx.send(data.example(i)).is_err() {
                 break;
             }
         }
@@ -512,7 +674,7 @@ fn train_cmd(
     pb.set_length(stop);
     for step in start..stop {
         let exs = (0..batch)
-            .map(|_| rx.recv().context("the data thread stopped"))
+            .map(|_| rx.recv().context("the data thread stopped")?)
             .collect::<Result<Vec<_>>>()?;
         let (fl, dl, grads) = batch_gradients(&w, &exs, ww, hh)?;
         let lv = (fl + dl) as f64;
@@ -552,7 +714,10 @@ fn train_cmd(
         pb.inc(1);
         if (step + 1) % val_every == 0 || step + 1 == steps {
             w.trained = true;
-            w.note = format!("corrdepth train --spec {spec} --seed {seed} --lr {lr} --warmup {warmup} --steps {steps}{batch_arg}: step {}", step + 1);
+            w.note = format!("corrdepth train --spec {spec} --seed {seed} --lr {lr} --warmup {warmup} --steps {steps}{batch_arg}{}: step {}", mix.flags(), step + 1);
+            if !val_real.is_empty() {
+                validate_real(&w, &val_real, step + 1, &val_real_path, out)?;
+            }
             let (m, iters) = validate(&w, &val)?;
             let it: Vec<String> = iters.iter().map(|m| format!("{:.4}", m.abs_rel)).collect();
             let row = format!(
@@ -587,7 +752,7 @@ fn train_cmd(
     if stop < steps && stop > start && !stop.is_multiple_of(val_every) {
         // Stopped early by --until: checkpoint here (no validation).
         w.trained = true;
-        w.note = format!("corrdepth train --spec {spec} --seed {seed} --lr {lr} --warmup {warmup} --steps {steps}{batch_arg}: step {stop}");
+        w.note = format!("corrdepth train --spec {spec} --seed {seed} --lr {lr} --warmup {warmup} --steps {steps}{batch_arg}{}: step {stop}", mix.flags());
         let (wb, ob) = (w.to_bytes()?, opt.to_bytes(&run)?);
         write_all_atomic(&[(wpath.clone(), &wb[..]), (opath.clone(), &ob[..])])?;
         draw_curve(out)?;
@@ -596,6 +761,61 @@ fn train_cmd(
         "trained to step {stop} of {steps}; weights in {}",
         wpath.display()
     );
+    Ok(())
+}
+
+/// Validation on the real validation tuples: a row of val-real.csv, and
+/// best.safetensors (+ best.txt) when the mean AbsRel is the lowest so far.
+fn validate_real(
+    w: &Weights,
+    examples: &[corrdepth_host::train::Example],
+    step: u64,
+    csv: &Path,
+    out: &Path,
+) -> Result<()> {
+    let (m, iters) = corrdepth_host::train::validate(w, examples)?;
+    let it: Vec<String> = iters.iter().map(|m| format!("{:.4}", m.abs_rel)).collect();
+    let mut text = std::fs::read_to_string(csv).unwrap_or_else(|_| {
+        "step,abs_rel,abs,sq_rel,rmse,delta1,delta2,delta3,iter_abs_rel\n".to_string()
+    });
+    let best_before = text
+        .lines()
+        .skip(1)
+        .filter(|l| {
+            l.split(',')
+                .next()
+                .and_then(|v| v.parse::<u64>().ok())
+                .is_some_and(|s| s < step)
+        })
+        .filter_map(|l| l.split(',').nth(1).and_then(|v| v.parse::<f64>().ok()))
+        .fold(f64::INFINITY, f64::min);
+    text += &format!(
+        "{step},{:.5},{:.5},{:.5},{:.5},{:.4},{:.4},{:.4},{}\n",
+        m.abs_rel,
+        m.abs,
+        m.sq_rel,
+        m.rmse,
+        m.delta1,
+        m.delta2,
+        m.delta3,
+        it.join(";")
+    );
+    write_atomic(csv, text.as_bytes())?;
+    println!(
+        "step {step}: real val AbsRel {:.4} d<1.25 {:.1}% ({} tuples)",
+        m.abs_rel,
+        100.0 * m.delta1,
+        examples.len()
+    );
+    if m.abs_rel < best_before {
+        write_all_atomic(&[
+            (out.join("best.safetensors"), &w.to_bytes()?[..]),
+            (
+                out.join("best.txt"),
+                format!("step {step}: real validation AbsRel {:.5}\n", m.abs_rel).as_bytes(),
+            ),
+        ])?;
+    }
     Ok(())
 }
 
@@ -688,9 +908,17 @@ fn draw_curve(out: &Path) -> Result<()> {
 }
 
 /// `corrdepth eval --compare`: see [`corrdepth_host::accuracy`].
-fn compare_cmd(w: &Weights, net: &WeightArgs, dirs: &[PathBuf], out: &Path) -> Result<()> {
+fn compare_cmd(
+    w: &Weights,
+    net: &WeightArgs,
+    dirs: &[PathBuf],
+    out: &Path,
+    median_scene: Option<&Path>,
+    sweep: &corrdepth_host::plane_sweep::SweepConfig,
+) -> Result<()> {
     use corrdepth_host::accuracy::{
-        compare, markdown, median_training_depth, write_report, Contender, MEDIAN_SCENES,
+        compare, markdown, median_scene_depth, median_training_depth, write_report, Contender,
+        MEDIAN_SCENES,
     };
     let mut contenders = vec![Contender::Reference(w)];
     for p in ["f16", "q8"] {
@@ -701,12 +929,19 @@ fn compare_cmd(w: &Weights, net: &WeightArgs, dirs: &[PathBuf], out: &Path) -> R
         };
         contenders.push(Contender::Core(format!("core {p}"), CoreNet::new(&bytes)?));
     }
-    let sp = spinner("median depth of the training scenes");
-    let median =
-        median_training_depth(w.spec.width as usize, w.spec.height as usize, MEDIAN_SCENES);
+    let sp = spinner("median depth of the training data");
+    let (ww, hh) = (w.spec.width as usize, w.spec.height as usize);
+    let median = match median_scene {
+        Some(s) => median_scene_depth(s, ww, hh)?,
+        None => median_training_depth(ww, hh, MEDIAN_SCENES),
+    };
     sp.finish_and_clear();
-    let pb = bar(dirs.len() as u64, "comparing");
-    let rows = compare(dirs, &mut contenders, median, || pb.inc(1))?;
+    let mut total = 0u64;
+    for d in dirs {
+        total += open_scene(d)?.0.tuples.len() as u64;
+    }
+    let pb = bar(total, "comparing");
+    let rows = compare(dirs, &mut contenders, median, sweep, || pb.inc(1))?;
     pb.finish_and_clear();
     print!("{}", markdown(&rows));
     write_report(out, &rows, &w.note)?;
@@ -853,15 +1088,19 @@ fn benchmarks_cmd(
     Ok(())
 }
 
+/// The scenes under `root`: `root` itself when it is a scene (manifest.json or a
+/// dataset layout), else its sub-folders that are.
 fn scene_dirs(root: &Path) -> Result<Vec<PathBuf>> {
+    use corrdepth_host::datasets::detect;
     let mut dirs: Vec<PathBuf> = std::fs::read_dir(root)
         .with_context(|| format!("cannot list {}", root.display()))?
         .filter_map(|e| e.ok().map(|e| e.path()))
-        .filter(|p| p.join("manifest.json").is_file())
+        .filter(|p| p.join("manifest.json").is_file() || detect(p).is_some())
         .collect();
     dirs.sort();
-    if root.join("manifest.json").is_file() {
-        dirs.insert(0, root.to_path_buf());
+    if root.join("manifest.json").is_file() || detect(root).is_some() {
+        // The folder is a scene itself (a manifest or a dataset layout).
+        dirs = vec![root.to_path_buf()];
     }
     if dirs.is_empty() {
         bail!(
@@ -923,6 +1162,26 @@ fn run(cli: Cli) -> Result<()> {
             println!("wrote {count} scene(s) to {}", out.display());
             Ok(())
         }
+        Command::Import {
+            format,
+            src,
+            out,
+            select,
+        } => {
+            let f: corrdepth_host::datasets::Format = format.parse()?;
+            let sel = select.selection()?;
+            let m = corrdepth_host::datasets::import(f, &src, &sel)?;
+            let text = serde_json::to_string_pretty(&m)? + "\n";
+            write_atomic(&out.join("manifest.json"), text.as_bytes())?;
+            println!(
+                "wrote {} ({} frames, {} tuples: {})",
+                out.join("manifest.json").display(),
+                m.frames.len(),
+                m.tuples.len(),
+                sel.describe()
+            );
+            Ok(())
+        }
         Command::Info { spec, layers } => {
             let s = spec_by_name(&spec)?;
             info(&s, &spec, layers);
@@ -936,7 +1195,7 @@ fn run(cli: Cli) -> Result<()> {
             backend,
         } => {
             let w = load_weights(&net)?;
-            let (m, dir) = Manifest::load(&scene)?;
+            let (m, dir) = open_scene(&scene)?;
             let mut core = make_core(&w, &net, &backend)?;
             let pb = spinner("estimating depth");
             let e = match core.as_mut() {
@@ -1005,6 +1264,7 @@ fn run(cli: Cli) -> Result<()> {
             until,
             compare_log,
             batch,
+            mix,
         } => {
             train_cmd(
                 &out,
@@ -1018,6 +1278,7 @@ fn run(cli: Cli) -> Result<()> {
                 val_scenes,
                 resume,
                 until,
+                &mix,
             )?;
             match compare_log {
                 Some(p) => compare_logs(&out.join("log.csv"), &p),
@@ -1030,6 +1291,8 @@ fn run(cli: Cli) -> Result<()> {
             backend,
             json,
             compare,
+            median_scene,
+            sweep_range,
         } => {
             let w = load_weights(&net)?;
             let dirs = scene_dirs(&scenes)?;
@@ -1041,47 +1304,75 @@ fn run(cli: Cli) -> Result<()> {
                 {
                     bail!("--compare runs every backend itself: drop --backend, --precision, --core-weights and --json (it writes metrics.json)");
                 }
-                return compare_cmd(&w, &net, &dirs, &out);
+                let (near, far) =
+                    corrdepth_host::datasets::tuples::parse_float_range(&sweep_range)?;
+                anyhow::ensure!(near > 0.0 && far > near, "--sweep-range needs 0 < A < B");
+                let sweep = corrdepth_host::plane_sweep::SweepConfig {
+                    near,
+                    far,
+                    ..Default::default()
+                };
+                return compare_cmd(&w, &net, &dirs, &out, median_scene.as_deref(), &sweep);
             }
             let mut core = make_core(&w, &net, &backend)?;
-            let pb = bar(dirs.len() as u64, "evaluating");
+            let scenes: Vec<_> = dirs
+                .iter()
+                .map(|d| open_scene(d).map(|(m, dir)| (d, m, dir)))
+                .collect::<Result<_>>()?;
+            let total: usize = scenes.iter().map(|s| s.1.tuples.len()).sum();
+            let pb = bar(total as u64, "evaluating");
+            // One row per tuple: (scene, tuple, reference frame, metrics).
             let mut rows = Vec::new();
-            for d in &dirs {
-                let (m, dir) = Manifest::load(d)?;
-                let e = match core.as_mut() {
-                    Some(c) => estimate(&m, &dir, 0, &mut Net::Core(c)),
-                    None => estimate(&m, &dir, 0, &mut Net::Reference(&w)),
+            for (d, m, dir) in &scenes {
+                let name = d
+                    .file_name()
+                    .map(|n| n.to_string_lossy().into_owned())
+                    .unwrap_or_default();
+                for t in 0..m.tuples.len() {
+                    let e = match core.as_mut() {
+                        Some(c) => estimate(m, dir, t, &mut Net::Core(c)),
+                        None => estimate(m, dir, t, &mut Net::Reference(&w)),
+                    }
+                    .with_context(|| format!("scene {} tuple {t}", d.display()))?;
+                    let mm = e.metrics.with_context(|| {
+                        format!(
+                            "scene {} tuple {t}: no ground truth for its reference view",
+                            d.display()
+                        )
+                    })?;
+                    rows.push((name.clone(), t, m.tuples[t].reference, mm.final_depth));
+                    pb.inc(1);
                 }
-                .with_context(|| format!("scene {}", d.display()))?;
-                let mm = e.metrics.with_context(|| {
-                    format!(
-                        "scene {} has no ground truth for its reference view",
-                        d.display()
-                    )
-                })?;
-                rows.push((
-                    d.file_name()
-                        .map(|n| n.to_string_lossy().into_owned())
-                        .unwrap_or_default(),
-                    mm.final_depth,
-                ));
-                pb.inc(1);
             }
             pb.finish_and_clear();
             println!(
                 "{:<28} {:>8} {:>8} {:>8} {:>8} {:>7} {:>7} {:>7}",
-                "scene", "AbsRel", "Abs", "SqRel", "RMSE", "d<1.25", "d<1.25^2", "d<1.25^3"
+                "scene (tuples)",
+                "AbsRel",
+                "Abs",
+                "SqRel",
+                "RMSE",
+                "d<1.25",
+                "d<1.25^2",
+                "d<1.25^3"
             );
-            for (n, m) in &rows {
-                print_row(n, m);
+            for (d, _, _) in &scenes {
+                let name = d
+                    .file_name()
+                    .map(|n| n.to_string_lossy().into_owned())
+                    .unwrap_or_default();
+                let ms: Vec<Metrics> = rows.iter().filter(|r| r.0 == name).map(|r| r.3).collect();
+                if let Some(mean) = Metrics::mean(&ms) {
+                    print_row(&format!("{name} ({})", ms.len()), &mean);
+                }
             }
-            let all: Vec<Metrics> = rows.iter().map(|r| r.1).collect();
-            let mean = Metrics::mean(&all).context("no scenes")?;
-            print_row(&format!("mean of {} scenes", rows.len()), &mean);
+            let all: Vec<Metrics> = rows.iter().map(|r| r.3).collect();
+            let mean = Metrics::mean(&all).context("no tuples")?;
+            print_row(&format!("mean of {} tuples", rows.len()), &mean);
             if let Some(j) = json {
                 let doc = serde_json::json!({
                     "weights": w.note, "trained": w.trained,
-                    "scenes": rows.iter().map(|(n, m)| serde_json::json!({"scene": n, "metrics": m})).collect::<Vec<_>>(),
+                    "tuples": rows.iter().map(|(n, t, r, m)| serde_json::json!({"scene": n, "tuple": t, "reference_frame": r, "metrics": m})).collect::<Vec<_>>(),
                     "mean": mean,
                 });
                 write_atomic(&j, (serde_json::to_string_pretty(&doc)? + "\n").as_bytes())?;

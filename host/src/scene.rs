@@ -70,6 +70,8 @@ fn write_into(scene: &Scene, dir: &Path) -> Result<()> {
             image,
             depth: Some(depth),
             depth_scale: 1.0,
+            depth_invalid: None,
+            depth_k: None,
             k: f.k,
             pose: f.pose,
         });

@@ -114,7 +114,8 @@ pub fn eval_example(scene: &Scene, views: usize) -> Example {
     }
 }
 
-fn augment(rgb: &[u8], rng: &mut Rng) -> Vec<f32> {
+/// Photometric augmentation (module docs) of an 8-bit RGB image, to `[0, 1]`.
+pub fn augment(rgb: &[u8], rng: &mut Rng) -> Vec<f32> {
     let b = rng.range(0.8, 1.2) as f32;
     let c = rng.range(0.8, 1.2) as f32;
     let g = rng.range(0.8, 1.25) as f32;
@@ -416,15 +417,15 @@ pub fn learning_rate(base: f64, step: u64, warmup: u64, total: u64) -> f64 {
     }
 }
 
-/// Mean metrics of the final depth over `scenes` (and of each 1/8 iteration).
-pub fn validate(w: &Weights, scenes: &[Scene]) -> Result<(Metrics, Vec<Metrics>)> {
+/// Mean metrics of the final depth over validation `examples` (and of each 1/8
+/// iteration).
+pub fn validate(w: &Weights, examples: &[Example]) -> Result<(Metrics, Vec<Metrics>)> {
     let spec = w.spec;
     let net = Reference::new(w);
     let (ww, hh) = (spec.width as usize, spec.height as usize);
     let mut finals = Vec::new();
     let mut iters: Vec<Vec<Metrics>> = vec![Vec::new(); spec.depth_iters as usize + 1];
-    for s in scenes {
-        let ex = eval_example(s, spec.views as usize);
+    for ex in examples {
         let input = Input {
             images: ex.images.iter().map(|v| v.as_slice()).collect(),
             k: ex.k.clone(),

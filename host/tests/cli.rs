@@ -71,9 +71,13 @@ fn synth_estimate_eval() {
     let json = tmp.path().join("eval.json");
     let (ok, stdout, err) = corrdepth(&["eval", "--scenes", p(&scenes), "--json", p(&json)]);
     assert!(ok, "{err}");
-    assert!(stdout.contains("mean of 2 scenes"), "{stdout}");
+    // Every tuple of every scene (a synthetic scene has one tuple).
+    assert!(stdout.contains("mean of 2 tuples"), "{stdout}");
     let e: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).unwrap()).unwrap();
-    assert_eq!(e["scenes"].as_array().unwrap().len(), 2);
+    let rows = e["tuples"].as_array().unwrap();
+    assert_eq!(rows.len(), 2);
+    assert_eq!(rows[1]["scene"], "scene_000006");
+    assert_eq!(rows[1]["tuple"], 0);
 
     let (ok, stdout, _) = corrdepth(&["info", "--spec", "paper"]);
     assert!(ok && stdout.contains("total"));

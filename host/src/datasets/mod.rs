@@ -1,0 +1,244 @@
+//! Loaders for the layouts real RGB-D captures come in, each producing the one
+//! manifest model of [`crate::io`] (frames with image, depth, intrinsics and a
+//! camera-to-world pose; tuples chosen from the poses by [`tuples`]).
+//!
+//! | format | layout | depth |
+//! |---|---|---|
+//! | `7scenes` ([`seven_scenes`]) | `frame-XXXXXX.{color.png\|color.jpg,depth.png,pose.txt}`, optional `camera-intrinsics.txt` | mm, 0 and 65535 = no value |
+//! | `tum` ([`tum`]) | `rgb.txt`, `depth.txt`, `groundtruth.txt` (timestamps associated, quaternion poses) | 1/5000 m |
+//! | `scannet` ([`scannet`]) | exported `color/N.jpg`, `depth/N.png`, `pose/N.txt`, `intrinsic/intrinsic_{color,depth}.txt` | mm, resampled onto the colour grid |
+//! | `redwood` ([`redwood`]) | a `.log` trajectory, an Open3D intrinsics `.json`, `image/` (or `color/`, `rgb/`) and `depth/` | mm |
+//!
+//! Manifests written by `corrdepth import` point at the original files by absolute
+//! path (no copies). Wherever a command takes `--scene`, a dataset folder can be
+//! given directly ([`open_scene`]): its format is detected and the default tuple
+//! selection ([`tuples::Selection::default`]) applies.
+
+pub mod redwood;
+pub mod scannet;
+pub mod seven_scenes;
+pub mod tum;
+pub mod tuples;
+
+use crate::io::{read_rgb8, FrameEntry, Manifest, MANIFEST_VERSION};
+use anyhow::{bail, Context, Result};
+use std::path::{Path, PathBuf};
+use std::str::FromStr;
+
+pub use tuples::{select_tuples, Selection, Sides};
+
+/// A dataset layout.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Format {
+    /// Microsoft 7-Scenes sequence folders.
+    SevenScenes,
+    /// TUM RGB-D sequences.
+    Tum,
+    /// ScanNet's exported frames (the `SensReader` output).
+    ScanNet,
+    /// Redwood / ICL-NUIM / Open3D: `.log` trajectory plus intrinsics JSON.
+    Redwood,
+}
+
+impl FromStr for Format {
+    type Err = anyhow::Error;
+    fn from_str(s: &str) -> Result<Format> {
+        Ok(match s {
+            "7scenes" => Format::SevenScenes,
+            "tum" => Format::Tum,
+            "scannet" => Format::ScanNet,
+            "redwood" | "icl" => Format::Redwood,
+            other => bail!("unknown format `{other}`: use 7scenes, tum, scannet or redwood"),
+        })
+    }
+}
+
+/// The layout of a dataset folder, recognised by its files; `None` if none fits.
+pub fn detect(dir: &Path) -> Option<Format> {
+    if dir.join("frame-000000.pose.txt").is_file() {
+        Some(Format::SevenScenes)
+    } else if dir.join("rgb.txt").is_file() && dir.join("groundtruth.txt").is_file() {
+        Some(Format::Tum)
+    } else if dir.join("pose").is_dir() && dir.join("intrinsic").is_dir() {
+        Some(Format::ScanNet)
+    } else if redwood::find_log(dir).is_ok() {
+        Some(Format::Redwood)
+    } else {
+        None
+    }
+}
+
+/// Every frame of a dataset folder, in capture order, with absolute paths.
+pub fn read_frames(format: Format, dir: &Path) -> Result<Vec<FrameEntry>> {
+    let dir = dir
+        .canonicalize()
+        .with_context(|| format!("cannot open dataset folder {}", dir.display()))?;
+    let frames = match format {
+        Format::SevenScenes => seven_scenes::read(&dir),
+        Format::Tum => tum::read(&dir),
+        Format::ScanNet => scannet::read(&dir),
+        Format::Redwood => redwood::read(&dir),
+    }
+    .with_context(|| format!("reading {} as {format:?}", dir.display()))?;
+    if frames.is_empty() {
+        bail!("no frames found in {} ({format:?} layout)", dir.display());
+    }
+    Ok(frames)
+}
+
+/// Imports a dataset folder: its frames and the tuples chosen by `sel`, as a
+/// manifest whose paths are absolute (written next to nothing; see `corrdepth import`).
+/// The manifest keeps only the frames that some tuple uses.
+pub fn import(format: Format, dir: &Path, sel: &Selection) -> Result<Manifest> {
+    let frames = read_frames(format, dir)?;
+    let tuples = select_tuples(&frames, sel)?;
+    if tuples.is_empty() {
+        bail!(
+            "no tuple fits the selection ({}) in {}",
+            sel.describe(),
+            dir.display()
+        );
+    }
+    // Renumber: keep the used frames in their original order.
+    let mut used: Vec<usize> = tuples
+        .iter()
+        .flat_map(|t| std::iter::once(t.reference).chain(t.sources.iter().copied()))
+        .collect();
+    used.sort_unstable();
+    used.dedup();
+    let index = |i: usize| used.binary_search(&i).unwrap_or(0);
+    let tuples = tuples
+        .into_iter()
+        .map(|t| crate::io::Tuple {
+            reference: index(t.reference),
+            sources: t.sources.into_iter().map(index).collect(),
+        })
+        .collect();
+    let first = &frames[used[0]];
+    let (w, h, _) = read_rgb8(Path::new(&first.image))?;
+    let m = Manifest {
+        version: MANIFEST_VERSION,
+        width: w,
+        height: h,
+        seed: None,
+        frames: used.iter().map(|&i| frames[i].clone()).collect(),
+        tuples,
+    };
+    m.validate()?;
+    Ok(m)
+}
+
+/// Opens `--scene PATH`: a manifest file, a folder with `manifest.json`, or a dataset
+/// folder in one of the [`Format`]s (default tuple selection). Returns the manifest
+/// and the folder its relative paths start from.
+pub fn open_scene(path: &Path) -> Result<(Manifest, PathBuf)> {
+    if path.is_file() || path.join("manifest.json").is_file() {
+        return Manifest::load(path);
+    }
+    match detect(path) {
+        Some(f) => Ok((import(f, path, &Selection::default())?, path.to_path_buf())),
+        None if path.is_dir() => bail!(
+            "{} has no manifest.json and is not a 7scenes, tum, scannet or redwood dataset folder",
+            path.display()
+        ),
+        None => bail!("scene {} does not exist", path.display()),
+    }
+}
+
+/// Parses whitespace-separated numbers.
+pub(crate) fn numbers(text: &str) -> Result<Vec<f64>> {
+    text.split_whitespace()
+        .map(|t| {
+            t.parse::<f64>()
+                .with_context(|| format!("`{t}` is not a number"))
+        })
+        .collect()
+}
+
+/// A 4x4 row-major matrix from 16 numbers in a text file.
+pub(crate) fn read_matrix4(path: &Path) -> Result<[[f64; 4]; 4]> {
+    let text =
+        std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+    matrix4(&numbers(&text).with_context(|| format!("in {}", path.display()))?)
+        .with_context(|| format!("in {}", path.display()))
+}
+
+/// The first 16 numbers as a row-major 4x4 matrix.
+pub(crate) fn matrix4(v: &[f64]) -> Result<[[f64; 4]; 4]> {
+    if v.len() < 16 {
+        bail!("a 4x4 matrix needs 16 numbers, found {}", v.len());
+    }
+    let mut m = [[0.0; 4]; 4];
+    for (i, row) in m.iter_mut().enumerate() {
+        row.copy_from_slice(&v[4 * i..4 * i + 4]);
+    }
+    Ok(m)
+}
+
+/// Camera-to-world from a translation and a unit quaternion `(qx, qy, qz, qw)`
+/// (normalised here), as TUM's `groundtruth.txt` stores them.
+pub fn pose_from_quaternion(t: [f64; 3], q: [f64; 4]) -> Result<[[f64; 4]; 4]> {
+    let n = q.iter().map(|v| v * v).sum::<f64>().sqrt();
+    if !(n > 1e-9 && n.is_finite()) || t.iter().any(|v| !v.is_finite()) {
+        bail!("degenerate pose: translation {t:?}, quaternion {q:?}");
+    }
+    let [x, y, z, w] = q.map(|v| v / n);
+    Ok([
+        [
+            1.0 - 2.0 * (y * y + z * z),
+            2.0 * (x * y - z * w),
+            2.0 * (x * z + y * w),
+            t[0],
+        ],
+        [
+            2.0 * (x * y + z * w),
+            1.0 - 2.0 * (x * x + z * z),
+            2.0 * (y * z - x * w),
+            t[1],
+        ],
+        [
+            2.0 * (x * z - y * w),
+            2.0 * (y * z + x * w),
+            1.0 - 2.0 * (x * x + y * y),
+            t[2],
+        ],
+        [0.0, 0.0, 0.0, 1.0],
+    ])
+}
+
+/// Intrinsics `(fx, fy, cx, cy)` from the upper-left 3x3 of a row-major matrix.
+pub(crate) fn intrinsics_of(m: &[[f64; 4]; 4]) -> [f64; 4] {
+    [m[0][0], m[1][1], m[0][2], m[1][2]]
+}
+
+/// A path as the manifest stores it (absolute, UTF-8).
+pub(crate) fn path_string(p: &Path) -> Result<String> {
+    p.to_str()
+        .map(str::to_string)
+        .with_context(|| format!("path {} is not UTF-8", p.display()))
+}
+
+/// The file names in `dir` ending in one of `exts`, sorted.
+pub(crate) fn files_with(dir: &Path, exts: &[&str]) -> Result<Vec<PathBuf>> {
+    let mut v: Vec<PathBuf> = std::fs::read_dir(dir)
+        .with_context(|| format!("cannot list {}", dir.display()))?
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| {
+            p.extension()
+                .and_then(|e| e.to_str())
+                .is_some_and(|e| exts.contains(&e.to_ascii_lowercase().as_str()))
+        })
+        .collect();
+    v.sort();
+    Ok(v)
+}
+
+/// Frames named by a number (`123.jpg`) sorted by that number, not by text.
+pub(crate) fn sort_numerically(v: &mut [PathBuf]) {
+    v.sort_by_key(|p| {
+        p.file_stem()
+            .and_then(|s| s.to_str())
+            .and_then(|s| s.parse::<u64>().ok())
+            .unwrap_or(u64::MAX)
+    });
+}

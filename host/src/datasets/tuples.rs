@@ -1,0 +1,214 @@
+//! Choosing reference / source tuples from a sequence's poses, as keyframe-based
+//! multi-view stereo systems do: a source must be far enough from the reference for
+//! parallax (baseline at least `min`), near enough to overlap (at most `max` metres,
+//! at most `max_rotation` degrees), and, for online use, earlier in the sequence.
+//!
+//! Frame numbers here are positions in the sequence's frame list (capture order;
+//! for 7-Scenes, the frame number). Ranges are inclusive: `--frames 0..699` is 700 frames.
+
+use crate::io::{FrameEntry, Tuple};
+use anyhow::{bail, Context, Result};
+
+/// Where sources may come from, relative to the reference.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Sides {
+    /// Earlier frames only (a camera streaming forward in time).
+    Earlier,
+    /// Earlier and later frames (offline).
+    Both,
+}
+
+/// How tuples are chosen.
+#[derive(Clone, Debug, PartialEq)]
+pub struct Selection {
+    /// Inclusive frame range `(first, last)`; references and sources stay inside it.
+    pub frames: Option<(usize, usize)>,
+    /// A reference every this many frames, counted from the first of the range.
+    pub every: usize,
+    /// Fixed source offsets: sources are exactly these many frames earlier (the pose
+    /// thresholds are then not applied). Empty: chosen from the poses.
+    pub back: Vec<usize>,
+    /// Baseline range between reference and source camera centres, metres.
+    pub baseline: (f64, f64),
+    /// Largest rotation between reference and source, degrees.
+    pub max_rotation: f64,
+    /// Earlier frames only, or both sides.
+    pub sides: Sides,
+    /// Sources per tuple (pose-based selection).
+    pub sources: usize,
+}
+
+impl Default for Selection {
+    /// A reference every 10th frame, two earlier sources 5-50 cm away within 20°.
+    fn default() -> Self {
+        Selection {
+            frames: None,
+            every: 10,
+            back: Vec::new(),
+            baseline: (0.05, 0.5),
+            max_rotation: 20.0,
+            sides: Sides::Earlier,
+            sources: 2,
+        }
+    }
+}
+
+impl Selection {
+    /// One line saying what the selection is.
+    pub fn describe(&self) -> String {
+        let range = self.frames.map_or("all frames".to_string(), |(a, b)| {
+            format!("frames {a}..{b}")
+        });
+        if self.back.is_empty() {
+            format!(
+                "{range}, every {}, {} source(s) {:?} with baseline {}..{} m and rotation <= {} deg",
+                self.every, self.sources, self.sides, self.baseline.0, self.baseline.1, self.max_rotation
+            )
+        } else {
+            format!(
+                "{range}, every {}, sources {:?} frames back",
+                self.every, self.back
+            )
+        }
+    }
+}
+
+/// Parses `A..B` (inclusive).
+pub fn parse_range(s: &str) -> Result<(usize, usize)> {
+    let (a, b) = s
+        .split_once("..")
+        .with_context(|| format!("`{s}` is not a range A..B"))?;
+    let (a, b): (usize, usize) = (
+        a.trim()
+            .parse()
+            .with_context(|| format!("bad range start in `{s}`"))?,
+        b.trim()
+            .parse()
+            .with_context(|| format!("bad range end in `{s}`"))?,
+    );
+    if b < a {
+        bail!("range {s} ends before it starts");
+    }
+    Ok((a, b))
+}
+
+/// Parses `A..B` of floats (metres).
+pub fn parse_float_range(s: &str) -> Result<(f64, f64)> {
+    let (a, b) = s
+        .split_once("..")
+        .with_context(|| format!("`{s}` is not a range A..B"))?;
+    let (a, b): (f64, f64) = (
+        a.trim()
+            .parse()
+            .with_context(|| format!("bad number in `{s}`"))?,
+        b.trim()
+            .parse()
+            .with_context(|| format!("bad number in `{s}`"))?,
+    );
+    if !(a >= 0.0 && b >= a && b.is_finite()) {
+        bail!("range {s} must satisfy 0 <= A <= B");
+    }
+    Ok((a, b))
+}
+
+/// Distance between camera centres (metres) and rotation angle (degrees) of two
+/// camera-to-world poses.
+pub fn pose_distance(a: &[[f64; 4]; 4], b: &[[f64; 4]; 4]) -> (f64, f64) {
+    let d = (0..3)
+        .map(|i| (a[i][3] - b[i][3]).powi(2))
+        .sum::<f64>()
+        .sqrt();
+    // trace(Ra^T Rb) = sum_ij Ra_ij Rb_ij.
+    let tr: f64 = (0..3)
+        .flat_map(|i| (0..3).map(move |j| (i, j)))
+        .map(|(i, j)| a[i][j] * b[i][j])
+        .sum();
+    let angle = ((tr - 1.0) / 2.0).clamp(-1.0, 1.0).acos().to_degrees();
+    (d, angle)
+}
+
+/// The tuples of `frames` chosen by `sel`, in reference order. References without
+/// enough sources are skipped.
+pub fn select_tuples(frames: &[FrameEntry], sel: &Selection) -> Result<Vec<Tuple>> {
+    if sel.every == 0 {
+        bail!("--every must be at least 1");
+    }
+    if frames.is_empty() {
+        return Ok(Vec::new());
+    }
+    let (first, last) = sel.frames.unwrap_or((0, frames.len() - 1));
+    if first >= frames.len() {
+        bail!(
+            "--frames starts at {first} but the sequence has {} frames",
+            frames.len()
+        );
+    }
+    let last = last.min(frames.len() - 1);
+    let mut out = Vec::new();
+    for r in (first..=last).step_by(sel.every) {
+        let sources = if sel.back.is_empty() {
+            by_pose(frames, r, first, last, sel)
+        } else {
+            sel.back
+                .iter()
+                .map(|&o| r.checked_sub(o).filter(|&s| s >= first))
+                .collect::<Option<Vec<usize>>>()
+                .unwrap_or_default()
+        };
+        let want = if sel.back.is_empty() {
+            sel.sources
+        } else {
+            sel.back.len()
+        };
+        if sources.len() == want && want > 0 && frames[r].depth.is_some() {
+            out.push(Tuple {
+                reference: r,
+                sources,
+            });
+        }
+    }
+    Ok(out)
+}
+
+/// Sources of reference `r` by the pose thresholds: the candidates whose baseline
+/// is nearest (in ratio) to the geometric middle of the range, each at least the
+/// minimum baseline from the others; nearest in time first.
+fn by_pose(
+    frames: &[FrameEntry],
+    r: usize,
+    first: usize,
+    last: usize,
+    sel: &Selection,
+) -> Vec<usize> {
+    let (lo, hi) = sel.baseline;
+    let target = (lo.max(1e-3) * hi.max(1e-3)).sqrt();
+    let end = if sel.sides == Sides::Both {
+        last
+    } else {
+        r.saturating_sub(1)
+    };
+    let mut cand: Vec<(f64, usize)> = (first..=end.max(first))
+        .filter(|&j| j != r && (sel.sides == Sides::Both || j < r))
+        .filter_map(|j| {
+            let (d, a) = pose_distance(&frames[r].pose, &frames[j].pose);
+            (d >= lo && d <= hi && a <= sel.max_rotation).then_some(((d / target).ln().abs(), j))
+        })
+        .collect();
+    cand.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+    // Greedy, so that the sources also see the scene from different places: each
+    // new one at least the minimum baseline from those already chosen.
+    let mut chosen: Vec<usize> = Vec::new();
+    for (_, j) in cand {
+        if chosen.len() == sel.sources {
+            break;
+        }
+        if chosen
+            .iter()
+            .all(|&c| pose_distance(&frames[c].pose, &frames[j].pose).0 >= lo)
+        {
+            chosen.push(j);
+        }
+    }
+    chosen.sort_unstable_by(|a, b| b.cmp(a));
+    chosen
+}
