@@ -16,6 +16,7 @@
 //! the core's correlation volume with `candle-core` lives in `benches/`.
 
 pub mod accuracy;
+pub mod checkpoint;
 pub mod corenet;
 pub mod datasets;
 pub mod export;
@@ -33,6 +34,8 @@ pub mod supervision;
 pub mod synth;
 pub mod train;
 pub mod training_data;
+#[cfg(feature = "torch")]
+pub mod torch;
 pub mod viz;
 pub mod weights;
 

@@ -285,6 +285,8 @@ struct MixArgs {
     /// initialisation; fresh optimiser state and schedule.
     #[arg(long)]
     init: Option<PathBuf>,
+    #[command(flatten)]
+    backend: TrainBackendArgs,
 }
 
 impl MixArgs {
@@ -300,6 +302,10 @@ impl MixArgs {
         }
         if self.sensor_effects {
             s += " sensor_effects";
+        }
+        if self.backend.bf16 {
+            // Arithmetic changes the run; the backend alone (f32) does not.
+            s += " bf16";
         }
         s
     }
@@ -319,7 +325,80 @@ impl MixArgs {
         if self.sensor_effects {
             s += " --sensor-effects";
         }
+        if self.backend.backend != "candle" {
+            s += &format!(" --backend {}", self.backend.backend);
+        }
+        if self.backend.bf16 {
+            s += " --bf16";
+        }
         s
+    }
+}
+
+/// What computes a training step's gradients and applies the update.
+enum Stepper {
+    /// The candle reference (the run state is `w` and `opt` themselves).
+    Candle,
+    /// libtorch; `w` and `opt` are brought up to date by [`Stepper::sync`].
+    #[cfg(feature = "torch")]
+    Torch(Box<corrdepth_host::torch::TorchTrainer>),
+}
+
+impl Stepper {
+    fn new(b: &TrainBackendArgs, w: &Weights, opt: &corrdepth_host::train::AdamW) -> Result<Stepper> {
+        match b.backend.as_str() {
+            "candle" => {
+                anyhow::ensure!(!b.bf16 && b.device == "cpu", "--bf16 and --device need --backend torch");
+                let _ = (w, opt);
+                Ok(Stepper::Candle)
+            }
+            #[cfg(feature = "torch")]
+            "torch" => {
+                use corrdepth_host::torch::{parse_device, Precision, TorchTrainer};
+                let p = if b.bf16 { Precision::Bf16 } else { Precision::F32 };
+                Ok(Stepper::Torch(Box::new(TorchTrainer::new(w, opt, parse_device(&b.device)?, p)?)))
+            }
+            #[cfg(not(feature = "torch"))]
+            "torch" => bail!("this corrdepth was built without libtorch: build with `--features torch` (see scripts/torch-env)"),
+            o => bail!("--backend must be `candle` or `torch`, got `{o}`"),
+        }
+    }
+
+    /// Makes `w` and `opt` hold the run's current state.
+    fn sync(&self, w: &Weights, opt: &mut corrdepth_host::train::AdamW) -> Result<()> {
+        match self {
+            Stepper::Candle => {
+                let _ = (w, opt);
+                Ok(())
+            }
+            #[cfg(feature = "torch")]
+            Stepper::Torch(t) => t.sync(w, opt),
+        }
+    }
+}
+
+/// Which implementation trains.
+#[derive(clap::Args, Clone)]
+struct TrainBackendArgs {
+    /// `candle` (the reference, default) or `torch` (libtorch; build with
+    /// `--features torch`, see scripts/torch-env). Both write the same checkpoints.
+    #[arg(long = "backend", default_value = "candle")]
+    backend: String,
+    /// Torch backend: `cpu` or `cuda` (untested: no GPU here).
+    #[arg(long, default_value = "cpu")]
+    device: String,
+    /// Torch backend: bfloat16 convolutions (f32 elsewhere).
+    #[arg(long)]
+    bf16: bool,
+}
+
+impl Default for TrainBackendArgs {
+    fn default() -> Self {
+        TrainBackendArgs {
+            backend: "candle".into(),
+            device: "cpu".into(),
+            bf16: false,
+        }
     }
 }
 
@@ -522,7 +601,6 @@ fn train_cmd(
     use corrdepth_host::training_data::{DataMix, RealSet};
     use std::io::Write;
     let wpath = out.join("weights.safetensors");
-    let opath = out.join("optim.safetensors");
     let (log_path, val_path) = (out.join("log.csv"), out.join("val.csv"));
     let spec_v = spec_by_name(spec)?;
     // The arguments that define the run; a resumed run must be given the same.
@@ -540,12 +618,15 @@ fn train_cmd(
         (0.0..=1.0).contains(&mix.real_ratio),
         "--real-ratio must be in 0..=1"
     );
+    for orphan in corrdepth_host::checkpoint::remove_orphans(out)? {
+        println!("removed {} (left by an interrupted write)", orphan.display());
+    }
     let (mut w, mut opt) = if resume {
-        let w = Weights::load(&wpath)?;
+        let (w, o, stored) = corrdepth_host::checkpoint::read(out)?;
         if w.spec != spec_v {
-            bail!("{} holds another spec than `{spec}`", wpath.display());
+            bail!("{} holds another spec than `{spec}`", out.display());
         }
-        if let Some(stored) = AdamW::stored_run(&opath)? {
+        if let Some(stored) = stored {
             // The schedule's length and the batch may change on resume (the learning
             // rate then follows the new total from the checkpoint's step on); every
             // other argument must match.
@@ -562,10 +643,9 @@ fn train_cmd(
                 println!("schedule changed on resume: `{stored}` -> `{run}`");
             }
         }
-        let o = AdamW::load(&opath, &w)?;
         (w, o)
     } else {
-        if wpath.exists() {
+        if wpath.exists() || out.join(corrdepth_host::checkpoint::FILE).exists() {
             bail!(
                 "{} exists: pass --resume to continue that run, or choose another --out",
                 wpath.display()
@@ -594,6 +674,10 @@ fn train_cmd(
         (&log_path, "step,loss,flow_loss,depth_loss,lr,seconds"),
         (
             &val_path,
+            "step,abs_rel,abs,sq_rel,rmse,delta1,delta2,delta3,iter_abs_rel",
+        ),
+        (
+            &out.join("val-real.csv"),
             "step,abs_rel,abs,sq_rel,rmse,delta1,delta2,delta3,iter_abs_rel",
         ),
     ] {
@@ -664,6 +748,7 @@ fn train_cmd(
             .progress_chars("=> "),
     );
     pb.set_position(start);
+    let mut stepper = Stepper::new(&mix.backend, &w, &opt)?;
     let t0 = std::time::Instant::now();
     let mut log = std::fs::OpenOptions::new().append(true).open(&log_path)?;
     let mut avg = None::<f64>;
@@ -676,13 +761,30 @@ fn train_cmd(
         let exs = (0..batch)
             .map(|_| rx.recv().context("the data thread stopped")?)
             .collect::<Result<Vec<_>>>()?;
-        let (fl, dl, grads) = batch_gradients(&w, &exs, ww, hh)?;
-        let lv = (fl + dl) as f64;
         let rate = learning_rate(lr, step, warmup, steps);
-        let applied = match grads {
-            Some(g) => opt.step(&w, &g, rate)?,
-            None => false,
+        let (fl, dl, applied) = match &mut stepper {
+            Stepper::Candle => {
+                let (fl, dl, grads) = batch_gradients(&w, &exs, ww, hh)?;
+                let applied = match grads {
+                    Some(g) => opt.step(&w, &g, rate)?,
+                    None => false,
+                };
+                (fl, dl, applied)
+            }
+            #[cfg(feature = "torch")]
+            Stepper::Torch(t) => {
+                let (fl, dl, grads) = t.gradients(&exs)?;
+                let applied = match grads {
+                    Some(g) => t.step(&g, rate)?,
+                    None => false,
+                };
+                if !applied && !(fl + dl).is_finite() {
+                    t.t += 1;
+                }
+                (fl, dl, applied)
+            }
         };
+        let lv = (fl + dl) as f64;
         if applied {
             avg = Some(avg.map_or(lv, |a| 0.98 * a + 0.02 * lv));
             let secs = t0.elapsed().as_secs_f64();
@@ -713,6 +815,7 @@ fn train_cmd(
         }
         pb.inc(1);
         if (step + 1) % val_every == 0 || step + 1 == steps {
+            stepper.sync(&w, &mut opt)?;
             w.trained = true;
             w.note = format!("corrdepth train --spec {spec} --seed {seed} --lr {lr} --warmup {warmup} --steps {steps}{batch_arg}{}: step {}", mix.flags(), step + 1);
             if !val_real.is_empty() {
@@ -735,9 +838,8 @@ fn train_cmd(
             let mut text = std::fs::read_to_string(&val_path).unwrap_or_default();
             text += &row;
             write_atomic(&val_path, text.as_bytes())?;
-            // Weights and optimiser state change together (two renames after both are written).
-            let (wb, ob) = (w.to_bytes()?, opt.to_bytes(&run)?);
-            write_all_atomic(&[(wpath.clone(), &wb[..]), (opath.clone(), &ob[..])])?;
+            // Weights and optimiser state change together (one commit point).
+            corrdepth_host::checkpoint::write(out, &w, &opt, &run)?;
             draw_curve(out)?;
             pb.println(format!(
                 "step {}: val AbsRel {:.4} d<1.25 {:.1}% (per iteration {})",
@@ -751,10 +853,10 @@ fn train_cmd(
     pb.finish_and_clear();
     if stop < steps && stop > start && !stop.is_multiple_of(val_every) {
         // Stopped early by --until: checkpoint here (no validation).
+        stepper.sync(&w, &mut opt)?;
         w.trained = true;
         w.note = format!("corrdepth train --spec {spec} --seed {seed} --lr {lr} --warmup {warmup} --steps {steps}{batch_arg}{}: step {stop}", mix.flags());
-        let (wb, ob) = (w.to_bytes()?, opt.to_bytes(&run)?);
-        write_all_atomic(&[(wpath.clone(), &wb[..]), (opath.clone(), &ob[..])])?;
+        corrdepth_host::checkpoint::write(out, &w, &opt, &run)?;
         draw_curve(out)?;
     }
     println!(

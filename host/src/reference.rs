@@ -103,6 +103,52 @@ pub struct Reference<'w> {
     train: bool,
 }
 
+/// The bilinear taps of the lookup at pyramid level `l` (`hl x wl` cells) for
+/// level-0 positions `coords` (`2 n`): per pixel, window position (x offset major)
+/// and corner, the flattened cell index (`hl * wl` = the zero column for samples
+/// outside the map or non-finite positions) and its weight; `n * 49 * 4` each.
+/// Shared by the candle reference and the libtorch backend.
+pub fn lookup_taps(coords: &[f32], l: usize, hl: usize, wl: usize) -> (Vec<u32>, Vec<f32>) {
+    let n = coords.len() / 2;
+    let cells = hl * wl;
+    let mut idx = vec![cells as u32; n * WINDOW_LEN * 4];
+    let mut wts = vec![0.0f32; n * WINDOW_LEN * 4];
+    let s = (1u32 << l) as f32;
+    for p in 0..n {
+        let (x, y) = (coords[2 * p], coords[2 * p + 1]);
+        if !(x.is_finite() && y.is_finite()) {
+            continue;
+        }
+        let (cx, cy) = (scale_coord(x, s), scale_coord(y, s));
+        if cx.abs() > 1e6 || cy.abs() > 1e6 {
+            continue;
+        }
+        for dx in 0..WINDOW {
+            for dy in 0..WINDOW {
+                let sx = cx + (dx as f32 - RADIUS as f32);
+                let sy = cy + (dy as f32 - RADIUS as f32);
+                let (x0, y0) = (sx.floor(), sy.floor());
+                let (fx, fy) = (sx - x0, sy - y0);
+                let base = ((p * WINDOW_LEN) + dx * WINDOW + dy) * 4;
+                let corners = [
+                    (0i64, 0i64, (1.0 - fx) * (1.0 - fy)),
+                    (1, 0, fx * (1.0 - fy)),
+                    (0, 1, (1.0 - fx) * fy),
+                    (1, 1, fx * fy),
+                ];
+                for (j, (ox, oy, wt)) in corners.into_iter().enumerate() {
+                    let (xi, yi) = (x0 as i64 + ox, y0 as i64 + oy);
+                    if xi >= 0 && yi >= 0 && (xi as usize) < wl && (yi as usize) < hl {
+                        idx[base + j] = (yi as usize * wl + xi as usize) as u32;
+                        wts[base + j] = wt;
+                    }
+                }
+            }
+        }
+    }
+    (idx, wts)
+}
+
 /// One view's correlation pyramid in the reference.
 pub struct RefPyramid {
     /// Levels `[n, 1, h_l, w_l]` (n = reference pixels).
@@ -121,6 +167,11 @@ fn sigmoid(x: &Tensor) -> Result<Tensor> {
 /// `[C, n_out]`-style bilinear 2x interpolation matrix `A` (`2n x n`) with the
 /// pixel-centre rule: output `i` samples input `(i + 0.5) / 2 - 0.5`, clamped.
 fn up_matrix(n: usize, dev: &Device) -> Result<Tensor> {
+    Ok(Tensor::from_vec(up_matrix_values(n), (2 * n, n), dev)?)
+}
+
+/// The entries of [`up_matrix`], row-major `2n x n` (shared with the libtorch backend).
+pub fn up_matrix_values(n: usize) -> Vec<f32> {
     let m = 2 * n;
     let mut a = vec![0.0f32; m * n];
     for i in 0..m {
@@ -131,7 +182,7 @@ fn up_matrix(n: usize, dev: &Device) -> Result<Tensor> {
         a[i * n + i0] += 1.0 - f;
         a[i * n + i1] += f;
     }
-    Ok(Tensor::from_vec(a, (m, n), dev)?)
+    a
 }
 
 /// Bilinear 2x upsampling of `[1, C, H, W]` by two matrix products (differentiable).
@@ -252,7 +303,15 @@ impl<'w> Reference<'w> {
             let prev = levels.last().context("level")?;
             let (_, _, ph, pw) = prev.dims4()?;
             let next = if ph >= 2 && pw >= 2 {
-                prev.avg_pool2d(2)?
+                // Crop to even sides first: the floor rule drops the last row or
+                // column anyway, and candle's avg_pool2d backward (nearest-neighbour
+                // upsampling of the gradient to the input size) spreads gradient onto
+                // the dropped row/column and misplaces it when a side is odd (5x4 ->
+                // 2x2 at the tiny spec's last level). Found by the libtorch
+                // equivalence test (host/tests/torch.rs); the forward is unchanged.
+                prev.narrow(2, 0, ph / 2 * 2)?
+                    .narrow(3, 0, pw / 2 * 2)?
+                    .avg_pool2d(2)?
             } else {
                 Tensor::zeros((n, 1, ph / 2, pw / 2), DType::F32, &self.dev)?
             };
@@ -292,42 +351,7 @@ impl<'w> Reference<'w> {
         let mut outs = Vec::with_capacity(LEVELS);
         for (l, (lv, flat)) in pyr.levels.iter().zip(&pyr.flat).enumerate() {
             let (_, _, hl, wl) = lv.dims4()?;
-            let cells = hl * wl;
-            let mut idx = vec![cells as u32; n * WINDOW_LEN * 4];
-            let mut wts = vec![0.0f32; n * WINDOW_LEN * 4];
-            let s = (1u32 << l) as f32;
-            for p in 0..n {
-                let (x, y) = (coords[2 * p], coords[2 * p + 1]);
-                if !(x.is_finite() && y.is_finite()) {
-                    continue;
-                }
-                let (cx, cy) = (scale_coord(x, s), scale_coord(y, s));
-                if cx.abs() > 1e6 || cy.abs() > 1e6 {
-                    continue;
-                }
-                for dx in 0..WINDOW {
-                    for dy in 0..WINDOW {
-                        let sx = cx + (dx as f32 - RADIUS as f32);
-                        let sy = cy + (dy as f32 - RADIUS as f32);
-                        let (x0, y0) = (sx.floor(), sy.floor());
-                        let (fx, fy) = (sx - x0, sy - y0);
-                        let base = ((p * WINDOW_LEN) + dx * WINDOW + dy) * 4;
-                        let corners = [
-                            (0i64, 0i64, (1.0 - fx) * (1.0 - fy)),
-                            (1, 0, fx * (1.0 - fy)),
-                            (0, 1, (1.0 - fx) * fy),
-                            (1, 1, fx * fy),
-                        ];
-                        for (j, (ox, oy, wt)) in corners.into_iter().enumerate() {
-                            let (xi, yi) = (x0 as i64 + ox, y0 as i64 + oy);
-                            if xi >= 0 && yi >= 0 && (xi as usize) < wl && (yi as usize) < hl {
-                                idx[base + j] = (yi as usize * wl + xi as usize) as u32;
-                                wts[base + j] = wt;
-                            }
-                        }
-                    }
-                }
-            }
+            let (idx, wts) = lookup_taps(coords, l, hl, wl);
             let idx = Tensor::from_vec(idx, (n, WINDOW_LEN * 4), &self.dev)?;
             let wts = Tensor::from_vec(wts, (n, WINDOW_LEN, 4), &self.dev)?;
             let g = flat

@@ -129,61 +129,105 @@ pub fn augment(rgb: &[u8], rng: &mut Rng) -> Vec<f32> {
         .collect()
 }
 
-/// The sequence losses of the module docs; returns (total, flow part, depth part).
-pub fn loss(out: &Output, ex: &Example, width: usize, height: usize) -> Result<(Tensor, f32, f32)> {
-    let dev = Device::Cpu;
+/// One masked L1 target: values, a 0/1 mask of the same layout, and the divisor
+/// (number of valid entries, at least 1, times any extra averaging).
+pub struct MaskedTarget {
+    /// Target values.
+    pub values: Vec<f32>,
+    /// 1 where the target is valid.
+    pub mask: Vec<f32>,
+    /// The L1 sum is divided by this.
+    pub divisor: f64,
+}
+
+/// The ground truth of one example as the loss uses it, in plain arrays (shared by
+/// the candle and libtorch backends): per source view the 1/8 flow `[2, h, w]`
+/// (x plane, then y), the 1/8 depth and the full-resolution depth.
+pub struct LossTargets {
+    /// 1/8 width and height.
+    pub low: (usize, usize),
+    /// Per source view, the flow target (divisor includes the number of views).
+    pub flows: Vec<MaskedTarget>,
+    /// 1/8 depth, metres.
+    pub depth_low: MaskedTarget,
+    /// Full-resolution depth, metres.
+    pub depth_full: MaskedTarget,
+}
+
+fn depth_target(gt: &[f32]) -> MaskedTarget {
+    let mask: Vec<f32> = gt
+        .iter()
+        .map(|&g| if g.is_finite() && g > 0.0 { 1.0 } else { 0.0 })
+        .collect();
+    let divisor = mask.iter().sum::<f32>().max(1.0) as f64;
+    MaskedTarget {
+        values: gt.iter().map(|&g| if g.is_finite() { g } else { 0.0 }).collect(),
+        mask,
+        divisor,
+    }
+}
+
+/// The targets of `ex` for a `width x height` spec.
+pub fn loss_targets(ex: &Example, width: usize, height: usize) -> Result<LossTargets> {
     let (lw, lh, gt_low) = low_res_depth(&ex.depth, width, height, 8);
     let low = cameras(&ex.k, &ex.poses)?.scaled(8.0);
     let n = lw * lh;
-    let mut flow_loss = Tensor::new(0.0f32, &dev)?;
-    for (v, flows) in out.flows.iter().enumerate() {
-        let m = matches_from_depth(
-            &gt_low,
-            lw,
-            lh,
-            &low.k_ref,
-            &low.sources[v].k,
-            &low.sources[v].rel,
-        );
-        let mut gt = vec![0.0f32; 2 * n];
-        let mut mask = vec![0.0f32; 2 * n];
-        for p in 0..n {
-            if m[2 * p].is_finite() && m[2 * p + 1].is_finite() {
-                gt[p] = m[2 * p] - (p % lw) as f32;
-                gt[n + p] = m[2 * p + 1] - (p / lw) as f32;
-                mask[p] = 1.0;
-                mask[n + p] = 1.0;
+    let views = low.sources.len();
+    let flows = low
+        .sources
+        .iter()
+        .map(|src| {
+            let m = matches_from_depth(&gt_low, lw, lh, &low.k_ref, &src.k, &src.rel);
+            let mut values = vec![0.0f32; 2 * n];
+            let mut mask = vec![0.0f32; 2 * n];
+            for p in 0..n {
+                if m[2 * p].is_finite() && m[2 * p + 1].is_finite() {
+                    values[p] = m[2 * p] - (p % lw) as f32;
+                    values[n + p] = m[2 * p + 1] - (p / lw) as f32;
+                    mask[p] = 1.0;
+                    mask[n + p] = 1.0;
+                }
             }
-        }
-        // Mean over valid pixels and both planes, and over the views (so the flow
-        // term weighs the same whatever the number of views).
-        let valid = mask.iter().sum::<f32>().max(1.0) as f64 * out.flows.len() as f64;
-        let gt = Tensor::from_vec(gt, (1, 2, lh, lw), &dev)?;
-        let mask = Tensor::from_vec(mask, (1, 2, lh, lw), &dev)?;
+            // Mean over valid pixels and both planes, and over the views (so the flow
+            // term weighs the same whatever the number of views).
+            let divisor = mask.iter().sum::<f32>().max(1.0) as f64 * views as f64;
+            MaskedTarget { values, mask, divisor }
+        })
+        .collect();
+    Ok(LossTargets {
+        low: (lw, lh),
+        flows,
+        depth_low: depth_target(&gt_low),
+        depth_full: depth_target(&ex.depth),
+    })
+}
+
+/// The sequence losses of the module docs; returns (total, flow part, depth part).
+pub fn loss(out: &Output, ex: &Example, width: usize, height: usize) -> Result<(Tensor, f32, f32)> {
+    let dev = Device::Cpu;
+    let targets = loss_targets(ex, width, height)?;
+    let (lw, lh) = targets.low;
+    let l1 = |x: &Tensor, t: &MaskedTarget, c: usize, h: usize, w: usize| -> Result<Tensor> {
+        let values = Tensor::from_slice(&t.values, (1, c, h, w), &dev)?;
+        let mask = Tensor::from_slice(&t.mask, (1, c, h, w), &dev)?;
+        Ok((((x - &values)?.abs()? * &mask)?.sum_all()? / t.divisor)?)
+    };
+    let mut flow_loss = Tensor::new(0.0f32, &dev)?;
+    for (flows, target) in out.flows.iter().zip(&targets.flows) {
         let nf = flows.len();
         for (t, f) in flows.iter().enumerate() {
-            let l = (((f - &gt)?.abs()? * &mask)?.sum_all()? / valid)?;
+            let l = l1(f, target, 2, lh, lw)?;
             flow_loss = (flow_loss + (l * GAMMA.powi((nf - 1 - t) as i32))?)?;
         }
     }
-    let depth_term = |d: &Tensor, gt: &[f32], h: usize, w: usize| -> Result<Tensor> {
-        let mask: Vec<f32> = gt
-            .iter()
-            .map(|&g| if g.is_finite() && g > 0.0 { 1.0 } else { 0.0 })
-            .collect();
-        let valid = mask.iter().sum::<f32>().max(1.0) as f64;
-        let gtt = Tensor::from_vec(gt.to_vec(), (1, 1, h, w), &dev)?;
-        let mask = Tensor::from_vec(mask, (1, 1, h, w), &dev)?;
-        Ok((((d - &gtt)?.abs()? * &mask)?.sum_all()? / valid)?)
-    };
     let mut depth_loss = Tensor::new(0.0f32, &dev)?;
     let nd = out.depths.len();
     for (t, d) in out.depths.iter().enumerate() {
-        depth_loss =
-            (depth_loss + (depth_term(d, &gt_low, lh, lw)? * GAMMA.powi((nd - 1 - t) as i32))?)?;
+        let l = l1(d, &targets.depth_low, 1, lh, lw)?;
+        depth_loss = (depth_loss + (l * GAMMA.powi((nd - 1 - t) as i32))?)?;
     }
     let last = out.up_depths.last().context("no output depth")?;
-    depth_loss = (depth_loss + depth_term(last, &ex.depth, height, width)?)?;
+    depth_loss = (depth_loss + l1(last, &targets.depth_full, 1, height, width)?)?;
     let (fl, dl) = (
         flow_loss.to_scalar::<f32>()?,
         depth_loss.to_scalar::<f32>()?,
@@ -299,6 +343,31 @@ impl AdamW {
         })
     }
 
+    /// The first and second moments by parameter name (for another backend).
+    pub fn moments(&self) -> (&BTreeMap<String, Tensor>, &BTreeMap<String, Tensor>) {
+        (&self.m, &self.v)
+    }
+
+    /// Replaces the moments (same names and shapes as [`AdamW::new`] made).
+    pub fn set_moments(
+        &mut self,
+        m: BTreeMap<String, Tensor>,
+        v: BTreeMap<String, Tensor>,
+    ) -> Result<()> {
+        for (name, old) in &self.m {
+            let (Some(a), Some(b)) = (m.get(name), v.get(name)) else {
+                anyhow::bail!("moments lack `{name}`");
+            };
+            anyhow::ensure!(
+                a.dims() == old.dims() && b.dims() == old.dims(),
+                "moments of `{name}` have another shape"
+            );
+        }
+        self.m = m;
+        self.v = v;
+        Ok(())
+    }
+
     /// One update at learning rate `lr` with gradients clamped to [-1, 1]. When any
     /// gradient is not finite the update is skipped (the step still counts) and
     /// `false` is returned, so one bad example cannot poison the moments.
@@ -372,7 +441,12 @@ impl AdamW {
     pub fn stored_run(path: &Path) -> Result<Option<String>> {
         let bytes =
             std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
-        let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes)?;
+        Self::run_of(&bytes).with_context(|| format!("in optimiser state {}", path.display()))
+    }
+
+    /// The run string stored in serialised state ([`AdamW::to_bytes`]).
+    pub fn run_of(bytes: &[u8]) -> Result<Option<String>> {
+        let (_, meta) = safetensors::SafeTensors::read_metadata(bytes)?;
         Ok(meta.metadata().as_ref().and_then(|m| m.get("run")).cloned())
     }
 
@@ -380,14 +454,19 @@ impl AdamW {
     pub fn load(path: &Path, w: &Weights) -> Result<Self> {
         let bytes =
             std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
-        let (_, meta) = safetensors::SafeTensors::read_metadata(&bytes)?;
+        Self::from_bytes(&bytes, w).with_context(|| format!("in optimiser state {}", path.display()))
+    }
+
+    /// [`AdamW::load`] from bytes.
+    pub fn from_bytes(bytes: &[u8], w: &Weights) -> Result<Self> {
+        let (_, meta) = safetensors::SafeTensors::read_metadata(bytes)?;
         let t = meta
             .metadata()
             .as_ref()
             .and_then(|m| m.get("step"))
             .and_then(|s| s.parse().ok())
             .context("optimiser state has no step")?;
-        let st = safetensors::SafeTensors::deserialize(&bytes)?;
+        let st = safetensors::SafeTensors::deserialize(bytes)?;
         let mut s = AdamW::new(w)?;
         s.t = t;
         for (pre, map) in [("m", &mut s.m), ("v", &mut s.v)] {
