@@ -72,7 +72,9 @@ fn parts(bytes: &[u8]) -> Result<(&[u8], &[u8])> {
     let mut take = || -> Result<&[u8]> {
         let len_bytes: [u8; 8] = rest.get(..8).context("truncated checkpoint")?.try_into()?;
         let len = usize::try_from(u64::from_le_bytes(len_bytes))?;
-        let part = rest.get(8..8usize.checked_add(len).context("bad length")?).context("truncated checkpoint")?;
+        let part = rest
+            .get(8..8usize.checked_add(len).context("bad length")?)
+            .context("truncated checkpoint")?;
         rest = &rest[8 + len..];
         Ok(part)
     };
@@ -89,14 +91,17 @@ pub fn write(dir: &Path, w: &Weights, opt: &AdamW, run: &str) -> Result<()> {
     let path = dir.join(FILE);
     let tmp = dir.join(format!(".{FILE}.tmp{}", std::process::id()));
     let result = (|| -> Result<()> {
-        let mut f = std::fs::File::create(&tmp).with_context(|| format!("cannot write {}", tmp.display()))?;
+        let mut f = std::fs::File::create(&tmp)
+            .with_context(|| format!("cannot write {}", tmp.display()))?;
         if std::env::var("CORRDEPTH_KILL_AT").is_ok_and(|v| v == KILL_POINTS[0]) {
             f.write_all(&bytes[..bytes.len() / 2])?;
             f.sync_all()?;
             kill_point(KILL_POINTS[0]);
         }
-        f.write_all(&bytes).with_context(|| format!("cannot write {}", tmp.display()))?;
-        f.sync_all().with_context(|| format!("cannot write {}", tmp.display()))?;
+        f.write_all(&bytes)
+            .with_context(|| format!("cannot write {}", tmp.display()))?;
+        f.sync_all()
+            .with_context(|| format!("cannot write {}", tmp.display()))?;
         kill_point(KILL_POINTS[1]);
         std::fs::rename(&tmp, &path).with_context(|| format!("cannot write {}", path.display()))
     })();
@@ -117,14 +122,20 @@ pub fn write(dir: &Path, w: &Weights, opt: &AdamW, run: &str) -> Result<()> {
 pub fn read(dir: &Path) -> Result<(Weights, AdamW, Option<String>)> {
     let path = dir.join(FILE);
     if path.is_file() {
-        let bytes = std::fs::read(&path).with_context(|| format!("cannot read {}", path.display()))?;
+        let bytes =
+            std::fs::read(&path).with_context(|| format!("cannot read {}", path.display()))?;
         let (wb, ob) = parts(&bytes).with_context(|| format!("in {}", path.display()))?;
-        let w = Weights::from_bytes(wb).with_context(|| format!("weights in {}", path.display()))?;
-        let o = AdamW::from_bytes(ob, &w).with_context(|| format!("optimiser state in {}", path.display()))?;
+        let w =
+            Weights::from_bytes(wb).with_context(|| format!("weights in {}", path.display()))?;
+        let o = AdamW::from_bytes(ob, &w)
+            .with_context(|| format!("optimiser state in {}", path.display()))?;
         let run = AdamW::run_of(ob)?;
         return Ok((w, o, run));
     }
-    let (wpath, opath) = (dir.join("weights.safetensors"), dir.join("optim.safetensors"));
+    let (wpath, opath) = (
+        dir.join("weights.safetensors"),
+        dir.join("optim.safetensors"),
+    );
     let w = Weights::load(&wpath)?;
     let o = AdamW::load(&opath, &w)?;
     Ok((w, o, AdamW::stored_run(&opath)?))
@@ -139,7 +150,8 @@ pub fn remove_orphans(dir: &Path) -> Result<Vec<PathBuf>> {
     for e in entries.flatten() {
         let name = e.file_name().to_string_lossy().into_owned();
         if name.starts_with('.') && name.contains(".tmp") {
-            std::fs::remove_file(e.path()).with_context(|| format!("cannot remove {}", e.path().display()))?;
+            std::fs::remove_file(e.path())
+                .with_context(|| format!("cannot remove {}", e.path().display()))?;
             removed.push(e.path());
         }
     }
@@ -158,7 +170,10 @@ mod tests {
         assert!(parts(&c[..c.len() / 2]).is_err());
         let mut flipped = c.clone();
         flipped[12] ^= 1;
-        assert!(parts(&flipped).unwrap_err().to_string().contains("checksum"));
+        assert!(parts(&flipped)
+            .unwrap_err()
+            .to_string()
+            .contains("checksum"));
         assert!(parts(b"CDCKPT01 but nothing else here....").is_err());
     }
 }

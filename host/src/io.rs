@@ -58,6 +58,11 @@ pub struct FrameEntry {
     /// nearest depth pixel). Absent: the depth map is the image's size.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub depth_k: Option<[f64; 4]>,
+    /// The depth file holds disparity `d` (pixels) of a rectified pair: depth =
+    /// `fb / (d + doffs)` with `[fb, doffs]` = (focal length x baseline in pixel
+    /// metres, disparity offset); non-finite or non-positive = no value.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub depth_from_disparity: Option<[f64; 2]>,
     /// Intrinsics `(fx, fy, cx, cy)`, pixels.
     pub k: [f64; 4],
     /// Camera-to-world, row-major 4x4.
@@ -317,7 +322,57 @@ pub fn parse_npy(bytes: &[u8]) -> Result<(usize, usize, Vec<f32>)> {
     Ok((h, w, v))
 }
 
-/// Reads a depth map in metres: `.npy` (f32/f64) or a 16-bit PNG, times `scale`.
+/// Decodes a greyscale PFM (`Pf`, scale < 0 little-endian, > 0 big-endian, rows
+/// stored bottom to top): `(width, height, values)` top row first.
+pub fn parse_pfm(bytes: &[u8]) -> Result<(usize, usize, Vec<f32>)> {
+    // Three whitespace-separated header tokens after the magic, then one byte.
+    let mut fields = Vec::new();
+    let mut pos = 0;
+    while fields.len() < 4 {
+        while pos < bytes.len() && bytes[pos].is_ascii_whitespace() {
+            pos += 1;
+        }
+        let start = pos;
+        while pos < bytes.len() && !bytes[pos].is_ascii_whitespace() {
+            pos += 1;
+        }
+        if start == pos {
+            bail!("truncated PFM header");
+        }
+        fields.push(std::str::from_utf8(&bytes[start..pos])?.to_string());
+    }
+    pos += 1;
+    if fields[0] != "Pf" {
+        bail!(
+            "only greyscale PFM (`Pf`) is supported, found `{}`",
+            fields[0]
+        );
+    }
+    let w: usize = fields[1].parse().context("PFM width")?;
+    let h: usize = fields[2].parse().context("PFM height")?;
+    let scale: f64 = fields[3].parse().context("PFM scale")?;
+    let need = w
+        .checked_mul(h)
+        .and_then(|n| n.checked_mul(4))
+        .context("PFM size overflows")?;
+    let data = bytes
+        .get(pos..pos + need)
+        .context("PFM data shorter than its header says")?;
+    let mut out = vec![0.0f32; w * h];
+    for (i, c) in data.chunks_exact(4).enumerate() {
+        let b = [c[0], c[1], c[2], c[3]];
+        let v = if scale < 0.0 {
+            f32::from_le_bytes(b)
+        } else {
+            f32::from_be_bytes(b)
+        };
+        let (row, col) = (i / w, i % w);
+        out[(h - 1 - row) * w + col] = v;
+    }
+    Ok((w, h, out))
+}
+
+/// Reads a depth map in metres: `.npy` (f32/f64), `.pfm`, or a 16-bit PNG/PGM, times `scale`.
 /// Returns `(width, height, depth)`; no-value pixels (stored 0, non-finite, or equal to
 /// `invalid`) are 0.
 pub fn read_depth(
@@ -330,7 +385,10 @@ pub fn read_depth(
         .and_then(|e| e.to_str())
         .unwrap_or("")
         .to_ascii_lowercase();
-    let (w, h, raw) = if ext == "npy" {
+    let (w, h, raw) = if ext == "pfm" {
+        let bytes = fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
+        parse_pfm(&bytes).with_context(|| format!("in {}", path.display()))?
+    } else if ext == "npy" {
         let bytes = fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
         let (h, w, v) = parse_npy(&bytes).with_context(|| format!("in {}", path.display()))?;
         (w, h, v)
@@ -338,6 +396,7 @@ pub fn read_depth(
         let img =
             image::open(path).with_context(|| format!("cannot read depth {}", path.display()))?;
         let img = match img {
+            // An 8-bit grey image cannot hold millimetres; PGM with maxval > 255 is 16-bit.
             image::DynamicImage::ImageLuma16(i) => i,
             other => bail!(
                 "{}: depth PNG must be 16-bit grey, got {:?}",
@@ -388,7 +447,17 @@ pub fn load_view(m: &Manifest, dir: &Path, i: usize) -> Result<View> {
     let (w, h, rgb) = read_rgb8(&dir.join(&f.image))?;
     let depth = match &f.depth {
         Some(p) => {
-            let (dw, dh, d) = read_depth(&dir.join(p), f.depth_scale, f.depth_invalid)?;
+            let (dw, dh, mut d) = read_depth(&dir.join(p), f.depth_scale, f.depth_invalid)?;
+            if let Some([fb, doffs]) = f.depth_from_disparity {
+                for v in &mut d {
+                    let z = fb / (*v as f64 + doffs);
+                    *v = if *v > 0.0 && z.is_finite() && z > 0.0 {
+                        z as f32
+                    } else {
+                        0.0
+                    };
+                }
+            }
             match f.depth_k {
                 Some(dk) => Some(resample_depth(&d, dw, dh, &dk, w, h, &f.k)),
                 None if (dw, dh) == (w, h) => Some(d),

@@ -32,10 +32,10 @@ pub mod rng;
 pub mod scene;
 pub mod supervision;
 pub mod synth;
-pub mod train;
-pub mod training_data;
 #[cfg(feature = "torch")]
 pub mod torch;
+pub mod train;
+pub mod training_data;
 pub mod viz;
 pub mod weights;
 

@@ -287,6 +287,10 @@ struct MixArgs {
     init: Option<PathBuf>,
     #[command(flatten)]
     backend: TrainBackendArgs,
+    /// Make every example of this call before training starts, so the logged rate
+    /// is the training step alone (timing; use with a short --until).
+    #[arg(long)]
+    pregenerate: bool,
 }
 
 impl MixArgs {
@@ -345,7 +349,11 @@ enum Stepper {
 }
 
 impl Stepper {
-    fn new(b: &TrainBackendArgs, w: &Weights, opt: &corrdepth_host::train::AdamW) -> Result<Stepper> {
+    fn new(
+        b: &TrainBackendArgs,
+        w: &Weights,
+        opt: &corrdepth_host::train::AdamW,
+    ) -> Result<Stepper> {
         match b.backend.as_str() {
             "candle" => {
                 anyhow::ensure!(!b.bf16 && b.device == "cpu", "--bf16 and --device need --backend torch");
@@ -428,6 +436,10 @@ struct SelectionArgs {
     /// Sources per tuple (pose-based selection).
     #[arg(long, default_value_t = 2)]
     sources: usize,
+    /// Fill tuples with fewer sources by repeating the last one (e.g. a stereo
+    /// pair for the two-source tiny network).
+    #[arg(long)]
+    repeat_sources: bool,
 }
 
 impl SelectionArgs {
@@ -446,6 +458,7 @@ impl SelectionArgs {
                 o => bail!("--sides must be `earlier` or `both`, got `{o}`"),
             },
             sources: self.sources,
+            repeat_sources: self.repeat_sources,
         })
     }
 }
@@ -619,7 +632,10 @@ fn train_cmd(
         "--real-ratio must be in 0..=1"
     );
     for orphan in corrdepth_host::checkpoint::remove_orphans(out)? {
-        println!("removed {} (left by an interrupted write)", orphan.display());
+        println!(
+            "removed {} (left by an interrupted write)",
+            orphan.display()
+        );
     }
     let (mut w, mut opt) = if resume {
         let (w, o, stored) = corrdepth_host::checkpoint::read(out)?;
@@ -627,12 +643,14 @@ fn train_cmd(
             bail!("{} holds another spec than `{spec}`", out.display());
         }
         if let Some(stored) = stored {
-            // The schedule's length and the batch may change on resume (the learning
+            // The schedule's length, the batch and bf16 may change on resume (the learning
             // rate then follows the new total from the checkpoint's step on); every
             // other argument must match.
             let fixed = |r: &str| {
                 r.split(' ')
-                    .filter(|a| !a.starts_with("steps=") && !a.starts_with("batch="))
+                    .filter(|a| {
+                        !a.starts_with("steps=") && !a.starts_with("batch=") && *a != "bf16"
+                    })
                     .collect::<Vec<_>>()
                     .join(" ")
             };
@@ -728,14 +746,29 @@ fn train_cmd(
     };
     // Example `step * batch + j` is the j-th of step `step`: with batch 1 the
     // example of step `step`, and a batch raised on resume never repeats one.
-    let (tx, rx) = std::sync::mpsc::sync_channel(3 * batch as usize);
-    std::thread::spawn(move || {
-        for i in start * batch..steps * batch {
-            if tx.send(data.example(i)).is_err() {
-                break;
-            }
+    let stop = until.map_or(steps, |u| u.min(steps));
+    let rx = if mix.pregenerate {
+        // Every example of this call is made before the clock starts: the rate then
+        // measures the training step alone (scripts/train-speed).
+        let sp = spinner("generating this call's examples first (--pregenerate)");
+        let range = start * batch..stop.max(start) * batch;
+        let (tx, rx) = std::sync::mpsc::sync_channel(range.clone().count() + 1);
+        for i in range {
+            tx.send(data.example(i))?;
         }
-    });
+        sp.finish_and_clear();
+        rx
+    } else {
+        let (tx, rx) = std::sync::mpsc::sync_channel(3 * batch as usize);
+        std::thread::spawn(move || {
+            for i in start * batch..steps * batch {
+                if tx.send(data.example(i)).is_err() {
+                    break;
+                }
+            }
+        });
+        rx
+    };
     let batch_arg = if batch == 1 {
         String::new()
     } else {
@@ -752,7 +785,6 @@ fn train_cmd(
     let t0 = std::time::Instant::now();
     let mut log = std::fs::OpenOptions::new().append(true).open(&log_path)?;
     let mut avg = None::<f64>;
-    let stop = until.map_or(steps, |u| u.min(steps));
     if stop <= start {
         bail!("--until {stop} is not past the run's step {start}");
     }

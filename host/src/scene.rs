@@ -72,6 +72,7 @@ fn write_into(scene: &Scene, dir: &Path) -> Result<()> {
             depth_scale: 1.0,
             depth_invalid: None,
             depth_k: None,
+            depth_from_disparity: None,
             k: f.k,
             pose: f.pose,
         });

@@ -161,7 +161,10 @@ fn depth_target(gt: &[f32]) -> MaskedTarget {
         .collect();
     let divisor = mask.iter().sum::<f32>().max(1.0) as f64;
     MaskedTarget {
-        values: gt.iter().map(|&g| if g.is_finite() { g } else { 0.0 }).collect(),
+        values: gt
+            .iter()
+            .map(|&g| if g.is_finite() { g } else { 0.0 })
+            .collect(),
         mask,
         divisor,
     }
@@ -191,7 +194,11 @@ pub fn loss_targets(ex: &Example, width: usize, height: usize) -> Result<LossTar
             // Mean over valid pixels and both planes, and over the views (so the flow
             // term weighs the same whatever the number of views).
             let divisor = mask.iter().sum::<f32>().max(1.0) as f64 * views as f64;
-            MaskedTarget { values, mask, divisor }
+            MaskedTarget {
+                values,
+                mask,
+                divisor,
+            }
         })
         .collect();
     Ok(LossTargets {
@@ -454,7 +461,8 @@ impl AdamW {
     pub fn load(path: &Path, w: &Weights) -> Result<Self> {
         let bytes =
             std::fs::read(path).with_context(|| format!("cannot read {}", path.display()))?;
-        Self::from_bytes(&bytes, w).with_context(|| format!("in optimiser state {}", path.display()))
+        Self::from_bytes(&bytes, w)
+            .with_context(|| format!("in optimiser state {}", path.display()))
     }
 
     /// [`AdamW::load`] from bytes.

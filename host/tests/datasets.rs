@@ -269,6 +269,7 @@ fn frame_at(x: f64, yaw_degrees: f64) -> FrameEntry {
         depth_scale: 0.001,
         depth_invalid: None,
         depth_k: None,
+        depth_from_disparity: None,
         k: [1.0, 1.0, 0.0, 0.0],
         pose: [
             [c, 0.0, s, x],
@@ -311,6 +312,7 @@ fn tuples_follow_offsets_ranges_and_pose_thresholds() {
         max_rotation: 5.0,
         sides: Sides::Earlier,
         sources: 2,
+        repeat_sources: false,
     };
     for t in select_tuples(&frames, &sel).unwrap() {
         for &s in &t.sources {
@@ -356,9 +358,91 @@ fn quaternion_poses_are_rotations_and_bad_ones_are_errors() {
 fn open_scene_says_what_a_folder_is_not() {
     let tmp = tempfile::tempdir().unwrap();
     let e = open_scene(tmp.path()).unwrap_err().to_string();
-    assert!(e.contains("not a 7scenes, tum, scannet or redwood"), "{e}");
+    assert!(
+        e.contains("not a 7scenes, tum, scannet, redwood, slambook or middlebury"),
+        "{e}"
+    );
     let e = open_scene(&tmp.path().join("missing"))
         .unwrap_err()
         .to_string();
     assert!(e.contains("does not exist"), "{e}");
+}
+
+#[test]
+fn slambook_reads_pgm_depth_and_quaternion_poses() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path();
+    let mut poses = String::new();
+    for i in 1..=3u32 {
+        write_rgb(&d.join(format!("color/{i}.png")), W, H, 7);
+        // 16-bit binary PGM, big-endian: 1234 mm everywhere but a 0 (no value).
+        let mut pgm = format!("P5\n{W} {H}\n65535\n").into_bytes();
+        for p in 0..W * H {
+            pgm.extend_from_slice(&(if p == 0 { 0u16 } else { 1234 }).to_be_bytes());
+        }
+        fs::create_dir_all(d.join("depth")).unwrap();
+        fs::write(d.join(format!("depth/{i}.pgm")), pgm).unwrap();
+        poses += &format!("{} 0 0 0 0 0 1\n", 0.1 * i as f64);
+    }
+    fs::write(d.join("pose.txt"), poses).unwrap();
+    assert_eq!(detect(d), Some(Format::Slambook));
+    let m = import(
+        Format::Slambook,
+        d,
+        &Selection {
+            every: 1,
+            back: vec![1, 2],
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    assert_eq!(m.frames[0].k, corrdepth_host::datasets::slambook::DEFAULT_K);
+    let v = load_view(&m, d, m.tuples[0].reference).unwrap();
+    let depth = v.depth.unwrap();
+    assert_eq!(depth[0], 0.0);
+    assert!((depth[1] - 1.234).abs() < 1e-6);
+    assert!((v.pose[0][3] - 0.3).abs() < 1e-12);
+}
+
+#[test]
+fn middlebury_pairs_turn_disparity_into_depth() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path();
+    write_rgb(&d.join("im0.png"), W, H, 5);
+    write_rgb(&d.join("im1.png"), W, H, 6);
+    fs::write(d.join("calib.txt"), "cam0=[100 0 3.5; 0 100 2.5; 0 0 1]\ncam1=[100 0 3.5; 0 100 2.5; 0 0 1]\ndoffs=2\nbaseline=60\nwidth=8\nheight=6\n").unwrap();
+    // PFM, little-endian, rows bottom to top: the bottom row (stored first) has
+    // disparity 10, the others 4, and one pixel inf (no value).
+    let mut pfm = format!("Pf\n{W} {H}\n-1\n").into_bytes();
+    for row in 0..H {
+        for col in 0..W {
+            let v = if row == 0 {
+                10.0f32
+            } else if (row, col) == (H - 1, 0) {
+                f32::INFINITY
+            } else {
+                4.0
+            };
+            pfm.extend_from_slice(&v.to_le_bytes());
+        }
+    }
+    fs::write(d.join("disp0.pfm"), pfm).unwrap();
+    assert_eq!(detect(d), Some(Format::Middlebury));
+    let sel = Selection {
+        every: 1,
+        sides: Sides::Both,
+        baseline: (0.0, 1.0),
+        sources: 2,
+        repeat_sources: true,
+        ..Default::default()
+    };
+    let m = import(Format::Middlebury, d, &sel).unwrap();
+    assert_eq!(m.tuples[0].sources, vec![1, 1], "one source used twice");
+    assert!((m.frames[1].pose[0][3] - 0.06).abs() < 1e-12);
+    let depth = load_view(&m, d, 0).unwrap().depth.unwrap();
+    // depth = f b / (d + doffs) = 100 * 0.06 / (d + 2): top-left (stored last) is inf.
+    assert_eq!(depth[0], 0.0);
+    assert!((depth[1] - 1.0).abs() < 1e-6, "{}", depth[1]);
+    let bottom = ((H - 1) * W) as usize;
+    assert!((depth[bottom] - 0.5).abs() < 1e-6, "{}", depth[bottom]);
 }

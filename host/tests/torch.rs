@@ -37,7 +37,11 @@ fn bound(layers: usize, k: usize) -> f64 {
 
 fn rel(a: &[f32], b: &[f32]) -> f64 {
     assert_eq!(a.len(), b.len());
-    let num: f64 = a.iter().zip(b).map(|(x, y)| (f64::from(*x) - f64::from(*y)).powi(2)).sum();
+    let num: f64 = a
+        .iter()
+        .zip(b)
+        .map(|(x, y)| (f64::from(*x) - f64::from(*y)).powi(2))
+        .sum();
     let den: f64 = b.iter().map(|y| f64::from(*y).powi(2)).sum();
     (num / den.max(1e-30)).sqrt()
 }
@@ -48,7 +52,12 @@ fn shipped() -> Weights {
 }
 
 fn example() -> corrdepth_host::train::Example {
-    let cfg = SynthConfig { width: 160, height: 128, sources: 2, supersample: 1 };
+    let cfg = SynthConfig {
+        width: 160,
+        height: 128,
+        sources: 2,
+        supersample: 1,
+    };
     eval_example(&generate(&cfg, 20_000_003), 2)
 }
 
@@ -61,37 +70,80 @@ fn forward_matches_the_candle_reference_stage_by_stage() {
     tch::set_num_threads(1);
     let w = shipped();
     let ex = example();
-    let input = Input { images: ex.images.iter().map(Vec::as_slice).collect(), k: ex.k.clone(), poses: ex.poses.clone() };
-    let c = Reference::new(&w).forward(&input, &Inject::default()).unwrap();
-    let t = TorchNet::from_weights(&w, Device::Cpu, Precision::F32, false).unwrap().forward(&input).unwrap();
-    let mut checks: Vec<(String, f64, f64)> = vec![
-        ("features".into(), rel(&values(&t.features).unwrap(), &candle_values(&c.features)), bound(10, 288)),
-    ];
+    let input = Input {
+        images: ex.images.iter().map(Vec::as_slice).collect(),
+        k: ex.k.clone(),
+        poses: ex.poses.clone(),
+    };
+    let c = Reference::new(&w)
+        .forward(&input, &Inject::default())
+        .unwrap();
+    let t = TorchNet::from_weights(&w, Device::Cpu, Precision::F32, false)
+        .unwrap()
+        .forward(&input)
+        .unwrap();
+    let mut checks: Vec<(String, f64, f64)> = vec![(
+        "features".into(),
+        rel(&values(&t.features).unwrap(), &candle_values(&c.features)),
+        bound(10, 288),
+    )];
     for i in 0..3 {
-        checks.push((format!("context F{}", i + 1), rel(&values(&t.context[i]).unwrap(), &candle_values(&c.context[i])), bound(10, 288)));
+        checks.push((
+            format!("context F{}", i + 1),
+            rel(
+                &values(&t.context[i]).unwrap(),
+                &candle_values(&c.context[i]),
+            ),
+            bound(10, 288),
+        ));
     }
     for (v, (tp, cp)) in t.pyramids.iter().zip(&c.pyramids).enumerate() {
         for (l, (a, b)) in tp.iter().zip(&cp.levels).enumerate() {
-            checks.push((format!("pyramid view {v} level {l}"), rel(&values(a).unwrap(), &candle_values(b)), bound(21, 64)));
+            checks.push((
+                format!("pyramid view {v} level {l}"),
+                rel(&values(a).unwrap(), &candle_values(b)),
+                bound(21, 64),
+            ));
         }
     }
     for (v, (tf, cf)) in t.flows.iter().zip(&c.flows).enumerate() {
         for (i, (a, b)) in tf.iter().zip(cf).enumerate() {
-            checks.push((format!("flow view {v} iteration {}", i + 1), rel(&values(a).unwrap(), &candle_values(b)), bound(10 + 6 * (i + 1), 576)));
+            checks.push((
+                format!("flow view {v} iteration {}", i + 1),
+                rel(&values(a).unwrap(), &candle_values(b)),
+                bound(10 + 6 * (i + 1), 576),
+            ));
         }
     }
     for (i, (a, b)) in t.depths.iter().zip(&c.depths).enumerate() {
-        checks.push((format!("1/8 depth iteration {}", i + 1), rel(&values(a).unwrap(), &candle_values(b)), bound(28 + 9 * (i + 1), 720)));
+        checks.push((
+            format!("1/8 depth iteration {}", i + 1),
+            rel(&values(a).unwrap(), &candle_values(b)),
+            bound(28 + 9 * (i + 1), 720),
+        ));
     }
     for (i, (a, b)) in t.up_depths.iter().zip(&c.up_depths).enumerate() {
-        checks.push((format!("upsampled depth stage {}", i + 1), rel(&values(a).unwrap(), &candle_values(b)), bound(64 + 4 * (i + 1), 720)));
+        checks.push((
+            format!("upsampled depth stage {}", i + 1),
+            rel(&values(a).unwrap(), &candle_values(b)),
+            bound(64 + 4 * (i + 1), 720),
+        ));
     }
     // The initial depth on well-conditioned pixels (module docs).
     let valid = corrdepth_core::geometry::flags::VALID;
-    let keep: Vec<usize> = (0..c.init_depth.len()).filter(|&p| c.init_flags[p] == valid && c.init_depth[p] > 0.0).collect();
-    assert!(keep.len() > c.init_depth.len() / 2, "too few well-conditioned pixels");
+    let keep: Vec<usize> = (0..c.init_depth.len())
+        .filter(|&p| c.init_flags[p] == valid && c.init_depth[p] > 0.0)
+        .collect();
+    assert!(
+        keep.len() > c.init_depth.len() / 2,
+        "too few well-conditioned pixels"
+    );
     let pick = |d: &[f32]| keep.iter().map(|&p| d[p]).collect::<Vec<f32>>();
-    checks.push(("initial depth (valid pixels)".into(), rel(&pick(&t.init_depth), &pick(&c.init_depth)), bound(28, 576)));
+    checks.push((
+        "initial depth (valid pixels)".into(),
+        rel(&pick(&t.init_depth), &pick(&c.init_depth)),
+        bound(28, 576),
+    ));
     let mut failed = Vec::new();
     for (name, r, b) in &checks {
         println!("{name:<32} rel {r:.2e}  bound {b:.2e}");
@@ -112,7 +164,10 @@ fn one_step_gradients_match_the_candle_reference() {
     let net = TorchNet::from_weights(&w, Device::Cpu, Precision::F32, true).unwrap();
     let (tf, td, tg) = trainer::example_gradients(&net, &ex).unwrap();
     let tg = tg.expect("finite loss");
-    assert!(((tf - cf) / cf).abs() < 1e-4 && ((td - cd) / cd).abs() < 1e-4, "loss {tf} {td} vs {cf} {cd}");
+    assert!(
+        ((tf - cf) / cf).abs() < 1e-4 && ((td - cd) / cd).abs() < 1e-4,
+        "loss {tf} {td} vs {cf} {cd}"
+    );
     let b = bound(2 * 76, 720);
     let mut worst = (String::new(), 0.0f64);
     for (name, var) in &w.vars {
@@ -122,16 +177,30 @@ fn one_step_gradients_match_the_candle_reference() {
             (Some(c), Some(t)) => {
                 let r = rel(&t, &c);
                 if std::env::var("CORRDEPTH_PRINT_GRADIENTS").is_ok() {
-                    println!("{name:<24} rel {r:.2e} |candle| {:.3e}", c.iter().map(|v| v * v).sum::<f32>().sqrt());
+                    println!(
+                        "{name:<24} rel {r:.2e} |candle| {:.3e}",
+                        c.iter().map(|v| v * v).sum::<f32>().sqrt()
+                    );
                 }
                 if r > worst.1 {
                     worst = (name.clone(), r);
                 }
             }
             (None, None) => {}
-            (c, t) => panic!("{name}: gradient only in {}", if c.is_some() { "candle" } else { "torch" }),
+            (c, t) => panic!(
+                "{name}: gradient only in {}",
+                if c.is_some() { "candle" } else { "torch" }
+            ),
         }
     }
-    println!("largest gradient difference: {} rel {:.2e} (bound {b:.2e})", worst.0, worst.1);
-    assert!(worst.1 <= b, "{} gradient differs by {:.2e} > {b:.2e}", worst.0, worst.1);
+    println!(
+        "largest gradient difference: {} rel {:.2e} (bound {b:.2e})",
+        worst.0, worst.1
+    );
+    assert!(
+        worst.1 <= b,
+        "{} gradient differs by {:.2e} > {b:.2e}",
+        worst.0,
+        worst.1
+    );
 }

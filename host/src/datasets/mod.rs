@@ -8,15 +8,19 @@
 //! | `tum` ([`tum`]) | `rgb.txt`, `depth.txt`, `groundtruth.txt` (timestamps associated, quaternion poses) | 1/5000 m |
 //! | `scannet` ([`scannet`]) | exported `color/N.jpg`, `depth/N.png`, `pose/N.txt`, `intrinsic/intrinsic_{color,depth}.txt` | mm, resampled onto the colour grid |
 //! | `redwood` ([`redwood`]) | a `.log` trajectory, an Open3D intrinsics `.json`, `image/` (or `color/`, `rgb/`) and `depth/` | mm |
+//! | `slambook` ([`slambook`]) | `color/N.png`, `depth/N.pgm`, `pose.txt` (`t q` per line) | mm (PGM) |
+//! | `middlebury` ([`middlebury`]) | a rectified pair: `im0.png`, `im1.png`, `disp0.pfm`, `calib.txt` (ETH3D two-view too) | from disparity |
 //!
 //! Manifests written by `corrdepth import` point at the original files by absolute
 //! path (no copies). Wherever a command takes `--scene`, a dataset folder can be
 //! given directly ([`open_scene`]): its format is detected and the default tuple
 //! selection ([`tuples::Selection::default`]) applies.
 
+pub mod middlebury;
 pub mod redwood;
 pub mod scannet;
 pub mod seven_scenes;
+pub mod slambook;
 pub mod tum;
 pub mod tuples;
 
@@ -38,6 +42,10 @@ pub enum Format {
     ScanNet,
     /// Redwood / ICL-NUIM / Open3D: `.log` trajectory plus intrinsics JSON.
     Redwood,
+    /// slambook's RGB-D folders (`color/`, `depth/*.pgm`, `pose.txt`).
+    Slambook,
+    /// A rectified stereo pair in the Middlebury / ETH3D layout.
+    Middlebury,
 }
 
 impl FromStr for Format {
@@ -48,7 +56,9 @@ impl FromStr for Format {
             "tum" => Format::Tum,
             "scannet" => Format::ScanNet,
             "redwood" | "icl" => Format::Redwood,
-            other => bail!("unknown format `{other}`: use 7scenes, tum, scannet or redwood"),
+            "slambook" => Format::Slambook,
+            "middlebury" | "eth3d" => Format::Middlebury,
+            other => bail!("unknown format `{other}`: use 7scenes, tum, scannet, redwood, slambook or middlebury"),
         })
     }
 }
@@ -63,6 +73,10 @@ pub fn detect(dir: &Path) -> Option<Format> {
         Some(Format::ScanNet)
     } else if redwood::find_log(dir).is_ok() {
         Some(Format::Redwood)
+    } else if dir.join("pose.txt").is_file() && dir.join("color").is_dir() {
+        Some(Format::Slambook)
+    } else if dir.join("calib.txt").is_file() && dir.join("im0.png").is_file() {
+        Some(Format::Middlebury)
     } else {
         None
     }
@@ -78,6 +92,8 @@ pub fn read_frames(format: Format, dir: &Path) -> Result<Vec<FrameEntry>> {
         Format::Tum => tum::read(&dir),
         Format::ScanNet => scannet::read(&dir),
         Format::Redwood => redwood::read(&dir),
+        Format::Slambook => slambook::read(&dir),
+        Format::Middlebury => middlebury::read(&dir),
     }
     .with_context(|| format!("reading {} as {format:?}", dir.display()))?;
     if frames.is_empty() {
@@ -138,7 +154,7 @@ pub fn open_scene(path: &Path) -> Result<(Manifest, PathBuf)> {
     match detect(path) {
         Some(f) => Ok((import(f, path, &Selection::default())?, path.to_path_buf())),
         None if path.is_dir() => bail!(
-            "{} has no manifest.json and is not a 7scenes, tum, scannet or redwood dataset folder",
+            "{} has no manifest.json and is not a 7scenes, tum, scannet, redwood, slambook or middlebury dataset folder",
             path.display()
         ),
         None => bail!("scene {} does not exist", path.display()),

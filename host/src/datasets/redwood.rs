@@ -95,6 +95,7 @@ pub fn read(dir: &Path) -> Result<Vec<FrameEntry>> {
                 depth_scale: 0.001,
                 depth_invalid: None,
                 depth_k: None,
+                depth_from_disparity: None,
                 k,
                 pose,
             })

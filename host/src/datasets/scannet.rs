@@ -42,6 +42,7 @@ pub fn read(dir: &Path) -> Result<Vec<FrameEntry>> {
             depth_scale: 0.001,
             depth_invalid: None,
             depth_k: dk.filter(|d| d != &k),
+            depth_from_disparity: None,
             k,
             pose,
         });

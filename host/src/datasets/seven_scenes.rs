@@ -50,6 +50,7 @@ pub fn read(dir: &Path) -> Result<Vec<FrameEntry>> {
             depth_scale: 0.001,
             depth_invalid: Some(65535.0),
             depth_k: None,
+            depth_from_disparity: None,
             k,
             pose: read_matrix4(&pose_path)?,
         });

@@ -86,6 +86,7 @@ pub fn read(dir: &Path) -> Result<Vec<FrameEntry>> {
             depth_scale: 1.0 / 5000.0,
             depth_invalid: None,
             depth_k: None,
+            depth_from_disparity: None,
             k,
             pose: pose_from_quaternion([v[0], v[1], v[2]], [v[3], v[4], v[5], v[6]])?,
         });

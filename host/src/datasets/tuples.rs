@@ -36,6 +36,9 @@ pub struct Selection {
     pub sides: Sides,
     /// Sources per tuple (pose-based selection).
     pub sources: usize,
+    /// Fill a tuple that found fewer sources (but at least one) by repeating the
+    /// last one (a stereo pair for a two-source network).
+    pub repeat_sources: bool,
 }
 
 impl Default for Selection {
@@ -49,6 +52,7 @@ impl Default for Selection {
             max_rotation: 20.0,
             sides: Sides::Earlier,
             sources: 2,
+            repeat_sources: false,
         }
     }
 }
@@ -160,6 +164,12 @@ pub fn select_tuples(frames: &[FrameEntry], sel: &Selection) -> Result<Vec<Tuple
         } else {
             sel.back.len()
         };
+        let mut sources = sources;
+        if sel.repeat_sources {
+            while let Some(&last) = sources.last().filter(|_| sources.len() < want) {
+                sources.push(last);
+            }
+        }
         if sources.len() == want && want > 0 && frames[r].depth.is_some() {
             out.push(Tuple {
                 reference: r,

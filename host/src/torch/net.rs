@@ -44,7 +44,10 @@ pub struct TorchOutput {
 
 /// A tensor's values as f32 (any kind, any device).
 pub fn values(t: &Tensor) -> Result<Vec<f32>> {
-    let flat = t.f_to_kind(Kind::Float)?.f_to_device(Device::Cpu)?.f_flatten(0, -1)?;
+    let flat = t
+        .f_to_kind(Kind::Float)?
+        .f_to_device(Device::Cpu)?
+        .f_flatten(0, -1)?;
     Ok(Vec::<f32>::try_from(&flat)?)
 }
 
@@ -55,24 +58,43 @@ fn sigmoid(x: &Tensor) -> Result<Tensor> {
 
 impl TorchNet {
     /// The parameters of `w` copied to `device`; `train` makes them trainable leaves.
-    pub fn from_weights(w: &Weights, device: Device, precision: Precision, train: bool) -> Result<Self> {
+    pub fn from_weights(
+        w: &Weights,
+        device: Device,
+        precision: Precision,
+        train: bool,
+    ) -> Result<Self> {
         let mut params = BTreeMap::new();
         for (name, var) in &w.vars {
             let t = var.as_tensor();
             let shape: Vec<i64> = t.dims().iter().map(|&d| d as i64).collect();
             let v = t.flatten_all()?.to_vec1::<f32>()?;
-            let tt = Tensor::f_from_slice(&v)?.f_reshape(&shape)?.f_to_device(device)?;
+            let tt = Tensor::f_from_slice(&v)?
+                .f_reshape(&shape)?
+                .f_to_device(device)?;
             params.insert(name.clone(), tt.set_requires_grad(train));
         }
-        Ok(TorchNet { spec: w.spec, params, device, precision })
+        Ok(TorchNet {
+            spec: w.spec,
+            params,
+            device,
+            precision,
+        })
     }
 
     /// Copies the parameters into `w` (same names and shapes).
     pub fn write_into(&self, w: &Weights) -> Result<()> {
         for (name, var) in &w.vars {
-            let t = self.params.get(name).with_context(|| format!("torch net has no `{name}`"))?;
+            let t = self
+                .params
+                .get(name)
+                .with_context(|| format!("torch net has no `{name}`"))?;
             let v = values(t)?;
-            let c = candle_core::Tensor::from_vec(v, var.as_tensor().dims(), &candle_core::Device::Cpu)?;
+            let c = candle_core::Tensor::from_vec(
+                v,
+                var.as_tensor().dims(),
+                &candle_core::Device::Cpu,
+            )?;
             var.set(&c)?;
         }
         Ok(())
@@ -82,18 +104,26 @@ impl TorchNet {
     pub fn share(&self) -> TorchNet {
         TorchNet {
             spec: self.spec,
-            params: self.params.iter().map(|(n, t)| (n.clone(), t.shallow_clone())).collect(),
+            params: self
+                .params
+                .iter()
+                .map(|(n, t)| (n.clone(), t.shallow_clone()))
+                .collect(),
             device: self.device,
             precision: self.precision,
         }
     }
 
     fn param(&self, name: &str) -> Result<&Tensor> {
-        self.params.get(name).with_context(|| format!("weights have no tensor `{name}`"))
+        self.params
+            .get(name)
+            .with_context(|| format!("weights have no tensor `{name}`"))
     }
 
     fn tensor(&self, v: &[f32], shape: &[i64]) -> Result<Tensor> {
-        Ok(Tensor::f_from_slice(v)?.f_reshape(shape)?.f_to_device(self.device)?)
+        Ok(Tensor::f_from_slice(v)?
+            .f_reshape(shape)?
+            .f_to_device(self.device)?)
     }
 
     /// Convolution `name` with "same" padding and `stride`.
@@ -105,9 +135,24 @@ impl TorchNet {
         Ok(match self.precision {
             Precision::F32 => x.f_conv2d(k, Some(b), [stride, stride], pad, [1, 1], 1)?,
             Precision::Bf16 => {
+                // NHWC strides (channels-last: oneDNN's preferred bf16 layout),
+                // made by a permute round trip since tch has no memory-format call.
                 let bf = Kind::BFloat16;
-                x.f_to_kind(bf)?
-                    .f_conv2d(&k.f_to_kind(bf)?, Some(b.f_to_kind(bf)?), [stride, stride], pad, [1, 1], 1)?
+                let nhwc = |t: &Tensor| -> Result<Tensor> {
+                    Ok(t.f_to_kind(bf)?
+                        .f_permute([0, 2, 3, 1])?
+                        .f_contiguous()?
+                        .f_permute([0, 3, 1, 2])?)
+                };
+                nhwc(x)?
+                    .f_conv2d(
+                        &nhwc(k)?,
+                        Some(b.f_to_kind(bf)?),
+                        [stride, stride],
+                        pad,
+                        [1, 1],
+                        1,
+                    )?
                     .f_to_kind(Kind::Float)?
             }
         })
@@ -141,7 +186,9 @@ impl TorchNet {
         let z = sigmoid(&self.conv(&format!("{prefix}.convz{suffix}"), &hx, 1)?)?;
         let r = sigmoid(&self.conv(&format!("{prefix}.convr{suffix}"), &hx, 1)?)?;
         let rhx = Tensor::f_cat(&[&(r * h), x], 1)?;
-        let q = self.conv(&format!("{prefix}.convq{suffix}"), &rhx, 1)?.f_tanh()?;
+        let q = self
+            .conv(&format!("{prefix}.convq{suffix}"), &rhx, 1)?
+            .f_tanh()?;
         Ok(h + z * (q - h))
     }
 
@@ -184,19 +231,33 @@ impl TorchNet {
     }
 
     /// The 196-channel lookup `[1, 196, h, w]` at level-0 positions `coords` (detached).
-    fn lookup(&self, levels: &[Tensor], flat: &[Tensor], coords: &[f32], h: usize, w: usize) -> Result<Tensor> {
+    fn lookup(
+        &self,
+        levels: &[Tensor],
+        flat: &[Tensor],
+        coords: &[f32],
+        h: usize,
+        w: usize,
+    ) -> Result<Tensor> {
         let n = (h * w) as i64;
         let mut outs = Vec::with_capacity(LEVELS);
         for (l, (lv, fl)) in levels.iter().zip(flat).enumerate() {
             let s = lv.size();
             let (idx, wts) = lookup_taps(coords, l, s[2] as usize, s[3] as usize);
             let idx: Vec<i64> = idx.into_iter().map(i64::from).collect();
-            let idx = Tensor::f_from_slice(&idx)?.f_reshape([n, (WINDOW_LEN * 4) as i64])?.f_to_device(self.device)?;
+            let idx = Tensor::f_from_slice(&idx)?
+                .f_reshape([n, (WINDOW_LEN * 4) as i64])?
+                .f_to_device(self.device)?;
             let wts = self.tensor(&wts, &[n, WINDOW_LEN as i64, 4])?;
-            let g = fl.f_gather(1, &idx, false)?.f_reshape([n, WINDOW_LEN as i64, 4])?;
+            let g = fl
+                .f_gather(1, &idx, false)?
+                .f_reshape([n, WINDOW_LEN as i64, 4])?;
             outs.push((g * wts).f_sum_dim_intlist([-1i64].as_slice(), false, Kind::Float)?);
         }
-        Ok(Tensor::f_cat(&outs, 1)?.f_tr()?.f_contiguous()?.f_reshape([1, CHANNELS as i64, h as i64, w as i64])?)
+        Ok(Tensor::f_cat(&outs, 1)?
+            .f_tr()?
+            .f_contiguous()?
+            .f_reshape([1, CHANNELS as i64, h as i64, w as i64])?)
     }
 
     /// Bilinear 2x upsampling of `[1, C, H, W]` by two matrix products.
@@ -206,9 +267,16 @@ impl TorchNet {
         let aw = self.tensor(&up_matrix_values(w as usize), &[2 * w, w])?;
         let ah = self.tensor(&up_matrix_values(h as usize), &[2 * h, h])?;
         let y = x.f_reshape([c * h, w])?.f_matmul(&aw.f_tr()?)?;
-        let y = y.f_reshape([c, h, 2 * w])?.f_transpose(1, 2)?.f_contiguous()?.f_reshape([c * 2 * w, h])?;
+        let y = y
+            .f_reshape([c, h, 2 * w])?
+            .f_transpose(1, 2)?
+            .f_contiguous()?
+            .f_reshape([c * 2 * w, h])?;
         let y = y.f_matmul(&ah.f_tr()?)?;
-        let y = y.f_reshape([c, 2 * w, 2 * h])?.f_transpose(1, 2)?.f_contiguous()?;
+        let y = y
+            .f_reshape([c, 2 * w, 2 * h])?
+            .f_transpose(1, 2)?
+            .f_contiguous()?;
         Ok(y.f_reshape([1, c, 2 * h, 2 * w])?)
     }
 }
@@ -235,7 +303,13 @@ impl TorchNet {
         let imgs = input
             .images
             .iter()
-            .map(|im| Ok(self.tensor(im, &[ht as i64, wd as i64, 3])?.f_permute([2, 0, 1])? * 2.0 - 1.0))
+            .map(|im| {
+                Ok(self
+                    .tensor(im, &[ht as i64, wd as i64, 3])?
+                    .f_permute([2, 0, 1])?
+                    * 2.0
+                    - 1.0)
+            })
             .collect::<Result<Vec<_>>>()?;
         let batch = Tensor::f_stack(&imgs, 0)?;
         let [_, _, _, features] = self.encoder("fnet", &batch)?;
@@ -294,9 +368,13 @@ impl TorchNet {
     ) -> Result<(Vec<Vec<Tensor>>, Vec<Vec<f32>>)> {
         let s = self.spec;
         let n = h * w;
-        let grid: Vec<f32> = (0..n).flat_map(|p| [(p % w) as f32, (p / w) as f32]).collect();
+        let grid: Vec<f32> = (0..n)
+            .flat_map(|p| [(p % w) as f32, (p / w) as f32])
+            .collect();
         let to_matches = |fl: &[f32]| -> Vec<f32> {
-            (0..n).flat_map(|p| [grid[2 * p] + fl[p], grid[2 * p + 1] + fl[n + p]]).collect()
+            (0..n)
+                .flat_map(|p| [grid[2 * p] + fl[p], grid[2 * p + 1] + fl[n + p]])
+                .collect()
         };
         let (fh, fc) = (s.flow_hidden as i64, s.flow_context as i64);
         let fctx = self.conv("flow.ctx", c8, 1)?;
@@ -314,10 +392,19 @@ impl TorchNet {
                 let corr = self.lookup(levels, flat, &coords, h, w)?;
                 let m = self.relu_conv("flow.menc.corr", &corr, 1)?;
                 let f = self.relu_conv("flow.menc.flow", &flow, 1)?;
-                let motion_out = self.relu_conv("flow.menc.out", &Tensor::f_cat(&[&m, &f], 1)?, 1)?;
+                let motion_out =
+                    self.relu_conv("flow.menc.out", &Tensor::f_cat(&[&m, &f], 1)?, 1)?;
                 let motion = Tensor::f_cat(&[&motion_out, &flow], 1)?;
-                hidden = self.gru("flow.gru", &hidden, &Tensor::f_cat(&[&motion, &context], 1)?)?;
-                let delta = self.conv("flow.head.conv2", &self.relu_conv("flow.head.conv1", &hidden, 1)?, 1)?;
+                hidden = self.gru(
+                    "flow.gru",
+                    &hidden,
+                    &Tensor::f_cat(&[&motion, &context], 1)?,
+                )?;
+                let delta = self.conv(
+                    "flow.head.conv2",
+                    &self.relu_conv("flow.head.conv1", &hidden, 1)?,
+                    1,
+                )?;
                 flow = flow + delta;
                 per_iter.push(flow.shallow_clone());
             }
@@ -354,8 +441,17 @@ impl TorchNet {
             let mut sum: Option<Tensor> = None;
             let mut count = vec![0.0f32; n];
             for (k, (levels, flat)) in pyramids.iter().enumerate() {
-                reproject(Kernel::Simd, &dvals, w, h, &low.k_ref, &low.sources[k], &mut xy, &mut front)
-                    .map_err(|e| anyhow::anyhow!("reprojection: {e}"))?;
+                reproject(
+                    Kernel::Simd,
+                    &dvals,
+                    w,
+                    h,
+                    &low.k_ref,
+                    &low.sources[k],
+                    &mut xy,
+                    &mut front,
+                )
+                .map_err(|e| anyhow::anyhow!("reprojection: {e}"))?;
                 let mask: Vec<f32> = front.iter().map(|&f| f as f32).collect();
                 for (c, m) in count.iter_mut().zip(&mask) {
                     *c += m;
@@ -366,12 +462,31 @@ impl TorchNet {
                     None => v,
                 });
             }
-            let inv: Vec<f32> = count.iter().map(|&c| if c > 0.0 { 1.0 / c } else { 0.0 }).collect();
+            let inv: Vec<f32> = count
+                .iter()
+                .map(|&c| if c > 0.0 { 1.0 / c } else { 0.0 })
+                .collect();
             let fused = sum.context("no views")? * self.tensor(&inv, &shape)?;
-            let c = self.relu_conv("depth.cenc.conv2", &self.relu_conv("depth.cenc.conv1", &fused, 1)?, 1)?;
-            let d = self.relu_conv("depth.denc.conv2", &self.relu_conv("depth.denc.conv1", &logd, 1)?, 1)?;
-            hidden = self.gru("depth.gru", &hidden, &Tensor::f_cat(&[&c, &d, &context], 1)?)?;
-            let delta = self.conv("depth.head.conv2", &self.relu_conv("depth.head.conv1", &hidden, 1)?, 1)?;
+            let c = self.relu_conv(
+                "depth.cenc.conv2",
+                &self.relu_conv("depth.cenc.conv1", &fused, 1)?,
+                1,
+            )?;
+            let d = self.relu_conv(
+                "depth.denc.conv2",
+                &self.relu_conv("depth.denc.conv1", &logd, 1)?,
+                1,
+            )?;
+            hidden = self.gru(
+                "depth.gru",
+                &hidden,
+                &Tensor::f_cat(&[&c, &d, &context], 1)?,
+            )?;
+            let delta = self.conv(
+                "depth.head.conv2",
+                &self.relu_conv("depth.head.conv1", &hidden, 1)?,
+                1,
+            )?;
             logd = logd + delta;
             depths.push(logd.f_exp()?);
         }
@@ -379,7 +494,12 @@ impl TorchNet {
     }
 
     /// The upsampling module, as [`crate::reference::Reference::upsample`].
-    fn upsample(&self, logd: &Tensor, context: &[Tensor; 3], image: &Tensor) -> Result<Vec<Tensor>> {
+    fn upsample(
+        &self,
+        logd: &Tensor,
+        context: &[Tensor; 3],
+        image: &Tensor,
+    ) -> Result<Vec<Tensor>> {
         let [f1, f2, f3] = context;
         let skips = [f2, f1, image];
         let mut feat = f3.shallow_clone();
@@ -392,7 +512,11 @@ impl TorchNet {
             let x = Tensor::f_cat(&[&lu, &fu, *skip], 1)?;
             let x = self.relu_conv(&format!("{p}.fuse1"), &x, 1)?;
             feat = self.relu_conv(&format!("{p}.fuse2"), &x, 1)?;
-            let delta = self.conv(&format!("{p}.head2"), &self.relu_conv(&format!("{p}.head1"), &feat, 1)?, 1)?;
+            let delta = self.conv(
+                &format!("{p}.head2"),
+                &self.relu_conv(&format!("{p}.head1"), &feat, 1)?,
+                1,
+            )?;
             logd = lu + delta;
             up_depths.push(logd.f_exp()?);
         }

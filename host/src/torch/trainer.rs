@@ -14,13 +14,23 @@ use std::collections::BTreeMap;
 use tch::{Device, Kind, Tensor};
 
 /// The sequence losses on `out`: (total, flow part, depth part).
-pub fn loss(out: &TorchOutput, ex: &Example, width: usize, height: usize, device: Device) -> Result<(Tensor, f32, f32)> {
+pub fn loss(
+    out: &TorchOutput,
+    ex: &Example,
+    width: usize,
+    height: usize,
+    device: Device,
+) -> Result<(Tensor, f32, f32)> {
     let targets = loss_targets(ex, width, height)?;
     let (lw, lh) = targets.low;
     let l1 = |x: &Tensor, t: &MaskedTarget, c: usize, h: usize, w: usize| -> Result<Tensor> {
         let shape = [1, c as i64, h as i64, w as i64];
-        let v = Tensor::f_from_slice(&t.values)?.f_reshape(shape)?.f_to_device(device)?;
-        let m = Tensor::f_from_slice(&t.mask)?.f_reshape(shape)?.f_to_device(device)?;
+        let v = Tensor::f_from_slice(&t.values)?
+            .f_reshape(shape)?
+            .f_to_device(device)?;
+        let m = Tensor::f_from_slice(&t.mask)?
+            .f_reshape(shape)?
+            .f_to_device(device)?;
         Ok(((x - v).f_abs()? * m).f_sum(Kind::Float)? / t.divisor)
     };
     let mut flow_loss = Tensor::f_zeros([], (Kind::Float, device))?;
@@ -33,11 +43,15 @@ pub fn loss(out: &TorchOutput, ex: &Example, width: usize, height: usize, device
     let mut depth_loss = Tensor::f_zeros([], (Kind::Float, device))?;
     let nd = out.depths.len();
     for (t, d) in out.depths.iter().enumerate() {
-        depth_loss = depth_loss + l1(d, &targets.depth_low, 1, lh, lw)? * GAMMA.powi((nd - 1 - t) as i32);
+        depth_loss =
+            depth_loss + l1(d, &targets.depth_low, 1, lh, lw)? * GAMMA.powi((nd - 1 - t) as i32);
     }
     let last = out.up_depths.last().context("no output depth")?;
     depth_loss = depth_loss + l1(last, &targets.depth_full, 1, height, width)?;
-    let (fl, dl) = (flow_loss.f_double_value(&[])? as f32, depth_loss.f_double_value(&[])? as f32);
+    let (fl, dl) = (
+        flow_loss.f_double_value(&[])? as f32,
+        depth_loss.f_double_value(&[])? as f32,
+    );
     Ok((flow_loss + depth_loss, fl, dl))
 }
 
@@ -88,15 +102,21 @@ impl TorchTrainer {
         tch::set_num_threads(1);
         let net = TorchNet::from_weights(w, device, precision, true)?;
         let (m0, v0) = opt.moments();
-        let to_torch = |map: &BTreeMap<String, candle_core::Tensor>| -> Result<BTreeMap<String, Tensor>> {
-            map.iter()
-                .map(|(n, t)| {
-                    let shape: Vec<i64> = t.dims().iter().map(|&d| d as i64).collect();
-                    let v = t.flatten_all()?.to_vec1::<f32>()?;
-                    Ok((n.clone(), Tensor::f_from_slice(&v)?.f_reshape(&shape)?.f_to_device(device)?))
-                })
-                .collect()
-        };
+        let to_torch =
+            |map: &BTreeMap<String, candle_core::Tensor>| -> Result<BTreeMap<String, Tensor>> {
+                map.iter()
+                    .map(|(n, t)| {
+                        let shape: Vec<i64> = t.dims().iter().map(|&d| d as i64).collect();
+                        let v = t.flatten_all()?.to_vec1::<f32>()?;
+                        Ok((
+                            n.clone(),
+                            Tensor::f_from_slice(&v)?
+                                .f_reshape(&shape)?
+                                .f_to_device(device)?,
+                        ))
+                    })
+                    .collect()
+            };
         Ok(TorchTrainer {
             m: to_torch(m0)?,
             v: to_torch(v0)?,
@@ -125,7 +145,10 @@ impl TorchTrainer {
                     .collect();
                 handles
                     .into_iter()
-                    .map(|h| h.join().map_err(|_| anyhow::anyhow!("a training worker panicked"))?)
+                    .map(|h| {
+                        h.join()
+                            .map_err(|_| anyhow::anyhow!("a training worker panicked"))?
+                    })
                     .collect::<Result<Vec<_>>>()
             })?,
         };
@@ -134,7 +157,9 @@ impl TorchTrainer {
         let dl = (parts.iter().map(|p| p.1 as f64).sum::<f64>() / n) as f32;
         let mut sum: Gradients = BTreeMap::new();
         for (_, _, g) in parts {
-            let Some(g) = g else { return Ok((fl, dl, None)) };
+            let Some(g) = g else {
+                return Ok((fl, dl, None));
+            };
             for (name, t) in g {
                 let acc = match sum.remove(&name) {
                     Some(a) => a + t,
@@ -179,14 +204,22 @@ impl TorchTrainer {
     /// validation on the candle reference and for the checkpoint files).
     pub fn sync(&self, w: &Weights, opt: &mut AdamW) -> Result<()> {
         self.net.write_into(w)?;
-        let to_candle = |map: &BTreeMap<String, Tensor>| -> Result<BTreeMap<String, candle_core::Tensor>> {
-            map.iter()
-                .map(|(n, t)| {
-                    let dims: Vec<usize> = t.size().iter().map(|&d| d as usize).collect();
-                    Ok((n.clone(), candle_core::Tensor::from_vec(values(t)?, dims, &candle_core::Device::Cpu)?))
-                })
-                .collect()
-        };
+        let to_candle =
+            |map: &BTreeMap<String, Tensor>| -> Result<BTreeMap<String, candle_core::Tensor>> {
+                map.iter()
+                    .map(|(n, t)| {
+                        let dims: Vec<usize> = t.size().iter().map(|&d| d as usize).collect();
+                        Ok((
+                            n.clone(),
+                            candle_core::Tensor::from_vec(
+                                values(t)?,
+                                dims,
+                                &candle_core::Device::Cpu,
+                            )?,
+                        ))
+                    })
+                    .collect()
+            };
         opt.set_moments(to_candle(&self.m)?, to_candle(&self.v)?)?;
         opt.t = self.t;
         Ok(())
