@@ -287,6 +287,13 @@ struct MixArgs {
     init: Option<PathBuf>,
     #[command(flatten)]
     backend: TrainBackendArgs,
+    /// Photographs on the synthetic surfaces: the --real scenes' reference frames and
+    /// the images in --texture-dir folders.
+    #[arg(long)]
+    photo_textures: bool,
+    /// A folder of photographs (PNG/JPEG) for --photo-textures; repeat for several.
+    #[arg(long)]
+    texture_dir: Vec<PathBuf>,
     /// Make every example of this call before training starts, so the logged rate
     /// is the training step alone (timing; use with a short --until).
     #[arg(long)]
@@ -306,6 +313,14 @@ impl MixArgs {
         }
         if self.sensor_effects {
             s += " sensor_effects";
+        }
+        if self.photo_textures {
+            let dirs: Vec<String> = self
+                .texture_dir
+                .iter()
+                .map(|p| p.display().to_string())
+                .collect();
+            s += &format!(" photo_textures={}", dirs.join(","));
         }
         if self.backend.bf16 {
             // Arithmetic changes the run; the backend alone (f32) does not.
@@ -328,6 +343,12 @@ impl MixArgs {
         }
         if self.sensor_effects {
             s += " --sensor-effects";
+        }
+        if self.photo_textures {
+            s += " --photo-textures";
+        }
+        for d in &self.texture_dir {
+            s += &format!(" --texture-dir {}", d.display());
         }
         if self.backend.backend != "candle" {
             s += &format!(" --backend {}", self.backend.backend);
@@ -731,18 +752,29 @@ fn train_cmd(
         val_real.extend(RealSet::open(p)?.eval_examples(views, ww, hh)?);
     }
     let val_real_path = out.join("val-real.csv");
+    let real: Vec<RealSet> = mix
+        .real
+        .iter()
+        .map(|p| RealSet::open(p))
+        .collect::<Result<_>>()?;
+    let textures = if mix.photo_textures {
+        photo_bank(&real, &mix.texture_dir)?
+    } else {
+        anyhow::ensure!(
+            mix.texture_dir.is_empty(),
+            "--texture-dir needs --photo-textures"
+        );
+        None
+    };
     let data = DataMix {
         width: ww,
         height: hh,
         views,
         seed,
         ratio: mix.real_ratio,
-        real: mix
-            .real
-            .iter()
-            .map(|p| RealSet::open(p))
-            .collect::<Result<_>>()?,
+        real,
         sensor_effects: mix.sensor_effects,
+        textures,
     };
     // Example `step * batch + j` is the j-th of step `step`: with batch 1 the
     // example of step `step`, and a batch raised on resume never repeats one.
@@ -896,6 +928,40 @@ fn train_cmd(
         wpath.display()
     );
     Ok(())
+}
+
+/// The photo-texture bank of `--photo-textures` (see `training_data`).
+fn photo_bank(
+    real: &[corrdepth_host::training_data::RealSet],
+    dirs: &[PathBuf],
+) -> Result<Option<corrdepth_host::synth::TextureBank>> {
+    use corrdepth_host::training_data::MAX_TEXTURES;
+    let total: usize = real.iter().map(|r| r.len()).sum();
+    let step = total.div_ceil(MAX_TEXTURES).max(1);
+    let mut paths: Vec<PathBuf> = real.iter().flat_map(|r| r.reference_images(step)).collect();
+    for d in dirs {
+        let mut found: Vec<PathBuf> = std::fs::read_dir(d)
+            .with_context(|| format!("cannot list --texture-dir {}", d.display()))?
+            .flatten()
+            .map(|e| e.path())
+            .filter(|p| {
+                p.extension().and_then(|e| e.to_str()).is_some_and(|e| {
+                    matches!(e.to_ascii_lowercase().as_str(), "png" | "jpg" | "jpeg")
+                })
+            })
+            .collect();
+        found.sort();
+        paths.extend(found);
+    }
+    anyhow::ensure!(
+        !paths.is_empty(),
+        "--photo-textures found no photographs (give --real scenes or --texture-dir)"
+    );
+    let sp = spinner(&format!("loading {} photo textures", paths.len()));
+    let bank = corrdepth_host::synth::TextureBank::from_images(&paths, 320)?;
+    sp.finish_and_clear();
+    println!("photo textures: {} photographs", bank.len());
+    Ok(Some(bank))
 }
 
 /// Validation on the real validation tuples: a row of val-real.csv, and

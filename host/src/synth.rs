@@ -12,6 +12,11 @@
 //! - Each surface has a procedural texture: multi-octave value noise, stripes at an
 //!   angle, a checkerboard, or a solid colour, always with fine noise on top so
 //!   every surface has something to match, in two random colours.
+//! - With a [`TextureBank`] ([`generate_with`], `corrdepth train --photo-textures`),
+//!   about 60 % of the surfaces instead show a photograph, tiled over 0.5-2 m with a
+//!   random offset (drawn from a random stream of its own, so the geometry, cameras
+//!   and every other draw of the seed are unchanged). `corrdepth synth`, the bundled
+//!   fixtures, calibration and the synthetic test set stay procedural.
 //! - Lambertian shading from one directional light plus ambient, with a per-frame
 //!   exposure gain in `[0.9, 1.1]` (lighting variation between views).
 //! - Cameras: a reference camera with a horizontal field of view of 55-75 deg
@@ -150,7 +155,96 @@ struct Material {
     c1: V3,
     c2: V3,
     seed: u64,
+    photo: Option<PhotoMap>,
 }
+
+/// A photograph of the bank mapped onto a surface: `size` metres per repeat.
+#[derive(Clone, Copy, Debug)]
+struct PhotoMap {
+    index: usize,
+    size: f64,
+    offset: [f64; 2],
+}
+
+/// Photographs to texture synthetic surfaces with, 8-bit sRGB.
+pub struct TextureBank {
+    photos: Vec<(usize, usize, Vec<u8>)>,
+    /// sRGB byte -> linear (the renderer's light is linear; images get gamma 2.2).
+    to_linear: [f64; 256],
+}
+
+impl TextureBank {
+    /// Decodes `paths` (PNG / JPEG), each box-filtered down by an integer factor
+    /// until its longer side is at most `max_side` pixels.
+    pub fn from_images(paths: &[std::path::PathBuf], max_side: usize) -> anyhow::Result<Self> {
+        use anyhow::Context;
+        let mut photos = Vec::with_capacity(paths.len());
+        for p in paths {
+            let img = image::open(p)
+                .with_context(|| format!("cannot read texture {}", p.display()))?
+                .to_rgb8();
+            let (w, h) = (img.width() as usize, img.height() as usize);
+            let f = w.max(h).div_ceil(max_side.max(1)).max(1);
+            let (sw, sh) = (w / f, h / f);
+            anyhow::ensure!(sw >= 2 && sh >= 2, "texture {} is too small", p.display());
+            let raw = img.into_raw();
+            let mut out = vec![0u8; sw * sh * 3];
+            for y in 0..sh {
+                for x in 0..sw {
+                    for c in 0..3 {
+                        let mut acc = 0u32;
+                        for dy in 0..f {
+                            for dx in 0..f {
+                                acc += u32::from(raw[((y * f + dy) * w + x * f + dx) * 3 + c]);
+                            }
+                        }
+                        out[(y * sw + x) * 3 + c] = (acc / (f * f) as u32) as u8;
+                    }
+                }
+            }
+            photos.push((sw, sh, out));
+        }
+        let mut to_linear = [0.0; 256];
+        for (i, v) in to_linear.iter_mut().enumerate() {
+            *v = (i as f64 / 255.0).powf(2.2);
+        }
+        Ok(TextureBank { photos, to_linear })
+    }
+
+    /// Number of photographs.
+    pub fn len(&self) -> usize {
+        self.photos.len()
+    }
+
+    /// Whether the bank holds none.
+    pub fn is_empty(&self) -> bool {
+        self.photos.is_empty()
+    }
+
+    /// Linear RGB of photo `map` at surface coordinates `(u, v)` metres, bilinear,
+    /// tiled.
+    fn sample(&self, map: &PhotoMap, u: f64, v: f64) -> V3 {
+        let (w, h, rgb) = &self.photos[map.index % self.photos.len()];
+        let x = ((u / map.size + map.offset[0]).rem_euclid(1.0)) * *w as f64 - 0.5;
+        let y = ((v / map.size + map.offset[1]).rem_euclid(1.0)) * *h as f64 - 0.5;
+        let (x0, y0) = (x.floor(), y.floor());
+        let (fx, fy) = (x - x0, y - y0);
+        let wrap = |i: f64, n: usize| (i as i64).rem_euclid(n as i64) as usize;
+        let mut out = [0.0; 3];
+        for (dy, wy) in [(0.0, 1.0 - fy), (1.0, fy)] {
+            for (dx, wx) in [(0.0, 1.0 - fx), (1.0, fx)] {
+                let i = (wrap(y0 + dy, *h) * w + wrap(x0 + dx, *w)) * 3;
+                for c in 0..3 {
+                    out[c] += wx * wy * self.to_linear[rgb[i + c] as usize];
+                }
+            }
+        }
+        out
+    }
+}
+
+/// Stream of the photo-texture draws (independent of the scene's own draws).
+const PHOTO_STREAM: u64 = 0x0F07_0000;
 
 impl Material {
     fn random(rng: &mut Rng) -> Self {
@@ -179,6 +273,7 @@ impl Material {
             c1: colour(),
             c2: colour(),
             seed: rng.next_u64(),
+            photo: None,
         }
     }
 
@@ -265,7 +360,8 @@ struct Hit {
     material: usize,
 }
 
-struct World {
+struct World<'a> {
+    bank: Option<&'a TextureBank>,
     room_min: V3,
     room_max: V3,
     /// One material per room face: -x, +x, -y (ceiling), +y (floor), -z, +z.
@@ -279,7 +375,7 @@ struct World {
 /// Smallest ray parameter accepted (metres along a z-normalised ray).
 const T_MIN: f64 = 1e-6;
 
-impl World {
+impl World<'_> {
     fn hit(&self, o: V3, d: V3) -> Option<Hit> {
         let mut best = self.hit_room(o, d);
         for &(shape, material) in &self.objects {
@@ -324,7 +420,11 @@ impl World {
     fn shade(&self, o: V3, d: V3, gain: f64) -> (V3, f64) {
         match self.hit(o, d) {
             Some(h) => {
-                let albedo = self.materials[h.material].albedo(h.u, h.v);
+                let m = &self.materials[h.material];
+                let albedo = match (m.photo, self.bank) {
+                    (Some(p), Some(bank)) => bank.sample(&p, h.u, h.v),
+                    _ => m.albedo(h.u, h.v),
+                };
                 // Two-sided Lambert: light the side facing the camera.
                 let n = if dot(h.normal, d) > 0.0 {
                     scale(h.normal, -1.0)
@@ -464,7 +564,7 @@ impl Camera {
     }
 }
 
-fn random_world(rng: &mut Rng, cam: &Camera, width: usize, height: usize) -> World {
+fn random_world(rng: &mut Rng, cam: &Camera, width: usize, height: usize) -> World<'static> {
     let mut materials: Vec<Material> = (0..6).map(|_| Material::random(rng)).collect();
     // Room: the camera stands inside, at least 1.2 m from every face.
     let room_min = [
@@ -537,6 +637,7 @@ fn random_world(rng: &mut Rng, cam: &Camera, width: usize, height: usize) -> Wor
     World {
         room_min,
         room_max,
+        bank: None,
         room_materials: [0, 1, 2, 3, 4, 5],
         objects,
         materials,
@@ -547,6 +648,12 @@ fn random_world(rng: &mut Rng, cam: &Camera, width: usize, height: usize) -> Wor
 
 /// Generates scene `seed` (deterministic: a pure function of `cfg` and `seed`).
 pub fn generate(cfg: &SynthConfig, seed: u64) -> Scene {
+    generate_with(cfg, seed, None)
+}
+
+/// [`generate`], with photographs from `bank` on some surfaces (module docs);
+/// `None` renders exactly [`generate`]'s scene.
+pub fn generate_with(cfg: &SynthConfig, seed: u64, bank: Option<&TextureBank>) -> Scene {
     let mut rng = Rng::new(seed, 0x5CE7E);
     let (w, h) = (cfg.width, cfg.height);
     let fov = rng.range(55.0f64, 75.0).to_radians();
@@ -573,7 +680,20 @@ pub fn generate(cfg: &SynthConfig, seed: u64) -> Scene {
             rng.range(-1.0, 1.0),
         ],
     };
-    let world = random_world(&mut rng, &reference, w, h);
+    let mut world = random_world(&mut rng, &reference, w, h);
+    if let Some(b) = bank.filter(|b| !b.is_empty()) {
+        let mut photo_rng = Rng::new(seed, PHOTO_STREAM);
+        for m in &mut world.materials {
+            if photo_rng.f64() < 0.6 {
+                m.photo = Some(PhotoMap {
+                    index: photo_rng.below(b.len()),
+                    size: photo_rng.range(0.5, 2.0),
+                    offset: [photo_rng.f64(), photo_rng.f64()],
+                });
+            }
+        }
+        world.bank = Some(b);
+    }
     let mut cams = vec![reference];
     for _ in 0..cfg.sources {
         let b = scale(rng.unit_vec(), rng.range(0.05, 0.30));
@@ -653,6 +773,32 @@ fn render(world: &World, cam: &Camera, cfg: &SynthConfig, gain: f64) -> Frame {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn photo_textures_change_colour_not_geometry() {
+        let tmp = tempfile::tempdir().unwrap();
+        let photo = tmp.path().join("photo.png");
+        image::RgbImage::from_fn(64, 48, |x, y| {
+            image::Rgb([(x * 4) as u8, (y * 5) as u8, ((x ^ y) * 8) as u8])
+        })
+        .save(&photo)
+        .unwrap();
+        let bank = TextureBank::from_images(&[photo], 32).unwrap();
+        assert_eq!(bank.photos[0].0, 32, "64 px boxed down by 2");
+        let cfg = SynthConfig {
+            width: 40,
+            height: 32,
+            sources: 2,
+            supersample: 1,
+        };
+        let plain = generate(&cfg, 9);
+        assert_eq!(generate_with(&cfg, 9, None), plain);
+        let photo = generate_with(&cfg, 9, Some(&bank));
+        for (a, b) in plain.frames.iter().zip(&photo.frames) {
+            assert_eq!((&a.depth, a.k, a.pose), (&b.depth, b.k, b.pose));
+        }
+        assert_ne!(plain.frames[0].rgb, photo.frames[0].rgb);
+    }
 
     #[test]
     fn deterministic_and_seed_dependent() {

@@ -27,7 +27,7 @@ use crate::metrics::{compute, Metrics};
 use crate::reference::{cameras, Inject, Input, Output, Reference};
 use crate::rng::Rng;
 use crate::supervision::{low_res_depth, matches_from_depth};
-use crate::synth::{generate, Scene, SynthConfig};
+use crate::synth::{Scene, SynthConfig};
 use crate::weights::Weights;
 use anyhow::{Context, Result};
 use candle_core::{backprop::GradStore, Device, Tensor};
@@ -66,6 +66,18 @@ pub fn train_scene_seed(seed: u64, step: u64) -> (u64, Rng) {
 
 /// The training scene of `step` (deterministic in `seed` and `step`).
 pub fn train_example(spec_w: usize, spec_h: usize, views: usize, seed: u64, step: u64) -> Example {
+    train_example_with(spec_w, spec_h, views, seed, step, None)
+}
+
+/// [`train_example`] with photo textures from `bank` ([`crate::synth::generate_with`]).
+pub fn train_example_with(
+    spec_w: usize,
+    spec_h: usize,
+    views: usize,
+    seed: u64,
+    step: u64,
+    bank: Option<&crate::synth::TextureBank>,
+) -> Example {
     let (scene_seed, mut rng) = train_scene_seed(seed, step);
     let cfg = SynthConfig {
         width: spec_w,
@@ -73,7 +85,7 @@ pub fn train_example(spec_w: usize, spec_h: usize, views: usize, seed: u64, step
         sources: 4,
         supersample: 2,
     };
-    let scene = generate(&cfg, scene_seed);
+    let scene = crate::synth::generate_with(&cfg, scene_seed, bank);
     // Random tuple: the reference and `views` distinct sources out of 4.
     let mut src: Vec<usize> = (1..=4).collect();
     for i in (1..src.len()).rev() {

@@ -15,6 +15,11 @@
 //! the synthetic examples of a run without real data. Real scenes are drawn in
 //! proportion to their number of tuples.
 //!
+//! # Photo textures
+//! Optionally (`--photo-textures`) synthetic surfaces show photographs: the
+//! reference images of the real training tuples (at most [`MAX_TEXTURES`] of them,
+//! evenly spaced) and every image in `--texture-dir` folders.
+//!
 //! # Sensor effects
 //! Optionally (`--sensor-effects`) every synthetic image gets what a real camera adds:
 //! exposure gain 0.6-1.4, vignetting `1 - v r^2` with `v` in 0-0.4 (`r` = distance to
@@ -25,9 +30,13 @@ use crate::corenet::to_rgb8;
 use crate::datasets::open_scene;
 use crate::io::{load_view, Manifest};
 use crate::rng::Rng;
-use crate::train::{augment, train_example, Example};
+use crate::synth::TextureBank;
+use crate::train::{augment, train_example_with, Example};
 use anyhow::{bail, Context, Result};
 use std::path::{Path, PathBuf};
+
+/// Most real training frames used as photo textures.
+pub const MAX_TEXTURES: usize = 200;
 
 /// Stream separating the real/synthetic draw from the synthetic scene draw.
 pub const MIX_STREAM: u64 = 0x00BE_A1DA_7A00;
@@ -96,6 +105,16 @@ impl RealSet {
         })
     }
 
+    /// The image files of the tuples' reference frames, every `step`-th (photo textures).
+    pub fn reference_images(&self, step: usize) -> Vec<PathBuf> {
+        self.manifest
+            .tuples
+            .iter()
+            .step_by(step.max(1))
+            .map(|t| self.dir.join(&self.manifest.frames[t.reference].image))
+            .collect()
+    }
+
     /// Every tuple with its first `views` sources, unaugmented (validation).
     pub fn eval_examples(&self, views: usize, width: usize, height: usize) -> Result<Vec<Example>> {
         let first: Vec<usize> = (0..views).collect();
@@ -122,6 +141,8 @@ pub struct DataMix {
     pub real: Vec<RealSet>,
     /// Sensor effects on synthetic images.
     pub sensor_effects: bool,
+    /// Photographs on synthetic surfaces ([`crate::synth::generate_with`]).
+    pub textures: Option<TextureBank>,
 }
 
 impl DataMix {
@@ -132,7 +153,8 @@ impl DataMix {
         if total > 0 && mix.f64() < self.ratio {
             return self.real_example(&mut mix, total);
         }
-        let mut ex = train_example(self.width, self.height, self.views, self.seed, i);
+        let bank = self.textures.as_ref();
+        let mut ex = train_example_with(self.width, self.height, self.views, self.seed, i, bank);
         if self.sensor_effects {
             for img in &mut ex.images {
                 sensor_effects(img, self.width, self.height, &mut mix);
@@ -242,6 +264,7 @@ mod tests {
             ratio,
             real,
             sensor_effects,
+            textures: None,
         }
     }
 
@@ -250,13 +273,13 @@ mod tests {
         let m = mix(0.5, Vec::new(), false);
         for i in 0..3 {
             let a = m.example(i).unwrap();
-            let b = train_example(32, 24, 2, 3, i);
+            let b = crate::train::train_example(32, 24, 2, 3, i);
             assert_eq!(a.images, b.images);
             assert_eq!(a.depth, b.depth);
         }
         // Sensor effects change the images, not the geometry.
         let s = mix(0.0, Vec::new(), true).example(0).unwrap();
-        let b = train_example(32, 24, 2, 3, 0);
+        let b = crate::train::train_example(32, 24, 2, 3, 0);
         assert_ne!(s.images, b.images);
         assert_eq!((s.depth, s.poses), (b.depth, b.poses));
         assert!(s.images.iter().flatten().all(|v| (0.0..=1.0).contains(v)));
