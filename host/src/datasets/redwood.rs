@@ -42,7 +42,7 @@ pub fn read_log(path: &Path) -> Result<Vec<[[f64; 4]; 4]>> {
     let text =
         std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
     let lines: Vec<&str> = text.lines().filter(|l| !l.trim().is_empty()).collect();
-    if lines.len() % 5 != 0 {
+    if !lines.len().is_multiple_of(5) {
         bail!(
             "{}: {} lines, not a multiple of 5 (header + 4 rows)",
             path.display(),
