@@ -120,6 +120,18 @@ fn errors_are_one_line_and_leave_no_files() {
     // Argument errors are one line too (clap's own message), with status 1.
     let (ok, _, err) = corrdepth(&["estimate", "--no-such-flag"]);
     assert!(!ok && err.contains("--no-such-flag"), "{err}");
+    // Dataset import: an unknown format, a folder of another layout, and a torch
+    // backend in a build without it each say what is wrong.
+    let (ok, _, err) = corrdepth(&["import", "--format", "kitti", p(tmp.path()), "--out", p(&out)]);
+    assert!(!ok && err.contains("unknown format `kitti`"), "{err}");
+    let (ok, _, err) = corrdepth(&["import", "--format", "7scenes", p(tmp.path()), "--out", p(&out)]);
+    assert!(!ok && err.contains("no frames found"), "{err}");
+    assert!(!out.exists());
+    if !cfg!(feature = "torch") {
+        let run = tmp.path().join("run");
+        let (ok, _, err) = corrdepth(&["train", "--out", p(&run), "--backend", "torch"]);
+        assert!(!ok && err.contains("--features torch"), "{err}");
+    }
     // Random weights with a bad scene: the error alone, no warning line.
     let (ok, _, _) = corrdepth(&["eval", "--scenes", p(&tmp.path().join("missing"))]);
     assert!(!ok);
