@@ -887,18 +887,7 @@ fn train_cmd(
             }
             let (m, iters) = validate(&w, &val)?;
             let it: Vec<String> = iters.iter().map(|m| format!("{:.4}", m.abs_rel)).collect();
-            let row = format!(
-                "{},{:.5},{:.5},{:.5},{:.5},{:.4},{:.4},{:.4},{}\n",
-                step + 1,
-                m.abs_rel,
-                m.abs,
-                m.sq_rel,
-                m.rmse,
-                m.delta1,
-                m.delta2,
-                m.delta3,
-                it.join(";")
-            );
+            let row = val_row(step + 1, &m, &it);
             let mut text = std::fs::read_to_string(&val_path).unwrap_or_default();
             text += &row;
             write_atomic(&val_path, text.as_bytes())?;
@@ -964,6 +953,21 @@ fn photo_bank(
     Ok(Some(bank))
 }
 
+/// A row of val.csv / val-real.csv: step, the metrics, the per-iteration AbsRel.
+fn val_row(step: u64, m: &Metrics, iterations: &[String]) -> String {
+    format!(
+        "{step},{:.5},{:.5},{:.5},{:.5},{:.4},{:.4},{:.4},{}\n",
+        m.abs_rel,
+        m.abs,
+        m.sq_rel,
+        m.rmse,
+        m.delta1,
+        m.delta2,
+        m.delta3,
+        iterations.join(";")
+    )
+}
+
 /// Validation on the real validation tuples: a row of val-real.csv, and
 /// best.safetensors (+ best.txt) when the mean AbsRel is the lowest so far.
 fn validate_real(
@@ -989,17 +993,7 @@ fn validate_real(
         })
         .filter_map(|l| l.split(',').nth(1).and_then(|v| v.parse::<f64>().ok()))
         .fold(f64::INFINITY, f64::min);
-    text += &format!(
-        "{step},{:.5},{:.5},{:.5},{:.5},{:.4},{:.4},{:.4},{}\n",
-        m.abs_rel,
-        m.abs,
-        m.sq_rel,
-        m.rmse,
-        m.delta1,
-        m.delta2,
-        m.delta3,
-        it.join(";")
-    );
+    text += &val_row(step, &m, &it);
     write_atomic(csv, text.as_bytes())?;
     println!(
         "step {step}: real val AbsRel {:.4} d<1.25 {:.1}% ({} tuples)",
@@ -1098,8 +1092,14 @@ fn draw_curve(out: &Path) -> Result<()> {
         smooth.push((x, v));
     }
     let val = read(&out.join("val.csv"), 1);
+    // Synthetic validation in blue; real validation (val-real.csv), if any, in green.
+    let val_real = read(&out.join("val-real.csv"), 1);
     let left = line_chart(320, 200, &[(&smooth, [200, 40, 40])], true);
-    let right = line_chart(320, 200, &[(&val, [40, 80, 200])], false);
+    let mut series = vec![(&val[..], [40, 80, 200])];
+    if !val_real.is_empty() {
+        series.push((&val_real[..], [30, 150, 60]));
+    }
+    let right = line_chart(320, 200, &series, false);
     let pic = Picture::row(&[&left, &right], 8);
     write_atomic(
         &out.join("curve.png"),

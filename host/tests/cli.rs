@@ -122,9 +122,23 @@ fn errors_are_one_line_and_leave_no_files() {
     assert!(!ok && err.contains("--no-such-flag"), "{err}");
     // Dataset import: an unknown format, a folder of another layout, and a torch
     // backend in a build without it each say what is wrong.
-    let (ok, _, err) = corrdepth(&["import", "--format", "kitti", p(tmp.path()), "--out", p(&out)]);
+    let (ok, _, err) = corrdepth(&[
+        "import",
+        "--format",
+        "kitti",
+        p(tmp.path()),
+        "--out",
+        p(&out),
+    ]);
     assert!(!ok && err.contains("unknown format `kitti`"), "{err}");
-    let (ok, _, err) = corrdepth(&["import", "--format", "7scenes", p(tmp.path()), "--out", p(&out)]);
+    let (ok, _, err) = corrdepth(&[
+        "import",
+        "--format",
+        "7scenes",
+        p(tmp.path()),
+        "--out",
+        p(&out),
+    ]);
     assert!(!ok && err.contains("no frames found"), "{err}");
     assert!(!out.exists());
     if !cfg!(feature = "torch") {

@@ -204,3 +204,56 @@ fn one_step_gradients_match_the_candle_reference() {
         worst.1
     );
 }
+
+/// `corrdepth train --backend torch` for `until` steps (checkpoint every step).
+fn train_torch(out: &Path, until: u64, resume: bool, kill_at: Option<&str>) -> bool {
+    let mut c = std::process::Command::new(env!("CARGO_BIN_EXE_corrdepth"));
+    c.args([
+        "train",
+        "--backend",
+        "torch",
+        "--out",
+        out.to_str().unwrap(),
+    ])
+    .args([
+        "--steps",
+        "10",
+        "--warmup",
+        "2",
+        "--val-every",
+        "1",
+        "--val-scenes",
+        "1",
+    ])
+    .args(["--until", &until.to_string()]);
+    if resume {
+        c.arg("--resume");
+    }
+    match kill_at {
+        Some(k) => c.env("CORRDEPTH_KILL_AT", k),
+        None => c.env_remove("CORRDEPTH_KILL_AT"),
+    };
+    c.output().expect("run corrdepth").status.success()
+}
+
+fn logged_losses(dir: &Path) -> Vec<String> {
+    std::fs::read_to_string(dir.join("log.csv"))
+        .unwrap()
+        .lines()
+        .map(|l| l.split(',').take(4).collect::<Vec<_>>().join(","))
+        .collect()
+}
+
+/// libtorch on the CPU with one thread per worker is deterministic here: a run killed
+/// while checkpointing and resumed logs the same losses (to the logged 6 decimals)
+/// as an uninterrupted run.
+#[test]
+fn a_killed_torch_run_resumes_with_the_same_losses() {
+    let tmp = tempfile::tempdir().unwrap();
+    let (whole, cut) = (tmp.path().join("whole"), tmp.path().join("cut"));
+    assert!(train_torch(&whole, 3, false, None));
+    assert!(train_torch(&cut, 1, false, None));
+    assert!(!train_torch(&cut, 2, true, Some("committed")), "not killed");
+    assert!(train_torch(&cut, 3, true, None));
+    assert_eq!(logged_losses(&cut), logged_losses(&whole));
+}

@@ -161,6 +161,45 @@ pub fn open_scene(path: &Path) -> Result<(Manifest, PathBuf)> {
     }
 }
 
+/// A frame with the optional manifest fields absent: depth (if the file exists) in
+/// units of `depth_scale` metres.
+pub(crate) fn frame(
+    image: &Path,
+    depth: &Path,
+    depth_scale: f64,
+    k: [f64; 4],
+    pose: [[f64; 4]; 4],
+) -> Result<FrameEntry> {
+    Ok(FrameEntry {
+        image: path_string(image)?,
+        depth: if depth.is_file() {
+            Some(path_string(depth)?)
+        } else {
+            None
+        },
+        depth_scale,
+        depth_invalid: None,
+        depth_k: None,
+        depth_from_disparity: None,
+        k,
+        pose,
+    })
+}
+
+/// `fx fy cx cy` from the text file `dir/name`, or `default` when there is none.
+pub(crate) fn intrinsics_file(dir: &Path, name: &str, default: [f64; 4]) -> Result<[f64; 4]> {
+    match std::fs::read_to_string(dir.join(name)) {
+        Ok(t) => match numbers(&t)
+            .with_context(|| format!("in {name}"))?
+            .as_slice()
+        {
+            &[fx, fy, cx, cy] => Ok([fx, fy, cx, cy]),
+            _ => bail!("{name} must hold `fx fy cx cy`"),
+        },
+        Err(_) => Ok(default),
+    }
+}
+
 /// Parses whitespace-separated numbers.
 pub(crate) fn numbers(text: &str) -> Result<Vec<f64>> {
     text.split_whitespace()

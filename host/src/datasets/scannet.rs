@@ -6,7 +6,7 @@
 //! ones, the frame carries `depth_k` and the depth is resampled onto the colour grid
 //! when loaded ([`crate::io::resample_depth`]).
 
-use super::{files_with, intrinsics_of, path_string, read_matrix4, sort_numerically};
+use super::{files_with, frame, intrinsics_of, read_matrix4, sort_numerically};
 use crate::io::FrameEntry;
 use anyhow::{Context, Result};
 use std::path::Path;
@@ -32,20 +32,9 @@ pub fn read(dir: &Path) -> Result<Vec<FrameEntry>> {
             continue;
         }
         let depth = dir.join("depth").join(format!("{stem}.png"));
-        frames.push(FrameEntry {
-            image: path_string(&image)?,
-            depth: if depth.is_file() {
-                Some(path_string(&depth)?)
-            } else {
-                None
-            },
-            depth_scale: 0.001,
-            depth_invalid: None,
-            depth_k: dk.filter(|d| d != &k),
-            depth_from_disparity: None,
-            k,
-            pose,
-        });
+        let mut f = frame(&image, &depth, 0.001, k, pose)?;
+        f.depth_k = dk.filter(|d| d != &k);
+        frames.push(f);
     }
     Ok(frames)
 }

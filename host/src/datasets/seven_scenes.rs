@@ -4,7 +4,7 @@
 //! `camera-intrinsics.txt` (3x3 K) when present, else the dataset's published
 //! fx = fy = 585, cx = 320, cy = 240.
 
-use super::{numbers, path_string, read_matrix4};
+use super::{frame, numbers, read_matrix4};
 use crate::io::FrameEntry;
 use anyhow::{bail, Context, Result};
 use std::path::Path;
@@ -40,20 +40,9 @@ pub fn read(dir: &Path) -> Result<Vec<FrameEntry>> {
             .find(|p| p.is_file())
             .with_context(|| format!("frame {i}: no frame-{i:06}.color.png or .color.jpg"))?;
         let depth = stem.with_extension("depth.png");
-        frames.push(FrameEntry {
-            image: path_string(&image)?,
-            depth: if depth.is_file() {
-                Some(path_string(&depth)?)
-            } else {
-                None
-            },
-            depth_scale: 0.001,
-            depth_invalid: Some(65535.0),
-            depth_k: None,
-            depth_from_disparity: None,
-            k,
-            pose: read_matrix4(&pose_path)?,
-        });
+        let mut f = frame(&image, &depth, 0.001, k, read_matrix4(&pose_path)?)?;
+        f.depth_invalid = Some(65535.0);
+        frames.push(f);
     }
     Ok(frames)
 }

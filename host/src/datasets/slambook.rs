@@ -4,7 +4,7 @@
 //! `tx ty tz qx qy qz qw`, camera-to-world. Intrinsics from `intrinsics.txt`
 //! (`fx fy cx cy`) when present, else the ones `joinMap` uses ([`DEFAULT_K`]).
 
-use super::{numbers, path_string, pose_from_quaternion};
+use super::{frame, intrinsics_file, numbers, pose_from_quaternion};
 use crate::io::FrameEntry;
 use anyhow::{bail, Context, Result};
 use std::path::Path;
@@ -15,16 +15,7 @@ pub const DEFAULT_K: [f64; 4] = [518.0, 519.0, 325.5, 253.5];
 /// The frames of a slambook folder, in `pose.txt` order.
 pub fn read(dir: &Path) -> Result<Vec<FrameEntry>> {
     let text = std::fs::read_to_string(dir.join("pose.txt")).context("cannot read pose.txt")?;
-    let k = match std::fs::read_to_string(dir.join("intrinsics.txt")) {
-        Ok(t) => {
-            let v = numbers(&t).context("in intrinsics.txt")?;
-            if v.len() != 4 {
-                bail!("intrinsics.txt must hold `fx fy cx cy`");
-            }
-            [v[0], v[1], v[2], v[3]]
-        }
-        Err(_) => DEFAULT_K,
-    };
+    let k = intrinsics_file(dir, "intrinsics.txt", DEFAULT_K)?;
     let mut frames = Vec::new();
     for (i, line) in text.lines().filter(|l| !l.trim().is_empty()).enumerate() {
         let v = numbers(line).with_context(|| format!("pose.txt line {}", i + 1))?;
@@ -40,20 +31,8 @@ pub fn read(dir: &Path) -> Result<Vec<FrameEntry>> {
                 image.display()
             );
         }
-        frames.push(FrameEntry {
-            image: path_string(&image)?,
-            depth: if depth.is_file() {
-                Some(path_string(&depth)?)
-            } else {
-                None
-            },
-            depth_scale: 0.001,
-            depth_invalid: None,
-            depth_k: None,
-            depth_from_disparity: None,
-            k,
-            pose: pose_from_quaternion([v[0], v[1], v[2]], [v[3], v[4], v[5], v[6]])?,
-        });
+        let pose = pose_from_quaternion([v[0], v[1], v[2]], [v[3], v[4], v[5], v[6]])?;
+        frames.push(frame(&image, &depth, 0.001, k, pose)?);
     }
     Ok(frames)
 }

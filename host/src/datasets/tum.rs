@@ -5,7 +5,7 @@
 //! 5000 per metre. TUM stores no intrinsics: [`DEFAULT_K`] (the ROS default the
 //! benchmark documents) unless `intrinsics.txt` in the folder holds `fx fy cx cy`.
 
-use super::{numbers, path_string, pose_from_quaternion};
+use super::{intrinsics_file, numbers, path_string, pose_from_quaternion};
 use crate::io::FrameEntry;
 use anyhow::{bail, Context, Result};
 use std::path::Path;
@@ -57,16 +57,7 @@ pub fn read(dir: &Path) -> Result<Vec<FrameEntry>> {
     let rgb = read_list(&dir.join("rgb.txt"))?;
     let depth = read_list(&dir.join("depth.txt"))?;
     let poses = read_list(&dir.join("groundtruth.txt"))?;
-    let k = match std::fs::read_to_string(dir.join("intrinsics.txt")) {
-        Ok(t) => {
-            let v = numbers(&t).context("in intrinsics.txt")?;
-            if v.len() != 4 {
-                bail!("intrinsics.txt must hold `fx fy cx cy`");
-            }
-            [v[0], v[1], v[2], v[3]]
-        }
-        Err(_) => DEFAULT_K,
-    };
+    let k = intrinsics_file(dir, "intrinsics.txt", DEFAULT_K)?;
     let mut frames = Vec::new();
     for (t, image) in &rgb {
         let (Some(d), Some(p)) = (nearest(&depth, *t), nearest(&poses, *t)) else {
