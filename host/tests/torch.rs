@@ -147,7 +147,7 @@ fn forward_matches_the_candle_reference_stage_by_stage() {
     let mut failed = Vec::new();
     for (name, r, b) in &checks {
         println!("{name:<32} rel {r:.2e}  bound {b:.2e}");
-        if !(r <= b) {
+        if r.is_nan() || *r > *b {
             failed.push(name.clone());
         }
     }
@@ -187,7 +187,7 @@ fn one_step_gradients_match_the_candle_reference() {
                 }
             }
             (None, None) => {}
-            (c, t) => panic!(
+            (c, _) => panic!(
                 "{name}: gradient only in {}",
                 if c.is_some() { "candle" } else { "torch" }
             ),

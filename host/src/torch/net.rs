@@ -405,7 +405,9 @@ impl TorchNet {
                     &self.relu_conv("flow.head.conv1", &hidden, 1)?,
                     1,
                 )?;
-                flow = flow + delta;
+                // Out of place (`f_add`): an in-place `+=` would overwrite a tensor the
+                // autograd graph and `per_iter` still hold.
+                flow = flow.f_add(&delta)?;
                 per_iter.push(flow.shallow_clone());
             }
             matches.push(to_matches(&values(&flow)?));
@@ -487,7 +489,7 @@ impl TorchNet {
                 &self.relu_conv("depth.head.conv1", &hidden, 1)?,
                 1,
             )?;
-            logd = logd + delta;
+            logd = logd.f_add(&delta)?;
             depths.push(logd.f_exp()?);
         }
         Ok((logd, depths))

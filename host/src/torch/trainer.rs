@@ -37,17 +37,18 @@ pub fn loss(
     for (flows, target) in out.flows.iter().zip(&targets.flows) {
         let nf = flows.len();
         for (t, f) in flows.iter().enumerate() {
-            flow_loss = flow_loss + l1(f, target, 2, lh, lw)? * GAMMA.powi((nf - 1 - t) as i32);
+            let term = l1(f, target, 2, lh, lw)? * GAMMA.powi((nf - 1 - t) as i32);
+            flow_loss = flow_loss.f_add(&term)?;
         }
     }
     let mut depth_loss = Tensor::f_zeros([], (Kind::Float, device))?;
     let nd = out.depths.len();
     for (t, d) in out.depths.iter().enumerate() {
-        depth_loss =
-            depth_loss + l1(d, &targets.depth_low, 1, lh, lw)? * GAMMA.powi((nd - 1 - t) as i32);
+        let term = l1(d, &targets.depth_low, 1, lh, lw)? * GAMMA.powi((nd - 1 - t) as i32);
+        depth_loss = depth_loss.f_add(&term)?;
     }
     let last = out.up_depths.last().context("no output depth")?;
-    depth_loss = depth_loss + l1(last, &targets.depth_full, 1, height, width)?;
+    depth_loss = depth_loss.f_add(&l1(last, &targets.depth_full, 1, height, width)?)?;
     let (fl, dl) = (
         flow_loss.f_double_value(&[])? as f32,
         depth_loss.f_double_value(&[])? as f32,
