@@ -711,25 +711,14 @@ fn train_cmd(
     // Keep the logs consistent with the checkpoint: drop rows past it.
     for (p, header) in [
         (&log_path, "step,loss,flow_loss,depth_loss,lr,seconds"),
-        (
-            &val_path,
-            "step,abs_rel,abs,sq_rel,rmse,delta1,delta2,delta3,iter_abs_rel",
-        ),
-        (
-            &out.join("val-real.csv"),
-            "step,abs_rel,abs,sq_rel,rmse,delta1,delta2,delta3,iter_abs_rel",
-        ),
+        (&val_path, VAL_HEADER),
+        (&out.join("val-real.csv"), VAL_HEADER),
     ] {
         let kept: Vec<String> = std::fs::read_to_string(p)
             .unwrap_or_default()
             .lines()
             .skip(1)
-            .filter(|l| {
-                l.split(',')
-                    .next()
-                    .and_then(|v| v.parse::<u64>().ok())
-                    .is_some_and(|st| st <= start)
-            })
+            .filter(|l| row_step(l).is_some_and(|st| st <= start))
             .map(str::to_string)
             .collect();
         let mut text = String::from(header) + "\n";
@@ -953,6 +942,14 @@ fn photo_bank(
     Ok(Some(bank))
 }
 
+/// The header of val.csv and val-real.csv.
+const VAL_HEADER: &str = "step,abs_rel,abs,sq_rel,rmse,delta1,delta2,delta3,iter_abs_rel";
+
+/// The step (first column) of a log.csv / val.csv row.
+fn row_step(line: &str) -> Option<u64> {
+    line.split(',').next()?.parse().ok()
+}
+
 /// A row of val.csv / val-real.csv: step, the metrics, the per-iteration AbsRel.
 fn val_row(step: u64, m: &Metrics, iterations: &[String]) -> String {
     format!(
@@ -979,18 +976,11 @@ fn validate_real(
 ) -> Result<()> {
     let (m, iters) = corrdepth_host::train::validate(w, examples)?;
     let it: Vec<String> = iters.iter().map(|m| format!("{:.4}", m.abs_rel)).collect();
-    let mut text = std::fs::read_to_string(csv).unwrap_or_else(|_| {
-        "step,abs_rel,abs,sq_rel,rmse,delta1,delta2,delta3,iter_abs_rel\n".to_string()
-    });
+    let mut text = std::fs::read_to_string(csv).unwrap_or_else(|_| format!("{VAL_HEADER}\n"));
     let best_before = text
         .lines()
         .skip(1)
-        .filter(|l| {
-            l.split(',')
-                .next()
-                .and_then(|v| v.parse::<u64>().ok())
-                .is_some_and(|s| s < step)
-        })
+        .filter(|l| row_step(l).is_some_and(|s| s < step))
         .filter_map(|l| l.split(',').nth(1).and_then(|v| v.parse::<f64>().ok()))
         .fold(f64::INFINITY, f64::min);
     text += &val_row(step, &m, &it);
