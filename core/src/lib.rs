@@ -29,6 +29,7 @@ pub mod corr;
 pub mod engine;
 pub mod error;
 pub mod geometry;
+pub mod kernel;
 pub mod nn;
 pub mod spec;
 pub mod weights;
@@ -36,14 +37,5 @@ pub mod weights;
 pub use arena::Arena;
 pub use engine::{Engine, Input, NoTaps, RunStats, Tap, TapData, Taps};
 pub use error::Error;
+pub use kernel::Kernel;
 pub use weights::{Precision, WeightsFile};
-
-/// Which implementation of a kernel to run.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-#[cfg_attr(feature = "defmt", derive(defmt::Format))]
-pub enum Kernel {
-    /// The portable scalar reference: plain loops, obviously correct.
-    Scalar,
-    /// The SIMD version (`wide`), held to the scalar one by the tests.
-    Simd,
-}

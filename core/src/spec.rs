@@ -152,6 +152,11 @@ impl Spec {
         self.height as usize / 8
     }
 
+    /// Pixels of the 1/8 grid.
+    pub const fn low_pixels(&self) -> usize {
+        self.low_w() * self.low_h()
+    }
+
     /// Checks the spec for consistency.
     pub fn validate(&self) -> Result<(), Error> {
         let bad = |what| Err(Error::BadParameter { what });
@@ -232,6 +237,23 @@ pub struct Layer {
     pub out_div: usize,
     /// How often it runs per inference.
     pub runs: Runs,
+    /// How its output is stored in a q8 build.
+    pub output: Output,
+}
+
+/// How a layer's output is stored in a q8 build (float builds keep every output
+/// in the activation type). The engine and the exporter both read it from here.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Output {
+    /// int8 activation, requantized with `{layer}.requant`.
+    Activation,
+    /// The second conv of a residual block: an int8 activation as above, then
+    /// added to the block's input with the two multipliers of `{layer}.add`.
+    Residual,
+    /// int16 Q3.12 GRU gate pre-activation, requantized with `{layer}.requant`.
+    Gate,
+    /// f32 residual of a head (flow or log-depth), scaled by `{layer}.scale`.
+    Head,
 }
 
 impl Layer {
@@ -277,7 +299,7 @@ pub fn layers(spec: &Spec) -> heapless::Vec<Layer, MAX_LAYERS> {
     let mut v = heapless::Vec::new();
     let s = spec;
     let [e0, e1, e2] = s.enc.map(|c| c as usize);
-    let mut push = |name, cin: usize, cout: usize, kh, kw, stride, out_div, runs| {
+    let mut push = |name, cin: usize, cout: usize, kh, kw, stride, out_div, runs, output| {
         // Cannot overflow: a spec has fewer than MAX_LAYERS convolutions.
         let _ = v.push(Layer {
             name,
@@ -288,21 +310,122 @@ pub fn layers(spec: &Spec) -> heapless::Vec<Layer, MAX_LAYERS> {
             stride,
             out_div,
             runs,
+            output,
         });
     };
     let sk = s.stem_k as usize;
     macro_rules! encoder {
         ($p:literal, $runs:expr, $out:expr) => {
-            push(concat!($p, ".stem"), 3, e0, sk, sk, 2, 2, $runs);
-            push(concat!($p, ".b1.conv1"), e0, e0, 3, 3, 1, 2, $runs);
-            push(concat!($p, ".b1.conv2"), e0, e0, 3, 3, 1, 2, $runs);
-            push(concat!($p, ".down2"), e0, e1, 3, 3, 2, 4, $runs);
-            push(concat!($p, ".b2.conv1"), e1, e1, 3, 3, 1, 4, $runs);
-            push(concat!($p, ".b2.conv2"), e1, e1, 3, 3, 1, 4, $runs);
-            push(concat!($p, ".down3"), e1, e2, 3, 3, 2, 8, $runs);
-            push(concat!($p, ".b3.conv1"), e2, e2, 3, 3, 1, 8, $runs);
-            push(concat!($p, ".b3.conv2"), e2, e2, 3, 3, 1, 8, $runs);
-            push(concat!($p, ".out"), e2, $out, 1, 1, 1, 8, $runs);
+            push(
+                concat!($p, ".stem"),
+                3,
+                e0,
+                sk,
+                sk,
+                2,
+                2,
+                $runs,
+                Output::Activation,
+            );
+            push(
+                concat!($p, ".b1.conv1"),
+                e0,
+                e0,
+                3,
+                3,
+                1,
+                2,
+                $runs,
+                Output::Activation,
+            );
+            push(
+                concat!($p, ".b1.conv2"),
+                e0,
+                e0,
+                3,
+                3,
+                1,
+                2,
+                $runs,
+                Output::Residual,
+            );
+            push(
+                concat!($p, ".down2"),
+                e0,
+                e1,
+                3,
+                3,
+                2,
+                4,
+                $runs,
+                Output::Activation,
+            );
+            push(
+                concat!($p, ".b2.conv1"),
+                e1,
+                e1,
+                3,
+                3,
+                1,
+                4,
+                $runs,
+                Output::Activation,
+            );
+            push(
+                concat!($p, ".b2.conv2"),
+                e1,
+                e1,
+                3,
+                3,
+                1,
+                4,
+                $runs,
+                Output::Residual,
+            );
+            push(
+                concat!($p, ".down3"),
+                e1,
+                e2,
+                3,
+                3,
+                2,
+                8,
+                $runs,
+                Output::Activation,
+            );
+            push(
+                concat!($p, ".b3.conv1"),
+                e2,
+                e2,
+                3,
+                3,
+                1,
+                8,
+                $runs,
+                Output::Activation,
+            );
+            push(
+                concat!($p, ".b3.conv2"),
+                e2,
+                e2,
+                3,
+                3,
+                1,
+                8,
+                $runs,
+                Output::Residual,
+            );
+            push(
+                concat!($p, ".out"),
+                e2,
+                $out,
+                1,
+                1,
+                1,
+                8,
+                $runs,
+                Output::Activation,
+            );
         };
     }
     encoder!("fnet", Runs::PerImage, s.feat as usize);
@@ -310,9 +433,39 @@ pub fn layers(spec: &Spec) -> heapless::Vec<Layer, MAX_LAYERS> {
 
     let (fh, fc) = (s.flow_hidden as usize, s.flow_context as usize);
     let [m0, m1, m2] = s.motion.map(|c| c as usize);
-    push("flow.ctx", e2, fh + fc, 1, 1, 1, 8, Runs::Once);
-    push("flow.menc.corr", 196, m0, 1, 1, 1, 8, Runs::PerFlowStep);
-    push("flow.menc.flow", 2, m1, 7, 7, 1, 8, Runs::PerFlowStep);
+    push(
+        "flow.ctx",
+        e2,
+        fh + fc,
+        1,
+        1,
+        1,
+        8,
+        Runs::Once,
+        Output::Activation,
+    );
+    push(
+        "flow.menc.corr",
+        196,
+        m0,
+        1,
+        1,
+        1,
+        8,
+        Runs::PerFlowStep,
+        Output::Activation,
+    );
+    push(
+        "flow.menc.flow",
+        2,
+        m1,
+        7,
+        7,
+        1,
+        8,
+        Runs::PerFlowStep,
+        Output::Activation,
+    );
     push(
         "flow.menc.out",
         m0 + m1,
@@ -322,18 +475,79 @@ pub fn layers(spec: &Spec) -> heapless::Vec<Layer, MAX_LAYERS> {
         1,
         8,
         Runs::PerFlowStep,
+        Output::Activation,
     );
     gru(&mut push, s.gru, "flow.gru", fh, m2 + fc, Runs::PerFlowStep);
-    push("flow.head.conv1", fh, fh, 3, 3, 1, 8, Runs::PerFlowStep);
-    push("flow.head.conv2", fh, 2, 3, 3, 1, 8, Runs::PerFlowStep);
+    push(
+        "flow.head.conv1",
+        fh,
+        fh,
+        3,
+        3,
+        1,
+        8,
+        Runs::PerFlowStep,
+        Output::Activation,
+    );
+    push(
+        "flow.head.conv2",
+        fh,
+        2,
+        3,
+        3,
+        1,
+        8,
+        Runs::PerFlowStep,
+        Output::Head,
+    );
 
     let (h, c) = (s.hidden as usize, s.context as usize);
     let [c0, c1] = s.cenc.map(|c| c as usize);
     let [d0, d1] = s.denc.map(|c| c as usize);
-    push("depth.cenc.conv1", 196, c0, 1, 1, 1, 8, Runs::PerDepthStep);
-    push("depth.cenc.conv2", c0, c1, 3, 3, 1, 8, Runs::PerDepthStep);
-    push("depth.denc.conv1", 1, d0, 3, 3, 1, 8, Runs::PerDepthStep);
-    push("depth.denc.conv2", d0, d1, 3, 3, 1, 8, Runs::PerDepthStep);
+    push(
+        "depth.cenc.conv1",
+        196,
+        c0,
+        1,
+        1,
+        1,
+        8,
+        Runs::PerDepthStep,
+        Output::Activation,
+    );
+    push(
+        "depth.cenc.conv2",
+        c0,
+        c1,
+        3,
+        3,
+        1,
+        8,
+        Runs::PerDepthStep,
+        Output::Activation,
+    );
+    push(
+        "depth.denc.conv1",
+        1,
+        d0,
+        3,
+        3,
+        1,
+        8,
+        Runs::PerDepthStep,
+        Output::Activation,
+    );
+    push(
+        "depth.denc.conv2",
+        d0,
+        d1,
+        3,
+        3,
+        1,
+        8,
+        Runs::PerDepthStep,
+        Output::Activation,
+    );
     gru(
         &mut push,
         s.gru,
@@ -342,8 +556,28 @@ pub fn layers(spec: &Spec) -> heapless::Vec<Layer, MAX_LAYERS> {
         c1 + d1 + c,
         Runs::PerDepthStep,
     );
-    push("depth.head.conv1", h, h, 3, 3, 1, 8, Runs::PerDepthStep);
-    push("depth.head.conv2", h, 1, 3, 3, 1, 8, Runs::PerDepthStep);
+    push(
+        "depth.head.conv1",
+        h,
+        h,
+        3,
+        3,
+        1,
+        8,
+        Runs::PerDepthStep,
+        Output::Activation,
+    );
+    push(
+        "depth.head.conv2",
+        h,
+        1,
+        3,
+        3,
+        1,
+        8,
+        Runs::PerDepthStep,
+        Output::Head,
+    );
 
     let [u0, u1, u2] = s.up.map(|c| c as usize);
     let stages: [(&'static str, usize, usize, usize, usize); 3] = [
@@ -358,17 +592,27 @@ pub fn layers(spec: &Spec) -> heapless::Vec<Layer, MAX_LAYERS> {
     ];
     for (i, (_, up_in, skip, u, div)) in stages.into_iter().enumerate() {
         let n = NAMES[i];
-        push(n[0], 1 + up_in + skip, u, 3, 3, 1, div, Runs::Once);
-        push(n[1], u, u, 3, 3, 1, div, Runs::Once);
-        push(n[2], u, u / 2, 3, 3, 1, div, Runs::Once);
-        push(n[3], u / 2, 1, 3, 3, 1, div, Runs::Once);
+        push(
+            n[0],
+            1 + up_in + skip,
+            u,
+            3,
+            3,
+            1,
+            div,
+            Runs::Once,
+            Output::Activation,
+        );
+        push(n[1], u, u, 3, 3, 1, div, Runs::Once, Output::Activation);
+        push(n[2], u, u / 2, 3, 3, 1, div, Runs::Once, Output::Activation);
+        push(n[3], u / 2, 1, 3, 3, 1, div, Runs::Once, Output::Head);
     }
     v
 }
 
 #[allow(clippy::type_complexity)]
 fn gru(
-    push: &mut impl FnMut(&'static str, usize, usize, usize, usize, usize, usize, Runs),
+    push: &mut impl FnMut(&'static str, usize, usize, usize, usize, usize, usize, Runs, Output),
     kind: GruKind,
     prefix: &'static str,
     hidden: usize,
@@ -398,15 +642,15 @@ fn gru(
     match kind {
         GruKind::Conv => {
             for name in &names[..3] {
-                push(name, n, hidden, 3, 3, 1, 8, runs);
+                push(name, n, hidden, 3, 3, 1, 8, runs, Output::Gate);
             }
         }
         GruKind::SepConv => {
             for name in &names[..3] {
-                push(name, n, hidden, 1, 5, 1, 8, runs);
+                push(name, n, hidden, 1, 5, 1, 8, runs, Output::Gate);
             }
             for name in &names[3..] {
-                push(name, n, hidden, 5, 1, 1, 8, runs);
+                push(name, n, hidden, 5, 1, 1, 8, runs, Output::Gate);
             }
         }
     }

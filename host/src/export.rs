@@ -28,9 +28,8 @@ use crate::corenet::{AbsMax, AlignedBytes, Collect, CoreInput, CoreNet, Views8};
 use crate::synth::{generate, SynthConfig};
 use crate::weights::Weights;
 use anyhow::{bail, Context, Result};
-use corrdepth_core::engine::backend::{q8_mode, QMode};
 use corrdepth_core::nn::Requant;
-use corrdepth_core::spec::{layers, Layer, Spec};
+use corrdepth_core::spec::{layers, Layer, Output, Spec};
 use corrdepth_core::weights::{
     crc32, encode_spec, DType, Precision, HEADER, MAGIC, NAME_LEN, TABLE_ENTRY, VERSION,
 };
@@ -428,34 +427,32 @@ pub fn export_q8(w: &Weights, am: &AbsMax) -> Result<Vec<u8>> {
             &q,
         )?;
         f.i32s(&format!("{}.bias", l.name), &[l.cout], &bias, 0.0)?;
-        match q8_mode(l.name) {
-            QMode::F32 => f.f32s(&format!("{}.scale", l.name), &[l.cout], &sw, 0.0)?,
-            mode => {
-                let s_out = match mode {
-                    QMode::I16 => 1.0 / 4096.0,
+        match l.output {
+            Output::Head => f.f32s(&format!("{}.scale", l.name), &[l.cout], &sw, 0.0)?,
+            output => {
+                let s_out = match output {
+                    Output::Gate => 1.0 / 4096.0,
                     _ => sc(l.name)?,
                 };
                 let rq = requants(sw.iter().map(|&x| x as f64 / s_out as f64))?;
                 f.i32s(&format!("{}.requant", l.name), &[l.cout, 2], &rq, s_out)?;
             }
         }
-        // Residual adds after each block's conv2.
-        for blk in ["b1", "b2", "b3"] {
-            for pre in ["fnet", "cnet"] {
-                if l.name == format!("{pre}.{blk}.conv2") {
-                    let x = match blk {
-                        "b1" => format!("{pre}.stem"),
-                        "b2" => format!("{pre}.down2"),
-                        _ => format!("{pre}.down3"),
-                    };
-                    let (sx, sy, so) = (sc(&x)?, sc(l.name)?, sc(&format!("{pre}.{blk}"))?);
-                    let add = [
-                        (65536.0 * sx as f64 / so as f64).round() as i32,
-                        (65536.0 * sy as f64 / so as f64).round() as i32,
-                    ];
-                    f.i32s(&format!("{}.add", l.name), &[2], &add, so)?;
-                }
-            }
+        if l.output == Output::Residual {
+            // `{net}.b{level}.conv2`: the block's input is its level's entry conv.
+            let block = l.name.trim_end_matches(".conv2");
+            let (net, level) = block.split_once(".b").context("residual block name")?;
+            let entry = match level {
+                "1" => "stem",
+                "2" => "down2",
+                _ => "down3",
+            };
+            let (sx, sy, so) = (sc(&format!("{net}.{entry}"))?, sc(l.name)?, sc(block)?);
+            let add = [
+                (65536.0 * sx as f64 / so as f64).round() as i32,
+                (65536.0 * sy as f64 / so as f64).round() as i32,
+            ];
+            f.i32s(&format!("{}.add", l.name), &[2], &add, so)?;
         }
     }
     for (name, key) in [

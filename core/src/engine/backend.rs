@@ -2,7 +2,8 @@
 //! once over [`Backend`]; `Float<f32>`, `Float<f16>` and [`Q8`] supply the storage
 //! types and the kernels.
 
-use super::{LayerRef, TapData};
+use super::layer::{as_f32, tensor_name, LayerRef};
+use super::taps::TapData;
 use crate::arena::Element;
 use crate::corr::{
     sample_patch, sample_scalar, sample_simd, CorrElem, CorrPyramid, Sampler, Scales, CHANNELS,
@@ -12,6 +13,7 @@ use crate::error::Error;
 use crate::nn::conv::{conv_float, conv_q8, ConvShape, FloatElem, Part, QOut};
 use crate::nn::ops;
 use crate::nn::quant::{q15_to_i8, quantize_i8, tanh_q, Requant};
+use crate::spec::{Layer, Output};
 use crate::weights::{Precision, TensorElem, WeightsFile};
 use crate::Kernel;
 use core::marker::PhantomData;
@@ -108,7 +110,7 @@ pub trait Backend {
     const P: Precision;
 
     /// Checks that layer `l` has its tensors in `f` and returns their views.
-    fn load<'w>(f: &WeightsFile<'w>, l: &crate::spec::Layer) -> Result<LayerRef<'w>, Error>;
+    fn load<'w>(f: &WeightsFile<'w>, l: &Layer) -> Result<LayerRef<'w>, Error>;
 
     /// Convolution to activations (ReLU optional).
     fn conv(
@@ -263,11 +265,11 @@ impl<E: FloatSel> Backend for Float<E> {
     type C = E;
     const P: Precision = E::P;
 
-    fn load<'w>(f: &WeightsFile<'w>, l: &crate::spec::Layer) -> Result<LayerRef<'w>, Error> {
+    fn load<'w>(f: &WeightsFile<'w>, l: &Layer) -> Result<LayerRef<'w>, Error> {
         let mut r = LayerRef::new(l);
         let wlen = l.cout * l.kh * l.kw * l.cin;
-        let w = f.typed::<E>(&super::tname(l.name, ".weight"), l.name, wlen)?;
-        let b = f.typed::<E>(&super::tname(l.name, ".bias"), l.name, l.cout)?;
+        let w = f.typed::<E>(&tensor_name(l.name, ".weight"), l.name, wlen)?;
+        let b = f.typed::<E>(&tensor_name(l.name, ".bias"), l.name, l.cout)?;
         if w.iter().chain(b).any(|v| !v.to_f32().is_finite()) {
             return Err(Error::BadWeights {
                 tensor: l.name,
@@ -277,12 +279,12 @@ impl<E: FloatSel> Backend for Float<E> {
         // SAFETY-free dispatch: exactly one of the two pairs is filled.
         match E::P {
             Precision::F32 => {
-                r.w32 = f.typed::<f32>(&super::tname(l.name, ".weight"), l.name, wlen)?;
-                r.b32 = f.typed::<f32>(&super::tname(l.name, ".bias"), l.name, l.cout)?;
+                r.w32 = f.typed::<f32>(&tensor_name(l.name, ".weight"), l.name, wlen)?;
+                r.b32 = f.typed::<f32>(&tensor_name(l.name, ".bias"), l.name, l.cout)?;
             }
             _ => {
-                r.w16 = f.typed::<f16>(&super::tname(l.name, ".weight"), l.name, wlen)?;
-                r.b16 = f.typed::<f16>(&super::tname(l.name, ".bias"), l.name, l.cout)?;
+                r.w16 = f.typed::<f16>(&tensor_name(l.name, ".weight"), l.name, wlen)?;
+                r.b16 = f.typed::<f16>(&tensor_name(l.name, ".bias"), l.name, l.cout)?;
             }
         }
         Ok(r)
@@ -385,8 +387,8 @@ impl<E: FloatSel> Backend for Float<E> {
     ) -> Result<(), Error> {
         let scratch = typed_mut::<f32>(scratch)?;
         if E::P == Precision::F32 {
-            let r = super::as_f32(ref_feat);
-            let s = super::as_f32(src_feat);
+            let r = as_f32(ref_feat);
+            let s = as_f32(src_feat);
             pyr.build(r, s, Scales::Measure, k, scratch)
         } else {
             let n = ref_feat.len();
@@ -410,43 +412,20 @@ impl<E: FloatSel> Backend for Float<E> {
 /// int8 activations, int16 GRU state.
 pub struct Q8;
 
-/// How a q8 layer's output is stored.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum QMode {
-    /// int8 activation (`{layer}.requant`).
-    I8,
-    /// int16 Q3.12 gate pre-activation (`{layer}.requant`).
-    I16,
-    /// f32 head output (`{layer}.scale`).
-    F32,
-}
-
-/// The q8 output mode of a layer (the heads that predict flow or log-depth
-/// residuals output f32; the GRU gates int16; everything else int8).
-pub fn q8_mode(name: &str) -> QMode {
-    if name.contains(".gru.") {
-        QMode::I16
-    } else if name == "flow.head.conv2" || name == "depth.head.conv2" || name.ends_with(".head2") {
-        QMode::F32
-    } else {
-        QMode::I8
-    }
-}
-
 impl Backend for Q8 {
     type A = i8;
     type H = i16;
     type C = i8;
     const P: Precision = Precision::Q8;
 
-    fn load<'w>(f: &WeightsFile<'w>, l: &crate::spec::Layer) -> Result<LayerRef<'w>, Error> {
+    fn load<'w>(f: &WeightsFile<'w>, l: &Layer) -> Result<LayerRef<'w>, Error> {
         let mut r = LayerRef::new(l);
         let wlen = l.cout * l.kh * l.kw * l.cin;
-        r.w8 = f.typed::<i8>(&super::tname(l.name, ".weight"), l.name, wlen)?;
-        r.bi = f.typed::<i32>(&super::tname(l.name, ".bias"), l.name, l.cout)?;
-        match q8_mode(l.name) {
-            QMode::F32 => {
-                r.scale = f.typed::<f32>(&super::tname(l.name, ".scale"), l.name, l.cout)?;
+        r.w8 = f.typed::<i8>(&tensor_name(l.name, ".weight"), l.name, wlen)?;
+        r.bi = f.typed::<i32>(&tensor_name(l.name, ".bias"), l.name, l.cout)?;
+        match l.output {
+            Output::Head => {
+                r.scale = f.typed::<f32>(&tensor_name(l.name, ".scale"), l.name, l.cout)?;
                 if r.scale.iter().any(|v| !v.is_finite()) {
                     return Err(Error::BadWeights {
                         tensor: l.name,
@@ -455,7 +434,7 @@ impl Backend for Q8 {
                 }
             }
             _ => {
-                let name = super::tname(l.name, ".requant");
+                let name = tensor_name(l.name, ".requant");
                 let rq = f.typed::<i32>(&name, l.name, 2 * l.cout)?;
                 r.rq = Requant::slice(rq);
                 if r.rq.iter().any(|q| !q.is_valid()) {
@@ -467,10 +446,8 @@ impl Backend for Q8 {
                 r.out_scale = f.find(&name).map(|t| t.scale).unwrap_or(0.0);
             }
         }
-        if l.name.ends_with(".conv2")
-            && (l.name.contains(".b1.") || l.name.contains(".b2.") || l.name.contains(".b3."))
-        {
-            let name = super::tname(l.name, ".add");
+        if l.output == Output::Residual {
+            let name = tensor_name(l.name, ".add");
             let add = f.typed::<i32>(&name, l.name, 2)?;
             r.add = [add[0], add[1]];
             r.add_scale = f.find(&name).map(|t| t.scale).unwrap_or(0.0);

@@ -1,0 +1,238 @@
+//! The feature and context encoders (the paper's `fnet` and `cnet`, RAFT's
+//! extractor): a strided stem and three levels of one residual block each, at
+//! 1/2, 1/4 and 1/8 of the input, then a 1x1 output convolution.
+//!
+//! - `fnet` runs on every image and writes its 1/8 features (`feat` channels
+//!   each) into [`EncoderPlan::features`], reference first.
+//! - `cnet` runs on the reference only. Its 1/8 output (`hidden + context`
+//!   channels) is the refinement's initial state and the first upsampling input
+//!   ([`EncoderPlan::context`]); `flow.ctx` turns its last block into the flow
+//!   stage's state ([`EncoderPlan::flow_context`]); its 1/2 and 1/4 block outputs
+//!   are the upsampling stages' skip features.
+
+use super::backend::Backend;
+use super::plan::{Act, Buf, Memory, Stack};
+use super::taps::{show, At, Taps};
+use super::{Engine, Input};
+use crate::error::Error;
+use crate::nn::conv::Part;
+use crate::spec::Spec;
+
+/// The layer names of one encoder.
+struct Names {
+    /// The strided convolution entering each level (`stem`, `down2`, `down3`).
+    entry: [&'static str; 3],
+    /// Each level's residual block: its name and its two convolutions.
+    block: [[&'static str; 3]; 3],
+    /// The 1x1 output convolution.
+    out: &'static str,
+}
+
+const FEATURES: Names = Names {
+    entry: ["fnet.stem", "fnet.down2", "fnet.down3"],
+    block: [
+        ["fnet.b1", "fnet.b1.conv1", "fnet.b1.conv2"],
+        ["fnet.b2", "fnet.b2.conv1", "fnet.b2.conv2"],
+        ["fnet.b3", "fnet.b3.conv1", "fnet.b3.conv2"],
+    ],
+    out: "fnet.out",
+};
+
+const CONTEXT: Names = Names {
+    entry: ["cnet.stem", "cnet.down2", "cnet.down3"],
+    block: [
+        ["cnet.b1", "cnet.b1.conv1", "cnet.b1.conv2"],
+        ["cnet.b2", "cnet.b2.conv1", "cnet.b2.conv2"],
+        ["cnet.b3", "cnet.b3.conv1", "cnet.b3.conv2"],
+    ],
+    out: "cnet.out",
+};
+
+/// The encoders' buffers.
+#[derive(Clone, Copy)]
+pub struct EncoderPlan {
+    /// `cnet`'s 1/2 block output (`enc[0]` channels; high stack, read by the last
+    /// upsampling stage but one).
+    pub skip_half: Buf<Act>,
+    /// `cnet`'s 1/4 block output (`enc[1]` channels; high stack).
+    pub skip_quarter: Buf<Act>,
+    /// `cnet.out` at 1/8: `hidden` state channels, then `context` (high stack).
+    pub context: Buf<Act>,
+    /// `flow.ctx` at 1/8: `flow_hidden` state channels, then `flow_context`.
+    pub flow_context: Buf<Act>,
+    /// `fnet.out` of every image at 1/8, image after image (`feat` channels).
+    pub features: Buf<Act>,
+    /// The input image as activations (read by the stem only).
+    image: Buf<Act>,
+    /// Per level: the level's input (the entry conv's output, later the copy of
+    /// the block output that feeds the next level), the block's first conv, the
+    /// block output.
+    levels: [[Buf<Act>; 3]; 3],
+}
+
+/// Pushes the encoders' buffers; their scratch is popped before returning.
+pub const fn plan(s: &Spec, st: &mut Stack) -> EncoderPlan {
+    let (w, h) = (s.width as usize, s.height as usize);
+    let n = s.low_w() * s.low_h();
+    let sizes = [
+        (w / 2) * (h / 2) * s.enc[0] as usize,
+        (w / 4) * (h / 4) * s.enc[1] as usize,
+        n * s.enc[2] as usize,
+    ];
+    let skip_half = st.hi::<Act>(sizes[0]);
+    let skip_quarter = st.hi::<Act>((w / 4) * (h / 4) * s.enc[1] as usize);
+    let context = st.hi::<Act>(n * (s.hidden as usize + s.context as usize));
+    let flow_context = st.lo::<Act>(n * (s.flow_hidden as usize + s.flow_context as usize));
+    let features = st.lo::<Act>((s.views as usize + 1) * n * s.feat as usize);
+    let outputs = st.mark();
+    let image = st.hi::<Act>(w * h * 3);
+    let mut levels = [[Buf::EMPTY; 3]; 3];
+    // Level 2's input before level 1's scratch; level 3's input before level 2's rest.
+    levels[1][0] = st.lo::<Act>(sizes[1]);
+    let level_1 = st.mark();
+    levels[0][0] = st.lo::<Act>(sizes[0]);
+    levels[0][1] = st.lo::<Act>(sizes[0]);
+    levels[0][2] = st.lo::<Act>(sizes[0]);
+    st.release_lo(level_1);
+    st.release_hi(outputs); // the image is only read by the stem
+    levels[2][0] = st.lo::<Act>(sizes[2]);
+    levels[1][1] = st.lo::<Act>(sizes[1]);
+    levels[1][2] = st.lo::<Act>(sizes[1]);
+    levels[2][1] = st.lo::<Act>(sizes[2]);
+    levels[2][2] = st.lo::<Act>(sizes[2]);
+    st.release(outputs);
+    EncoderPlan {
+        skip_half,
+        skip_quarter,
+        context,
+        flow_context,
+        features,
+        image,
+        levels,
+    }
+}
+
+/// Runs `cnet` on the reference, then `fnet` on every image.
+pub fn run<B: Backend>(
+    engine: &Engine<'_>,
+    mem: &mut Memory<'_>,
+    input: &Input<'_>,
+    taps: &mut dyn Taps,
+) -> Result<(), Error> {
+    encode::<B>(engine, mem, input.images[0], &CONTEXT, 0, taps)?;
+    for (index, image) in input.images.iter().enumerate() {
+        encode::<B>(engine, mem, image, &FEATURES, index, taps)?;
+    }
+    Ok(())
+}
+
+/// One encoder over image `index` (its RGB8 bytes are `image`).
+fn encode<B: Backend>(
+    engine: &Engine<'_>,
+    mem: &mut Memory<'_>,
+    image: &[u8],
+    names: &Names,
+    index: usize,
+    taps: &mut dyn Taps,
+) -> Result<(), Error> {
+    let plan = &engine.plan.encoder;
+    let scratch = engine.plan.scratch;
+    let s = engine.spec;
+    let at = At::view(index);
+    let (w, h) = (s.width as usize, s.height as usize);
+    let is_context = core::ptr::eq(names, &CONTEXT);
+    {
+        let (pixels, out, col) = mem.take::<B, _>((plan.image, plan.levels[0][0], scratch))?;
+        for (o, &u) in pixels.iter_mut().zip(image) {
+            *o = B::pixel(u);
+        }
+        engine.conv::<B>(
+            names.entry[0],
+            [h, w],
+            &[Part { data: pixels, c: 3 }],
+            out,
+            col,
+            taps,
+            at,
+        )?;
+    }
+    for level in 0..3 {
+        let (lh, lw) = (h >> (level + 1), w >> (level + 1));
+        if level > 0 {
+            let (x, out, col) =
+                mem.take::<B, _>((plan.levels[level - 1][0], plan.levels[level][0], scratch))?;
+            let c = s.enc[level - 1] as usize;
+            let parts = [Part { data: &*x, c }];
+            engine.conv::<B>(
+                names.entry[level],
+                [2 * lh, 2 * lw],
+                &parts,
+                out,
+                col,
+                taps,
+                at,
+            )?;
+        }
+        let skip = match (is_context, level) {
+            (true, 0) => plan.skip_half,
+            (true, 1) => plan.skip_quarter,
+            _ => Buf::EMPTY,
+        };
+        let [x, mid, out] = plan.levels[level];
+        let (x, mid, out, skip, col) = mem.take::<B, _>((x, mid, out, skip, scratch))?;
+        let [block, conv1, conv2] = names.block[level];
+        let c = s.enc[level] as usize;
+        engine.conv::<B>(
+            conv1,
+            [lh, lw],
+            &[Part { data: &*x, c }],
+            mid,
+            col,
+            taps,
+            at,
+        )?;
+        engine.conv::<B>(
+            conv2,
+            [lh, lw],
+            &[Part { data: &*mid, c }],
+            out,
+            col,
+            taps,
+            at,
+        )?;
+        let l2 = engine.layers.get(conv2)?;
+        B::residual(l2, x, out)?;
+        show(taps, block, at, [lh, lw, c], B::tap_act(out, l2.add_scale));
+        if !skip.is_empty() {
+            skip.copy_from_slice(out);
+        }
+        if level < 2 {
+            // The next level's entry conv reads the block output from here.
+            x.copy_from_slice(out);
+        }
+    }
+    let (x, out, flow_out, col) = if is_context {
+        let (x, context, flow_context, col) =
+            mem.take::<B, _>((plan.levels[2][2], plan.context, plan.flow_context, scratch))?;
+        (x, context, flow_context, col)
+    } else {
+        let (x, features, col) = mem.take::<B, _>((plan.levels[2][2], plan.features, scratch))?;
+        let per_image = features.len() / (s.views as usize + 1);
+        let one = features
+            .get_mut(index * per_image..(index + 1) * per_image)
+            .ok_or(Error::BadParameter {
+                what: "image index past the spec's views (internal error)",
+            })?;
+        (x, one, &mut [][..], col)
+    };
+    let low = [s.low_h(), s.low_w()];
+    let parts = [Part {
+        data: &*x,
+        c: s.enc[2] as usize,
+    }];
+    engine.conv_linear::<B>(names.out, low, &parts, out, col, taps, at)?;
+    if is_context {
+        engine.conv_linear::<B>("flow.ctx", low, &parts, flow_out, col, taps, at)?;
+    }
+    Ok(())
+}

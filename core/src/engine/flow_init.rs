@@ -1,0 +1,164 @@
+//! Flow initialisation (the paper's first stage): per source view, the flow
+//! update block ([`super::update::FLOW`]) iterates the 1/8 flow from zero over
+//! that view's pyramid; the matches (pixel + flow) of all views are then
+//! triangulated in closed form into the initial depth ([`crate::geometry`]).
+
+use super::backend::Backend;
+use super::plan::{Buf, Corr, Memory, Stack};
+use super::pyramid::{corr_shape, Scales};
+use super::taps::{show, At, TapData, Taps};
+use super::update::{self, BlockPlan, Lookup, Visit, Widths, FLOW};
+use super::Engine;
+use crate::corr::{CorrPyramid, Sampler, Shape, CHANNELS};
+use crate::error::Error;
+use crate::geometry::{
+    triangulate_map, Cameras, TriangulationConfig, TriangulationStats, MAX_SOURCE_VIEWS,
+};
+use crate::spec::Spec;
+
+/// The flow initialisation's buffers (all on the low stack, popped by the caller
+/// together with the flow context).
+#[derive(Clone, Copy)]
+pub struct FlowPlan {
+    /// Per source view, the match of each reference pixel (x, y in 1/8 pixels).
+    matches: [Buf<f32>; MAX_SOURCE_VIEWS],
+    /// The flow of the view being iterated (x, y per pixel).
+    flow: Buf<f32>,
+    /// The update block's.
+    block: BlockPlan,
+}
+
+/// Pushes the flow stage's buffers; everything but the matches is popped.
+pub const fn plan(s: &Spec, st: &mut Stack) -> FlowPlan {
+    let n = s.low_pixels();
+    let mut matches = [Buf::EMPTY; MAX_SOURCE_VIEWS];
+    let mut v = 0;
+    while v < s.views as usize {
+        matches[v] = st.lo::<f32>(2 * n);
+        v += 1;
+    }
+    let view = st.mark();
+    let flow = st.lo::<f32>(2 * n);
+    let state = update::plan_state(Widths::flow(s), n, st);
+    let step = update::plan_step(Widths::flow(s), n, st);
+    st.release_lo(view);
+    FlowPlan {
+        matches,
+        flow,
+        block: BlockPlan { state, step },
+    }
+}
+
+/// The flow block's lookup: one view's pyramid at `pixel + flow`.
+struct ViewAtFlow<C: crate::corr::CorrElem> {
+    pyramid: Buf<Corr>,
+    scales: [f32; crate::corr::LEVELS],
+    shape: Shape,
+    sampler: Sampler<C>,
+}
+
+impl<B: Backend> Lookup<B> for ViewAtFlow<B::C> {
+    type Bufs = Buf<Corr>;
+
+    fn bufs(&self) -> Buf<Corr> {
+        self.pyramid
+    }
+
+    fn each(&self, storage: &mut [B::C], flow: &[f32], visit: &mut Visit<'_>) -> Result<(), Error> {
+        let pyramid = CorrPyramid::from_parts(self.shape, storage, self.scales)?;
+        let mut values = [0.0f32; CHANNELS];
+        let w = self.shape.w;
+        for (pixel, f) in flow.chunks_exact(2).enumerate() {
+            let x = (pixel % w) as f32 + f[0];
+            let y = (pixel / w) as f32 + f[1];
+            (self.sampler)(&pyramid, pixel, x, y, &mut values);
+            visit(pixel, &values)?;
+        }
+        Ok(())
+    }
+}
+
+/// Iterates every view's flow and triangulates the matches into the log-depth
+/// of the engine's plan (and its validity flags).
+pub fn run<B: Backend>(
+    engine: &Engine<'_>,
+    scales: &Scales,
+    low: &Cameras,
+    mem: &mut Memory<'_>,
+    taps: &mut dyn Taps,
+) -> Result<TriangulationStats, Error> {
+    let plan = &engine.plan.flow;
+    let s = &engine.spec;
+    let w = s.low_w();
+    for view in 0..s.views as usize {
+        let context = engine.plan.encoder.flow_context;
+        update::init::<B>(engine, &FLOW, &plan.block.state, context, mem)?;
+        mem.take::<B, _>(plan.flow)?.fill(0.0);
+        let lookup = ViewAtFlow::<B::C> {
+            pyramid: engine.plan.pyramid.pyramids[view],
+            scales: scales[view],
+            shape: corr_shape(s),
+            sampler: B::sampler(engine.kernel),
+        };
+        for iter in 0..s.flow_iters as usize {
+            let at = At { view, iter };
+            let (block, flow) = (&plan.block, plan.flow);
+            update::step::<B, _>(engine, &FLOW, block, &lookup, flow, mem, (at, &mut *taps))?;
+        }
+        let (flow, matches) = mem.take::<B, _>((plan.flow, plan.matches[view]))?;
+        for (pixel, (m, f)) in matches
+            .chunks_exact_mut(2)
+            .zip(flow.chunks_exact(2))
+            .enumerate()
+        {
+            m[0] = (pixel % w) as f32 + f[0];
+            m[1] = (pixel / w) as f32 + f[1];
+        }
+    }
+    triangulate::<B>(engine, low, mem, taps)
+}
+
+/// The matches to the initial depth, stored as log-depth.
+fn triangulate<B: Backend>(
+    engine: &Engine<'_>,
+    low: &Cameras,
+    mem: &mut Memory<'_>,
+    taps: &mut dyn Taps,
+) -> Result<TriangulationStats, Error> {
+    let s = &engine.spec;
+    let plan = &engine.plan;
+    let (matches, log_depth, valid) =
+        mem.take::<B, _>((plan.flow.matches, plan.log_depth, plan.valid))?;
+    let mut views: heapless::Vec<&[f32], MAX_SOURCE_VIEWS> = heapless::Vec::new();
+    for m in matches.iter().take(s.views as usize) {
+        views.push(&**m).map_err(|_| Error::ViewCount {
+            got: s.views as usize,
+            min: 1,
+            max: MAX_SOURCE_VIEWS,
+        })?;
+    }
+    let (w, h) = (s.low_w(), s.low_h());
+    let config = TriangulationConfig::default();
+    let stats = triangulate_map(
+        engine.kernel,
+        w,
+        h,
+        &low.k_ref,
+        &low.sources,
+        &views,
+        &config,
+        log_depth,
+        valid,
+    )?;
+    show(
+        taps,
+        "depth.init",
+        At::default(),
+        [h, w, 1],
+        TapData::F32(log_depth),
+    );
+    for v in log_depth.iter_mut() {
+        *v = libm::logf(v.max(1e-3));
+    }
+    Ok(stats)
+}

@@ -1,0 +1,526 @@
+//! The update block (RAFT's update block, the paper's GRU refinement step),
+//! written once and used by both the flow initialisation ([`FLOW`]) and the
+//! depth refinement ([`DEPTH`]).
+//!
+//! One step, over the 1/8 grid, of a block with f32 state `x` (flow, 2 channels,
+//! or log-depth, 1) and GRU hidden state `h`:
+//! 1. **correlation encoder**: a 1x1 convolution of each pixel's 196 lookup
+//!    values (never stored for the whole map), then its further convolutions;
+//! 2. **auxiliary encoder**: convolutions of `x` as an activation;
+//! 3. optionally a **fusion** convolution of both (RAFT's motion encoder), whose
+//!    output goes to the GRU together with `x` itself; otherwise the GRU gets the
+//!    two encoders' outputs;
+//! 4. the **GRU**: `z = sigmoid(convz([h, in]))`, `r = sigmoid(convr([h, in]))`,
+//!    `q = tanh(convq([r h, in]))`, `h = (1 - z) h + z q` with `in` = the encoder
+//!    outputs and the context (one pass, or two for the separable GRU);
+//! 5. the **head**: `x += conv2(relu(conv1(h)))`.
+
+use super::backend::{Backend, Quant};
+use super::plan::{Act, Buf, BufSet, Hidden, Memory, Stack};
+use super::taps::{show, At, TapData, Taps};
+use super::Engine;
+use crate::corr::CHANNELS;
+use crate::error::Error;
+use crate::nn::conv::Part;
+use crate::spec::{GruKind, Spec};
+
+/// The layers and conventions of one update block.
+pub struct Block {
+    /// Correlation encoder: the per-pixel 1x1 convolution, then the rest.
+    corr: &'static [&'static str],
+    /// Auxiliary encoder of the state.
+    aux: &'static [&'static str],
+    /// The fusion convolution, if the block has one.
+    fuse: Option<&'static str>,
+    /// The GRU's `(convz, convr, convq)` of each pass.
+    gru: [[&'static str; 3]; 2],
+    /// The head's two convolutions.
+    head: [&'static str; 2],
+    /// q8 scale of the lookup values.
+    lookup_quant: Quant,
+    /// q8 scale of the state as an activation.
+    state_quant: Quant,
+    /// Which context convolution initialises `h` (see [`Backend::tanh_init`]).
+    hidden_source: usize,
+    /// Tap name of each pixel's lookup values.
+    lookup_tap: &'static str,
+    /// Tap name of the state after each step.
+    state_tap: &'static str,
+}
+
+/// The flow initialisation's block (state: flow in 1/8 pixels, x then y).
+pub const FLOW: Block = Block {
+    corr: &["flow.menc.corr"],
+    aux: &["flow.menc.flow"],
+    fuse: Some("flow.menc.out"),
+    gru: [
+        ["flow.gru.convz1", "flow.gru.convr1", "flow.gru.convq1"],
+        ["flow.gru.convz2", "flow.gru.convr2", "flow.gru.convq2"],
+    ],
+    head: ["flow.head.conv1", "flow.head.conv2"],
+    lookup_quant: Quant::FlowCorr,
+    state_quant: Quant::Flow,
+    hidden_source: 1,
+    lookup_tap: "flow.corr",
+    state_tap: "flow",
+};
+
+/// The depth refinement's block (state: log-depth, log metres).
+pub const DEPTH: Block = Block {
+    corr: &["depth.cenc.conv1", "depth.cenc.conv2"],
+    aux: &["depth.denc.conv1", "depth.denc.conv2"],
+    fuse: None,
+    gru: [
+        ["depth.gru.convz1", "depth.gru.convr1", "depth.gru.convq1"],
+        ["depth.gru.convz2", "depth.gru.convr2", "depth.gru.convq2"],
+    ],
+    head: ["depth.head.conv1", "depth.head.conv2"],
+    lookup_quant: Quant::DepthCorr,
+    state_quant: Quant::DepthLogd,
+    hidden_source: 0,
+    lookup_tap: "depth.corr",
+    state_tap: "logd",
+};
+
+/// Channel counts of a block, for its plan.
+#[derive(Clone, Copy)]
+pub struct Widths {
+    /// GRU hidden channels.
+    hidden: usize,
+    /// Context channels.
+    context: usize,
+    /// State channels (2 flow, 1 log-depth).
+    state: usize,
+    /// Output channels of the correlation encoder's convolutions (0: none).
+    corr: [usize; 2],
+    /// Output channels of the auxiliary encoder's convolutions (0: none).
+    aux: [usize; 2],
+    /// Output channels of the fusion (0: none).
+    fuse: usize,
+}
+
+impl Widths {
+    /// The flow block of `s`.
+    pub const fn flow(s: &Spec) -> Widths {
+        Widths {
+            hidden: s.flow_hidden as usize,
+            context: s.flow_context as usize,
+            state: 2,
+            corr: [s.motion[0] as usize, 0],
+            aux: [s.motion[1] as usize, 0],
+            fuse: (s.motion[2] as usize).saturating_sub(2),
+        }
+    }
+
+    /// The depth block of `s`.
+    pub const fn depth(s: &Spec) -> Widths {
+        Widths {
+            hidden: s.hidden as usize,
+            context: s.context as usize,
+            state: 1,
+            corr: [s.cenc[0] as usize, s.cenc[1] as usize],
+            aux: [s.denc[0] as usize, s.denc[1] as usize],
+            fuse: 0,
+        }
+    }
+
+    /// Output channels of an encoder's last convolution.
+    const fn last(layers: [usize; 2]) -> usize {
+        if layers[1] > 0 {
+            layers[1]
+        } else {
+            layers[0]
+        }
+    }
+}
+
+/// The buffers of a block's GRU state, alive over all its steps.
+#[derive(Clone, Copy)]
+pub struct StatePlan {
+    /// `h` (GRU hidden type).
+    hidden: Buf<Hidden>,
+    /// `h` as a convolution input.
+    hidden_act: Buf<Act>,
+    /// The context (`relu` of the context convolution's second part).
+    context: Buf<Act>,
+}
+
+/// The buffers of one step, all dead when it returns.
+#[derive(Clone, Copy)]
+pub struct StepPlan {
+    /// The state as an activation (the auxiliary encoder's input).
+    state_act: Buf<Act>,
+    /// First and last output of the correlation encoder (first empty if one layer).
+    corr: [Buf<Act>; 2],
+    /// First and last output of the auxiliary encoder.
+    aux: [Buf<Act>; 2],
+    /// The fusion's output (empty if none).
+    fused: Buf<Act>,
+    /// GRU gates `z` and `r` (`r` then holds `q`).
+    gates: [Buf<Hidden>; 2],
+    /// `r h`.
+    reset_hidden: Buf<Act>,
+    /// The head's hidden layer.
+    head: Buf<Act>,
+}
+
+/// A block's buffers.
+#[derive(Clone, Copy)]
+pub struct BlockPlan {
+    /// Alive over all steps.
+    pub state: StatePlan,
+    /// One step's.
+    pub step: StepPlan,
+}
+
+/// Pushes the GRU state (kept until the caller pops it).
+pub const fn plan_state(widths: Widths, n: usize, st: &mut Stack) -> StatePlan {
+    StatePlan {
+        hidden: st.lo::<Hidden>(n * widths.hidden),
+        hidden_act: st.lo::<Act>(n * widths.hidden),
+        context: st.lo::<Act>(n * widths.context),
+    }
+}
+
+/// Pushes one step's buffers and pops them again.
+pub const fn plan_step(widths: Widths, n: usize, st: &mut Stack) -> StepPlan {
+    let start = st.mark();
+    let state_act = st.lo::<Act>(n * widths.state);
+    let mut corr = [Buf::EMPTY; 2];
+    let mut aux = [Buf::EMPTY; 2];
+    let mut fused = Buf::EMPTY;
+    if widths.fuse > 0 {
+        fused = st.lo::<Act>(n * widths.fuse);
+    } else {
+        corr[1] = st.lo::<Act>(n * Widths::last(widths.corr));
+        aux[1] = st.lo::<Act>(n * Widths::last(widths.aux));
+    }
+    let encoders = st.mark();
+    if widths.fuse > 0 {
+        corr[1] = st.lo::<Act>(n * Widths::last(widths.corr));
+        aux[1] = st.lo::<Act>(n * Widths::last(widths.aux));
+    }
+    if widths.corr[1] > 0 {
+        corr[0] = st.lo::<Act>(n * widths.corr[0]);
+    }
+    if widths.aux[1] > 0 {
+        aux[0] = st.lo::<Act>(n * widths.aux[0]);
+    }
+    st.release_lo(encoders);
+    let gates = [
+        st.lo::<Hidden>(n * widths.hidden),
+        st.lo::<Hidden>(n * widths.hidden),
+    ];
+    let reset_hidden = st.lo::<Act>(n * widths.hidden);
+    st.release_lo(encoders);
+    let head = st.lo::<Act>(n * widths.hidden);
+    st.release_lo(start);
+    StepPlan {
+        state_act,
+        corr,
+        aux,
+        fused,
+        gates,
+        reset_hidden,
+        head,
+    }
+}
+
+/// Receives each pixel's 196 lookup values: `visit(pixel, values)`.
+pub type Visit<'v> = dyn FnMut(usize, &[f32; CHANNELS]) -> Result<(), Error> + 'v;
+
+/// Where a block's lookup reads from, and how it samples each pixel.
+pub trait Lookup<B: Backend> {
+    /// The buffers it reads.
+    type Bufs: BufSet<B>;
+    /// Its buffers.
+    fn bufs(&self) -> Self::Bufs;
+    /// Calls `visit(pixel, values)` with the 196 lookup values of every pixel of
+    /// the 1/8 grid, in order, for the state `state`.
+    fn each(
+        &self,
+        bufs: <Self::Bufs as BufSet<B>>::Out<'_>,
+        state: &[f32],
+        visit: &mut Visit<'_>,
+    ) -> Result<(), Error>;
+}
+
+/// Sets the GRU state from a context convolution's output `source`
+/// (`hidden + context` channels): `h = tanh(hidden part)`, context = `relu(rest)`.
+pub fn init<B: Backend>(
+    engine: &Engine<'_>,
+    block: &Block,
+    plan: &StatePlan,
+    source: Buf<Act>,
+    mem: &mut Memory<'_>,
+) -> Result<(), Error> {
+    let (source, hidden, hidden_act, context) =
+        mem.take::<B, _>((source, plan.hidden, plan.hidden_act, plan.context))?;
+    let hc = hidden.len() / engine.spec.low_pixels().max(1);
+    let cc = context.len() / engine.spec.low_pixels().max(1);
+    let pixels = source
+        .chunks_exact(hc + cc)
+        .zip(hidden.chunks_exact_mut(hc))
+        .zip(hidden_act.chunks_exact_mut(hc))
+        .zip(context.chunks_exact_mut(cc));
+    for (((src, h), act), ctx) in pixels {
+        for c in 0..hc {
+            (h[c], act[c]) = B::tanh_init(&engine.q, block.hidden_source, src[c]);
+        }
+        for c in 0..cc {
+            ctx[c] = B::relu(src[hc + c]);
+        }
+    }
+    Ok(())
+}
+
+/// One step of `block` on the state `state` (iteration `at.iter` of view
+/// `at.view`).
+pub fn step<B: Backend, L: Lookup<B>>(
+    engine: &Engine<'_>,
+    block: &Block,
+    plan: &BlockPlan,
+    lookup: &L,
+    state: Buf<f32>,
+    mem: &mut Memory<'_>,
+    (at, taps): (At, &mut dyn Taps),
+) -> Result<(), Error> {
+    encode::<B, L>(
+        engine,
+        block,
+        &plan.step,
+        lookup,
+        state,
+        mem,
+        (at, &mut *taps),
+    )?;
+    gru::<B>(engine, block, plan, mem, (at, &mut *taps))?;
+    let step = &plan.step;
+    let scratch = engine.plan.scratch;
+    let (hidden_act, mid, x, col) =
+        mem.take::<B, _>((plan.state.hidden_act, step.head, state, scratch))?;
+    let grid = [engine.spec.low_h(), engine.spec.low_w()];
+    let c = mid.len() / engine.spec.low_pixels().max(1);
+    let parts = [Part {
+        data: &*hidden_act,
+        c,
+    }];
+    engine.conv::<B>(block.head[0], grid, &parts, mid, col, taps, at)?;
+    let head = engine.layers.get(block.head[1])?;
+    let parts = [Part { data: &*mid, c }];
+    B::conv_add_f32(
+        engine.kernel,
+        head,
+        &head.shape(grid[0], grid[1]),
+        &parts,
+        x,
+        col,
+    )?;
+    let channels = head.cout;
+    show(
+        taps,
+        block.state_tap,
+        at,
+        [grid[0], grid[1], channels],
+        TapData::F32(x),
+    );
+    Ok(())
+}
+
+/// Steps 1-3: the encoders' outputs for the GRU.
+fn encode<B: Backend, L: Lookup<B>>(
+    engine: &Engine<'_>,
+    block: &Block,
+    step: &StepPlan,
+    lookup: &L,
+    state: Buf<f32>,
+    mem: &mut Memory<'_>,
+    (at, taps): (At, &mut dyn Taps),
+) -> Result<(), Error> {
+    let bufs = (state, step.state_act, step.corr, step.aux, step.fused);
+    let (sources, ((x, x_act, [corr_first, corr_last], [aux_first, aux_last], fused), col)) =
+        mem.take::<B, _>((lookup.bufs(), (bufs, engine.plan.scratch)))?;
+    let grid = [engine.spec.low_h(), engine.spec.low_w()];
+    let pixels = engine.spec.low_pixels().max(1);
+    let (k, q) = (engine.kernel, &engine.q);
+    // 1. Each pixel's lookup through the 1x1 convolution, then the rest.
+    let first = engine.layers.get(block.corr[0])?;
+    let width = first.cout;
+    let (first_out, second_out) = match block.corr.len() {
+        1 => (corr_last, None),
+        _ => (corr_first, Some(corr_last)),
+    };
+    let mut values = [B::A::default(); CHANNELS];
+    let one_pixel = first.shape(1, 1);
+    lookup.each(sources, x, &mut |pixel, lookups| {
+        show(
+            taps,
+            block.lookup_tap,
+            at,
+            [1, 1, CHANNELS],
+            TapData::F32(lookups),
+        );
+        B::corr_values(q, block.lookup_quant, lookups, &mut values);
+        let out = first_out
+            .get_mut(pixel * width..(pixel + 1) * width)
+            .ok_or(Error::BadParameter {
+                what: "lookup pixel past the grid (internal error)",
+            })?;
+        let parts = [Part {
+            data: &values[..],
+            c: CHANNELS,
+        }];
+        B::conv(k, first, &one_pixel, &parts, true, out, col)
+    })?;
+    let shape = [grid[0], grid[1], width];
+    show(
+        taps,
+        first.name,
+        at,
+        shape,
+        B::tap_act(first_out, first.out_scale),
+    );
+    let corr_last = match (second_out, block.corr) {
+        (Some(out), &[_, second]) => {
+            let parts = [Part {
+                data: &*first_out,
+                c: width,
+            }];
+            engine.conv::<B>(second, grid, &parts, out, col, taps, at)?;
+            out
+        }
+        _ => first_out,
+    };
+    // 2. The state through the auxiliary encoder.
+    for (o, &v) in x_act.iter_mut().zip(x.iter()) {
+        *o = B::from_f32(q, block.state_quant, v);
+    }
+    let state_channels = x.len() / pixels;
+    let parts = [Part {
+        data: &*x_act,
+        c: state_channels,
+    }];
+    match *block.aux {
+        [only] => engine.conv::<B>(only, grid, &parts, aux_last, col, taps, at)?,
+        [aux1, aux2] => {
+            engine.conv::<B>(aux1, grid, &parts, aux_first, col, taps, at)?;
+            let c = engine.layers.get(aux1)?.cout;
+            let parts = [Part {
+                data: &*aux_first,
+                c,
+            }];
+            engine.conv::<B>(aux2, grid, &parts, aux_last, col, taps, at)?;
+        }
+        _ => {
+            return Err(Error::BadParameter {
+                what: "an update block has one or two auxiliary convolutions",
+            })
+        }
+    }
+    // 3. The fusion.
+    if let Some(fuse) = block.fuse {
+        let corr_c = corr_last.len() / pixels;
+        let aux_c = aux_last.len() / pixels;
+        let parts = [
+            Part {
+                data: &*corr_last,
+                c: corr_c,
+            },
+            Part {
+                data: &*aux_last,
+                c: aux_c,
+            },
+        ];
+        engine.conv::<B>(fuse, grid, &parts, fused, col, taps, at)?;
+    }
+    Ok(())
+}
+
+/// Step 4: the GRU passes.
+fn gru<B: Backend>(
+    engine: &Engine<'_>,
+    block: &Block,
+    plan: &BlockPlan,
+    mem: &mut Memory<'_>,
+    (at, taps): (At, &mut dyn Taps),
+) -> Result<(), Error> {
+    let step = &plan.step;
+    let inputs = if block.fuse.is_some() {
+        (step.fused, step.state_act)
+    } else {
+        (step.corr[1], step.aux[1])
+    };
+    let state = &plan.state;
+    let (hidden, hidden_act, context, (first, second), [z, r], reset_hidden, col) = mem
+        .take::<B, _>((
+            state.hidden,
+            state.hidden_act,
+            state.context,
+            inputs,
+            step.gates,
+            step.reset_hidden,
+            engine.plan.scratch,
+        ))?;
+    let grid = [engine.spec.low_h(), engine.spec.low_w()];
+    let pixels = engine.spec.low_pixels().max(1);
+    let c = hidden.len() / pixels;
+    let x = [
+        Part {
+            data: &*first,
+            c: first.len() / pixels,
+        },
+        Part {
+            data: &*second,
+            c: second.len() / pixels,
+        },
+        Part {
+            data: &*context,
+            c: context.len() / pixels,
+        },
+    ];
+    let passes = match engine.spec.gru {
+        GruKind::Conv => &block.gru[..1],
+        GruKind::SepConv => &block.gru[..],
+    };
+    let k = engine.kernel;
+    for &[convz, convr, convq] in passes {
+        let (lz, lr, lq) = (
+            engine.layers.get(convz)?,
+            engine.layers.get(convr)?,
+            engine.layers.get(convq)?,
+        );
+        let shape = lz.shape(grid[0], grid[1]);
+        let parts = [
+            Part {
+                data: &*hidden_act,
+                c,
+            },
+            x[0],
+            x[1],
+            x[2],
+        ];
+        B::conv_gate(k, lz, &shape, &parts, z, col)?;
+        B::conv_gate(k, lr, &shape, &parts, r, col)?;
+        B::gates(hidden, z, r, reset_hidden)?;
+        let parts = [
+            Part {
+                data: &*reset_hidden,
+                c,
+            },
+            x[0],
+            x[1],
+            x[2],
+        ];
+        // q's pre-activation goes into r (dead after r h).
+        B::conv_gate(k, lq, &shape, &parts, r, col)?;
+        B::update(hidden, z, r, hidden_act)?;
+        show(
+            taps,
+            convq,
+            at,
+            [grid[0], grid[1], c],
+            B::tap_hidden(hidden),
+        );
+    }
+    Ok(())
+}
