@@ -10,6 +10,8 @@
 //!   radius-3 lookup with fusion over views.
 //! - [`arena`]: caller-owned memory and the `const fn` sizes to plan it.
 //! - [`spec`]: the network specification (`tiny`, `paper`) and its layer table.
+//! - [`engine`]: the network over one arena, one module per stage.
+//! - [`fixture`]: the golden fixture's input format and the depth digest.
 //!
 //! Every kernel exists twice, selected by [`Kernel`]: a portable scalar reference
 //! and a SIMD version (`wide`, which picks its instructions at compile time: 256-bit
@@ -28,6 +30,7 @@ pub mod arena;
 pub mod corr;
 pub mod engine;
 pub mod error;
+pub mod fixture;
 pub mod geometry;
 pub mod kernel;
 pub mod nn;

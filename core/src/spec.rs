@@ -297,11 +297,32 @@ pub const MAX_LAYERS: usize = 64;
 /// Every convolution of `spec`, in execution order.
 pub fn layers(spec: &Spec) -> heapless::Vec<Layer, MAX_LAYERS> {
     let mut v = heapless::Vec::new();
+    // Cannot overflow: a spec has fewer than MAX_LAYERS convolutions (a test
+    // checks both specs).
+    each_layer(spec, &mut |l| {
+        let _ = v.push(l);
+    });
+    v
+}
+
+/// The layer of `spec` called `name`, without building the whole table (the
+/// engine looks layers up while it runs, on a small stack).
+pub fn layer(spec: &Spec, name: &str) -> Option<Layer> {
+    let mut found = None;
+    each_layer(spec, &mut |l| {
+        if l.name == name {
+            found = Some(l);
+        }
+    });
+    found
+}
+
+/// Calls `sink` with every convolution of `spec`, in execution order.
+fn each_layer(spec: &Spec, sink: &mut dyn FnMut(Layer)) {
     let s = spec;
     let [e0, e1, e2] = s.enc.map(|c| c as usize);
     let mut push = |name, cin: usize, cout: usize, kh, kw, stride, out_div, runs, output| {
-        // Cannot overflow: a spec has fewer than MAX_LAYERS convolutions.
-        let _ = v.push(Layer {
+        sink(Layer {
             name,
             cin,
             cout,
@@ -607,7 +628,6 @@ pub fn layers(spec: &Spec) -> heapless::Vec<Layer, MAX_LAYERS> {
         push(n[2], u, u / 2, 3, 3, 1, div, Runs::Once, Output::Activation);
         push(n[3], u / 2, 1, 3, 3, 1, div, Runs::Once, Output::Head);
     }
-    v
 }
 
 #[allow(clippy::type_complexity)]
@@ -691,6 +711,18 @@ mod tests {
             (10_000_000..=13_000_000).contains(&paper),
             "paper has {paper} parameters"
         );
+    }
+
+    #[test]
+    fn layer_finds_each_table_entry() {
+        for s in [Spec::TINY, Spec::PAPER] {
+            let all = layers(&s);
+            assert!(all.len() < MAX_LAYERS);
+            for l in all.iter() {
+                assert_eq!(layer(&s, l.name).map(|x| x.cin), Some(l.cin));
+            }
+            assert!(layer(&s, "no.such.layer").is_none());
+        }
     }
 
     #[test]

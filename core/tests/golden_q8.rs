@@ -5,7 +5,8 @@
 //! `fixtures/golden/scene_000042/{input.bin,q8.digest}` (`./scripts/fixtures`).
 
 use corrdepth_core::engine::{Input, NoTaps};
-use corrdepth_core::geometry::{Cameras, Intrinsics, Pose};
+use corrdepth_core::fixture::{self, digest};
+use corrdepth_core::geometry::{Cameras, Pose};
 use corrdepth_core::spec::Spec;
 use corrdepth_core::weights::{crc32, Aligned};
 use corrdepth_core::{Engine, Error, Kernel, Precision};
@@ -14,55 +15,16 @@ static WEIGHTS: &Aligned<[u8]> = &Aligned(*include_bytes!("../../fixtures/weight
 static INPUT: &[u8] = include_bytes!("../../fixtures/golden/scene_000042/input.bin");
 static DIGEST: &str = include_str!("../../fixtures/golden/scene_000042/q8.digest");
 
-fn f32_at(b: &[u8], o: usize) -> f32 {
-    f32::from_le_bytes([b[o], b[o + 1], b[o + 2], b[o + 3]])
-}
-
-/// Cameras and images from `input.bin` (format in `corrdepth_host::golden`).
+/// Cameras and images from `input.bin` ([`corrdepth_core::fixture`]).
 fn input() -> (Cameras, Vec<&'static [u8]>) {
-    let b = INPUT;
-    assert_eq!(&b[..4], b"CDIN");
-    let u = |o: usize| u32::from_le_bytes([b[o], b[o + 1], b[o + 2], b[o + 3]]) as usize;
-    let (n, w, h) = (u(4), u(8), u(12));
-    let mut cams = Vec::new();
-    for i in 0..n {
-        let o = 16 + i * 80;
-        let k = Intrinsics::new(
-            f32_at(b, o),
-            f32_at(b, o + 4),
-            f32_at(b, o + 8),
-            f32_at(b, o + 12),
-        )
-        .unwrap();
-        let m: [[f32; 4]; 4] =
-            core::array::from_fn(|r| core::array::from_fn(|c| f32_at(b, o + 16 + 4 * (4 * r + c))));
-        cams.push((k, Pose::from_matrix(&m, i).unwrap()));
-    }
-    let img0 = 16 + n * 80;
-    let imgs = (0..n)
-        .map(|i| &b[img0 + i * w * h * 3..img0 + (i + 1) * w * h * 3])
-        .collect();
-    (
-        Cameras::new(cams[0].0, &cams[0].1, &cams[1..]).unwrap(),
-        imgs,
-    )
+    let parsed = fixture::parse(INPUT).unwrap();
+    (parsed.cameras, parsed.images.to_vec())
 }
 
 /// 16 bytes on a 16-byte boundary (`u128` is only 8-aligned on 32-bit Arm).
 #[derive(Clone, Copy)]
 #[repr(C, align(16))]
 struct Block([u8; 16]);
-
-fn digest(v: &[f32]) -> u64 {
-    let mut h = 0xcbf2_9ce4_8422_2325u64;
-    for x in v {
-        for b in x.to_le_bytes() {
-            h ^= b as u64;
-            h = h.wrapping_mul(0x0100_0000_01b3);
-        }
-    }
-    h
-}
 
 #[test]
 fn q8_output_is_bit_identical_for_both_kernels_and_every_target() {

@@ -23,7 +23,7 @@
 use core::fmt::Write as _;
 use core::ptr::{addr_of, addr_of_mut};
 use corrdepth_core::engine::{Input, Tap, Taps};
-use corrdepth_core::geometry::{Cameras, Intrinsics, Pose};
+use corrdepth_core::fixture;
 use corrdepth_core::nn::conv::conv_q8_scratch_len;
 use corrdepth_core::nn::{conv_q8, ConvShape, Part, QOut, Requant};
 use corrdepth_core::spec::Spec;
@@ -144,62 +144,14 @@ impl Taps for Stages {
     }
 }
 
-fn f32_at(b: &[u8], o: usize) -> f32 {
-    f32::from_le_bytes([b[o], b[o + 1], b[o + 2], b[o + 3]])
-}
-
-/// Cameras and images from `input.bin` (format in `corrdepth_host::golden`).
-fn input() -> Option<(Cameras, [&'static [u8]; 3])> {
-    let b = INPUT;
-    if &b[..4] != b"CDIN" {
-        return None;
-    }
-    let mut cams = [(Intrinsics::new(1.0, 1.0, 0.0, 0.0).ok()?, Pose::IDENTITY); 3];
-    for (i, c) in cams.iter_mut().enumerate() {
-        let o = 16 + i * 80;
-        let k = Intrinsics::new(
-            f32_at(b, o),
-            f32_at(b, o + 4),
-            f32_at(b, o + 8),
-            f32_at(b, o + 12),
-        )
-        .ok()?;
-        let m: [[f32; 4]; 4] = core::array::from_fn(|r| {
-            core::array::from_fn(|col| f32_at(b, o + 16 + 4 * (4 * r + col)))
-        });
-        *c = (k, Pose::from_matrix(&m, i).ok()?);
-    }
-    let img0 = 16 + 3 * 80;
-    let n = W * H * 3;
-    let imgs = [
-        &b[img0..img0 + n],
-        &b[img0 + n..img0 + 2 * n],
-        &b[img0 + 2 * n..img0 + 3 * n],
-    ];
-    let cams = Cameras::new(cams[0].0, &cams[0].1, &cams[1..]).ok()?;
-    Some((cams, imgs))
-}
-
-/// FNV-1a 64 of the little-endian bytes (the host's `golden::digest`).
-fn digest(v: &[f32]) -> u64 {
-    let mut h = 0xcbf2_9ce4_8422_2325u64;
-    for x in v {
-        for b in x.to_le_bytes() {
-            h ^= b as u64;
-            h = h.wrapping_mul(0x0100_0000_01b3);
-        }
-    }
-    h
-}
-
 /// AbsRel of `d` against the `.npy` ground truth (valid pixels: finite, > 0).
 fn abs_rel(d: &[f32]) -> f32 {
     let g = &GT.0;
     let hl = u16::from_le_bytes([g[8], g[9]]) as usize;
     let data = &g[10 + hl..];
     let (mut s, mut n) = (0.0f32, 0u32);
-    for (i, x) in d.iter().enumerate() {
-        let t = f32_at(data, 4 * i);
+    for (x, b) in d.iter().zip(data.chunks_exact(4)) {
+        let t = f32::from_le_bytes([b[0], b[1], b[2], b[3]]);
         if t.is_finite() && t > 0.0 {
             s += (x - t).abs() / t;
             n += 1;
@@ -307,8 +259,11 @@ fn run() -> Result<(), &'static str> {
     };
     say!("corrdepth firmware on {board}");
     say!("(instruction counts assume QEMU -icount shift=0; without it they are timer ticks x 40)");
-    let engine = Engine::with_spec(&WEIGHTS.0, &Spec::TINY).map_err(|_| "weights rejected")?;
-    let (cams, imgs) = input().ok_or("bad input.bin")?;
+    // Borrowed where it was built: the engine (about 9 KB) is never copied.
+    let built = Engine::with_spec(&WEIGHTS.0, &Spec::TINY);
+    let engine = built.as_ref().map_err(|_| "weights rejected")?;
+    let fixture = fixture::parse(INPUT).map_err(|_| "bad input.bin")?;
+    let (cams, imgs) = (&fixture.cameras, &fixture.images[..]);
     // SAFETY: single-threaded firmware; the statics are borrowed once, here.
     let (arena, depth) = unsafe { (&mut *addr_of_mut!(ARENA), &mut *addr_of_mut!(DEPTH)) };
     for (name, k) in [("dsp", Kernel::Simd), ("scalar", Kernel::Scalar)] {
@@ -333,15 +288,15 @@ fn run() -> Result<(), &'static str> {
         .run(
             arena,
             &Input {
-                images: &imgs,
-                cameras: &cams,
+                images: imgs,
+                cameras: cams,
             },
             depth,
             &mut stages,
         )
         .map_err(|_| "engine error")?;
     let t1 = ticks();
-    say!("depth digest: {:016x}", digest(depth));
+    say!("depth digest: {:016x}", fixture::digest(depth));
     say!("AbsRel vs ground truth: {:.5}", abs_rel(depth));
     say!("instructions per inference: {}", insns(t0, t1));
     let mut prev = t0;

@@ -71,23 +71,10 @@ pub fn reference_run(
     Reference::new(w).forward(&input, &Inject::default())
 }
 
-/// FNV-1a (64-bit) of the little-endian bytes of `v`: the digest the
-/// cross-target q8 test compares.
-pub fn digest(v: &[f32]) -> u64 {
-    let mut h = 0xcbf2_9ce4_8422_2325u64;
-    for x in v {
-        for b in x.to_le_bytes() {
-            h ^= b as u64;
-            h = h.wrapping_mul(0x0100_0000_01b3);
-        }
-    }
-    h
-}
+pub use corrdepth_core::fixture::digest;
 
-/// `input.bin`: what the core-only tests (no image decoder there) run on.
-/// Little-endian: magic `b"CDIN"`, u32 images, u32 width, u32 height; per image
-/// `fx fy cx cy` and the 4x4 camera-to-world pose row-major (20 f32); then the
-/// RGB8 images (HWC) one after another.
+/// `input.bin`: what the core-only tests and the firmware (no image decoder
+/// there) run on; the format is [`corrdepth_core::fixture`]'s, which parses it.
 pub fn input_bin(
     imgs: &[Vec<u8>],
     k: &[[f64; 4]],
@@ -95,7 +82,7 @@ pub fn input_bin(
     w: usize,
     h: usize,
 ) -> Vec<u8> {
-    let mut b = b"CDIN".to_vec();
+    let mut b = corrdepth_core::fixture::MAGIC.to_vec();
     for v in [imgs.len() as u32, w as u32, h as u32] {
         b.extend_from_slice(&v.to_le_bytes());
     }

@@ -71,7 +71,7 @@ pub struct EncoderPlan {
 }
 
 /// Pushes the encoders' buffers; their scratch is popped before returning.
-pub const fn plan(s: &Spec, st: &mut Stack) -> EncoderPlan {
+pub const fn plan(s: &Spec, stack: &mut Stack) -> EncoderPlan {
     let (w, h) = (s.width as usize, s.height as usize);
     let n = s.low_w() * s.low_h();
     let sizes = [
@@ -79,28 +79,28 @@ pub const fn plan(s: &Spec, st: &mut Stack) -> EncoderPlan {
         (w / 4) * (h / 4) * s.enc[1] as usize,
         n * s.enc[2] as usize,
     ];
-    let skip_half = st.hi::<Act>(sizes[0]);
-    let skip_quarter = st.hi::<Act>((w / 4) * (h / 4) * s.enc[1] as usize);
-    let context = st.hi::<Act>(n * (s.hidden as usize + s.context as usize));
-    let flow_context = st.lo::<Act>(n * (s.flow_hidden as usize + s.flow_context as usize));
-    let features = st.lo::<Act>((s.views as usize + 1) * n * s.feat as usize);
-    let outputs = st.mark();
-    let image = st.hi::<Act>(w * h * 3);
+    let skip_half = stack.hi::<Act>(sizes[0]);
+    let skip_quarter = stack.hi::<Act>((w / 4) * (h / 4) * s.enc[1] as usize);
+    let context = stack.hi::<Act>(n * (s.hidden as usize + s.context as usize));
+    let flow_context = stack.lo::<Act>(n * (s.flow_hidden as usize + s.flow_context as usize));
+    let features = stack.lo::<Act>((s.views as usize + 1) * n * s.feat as usize);
+    let outputs = stack.mark();
+    let image = stack.hi::<Act>(w * h * 3);
     let mut levels = [[Buf::EMPTY; 3]; 3];
     // Level 2's input before level 1's scratch; level 3's input before level 2's rest.
-    levels[1][0] = st.lo::<Act>(sizes[1]);
-    let level_1 = st.mark();
-    levels[0][0] = st.lo::<Act>(sizes[0]);
-    levels[0][1] = st.lo::<Act>(sizes[0]);
-    levels[0][2] = st.lo::<Act>(sizes[0]);
-    st.release_lo(level_1);
-    st.release_hi(outputs); // the image is only read by the stem
-    levels[2][0] = st.lo::<Act>(sizes[2]);
-    levels[1][1] = st.lo::<Act>(sizes[1]);
-    levels[1][2] = st.lo::<Act>(sizes[1]);
-    levels[2][1] = st.lo::<Act>(sizes[2]);
-    levels[2][2] = st.lo::<Act>(sizes[2]);
-    st.release(outputs);
+    levels[1][0] = stack.lo::<Act>(sizes[1]);
+    let level_1 = stack.mark();
+    levels[0][0] = stack.lo::<Act>(sizes[0]);
+    levels[0][1] = stack.lo::<Act>(sizes[0]);
+    levels[0][2] = stack.lo::<Act>(sizes[0]);
+    stack.release_lo(level_1);
+    stack.release_hi(outputs); // the image is only read by the stem
+    levels[2][0] = stack.lo::<Act>(sizes[2]);
+    levels[1][1] = stack.lo::<Act>(sizes[1]);
+    levels[1][2] = stack.lo::<Act>(sizes[1]);
+    levels[2][1] = stack.lo::<Act>(sizes[2]);
+    levels[2][2] = stack.lo::<Act>(sizes[2]);
+    stack.release(outputs);
     EncoderPlan {
         skip_half,
         skip_quarter,
@@ -113,6 +113,7 @@ pub const fn plan(s: &Spec, st: &mut Stack) -> EncoderPlan {
 }
 
 /// Runs `cnet` on the reference, then `fnet` on every image.
+#[inline(never)]
 pub fn run<B: Backend>(
     engine: &Engine<'_>,
     mem: &mut Memory<'_>,
@@ -127,6 +128,7 @@ pub fn run<B: Backend>(
 }
 
 /// One encoder over image `index` (its RGB8 bytes are `image`).
+#[inline(never)]
 fn encode<B: Backend>(
     engine: &Engine<'_>,
     mem: &mut Memory<'_>,
@@ -200,8 +202,8 @@ fn encode<B: Backend>(
             taps,
             at,
         )?;
-        let l2 = engine.layers.get(conv2)?;
-        B::residual(l2, x, out)?;
+        let l2 = engine.layer::<B>(conv2)?;
+        B::residual(&l2, x, out)?;
         show(taps, block, at, [lh, lw, c], B::tap_act(out, l2.add_scale));
         if !skip.is_empty() {
             skip.copy_from_slice(out);

@@ -29,19 +29,19 @@ pub struct FlowPlan {
 }
 
 /// Pushes the flow stage's buffers; everything but the matches is popped.
-pub const fn plan(s: &Spec, st: &mut Stack) -> FlowPlan {
+pub const fn plan(s: &Spec, stack: &mut Stack) -> FlowPlan {
     let n = s.low_pixels();
     let mut matches = [Buf::EMPTY; MAX_SOURCE_VIEWS];
     let mut v = 0;
     while v < s.views as usize {
-        matches[v] = st.lo::<f32>(2 * n);
+        matches[v] = stack.lo::<f32>(2 * n);
         v += 1;
     }
-    let view = st.mark();
-    let flow = st.lo::<f32>(2 * n);
-    let state = update::plan_state(Widths::flow(s), n, st);
-    let step = update::plan_step(Widths::flow(s), n, st);
-    st.release_lo(view);
+    let view = stack.mark();
+    let flow = stack.lo::<f32>(2 * n);
+    let state = update::plan_state(Widths::flow(s), n, stack);
+    let step = update::plan_step(Widths::flow(s), n, stack);
+    stack.release_lo(view);
     FlowPlan {
         matches,
         flow,
@@ -80,6 +80,7 @@ impl<B: Backend> Lookup<B> for ViewAtFlow<B::C> {
 
 /// Iterates every view's flow and triangulates the matches into the log-depth
 /// of the engine's plan (and its validity flags).
+#[inline(never)]
 pub fn run<B: Backend>(
     engine: &Engine<'_>,
     scales: &Scales,
@@ -119,6 +120,7 @@ pub fn run<B: Backend>(
 }
 
 /// The matches to the initial depth, stored as log-depth.
+#[inline(never)]
 fn triangulate<B: Backend>(
     engine: &Engine<'_>,
     low: &Cameras,

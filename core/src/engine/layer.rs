@@ -1,9 +1,8 @@
-//! The weights of one layer as the kernels read them ([`LayerRef`]), and the
-//! engine's layers looked up by name ([`Layers`]).
+//! The weights of one layer as the kernels read them ([`LayerRef`]; the engine
+//! finds a layer by name with `Engine::layer`).
 
-use crate::error::Error;
 use crate::nn::conv::{ConvShape, FloatElem};
-use crate::spec::{Layer, Output, MAX_LAYERS};
+use crate::spec::{Layer, Output};
 use half::f16;
 
 /// Weight views of one layer (only the precision's fields are filled).
@@ -72,39 +71,6 @@ impl LayerRef<'_> {
             kw: self.kw,
             stride: self.stride,
         }
-    }
-}
-
-/// The layers of a spec in execution order, found by name.
-pub struct Layers<'w> {
-    list: heapless::Vec<LayerRef<'w>, MAX_LAYERS>,
-}
-
-impl<'w> Layers<'w> {
-    /// No layers.
-    pub(crate) fn new() -> Self {
-        Layers {
-            list: heapless::Vec::new(),
-        }
-    }
-
-    /// Adds a layer (errors past [`MAX_LAYERS`]).
-    pub(crate) fn push(&mut self, layer: LayerRef<'w>) -> Result<(), Error> {
-        self.list.push(layer).map_err(|_| Error::BadWeights {
-            tensor: layer.name,
-            what: "more layers than MAX_LAYERS",
-        })
-    }
-
-    /// The layer called `name`.
-    pub fn get(&self, name: &'static str) -> Result<&LayerRef<'w>, Error> {
-        self.list
-            .iter()
-            .find(|l| l.name == name)
-            .ok_or(Error::BadWeights {
-                tensor: name,
-                what: "layer missing",
-            })
     }
 }
 

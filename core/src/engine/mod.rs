@@ -20,6 +20,10 @@
 //! also check that no byte past it changes and that one byte less is refused
 //! with the size needed.
 //!
+//! Stack: each stage's functions are `#[inline(never)]`, so the stages' frames
+//! never add up (the stages run one after another); the peak is the deepest
+//! single chain (the firmware paints and measures it).
+//!
 //! # q8 specifics
 //! - Convolution inputs that are concatenations of tensors with different scales
 //!   need no requantization: the exporter folds each part's scale into its weight
@@ -60,11 +64,11 @@ use crate::error::Error;
 use crate::geometry::{Cameras, TriangulationStats};
 use crate::kernel::Kernel;
 use crate::nn::conv::Part;
-use crate::spec::{layers, Spec};
+use crate::spec::{self, Spec};
 use crate::weights::{Precision, WeightsFile};
 use backend::{Backend, Float, QParams, Q8};
 use half::f16;
-use layer::Layers;
+use layer::LayerRef;
 use plan::{Buf, Memory, Stack};
 use taps::{show, At};
 pub use taps::{NoTaps, Tap, TapData, Taps};
@@ -114,21 +118,21 @@ pub struct Plan {
 
 /// The plan for `spec` at `precision`: the stages' plans in pipeline order.
 pub const fn plan(s: &Spec, precision: Precision) -> Plan {
-    let mut st = Stack::new(precision);
-    let scratch = st.lo::<u8>(plan::conv_scratch_bytes(s, precision));
-    let encoder = encoder::plan(s, &mut st);
+    let mut stack = Stack::new(precision);
+    let scratch = stack.lo::<u8>(plan::conv_scratch_bytes(s, precision));
+    let encoder = encoder::plan(s, &mut stack);
     let n = s.low_pixels();
-    let log_depth = st.hi::<f32>(n);
-    let valid = st.hi::<u8>(n);
-    let pyramid = pyramid::plan(s, &mut st);
-    st.pop_from(&encoder.features); // the pyramids hold what the features did
-    let flow = flow_init::plan(s, &mut st);
-    st.pop_from(&encoder.flow_context); // with the matches
-    let refine = refine::plan(s, &mut st);
-    st.pop_from(&pyramid.pyramids[0]); // and every later view's
-    let upsample = upsample::plan(s, &encoder.skip_half, &mut st);
+    let log_depth = stack.hi::<f32>(n);
+    let valid = stack.hi::<u8>(n);
+    let pyramid = pyramid::plan(s, &mut stack);
+    stack.pop_from(&encoder.features); // the pyramids hold what the features did
+    let flow = flow_init::plan(s, &mut stack);
+    stack.pop_from(&encoder.flow_context); // with the matches
+    let refine = refine::plan(s, &mut stack);
+    stack.pop_from(&pyramid.pyramids[0]); // and every later view's
+    let upsample = upsample::plan(s, &encoder.skip_half, &mut stack);
     Plan {
-        total: st.peak(),
+        total: stack.peak(),
         scratch,
         encoder,
         log_depth,
@@ -146,25 +150,25 @@ pub struct Engine<'w> {
     spec: Spec,
     precision: Precision,
     kernel: Kernel,
-    layers: Layers<'w>,
     q: QParams,
     plan: Plan,
 }
 
 impl<'w> Engine<'w> {
     /// Parses `bytes` (a weights file, 16-byte aligned) and checks that it holds
-    /// every tensor of its spec at its precision.
+    /// every tensor of its spec at its precision. The layers' weight views are
+    /// not kept: [`Engine::layer`] finds them again when a stage runs, which
+    /// keeps the engine small (about 1.7 KB, on a microcontroller's stack).
     pub fn new(bytes: &'w [u8]) -> Result<Self, Error> {
         let file = WeightsFile::parse(bytes)?;
         let spec = file.spec();
         let precision = file.precision();
-        let mut list = Layers::new();
-        for l in layers(&spec).iter() {
-            list.push(match precision {
+        for l in spec::layers(&spec).iter() {
+            match precision {
                 Precision::F32 => Float::<f32>::load(&file, l)?,
                 Precision::F16 => Float::<f16>::load(&file, l)?,
                 Precision::Q8 => Q8::load(&file, l)?,
-            })?;
+            };
         }
         let q = match precision {
             Precision::Q8 => backend::read_qparams(&file)?,
@@ -175,7 +179,6 @@ impl<'w> Engine<'w> {
             spec,
             precision,
             kernel: Kernel::Simd,
-            layers: list,
             q,
             plan: plan(&spec, precision),
         })
@@ -184,14 +187,13 @@ impl<'w> Engine<'w> {
     /// [`Engine::new`], also requiring the file's spec to be `expected` (e.g.
     /// the spec a firmware's arena was sized for).
     pub fn with_spec(bytes: &'w [u8], expected: &Spec) -> Result<Self, Error> {
-        let e = Self::new(bytes)?;
-        if e.spec != *expected {
+        if WeightsFile::parse(bytes)?.spec() != *expected {
             return Err(Error::BadWeights {
                 tensor: "",
                 what: "the file's spec differs from the expected one",
             });
         }
-        Ok(e)
+        Self::new(bytes)
     }
 
     /// Selects the kernels (default [`Kernel::Simd`]).
@@ -310,6 +312,16 @@ impl<'w> Engine<'w> {
         Ok(())
     }
 
+    /// The weight views of layer `name` (found in the spec's table and the file;
+    /// [`Engine::new`] checked that every layer is there).
+    pub(crate) fn layer<B: Backend>(&self, name: &'static str) -> Result<LayerRef<'w>, Error> {
+        let missing = Error::BadWeights {
+            tensor: name,
+            what: "layer missing",
+        };
+        B::load(&self.file, &spec::layer(&self.spec, name).ok_or(missing)?)
+    }
+
     /// Layer `name` with ReLU over an `h x w` input made of `parts` (channels
     /// concatenated), into `out`; shows the output as the layer's tap.
     #[allow(clippy::too_many_arguments)]
@@ -342,6 +354,7 @@ impl<'w> Engine<'w> {
     }
 
     #[allow(clippy::too_many_arguments)]
+    #[inline(never)]
     fn convolve<B: Backend>(
         &self,
         name: &'static str,
@@ -352,8 +365,8 @@ impl<'w> Engine<'w> {
         col: &mut [u8],
         (taps, at): (&mut dyn Taps, At),
     ) -> Result<(), Error> {
-        let l = self.layers.get(name)?;
-        B::conv(self.kernel, l, &l.shape(h, w), parts, relu, out, col)?;
+        let l = self.layer::<B>(name)?;
+        B::conv(self.kernel, &l, &l.shape(h, w), parts, relu, out, col)?;
         let size = [h / l.stride, w / l.stride, l.cout];
         show(taps, l.name, at, size, B::tap_act(out, l.out_scale));
         Ok(())

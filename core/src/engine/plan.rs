@@ -407,6 +407,7 @@ impl<'b> Memory<'b> {
         set.assemble(&mut pieces)
     }
 
+    #[inline(never)]
     fn split(&mut self, regions: &Regions) -> Result<Pieces<'_>, Error> {
         let overlap = Error::BadParameter {
             what: "arena plan has overlapping live buffers (internal error)",
@@ -427,10 +428,12 @@ impl<'b> Memory<'b> {
             elems: heapless::Vec::new(),
             next: 0,
         };
+        let full = Error::BadParameter {
+            what: "more buffers taken at once than MAX_TAKEN (internal error)",
+        };
         for (_, elems) in regions.list.iter() {
-            // Capacities equal `regions.list`'s: these pushes cannot fail.
-            let _ = pieces.pieces.push(Default::default());
-            let _ = pieces.elems.push(*elems);
+            pieces.pieces.push(Default::default()).map_err(|_| full)?;
+            pieces.elems.push(*elems).map_err(|_| full)?;
         }
         let mut rest: &mut [u8] = &mut *self.bytes;
         let mut position = 0usize;

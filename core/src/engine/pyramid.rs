@@ -44,29 +44,29 @@ const fn f32_bytes(elems: usize) -> usize {
 }
 
 /// Pushes the pyramids (kept) and the build scratch (popped).
-pub const fn plan(s: &Spec, st: &mut Stack) -> PyramidPlan {
+pub const fn plan(s: &Spec, stack: &mut Stack) -> PyramidPlan {
     let shape = corr_shape(s);
     let n = shape.h * shape.w;
     let mut pyramids = [Buf::EMPTY; MAX_SOURCE_VIEWS];
     let mut v = 0;
     while v < s.views as usize {
-        pyramids[v] = st.hi::<Corr>(n * shape.row_len());
+        pyramids[v] = stack.hi::<Corr>(n * shape.row_len());
         v += 1;
     }
-    let start = st.mark();
-    let (build, widened) = match st.precision() {
-        Precision::Q8 => (st.lo::<u8>(f32_bytes(shape.row_len())), [Buf::EMPTY; 2]),
+    let start = stack.mark();
+    let (build, widened) = match stack.precision() {
+        Precision::Q8 => (stack.lo::<u8>(f32_bytes(shape.row_len())), [Buf::EMPTY; 2]),
         Precision::F32 => (
-            st.lo::<u8>(f32_bytes(build_scratch_len(shape, BUILD_ROWS))),
+            stack.lo::<u8>(f32_bytes(build_scratch_len(shape, BUILD_ROWS))),
             [Buf::EMPTY; 2],
         ),
         Precision::F16 => {
-            let build = st.lo::<u8>(f32_bytes(build_scratch_len(shape, BUILD_ROWS)));
+            let build = stack.lo::<u8>(f32_bytes(build_scratch_len(shape, BUILD_ROWS)));
             let features = f32_bytes(n * shape.d);
-            (build, [st.lo::<u8>(features), st.lo::<u8>(features)])
+            (build, [stack.lo::<u8>(features), stack.lo::<u8>(features)])
         }
     };
-    st.release_lo(start);
+    stack.release_lo(start);
     PyramidPlan {
         pyramids,
         build,
@@ -76,6 +76,7 @@ pub const fn plan(s: &Spec, st: &mut Stack) -> PyramidPlan {
 
 /// Builds every source view's pyramid from the encoder's features; returns the
 /// level scales.
+#[inline(never)]
 pub fn run<B: Backend>(
     engine: &Engine<'_>,
     mem: &mut Memory<'_>,

@@ -31,21 +31,21 @@ pub struct RefinePlan {
 }
 
 /// Pushes the refinement's buffers and pops them.
-pub const fn plan(s: &Spec, st: &mut Stack) -> RefinePlan {
+pub const fn plan(s: &Spec, stack: &mut Stack) -> RefinePlan {
     let n = s.low_pixels();
-    let start = st.mark();
-    let state = update::plan_state(Widths::depth(s), n, st);
+    let start = stack.mark();
+    let state = update::plan_state(Widths::depth(s), n, stack);
     let mut coords = [Buf::EMPTY; MAX_SOURCE_VIEWS];
     let mut front = [Buf::EMPTY; MAX_SOURCE_VIEWS];
     let mut v = 0;
     while v < s.views as usize {
-        coords[v] = st.lo::<f32>(2 * n);
-        front[v] = st.lo::<u8>(n);
+        coords[v] = stack.lo::<f32>(2 * n);
+        front[v] = stack.lo::<u8>(n);
         v += 1;
     }
-    let depth = st.lo::<f32>(n);
-    let step = update::plan_step(Widths::depth(s), n, st);
-    st.release_lo(start);
+    let depth = stack.lo::<f32>(n);
+    let step = update::plan_step(Widths::depth(s), n, stack);
+    stack.release_lo(start);
     RefinePlan {
         coords,
         front,
@@ -117,6 +117,7 @@ impl<B: Backend> Lookup<B> for ViewsAtDepth<B::C> {
 }
 
 /// Refines the plan's log-depth in place.
+#[inline(never)]
 pub fn run<B: Backend>(
     engine: &Engine<'_>,
     scales: &Scales,
@@ -154,6 +155,7 @@ pub fn run<B: Backend>(
 }
 
 /// Reprojects the current depth into every source view.
+#[inline(never)]
 fn reproject_depth<B: Backend>(
     engine: &Engine<'_>,
     low: &Cameras,

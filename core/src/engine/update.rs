@@ -174,47 +174,47 @@ pub struct BlockPlan {
 }
 
 /// Pushes the GRU state (kept until the caller pops it).
-pub const fn plan_state(widths: Widths, n: usize, st: &mut Stack) -> StatePlan {
+pub const fn plan_state(widths: Widths, n: usize, stack: &mut Stack) -> StatePlan {
     StatePlan {
-        hidden: st.lo::<Hidden>(n * widths.hidden),
-        hidden_act: st.lo::<Act>(n * widths.hidden),
-        context: st.lo::<Act>(n * widths.context),
+        hidden: stack.lo::<Hidden>(n * widths.hidden),
+        hidden_act: stack.lo::<Act>(n * widths.hidden),
+        context: stack.lo::<Act>(n * widths.context),
     }
 }
 
 /// Pushes one step's buffers and pops them again.
-pub const fn plan_step(widths: Widths, n: usize, st: &mut Stack) -> StepPlan {
-    let start = st.mark();
-    let state_act = st.lo::<Act>(n * widths.state);
+pub const fn plan_step(widths: Widths, n: usize, stack: &mut Stack) -> StepPlan {
+    let start = stack.mark();
+    let state_act = stack.lo::<Act>(n * widths.state);
     let mut corr = [Buf::EMPTY; 2];
     let mut aux = [Buf::EMPTY; 2];
     let mut fused = Buf::EMPTY;
     if widths.fuse > 0 {
-        fused = st.lo::<Act>(n * widths.fuse);
+        fused = stack.lo::<Act>(n * widths.fuse);
     } else {
-        corr[1] = st.lo::<Act>(n * Widths::last(widths.corr));
-        aux[1] = st.lo::<Act>(n * Widths::last(widths.aux));
+        corr[1] = stack.lo::<Act>(n * Widths::last(widths.corr));
+        aux[1] = stack.lo::<Act>(n * Widths::last(widths.aux));
     }
-    let encoders = st.mark();
+    let encoders = stack.mark();
     if widths.fuse > 0 {
-        corr[1] = st.lo::<Act>(n * Widths::last(widths.corr));
-        aux[1] = st.lo::<Act>(n * Widths::last(widths.aux));
+        corr[1] = stack.lo::<Act>(n * Widths::last(widths.corr));
+        aux[1] = stack.lo::<Act>(n * Widths::last(widths.aux));
     }
     if widths.corr[1] > 0 {
-        corr[0] = st.lo::<Act>(n * widths.corr[0]);
+        corr[0] = stack.lo::<Act>(n * widths.corr[0]);
     }
     if widths.aux[1] > 0 {
-        aux[0] = st.lo::<Act>(n * widths.aux[0]);
+        aux[0] = stack.lo::<Act>(n * widths.aux[0]);
     }
-    st.release_lo(encoders);
+    stack.release_lo(encoders);
     let gates = [
-        st.lo::<Hidden>(n * widths.hidden),
-        st.lo::<Hidden>(n * widths.hidden),
+        stack.lo::<Hidden>(n * widths.hidden),
+        stack.lo::<Hidden>(n * widths.hidden),
     ];
-    let reset_hidden = st.lo::<Act>(n * widths.hidden);
-    st.release_lo(encoders);
-    let head = st.lo::<Act>(n * widths.hidden);
-    st.release_lo(start);
+    let reset_hidden = stack.lo::<Act>(n * widths.hidden);
+    stack.release_lo(encoders);
+    let head = stack.lo::<Act>(n * widths.hidden);
+    stack.release_lo(start);
     StepPlan {
         state_act,
         corr,
@@ -247,6 +247,7 @@ pub trait Lookup<B: Backend> {
 
 /// Sets the GRU state from a context convolution's output `source`
 /// (`hidden + context` channels): `h = tanh(hidden part)`, context = `relu(rest)`.
+#[inline(never)]
 pub fn init<B: Backend>(
     engine: &Engine<'_>,
     block: &Block,
@@ -276,6 +277,7 @@ pub fn init<B: Backend>(
 
 /// One step of `block` on the state `state` (iteration `at.iter` of view
 /// `at.view`).
+#[inline(never)]
 pub fn step<B: Backend, L: Lookup<B>>(
     engine: &Engine<'_>,
     block: &Block,
@@ -306,11 +308,11 @@ pub fn step<B: Backend, L: Lookup<B>>(
         c,
     }];
     engine.conv::<B>(block.head[0], grid, &parts, mid, col, taps, at)?;
-    let head = engine.layers.get(block.head[1])?;
+    let head = engine.layer::<B>(block.head[1])?;
     let parts = [Part { data: &*mid, c }];
     B::conv_add_f32(
         engine.kernel,
-        head,
+        &head,
         &head.shape(grid[0], grid[1]),
         &parts,
         x,
@@ -328,6 +330,7 @@ pub fn step<B: Backend, L: Lookup<B>>(
 }
 
 /// Steps 1-3: the encoders' outputs for the GRU.
+#[inline(never)]
 fn encode<B: Backend, L: Lookup<B>>(
     engine: &Engine<'_>,
     block: &Block,
@@ -344,7 +347,7 @@ fn encode<B: Backend, L: Lookup<B>>(
     let pixels = engine.spec.low_pixels().max(1);
     let (k, q) = (engine.kernel, &engine.q);
     // 1. Each pixel's lookup through the 1x1 convolution, then the rest.
-    let first = engine.layers.get(block.corr[0])?;
+    let first = engine.layer::<B>(block.corr[0])?;
     let width = first.cout;
     let (first_out, second_out) = match block.corr.len() {
         1 => (corr_last, None),
@@ -370,7 +373,7 @@ fn encode<B: Backend, L: Lookup<B>>(
             data: &values[..],
             c: CHANNELS,
         }];
-        B::conv(k, first, &one_pixel, &parts, true, out, col)
+        B::conv(k, &first, &one_pixel, &parts, true, out, col)
     })?;
     let shape = [grid[0], grid[1], width];
     show(
@@ -404,7 +407,7 @@ fn encode<B: Backend, L: Lookup<B>>(
         [only] => engine.conv::<B>(only, grid, &parts, aux_last, col, taps, at)?,
         [aux1, aux2] => {
             engine.conv::<B>(aux1, grid, &parts, aux_first, col, taps, at)?;
-            let c = engine.layers.get(aux1)?.cout;
+            let c = engine.layer::<B>(aux1)?.cout;
             let parts = [Part {
                 data: &*aux_first,
                 c,
@@ -437,6 +440,7 @@ fn encode<B: Backend, L: Lookup<B>>(
 }
 
 /// Step 4: the GRU passes.
+#[inline(never)]
 fn gru<B: Backend>(
     engine: &Engine<'_>,
     block: &Block,
@@ -484,12 +488,12 @@ fn gru<B: Backend>(
     };
     let k = engine.kernel;
     for &[convz, convr, convq] in passes {
-        let (lz, lr, lq) = (
-            engine.layers.get(convz)?,
-            engine.layers.get(convr)?,
-            engine.layers.get(convq)?,
+        let (layer_z, layer_r, layer_q) = (
+            engine.layer::<B>(convz)?,
+            engine.layer::<B>(convr)?,
+            engine.layer::<B>(convq)?,
         );
-        let shape = lz.shape(grid[0], grid[1]);
+        let shape = layer_z.shape(grid[0], grid[1]);
         let parts = [
             Part {
                 data: &*hidden_act,
@@ -499,8 +503,8 @@ fn gru<B: Backend>(
             x[1],
             x[2],
         ];
-        B::conv_gate(k, lz, &shape, &parts, z, col)?;
-        B::conv_gate(k, lr, &shape, &parts, r, col)?;
+        B::conv_gate(k, &layer_z, &shape, &parts, z, col)?;
+        B::conv_gate(k, &layer_r, &shape, &parts, r, col)?;
         B::gates(hidden, z, r, reset_hidden)?;
         let parts = [
             Part {
@@ -512,7 +516,7 @@ fn gru<B: Backend>(
             x[2],
         ];
         // q's pre-activation goes into r (dead after r h).
-        B::conv_gate(k, lq, &shape, &parts, r, col)?;
+        B::conv_gate(k, &layer_q, &shape, &parts, r, col)?;
         B::update(hidden, z, r, hidden_act)?;
         show(
             taps,

@@ -79,53 +79,53 @@ pub struct UpsamplePlan {
 /// lowest buffer of the high stack: everything above it is dead after stage 1,
 /// it is dead after stage 2. The last stage, the tight case of `tiny` in q8,
 /// alternates its buffers between the two stacks.
-pub const fn plan(s: &Spec, skip_half: &Buf<Act>, st: &mut Stack) -> UpsamplePlan {
+pub const fn plan(s: &Spec, skip_half: &Buf<Act>, stack: &mut Stack) -> UpsamplePlan {
     let (w, h) = (s.width as usize, s.height as usize);
     let [p4, p2, p1] = [(w / 4) * (h / 4), (w / 2) * (h / 2), w * h];
     let context = s.hidden as usize + s.context as usize;
     let [u0, u1, u2] = [s.up[0] as usize, s.up[1] as usize, s.up[2] as usize];
     // Stage 1 (1/4): outputs first, then scratch.
-    let features = st.lo::<Act>(p4 * u0);
-    let log_depth = st.lo::<f32>(p4);
-    let outputs_1 = st.mark();
+    let features = stack.lo::<Act>(p4 * u0);
+    let log_depth = stack.lo::<f32>(p4);
+    let outputs_1 = stack.mark();
     let first = StagePlan {
         features,
         log_depth,
-        log_depth_act: st.lo::<Act>(p4),
-        upsampled: st.lo::<Act>(p4 * context),
-        fused: st.lo::<Act>(p4 * u0),
-        head: st.lo::<Act>(p4 * (u0 / 2)),
+        log_depth_act: stack.lo::<Act>(p4),
+        upsampled: stack.lo::<Act>(p4 * context),
+        fused: stack.lo::<Act>(p4 * u0),
+        head: stack.lo::<Act>(p4 * (u0 / 2)),
         image: Buf::EMPTY,
     };
-    st.release_lo(outputs_1);
-    st.pop_above(skip_half); // the 1/4 skip, 1/8 context and depth state die
-                             // Stage 2 (1/2).
-    let features = st.lo::<Act>(p2 * u1);
-    let log_depth = st.lo::<f32>(p2);
-    let outputs_2 = st.mark();
+    stack.release_lo(outputs_1);
+    stack.pop_above(skip_half); // the 1/4 skip, 1/8 context and depth state die
+                                // Stage 2 (1/2).
+    let features = stack.lo::<Act>(p2 * u1);
+    let log_depth = stack.lo::<f32>(p2);
+    let outputs_2 = stack.mark();
     let second = StagePlan {
         features,
         log_depth,
-        log_depth_act: st.lo::<Act>(p2),
-        upsampled: st.lo::<Act>(p2 * u0),
-        fused: st.lo::<Act>(p2 * u1),
-        head: st.lo::<Act>(p2 * (u1 / 2)),
+        log_depth_act: stack.lo::<Act>(p2),
+        upsampled: stack.lo::<Act>(p2 * u0),
+        fused: stack.lo::<Act>(p2 * u1),
+        head: stack.lo::<Act>(p2 * (u1 / 2)),
         image: Buf::EMPTY,
     };
-    st.release_lo(outputs_2);
-    st.pop_from(skip_half);
+    stack.release_lo(outputs_2);
+    stack.pop_from(skip_half);
     // Stage 3 (1/1): upsampled on hi; stage 2's outputs die once read, so
     // fuse1's inputs and output go on lo; fuse2's output on hi (upsampled is
     // dead by then); head1 on lo again (fuse1's output is dead).
-    let upsampled = st.hi::<Act>(p1 * u1);
-    st.release_lo(outputs_1);
-    let log_depth_act = st.lo::<Act>(p1);
-    let image = st.lo::<Act>(p1 * 3);
-    let fused = st.lo::<Act>(p1 * u2);
-    st.pop_from(&upsampled);
-    let features = st.hi::<Act>(p1 * u2);
-    st.release_lo(outputs_1);
-    let head = st.lo::<Act>(p1 * (u2 / 2));
+    let upsampled = stack.hi::<Act>(p1 * u1);
+    stack.release_lo(outputs_1);
+    let log_depth_act = stack.lo::<Act>(p1);
+    let image = stack.lo::<Act>(p1 * 3);
+    let fused = stack.lo::<Act>(p1 * u2);
+    stack.pop_from(&upsampled);
+    let features = stack.hi::<Act>(p1 * u2);
+    stack.release_lo(outputs_1);
+    let head = stack.lo::<Act>(p1 * (u2 / 2));
     let third = StagePlan {
         features,
         log_depth: Buf::EMPTY,
@@ -141,6 +141,7 @@ pub const fn plan(s: &Spec, skip_half: &Buf<Act>, st: &mut Stack) -> UpsamplePla
 }
 
 /// Upsamples the plan's 1/8 log-depth to `depth` (metres, full resolution).
+#[inline(never)]
 pub fn run<B: Backend>(
     engine: &Engine<'_>,
     input: &Input<'_>,
@@ -244,13 +245,13 @@ pub fn run<B: Backend>(
             c: u,
         }];
         engine.conv::<B>(stage.layers[2], [ho, wo], &parts, head, col, taps, at)?;
-        let head2 = engine.layers.get(stage.layers[3])?;
+        let head2 = engine.layer::<B>(stage.layers[3])?;
         let parts = [Part {
             data: &*head,
             c: u / 2,
         }];
         let shape = head2.shape(ho, wo);
-        B::conv_add_f32(engine.kernel, head2, &shape, &parts, log_depth, col)?;
+        B::conv_add_f32(engine.kernel, &head2, &shape, &parts, log_depth, col)?;
         show(
             taps,
             stage.output_tap,

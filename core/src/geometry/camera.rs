@@ -283,11 +283,15 @@ impl Cameras {
         for (i, (k, pose)) in sources.iter().enumerate() {
             k.validate(i + 1)?;
             pose.validate(i + 1)?;
-            // Cannot fail: the length was checked above.
-            let _ = out.push(SourceView {
+            let view = SourceView {
                 k: *k,
                 rel: pose.relative_from(pose_ref),
-            });
+            };
+            out.push(view).map_err(|_| Error::ViewCount {
+                got: sources.len(),
+                min: 1,
+                max: MAX_SOURCE_VIEWS,
+            })?;
         }
         Ok(Cameras {
             k_ref,

@@ -1,0 +1,365 @@
+//! The q8 SIMD kernel on 32-bit Arm (Cortex-M4/M7): four pixels' columns
+//! interleaved so that two `LDM`s, two `SXTB16` and eight `SMLAD` do 16 MACs per
+//! weight word (DSP instructions under `cfg(corrdepth_dsp)`, set by the build
+//! script for `thumbv7em-*`; portable versions of the same arithmetic elsewhere).
+
+use super::q8::dot_i8_scalar;
+use super::{ConvShape, Part, Q8_PIXELS};
+
+/// 32-bit Arm column layout: the [`Q8_PIXELS`] = 4 pixels' int16 columns are
+/// interleaved by quads of four row values. Quad `q` (row values `4q..4q+4`)
+/// occupies words `8q..8q+8` of the scratch: for pixel `j`, word `8q + 2j` holds
+/// `(c0, c2)` and word `8q + 2j + 1` holds `(c1, c3)` — the pairs `SXTB16` extracts
+/// from four packed int8 weights (bytes 0, 2 and, rotated by 8, bytes 1, 3) — so
+/// two `LDM` load all four pixels' operands for one weight word. Values past the
+/// row length stay zero.
+const SWAP: [usize; 4] = [0, 2, 1, 3];
+
+/// The int16 columns as little-endian words (word k = `(cols[2k], cols[2k+1])`);
+/// `None` unless 4-byte aligned (which [`conv_q8`] checks up front).
+#[inline(always)]
+fn words(cols: &[i16]) -> Option<&[u32]> {
+    if !(cols.as_ptr() as usize).is_multiple_of(4) {
+        return None;
+    }
+    // SAFETY: aligned for u32, `len / 2` words lie inside `cols`, any bits are valid.
+    Some(unsafe { core::slice::from_raw_parts(cols.as_ptr().cast::<u32>(), cols.len() / 2) })
+}
+
+/// Mutable [`words`].
+#[inline(always)]
+fn words_mut(cols: &mut [i16]) -> Option<&mut [u32]> {
+    if !(cols.as_ptr() as usize).is_multiple_of(4) {
+        return None;
+    }
+    // SAFETY: as in `words`, and the borrow of `cols` is exclusive for the result's life.
+    Some(unsafe {
+        core::slice::from_raw_parts_mut(cols.as_mut_ptr().cast::<u32>(), cols.len() / 2)
+    })
+}
+
+/// Gathers the receptive field of output pixel `(oy, ox)` into slot `j` of the
+/// interleaved columns (layout above); zeros outside the input. Parts whose
+/// channels come in whole quads are widened four at a time (one word load, two
+/// `SXTB16`); other parts value by value. `cols` must be 4-byte aligned (checked
+/// by [`conv_q8`]; otherwise nothing is written).
+pub(super) fn gather_slot(
+    s: &ConvShape,
+    parts: &[Part<'_, i8>],
+    oy: usize,
+    ox: usize,
+    j: usize,
+    cols: &mut [i16],
+) {
+    let Some(words) = words_mut(cols) else {
+        return;
+    };
+    if j >= Q8_PIXELS {
+        return;
+    }
+    let put = |words: &mut [u32], i: usize, v: i16| {
+        let idx = (i / 4) * 16 + 4 * j + SWAP[i % 4];
+        let w = &mut words[idx / 2];
+        *w = if idx.is_multiple_of(2) {
+            (*w & 0xFFFF_0000) | (v as u16 as u32)
+        } else {
+            (*w & 0x0000_FFFF) | ((v as u16 as u32) << 16)
+        };
+    };
+    let (ph, pw) = (s.kh / 2, s.kw / 2);
+    let mut i = 0;
+    for ky in 0..s.kh {
+        let iy = (oy * s.stride + ky) as isize - ph as isize;
+        for kx in 0..s.kw {
+            let ix = (ox * s.stride + kx) as isize - pw as isize;
+            let inside = iy >= 0 && (iy as usize) < s.h && ix >= 0 && (ix as usize) < s.w;
+            let pix = if inside {
+                iy as usize * s.w + ix as usize
+            } else {
+                0
+            };
+            for p in parts {
+                let quads = i % 4 == 0 && p.c % 4 == 0;
+                match (inside, quads) {
+                    (false, true) => {
+                        for d in words[i * 2..(i + p.c) * 2].chunks_exact_mut(8) {
+                            d[2 * j] = 0;
+                            d[2 * j + 1] = 0;
+                        }
+                    }
+                    (false, false) => {
+                        for k in i..i + p.c {
+                            put(words, k, 0);
+                        }
+                    }
+                    (true, true) => {
+                        let src = &p.data[pix * p.c..(pix + 1) * p.c];
+                        let dst = words[i * 2..(i + p.c) * 2].chunks_exact_mut(8);
+                        for (d, q4) in dst.zip(src.chunks_exact(4)) {
+                            let v = load_u32(q4);
+                            d[2 * j] = sxtb16(v);
+                            d[2 * j + 1] = sxtb16_ror8(v);
+                        }
+                    }
+                    (true, false) => {
+                        let src = &p.data[pix * p.c..(pix + 1) * p.c];
+                        for (k, &v) in src.iter().enumerate() {
+                            put(words, i + k, v as i16);
+                        }
+                    }
+                }
+                i += p.c;
+            }
+        }
+    }
+}
+
+/// The four pixels' dot products with one weight row `w` over the interleaved
+/// columns as words (`words.len() >= 8 * ceil(w.len() / 4)`).
+#[inline(always)]
+fn dot_slots(words: &[u32], w: &[i8]) -> [i32; 4] {
+    let quads = w.len().div_ceil(4);
+    if words.len() < quads * 8 {
+        return [0; 4];
+    }
+    let oct = w.len() / 8;
+    let mut acc = dot_octets(&words[..oct * 16], &w[..oct * 8]);
+    for q in 2 * oct..quads {
+        // The row's tail: at most 7 values, the word zero-padded past the row.
+        let v = {
+            let g = |k: usize| w.get(4 * q + k).copied().unwrap_or(0) as u8;
+            u32::from_le_bytes([g(0), g(1), g(2), g(3)])
+        };
+        let (t02, t13) = (sxtb16(v), sxtb16_ror8(v));
+        for (j, a) in acc.iter_mut().enumerate() {
+            let x = &words[8 * q + 2 * j..8 * q + 2 * j + 2];
+            *a = smlad(x[1], t13, smlad(x[0], t02, *a));
+        }
+    }
+    acc
+}
+
+/// Sums over whole octets (8 row values: two quads, 16 column words, 2 weight
+/// words): `words.len() == 16 n`, `w.len() == 8 n`. Cortex-M4/M7, per octet: two
+/// weight `LDR`, four `SXTB16`, four `LDM` (two per quad: pixels 0-1, 2-3), 16
+/// `SMLAD`; then reload the end from the stack, compare and branch: 29
+/// instructions for 32 MACs. (Twelve registers hold the loop; the end pointer
+/// lives on the stack because Rust reserves r6, r7 / r11, sp and pc; a target that
+/// also reserves r9 (RWPI) would need the portable version.)
+#[cfg(corrdepth_dsp)]
+#[inline(always)]
+fn dot_octets(words: &[u32], w: &[i8]) -> [i32; 4] {
+    let (mut a0, mut a1, mut a2, mut a3) = (0i32, 0i32, 0i32, 0i32);
+    if words.is_empty() || words.len() != 2 * w.len() || !w.len().is_multiple_of(8) {
+        return [0; 4];
+    }
+    let mut c = words.as_ptr();
+    let mut wp = w.as_ptr();
+    // SAFETY: the loop reads `words.len()` words from `c` and `w.len()` bytes from
+    // `wp` (unaligned word loads, which ARMv7 performs in one LDR), both in bounds,
+    // `w.len() / 8 >= 1` times round; `end` is one past the columns and is kept in
+    // an 8-byte slot pushed below sp and popped before the block ends. Registers
+    // r0-r3 are declared clobbered; no memory is written other than that slot.
+    unsafe {
+        let end = c.add(words.len());
+        core::arch::asm!(
+            "str {t}, [sp, #-8]!",
+            "2:",
+            "ldr {v}, [{w}], #4",
+            "sxtb16 {t}, {v}, ror #8",
+            "sxtb16 {v}, {v}",
+            "ldm {c}!, {{r0, r1, r2, r3}}",
+            "smlad {a0}, r0, {v}, {a0}",
+            "smlad {a1}, r2, {v}, {a1}",
+            "smlad {a0}, r1, {t}, {a0}",
+            "smlad {a1}, r3, {t}, {a1}",
+            "ldm {c}!, {{r0, r1, r2, r3}}",
+            "smlad {a2}, r0, {v}, {a2}",
+            "smlad {a3}, r2, {v}, {a3}",
+            "smlad {a2}, r1, {t}, {a2}",
+            "smlad {a3}, r3, {t}, {a3}",
+            "ldr {v}, [{w}], #4",
+            "sxtb16 {t}, {v}, ror #8",
+            "sxtb16 {v}, {v}",
+            "ldm {c}!, {{r0, r1, r2, r3}}",
+            "smlad {a0}, r0, {v}, {a0}",
+            "smlad {a1}, r2, {v}, {a1}",
+            "smlad {a0}, r1, {t}, {a0}",
+            "smlad {a1}, r3, {t}, {a1}",
+            "ldm {c}!, {{r0, r1, r2, r3}}",
+            "smlad {a2}, r0, {v}, {a2}",
+            "smlad {a3}, r2, {v}, {a3}",
+            "smlad {a2}, r1, {t}, {a2}",
+            "smlad {a3}, r3, {t}, {a3}",
+            "ldr {t}, [sp]",
+            "cmp {c}, {t}",
+            "bne 2b",
+            "add sp, sp, #8",
+            c = inout(reg) c,
+            w = inout(reg) wp,
+            t = inout(reg) end => _,
+            v = out(reg) _,
+            a0 = inout(reg) a0,
+            a1 = inout(reg) a1,
+            a2 = inout(reg) a2,
+            a3 = inout(reg) a3,
+            out("r0") _,
+            out("r1") _,
+            out("r2") _,
+            out("r3") _,
+            options(readonly),
+        );
+    }
+    let _ = (c, wp);
+    [a0, a1, a2, a3]
+}
+
+/// Portable version of the octet loop (Arm cores without DSP instructions).
+#[cfg(not(corrdepth_dsp))]
+#[inline(always)]
+fn dot_octets(words: &[u32], w: &[i8]) -> [i32; 4] {
+    let mut acc = [0i32; 4];
+    for (x, q) in words.chunks_exact(8).zip(w.chunks_exact(4)) {
+        let v = load_u32(q);
+        let (t02, t13) = (sxtb16(v), sxtb16_ror8(v));
+        for (j, a) in acc.iter_mut().enumerate() {
+            *a = smlad(x[2 * j + 1], t13, smlad(x[2 * j], t02, *a));
+        }
+    }
+    acc
+}
+
+/// Cortex-M4/M7: one output channel at a time for all four pixels ([`dot_slots`]).
+#[inline(always)]
+pub(super) fn dot_block_i8(
+    cols: &[i16],
+    _rp: usize,
+    _np: usize,
+    w: &[i8],
+    w0: usize,
+    ws: usize,
+    nb: usize,
+) -> [[i32; 4]; Q8_PIXELS] {
+    let mut out = [[0i32; 4]; Q8_PIXELS];
+    let Some(words) = words(cols) else {
+        return out;
+    };
+    for j in 0..nb {
+        if let Some(row) = w.get(w0 + j * ws..w0 + (j + 1) * ws) {
+            for (px, a) in dot_slots(words, row).into_iter().enumerate() {
+                out[px][j] = a;
+            }
+        }
+    }
+    out
+}
+
+/// The first four int8 of `q` as a little-endian word (one unaligned LDR).
+#[inline(always)]
+fn load_u32(q: &[i8]) -> u32 {
+    if q.len() < 4 {
+        return 0;
+    }
+    // SAFETY: at least 4 readable bytes; `read_unaligned` has no alignment
+    // requirement, and any bits are a valid u32.
+    unsafe { q.as_ptr().cast::<u32>().read_unaligned() }
+}
+
+/// `SXTB16`: bytes 0 and 2 of `x`, sign-extended into the two halfwords.
+#[cfg(corrdepth_dsp)]
+#[inline(always)]
+fn sxtb16(x: u32) -> u32 {
+    let r: u32;
+    // SAFETY: register-only arithmetic.
+    unsafe {
+        core::arch::asm!("sxtb16 {r}, {x}", x = in(reg) x, r = lateout(reg) r, options(pure, nomem, nostack));
+    }
+    r
+}
+
+/// `SXTB16 ..., ROR #8`: bytes 1 and 3 of `x`, sign-extended.
+#[cfg(corrdepth_dsp)]
+#[inline(always)]
+fn sxtb16_ror8(x: u32) -> u32 {
+    let r: u32;
+    // SAFETY: register-only arithmetic.
+    unsafe {
+        core::arch::asm!("sxtb16 {r}, {x}, ror #8", x = in(reg) x, r = lateout(reg) r, options(pure, nomem, nostack));
+    }
+    r
+}
+
+/// Portable `SXTB16 ..., ROR #8`.
+#[cfg(not(corrdepth_dsp))]
+#[inline(always)]
+fn sxtb16_ror8(x: u32) -> u32 {
+    sxtb16(x.rotate_right(8))
+}
+
+/// `SMLAD`: `acc + lo(a) lo(b) + hi(a) hi(b)` over signed halfwords (may set Q,
+/// which nothing reads; the q8 sums never overflow i32).
+#[cfg(corrdepth_dsp)]
+#[inline(always)]
+fn smlad(a: u32, b: u32, acc: i32) -> i32 {
+    let r: i32;
+    // SAFETY: register-only arithmetic.
+    unsafe {
+        core::arch::asm!(
+            "smlad {r}, {a}, {b}, {c}",
+            a = in(reg) a,
+            b = in(reg) b,
+            c = in(reg) acc,
+            r = lateout(reg) r,
+            options(pure, nomem, nostack),
+        );
+    }
+    r
+}
+
+/// Portable `SXTB16` (Cortex-M0/M3 and other Arm cores without DSP).
+#[cfg(not(corrdepth_dsp))]
+#[inline(always)]
+fn sxtb16(x: u32) -> u32 {
+    let lo = (x as u8 as i8 as i16) as u16 as u32;
+    let hi = ((x >> 16) as u8 as i8 as i16) as u16 as u32;
+    lo | (hi << 16)
+}
+
+/// Portable `SMLAD`.
+#[cfg(not(corrdepth_dsp))]
+#[inline(always)]
+fn smlad(a: u32, b: u32, acc: i32) -> i32 {
+    let p = |x: u32, y: u32| (x as u16 as i16 as i32) * (y as u16 as i16 as i32);
+    acc.wrapping_add(p(a, b)).wrapping_add(p(a >> 16, b >> 16))
+}
+
+/// `acc + sum_{i<4} a_i * b_i` over four packed int8 (the pyramid build's dot).
+#[inline(always)]
+fn mac4(a: u32, b: u32, acc: i32) -> i32 {
+    let acc = smlad(sxtb16(a), sxtb16(b), acc);
+    smlad(sxtb16(a.rotate_right(8)), sxtb16(b.rotate_right(8)), acc)
+}
+
+/// Exact dot product of two equal-length int8 slices (Arm).
+#[inline(always)]
+pub(super) fn dot_i8(a: &[i8], b: &[i8]) -> i32 {
+    let n = a.len().min(b.len());
+    let words = n / 4;
+    let mut acc = 0i32;
+    for i in 0..words {
+        let x = u32::from_le_bytes([
+            a[4 * i] as u8,
+            a[4 * i + 1] as u8,
+            a[4 * i + 2] as u8,
+            a[4 * i + 3] as u8,
+        ]);
+        let y = u32::from_le_bytes([
+            b[4 * i] as u8,
+            b[4 * i + 1] as u8,
+            b[4 * i + 2] as u8,
+            b[4 * i + 3] as u8,
+        ]);
+        acc = mac4(x, y, acc);
+    }
+    acc.wrapping_add(dot_i8_scalar(&a[words * 4..n], &b[words * 4..n]))
+}

@@ -1,0 +1,262 @@
+//! 2-D convolution over HWC maps, in float (f32 or f16 storage, f32 arithmetic) and
+//! in q8 (int8 x int8 -> int32).
+//!
+//! # Layouts
+//! - Maps are **HWC**: `data[(y * w + x) * c + ch]`.
+//! - The input is the channel concatenation of one or more [`Part`]s ("concat by
+//!   layout": nothing is copied; part `i` supplies channels
+//!   `c_0 + .. + c_{i-1} ..` of the convolution's input).
+//! - Weights are **OHWI**: `w[((co * kh + ky) * kw + kx) * cin + ci]`, `ci` over the
+//!   concatenated input.
+//! - Zero padding `kh / 2`, `kw / 2`; output `((h + 2 (kh/2) - kh) / stride + 1)`
+//!   rows (the same for columns).
+//!
+//! # Kernels
+//! - [`Kernel::Scalar`]: the obvious nested loops, the reference.
+//! - [`Kernel::Simd`]: per output pixel, the receptive field is gathered once into
+//!   a zero-padded column (`kh * kw * cin` values, im2col of one pixel) and dotted
+//!   with four output channels' contiguous weight rows at a time: `wide::f32x8`
+//!   FMAs for float (equal to the scalar kernel up to summation order), and for q8
+//!   `i16x16` multiply-add pairs (`pmaddwd` / NEON) on x86-64 and aarch64, and on
+//!   32-bit Arm four pixels' columns interleaved so that two `LDM`s, two `SXTB16`
+//!   and eight `SMLAD` do 16 MACs per weight word (DSP instructions on Cortex-M4/M7,
+//!   `cfg(corrdepth_dsp)`, set by the build script for `thumbv7em-*`; a portable
+//!   version elsewhere). Integer sums are exact, so q8 is bit-identical to the
+//!   scalar kernel on every target.
+//!
+//! # Modules
+//! - this module: the shapes, the scratch sizes, the input gathering;
+//! - [`float`]: the float kernels (scalar reference and `wide::f32x8`);
+//! - [`q8`]: the q8 driver, its output stores and the scalar reference;
+//! - `x86_neon` (x86-64, aarch64 and every non-Arm target): the `i16x16`
+//!   multiply-add dot products of the q8 SIMD kernel;
+//! - `cortex_m` (32-bit Arm): the interleaved four-pixel columns and the
+//!   `SXTB16`/`SMLAD` dot products (portable versions without the DSP extension).
+
+#[cfg(target_arch = "arm")]
+mod cortex_m;
+pub mod float;
+pub mod q8;
+#[cfg(not(target_arch = "arm"))]
+mod x86_neon;
+
+pub(crate) use float::as_f32;
+pub use float::{conv_float, conv_float_add, FloatElem};
+pub use q8::{conv_q8, QOut};
+pub(crate) use q8::{dot4_i8, dot_i8_scalar};
+
+use crate::error::{check_len, Error};
+
+/// One input part: a `h x w x c` HWC map (the spatial size is the convolution's).
+#[derive(Clone, Copy)]
+pub struct Part<'a, T> {
+    /// The map.
+    pub data: &'a [T],
+    /// Its channels.
+    pub c: usize,
+}
+
+/// Geometry of one convolution.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ConvShape {
+    /// Input height.
+    pub h: usize,
+    /// Input width.
+    pub w: usize,
+    /// Input channels (sum over the parts).
+    pub cin: usize,
+    /// Output channels.
+    pub cout: usize,
+    /// Kernel height.
+    pub kh: usize,
+    /// Kernel width.
+    pub kw: usize,
+    /// Stride (both axes).
+    pub stride: usize,
+}
+
+impl ConvShape {
+    /// Output height.
+    pub const fn out_h(&self) -> usize {
+        (self.h + 2 * (self.kh / 2) - self.kh) / self.stride + 1
+    }
+
+    /// Output width.
+    pub const fn out_w(&self) -> usize {
+        (self.w + 2 * (self.kw / 2) - self.kw) / self.stride + 1
+    }
+
+    /// Weight elements, `cout * kh * kw * cin`.
+    pub const fn weight_len(&self) -> usize {
+        self.cout * self.kh * self.kw * self.cin
+    }
+
+    /// Length of one output channel's weight row (and of the gathered column),
+    /// `kh * kw * cin`.
+    pub const fn row_len(&self) -> usize {
+        self.kh * self.kw * self.cin
+    }
+
+    fn check<T>(&self, parts: &[Part<'_, T>], weights: usize, out_len: usize) -> Result<(), Error> {
+        if self.h == 0 || self.w == 0 || self.cin == 0 || self.cout == 0 {
+            return Err(Error::BadDimensions {
+                what: "convolution with a zero dimension",
+            });
+        }
+        if self.kh == 0 || self.kw == 0 || self.kh.is_multiple_of(2) || self.kw.is_multiple_of(2) {
+            return Err(Error::BadDimensions {
+                what: "convolution kernels must have odd sizes",
+            });
+        }
+        if self.stride == 0 {
+            return Err(Error::BadDimensions {
+                what: "convolution stride must be positive",
+            });
+        }
+        if self.h + 2 * (self.kh / 2) < self.kh || self.w + 2 * (self.kw / 2) < self.kw {
+            return Err(Error::BadDimensions {
+                what: "convolution input smaller than its kernel",
+            });
+        }
+        let mut c = 0;
+        for p in parts {
+            check_len("conv input part", p.data, self.h * self.w * p.c)?;
+            c += p.c;
+        }
+        if c != self.cin || parts.is_empty() {
+            return Err(Error::BadDimensions {
+                what: "convolution input parts do not add up to its input channels",
+            });
+        }
+        if weights != self.weight_len() {
+            return Err(Error::BufferSize {
+                buffer: "conv weights",
+                expected: self.weight_len(),
+                got: weights,
+            });
+        }
+        if out_len != self.out_h() * self.out_w() * self.cout {
+            return Err(Error::BufferSize {
+                buffer: "conv output",
+                expected: self.out_h() * self.out_w() * self.cout,
+                got: out_len,
+            });
+        }
+        Ok(())
+    }
+
+    /// The scalar kernels' loop: calls `f(x, wi)` for every input value `x` of
+    /// output pixel `(oy, ox)` inside the input (zero padding contributes
+    /// nothing), in OHWI order, with `wi` the index of its weight for channel `co`.
+    #[inline(always)]
+    fn each_input<T: Copy>(
+        &self,
+        parts: &[Part<'_, T>],
+        oy: usize,
+        ox: usize,
+        co: usize,
+        mut f: impl FnMut(T, usize),
+    ) {
+        let (ph, pw) = (self.kh / 2, self.kw / 2);
+        for ky in 0..self.kh {
+            let iy = (oy * self.stride + ky) as isize - ph as isize;
+            if iy < 0 || iy as usize >= self.h {
+                continue;
+            }
+            for kx in 0..self.kw {
+                let ix = (ox * self.stride + kx) as isize - pw as isize;
+                if ix < 0 || ix as usize >= self.w {
+                    continue;
+                }
+                let pix = iy as usize * self.w + ix as usize;
+                let mut wi = ((co * self.kh + ky) * self.kw + kx) * self.cin;
+                for p in parts {
+                    for &x in &p.data[pix * p.c..(pix + 1) * p.c] {
+                        f(x, wi);
+                        wi += 1;
+                    }
+                }
+            }
+        }
+    }
+
+    /// Gathers the receptive field of output pixel `(oy, ox)` into `col`
+    /// (`row_len` values, OHWI order without the O), zeros outside the input.
+    #[inline]
+    fn gather<T: Copy, U: Copy>(
+        &self,
+        parts: &[Part<'_, T>],
+        oy: usize,
+        ox: usize,
+        col: &mut [U],
+        zero: U,
+        conv: impl Fn(T) -> U,
+    ) {
+        let (ph, pw) = (self.kh / 2, self.kw / 2);
+        let x0 = (ox * self.stride) as isize - pw as isize;
+        // Valid kernel columns: input x = x0 + kx in [0, w).
+        let kx0 = (-x0).max(0) as usize;
+        let kx1 = ((self.w as isize - x0).max(0) as usize).min(self.kw);
+        for ky in 0..self.kh {
+            let iy = (oy * self.stride + ky) as isize - ph as isize;
+            let row = &mut col[ky * self.kw * self.cin..(ky + 1) * self.kw * self.cin];
+            if iy < 0 || iy as usize >= self.h || kx0 >= kx1 {
+                row.fill(zero);
+                continue;
+            }
+            row[..kx0 * self.cin].fill(zero);
+            row[kx1 * self.cin..].fill(zero);
+            let pix0 = iy as usize * self.w + (x0 + kx0 as isize) as usize;
+            if let [p] = parts {
+                // One part: the valid columns are contiguous in the input row.
+                let src = &p.data[pix0 * p.c..(pix0 + kx1 - kx0) * p.c];
+                for (d, s) in row[kx0 * p.c..kx1 * p.c].iter_mut().zip(src) {
+                    *d = conv(*s);
+                }
+                continue;
+            }
+            for kx in kx0..kx1 {
+                let pix = pix0 + kx - kx0;
+                let dst = &mut row[kx * self.cin..(kx + 1) * self.cin];
+                let mut off = 0;
+                for p in parts {
+                    let src = &p.data[pix * p.c..(pix + 1) * p.c];
+                    for (d, s) in dst[off..off + p.c].iter_mut().zip(src) {
+                        *d = conv(*s);
+                    }
+                    off += p.c;
+                }
+            }
+        }
+    }
+}
+
+/// Pixels per step of the SIMD kernels (each weight chunk is loaded once for them).
+pub const PIXELS: usize = 2;
+
+/// `n` rounded up to a multiple of 16 (the padded column length).
+pub const fn padded(n: usize) -> usize {
+    n.div_ceil(16) * 16
+}
+
+/// f32 scratch values the float SIMD kernel needs: [`PIXELS`] zero-padded
+/// gathered columns plus, for f16 weights, four widened weight rows:
+/// `(PIXELS + 4) * padded(row_len)`.
+pub const fn conv_scratch_len(shape: &ConvShape) -> usize {
+    (PIXELS + 4) * padded(shape.row_len())
+}
+
+/// Pixels per step of the q8 SIMD kernel: 4 on 32-bit Arm (the `LDM`/`SMLAD`
+/// kernel, one weight word feeds four pixels), else [`PIXELS`].
+#[cfg(target_arch = "arm")]
+pub const Q8_PIXELS: usize = 4;
+/// Pixels per step of the q8 SIMD kernel: 4 on 32-bit Arm (the `LDM`/`SMLAD`
+/// kernel, one weight word feeds four pixels), else [`PIXELS`].
+#[cfg(not(target_arch = "arm"))]
+pub const Q8_PIXELS: usize = PIXELS;
+
+/// int16 scratch the q8 SIMD kernel needs: [`Q8_PIXELS`] zero-padded columns,
+/// widened once per pixel (the weights are widened as they are loaded).
+pub const fn conv_q8_scratch_len(shape: &ConvShape) -> usize {
+    Q8_PIXELS * padded(shape.row_len())
+}

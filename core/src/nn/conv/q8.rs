@@ -1,0 +1,228 @@
+//! The q8 convolution (int8 x int8 -> int32, exact): the driver, the output
+//! stores ([`QOut`]) and the scalar reference. The SIMD dot products are the
+//! instruction set's module (`x86_neon` or `cortex_m`); integer sums are exact,
+//! so every kernel gives the scalar reference's bits.
+
+#[cfg(target_arch = "arm")]
+use super::cortex_m::{dot_block_i8, dot_i8, gather_slot};
+#[cfg(not(target_arch = "arm"))]
+use super::x86_neon::{dot_block_i8, dot_i8};
+use super::{conv_q8_scratch_len, padded, ConvShape, Part, Q8_PIXELS};
+use crate::error::{check_len, Error};
+use crate::kernel::Kernel;
+use crate::nn::quant::Requant;
+
+/// What a q8 convolution writes.
+pub enum QOut<'a> {
+    /// int8 activations, requantized per output channel; ReLU clamps at 0.
+    I8 {
+        /// `oh * ow * cout`.
+        out: &'a mut [i8],
+        /// Apply ReLU.
+        relu: bool,
+    },
+    /// int16 (GRU pre-activations, Q3.12), requantized per output channel.
+    I16 {
+        /// `oh * ow * cout`.
+        out: &'a mut [i16],
+    },
+    /// Dequantized f32 (`acc * scale[co]`), for the heads whose outputs are
+    /// coordinates or log-depth; added to `out` when `add`.
+    F32 {
+        /// `oh * ow * cout`.
+        out: &'a mut [f32],
+        /// Per output channel.
+        scale: &'a [f32],
+        /// Accumulate instead of store.
+        add: bool,
+    },
+}
+
+impl QOut<'_> {
+    fn len(&self) -> usize {
+        match self {
+            QOut::I8 { out, .. } => out.len(),
+            QOut::I16 { out } => out.len(),
+            QOut::F32 { out, .. } => out.len(),
+        }
+    }
+
+    /// Stores a block of sums: `sums[px][j]` (plus `bias[co + j]`) goes to
+    /// `base + px * stride + j`, for `j < nb`. The variant is matched once per
+    /// block, not per value.
+    #[allow(clippy::too_many_arguments)]
+    #[inline(always)]
+    fn store_block(
+        &mut self,
+        base: usize,
+        stride: usize,
+        co: usize,
+        sums: &[[i32; 4]],
+        nb: usize,
+        bias: &[i32],
+        rq: &[Requant],
+    ) {
+        let (Some(b), nb) = (bias.get(co..co + nb), nb.min(4)) else {
+            return;
+        };
+        let rq = rq.get(co..co + nb).unwrap_or(&[]);
+        match self {
+            QOut::I8 { out, relu } => {
+                let lo = if *relu { 0 } else { -127 };
+                for (px, row) in sums.iter().enumerate() {
+                    let o = &mut out[base + px * stride..base + px * stride + nb];
+                    for (((d, &a), &bb), r) in o.iter_mut().zip(row).zip(b).zip(rq) {
+                        *d = r.to_i8(a.wrapping_add(bb), lo);
+                    }
+                }
+            }
+            QOut::I16 { out } => {
+                for (px, row) in sums.iter().enumerate() {
+                    let o = &mut out[base + px * stride..base + px * stride + nb];
+                    for (((d, &a), &bb), r) in o.iter_mut().zip(row).zip(b).zip(rq) {
+                        *d = r.to_i16(a.wrapping_add(bb));
+                    }
+                }
+            }
+            QOut::F32 { out, scale, add } => {
+                let sc = &scale[co..co + nb];
+                for (px, row) in sums.iter().enumerate() {
+                    let o = &mut out[base + px * stride..base + px * stride + nb];
+                    for (((d, &a), &bb), &k) in o.iter_mut().zip(row).zip(b).zip(sc) {
+                        let v = a.wrapping_add(bb) as f32 * k;
+                        *d = if *add { *d + v } else { v };
+                    }
+                }
+            }
+        }
+    }
+
+    #[inline(always)]
+    fn store(&mut self, i: usize, co: usize, acc: i32, rq: &[Requant]) {
+        match self {
+            QOut::I8 { out, relu } => out[i] = rq[co].to_i8(acc, if *relu { 0 } else { -127 }),
+            QOut::I16 { out } => out[i] = rq[co].to_i16(acc),
+            QOut::F32 { out, scale, add } => {
+                let v = acc as f32 * scale[co];
+                if *add {
+                    out[i] += v;
+                } else {
+                    out[i] = v;
+                }
+            }
+        }
+    }
+}
+
+/// q8 convolution: `acc = bias[co] + sum w * x` (int32, exact), then stored by
+/// `out` with `requant[co]` ([`QOut`]). `requant` may be empty for [`QOut::F32`].
+///
+/// `scratch` (at least [`conv_q8_scratch_len`] int16) holds the gathered columns
+/// for the SIMD kernel.
+#[allow(clippy::too_many_arguments)]
+pub fn conv_q8(
+    kernel: Kernel,
+    s: &ConvShape,
+    parts: &[Part<'_, i8>],
+    weights: &[i8],
+    bias: &[i32],
+    requant: &[Requant],
+    mut out: QOut<'_>,
+    scratch: &mut [i16],
+) -> Result<(), Error> {
+    s.check(parts, weights.len(), out.len())?;
+    check_len("conv bias", bias, s.cout)?;
+    match &out {
+        QOut::F32 { scale, .. } => check_len("conv output scales", scale, s.cout)?,
+        _ => {
+            check_len("conv requant", requant, s.cout)?;
+            if requant.iter().any(|r| !r.is_valid()) {
+                return Err(Error::BadParameter {
+                    what: "requantization multiplier or shift out of range",
+                });
+            }
+        }
+    }
+    let (oh, ow, rl) = (s.out_h(), s.out_w(), s.row_len());
+    match kernel {
+        Kernel::Scalar => {
+            for oy in 0..oh {
+                for ox in 0..ow {
+                    for co in 0..s.cout {
+                        let mut acc = bias[co];
+                        s.each_input(parts, oy, ox, co, |x, wi| {
+                            acc = acc.wrapping_add(x as i32 * weights[wi] as i32);
+                        });
+                        out.store((oy * ow + ox) * s.cout + co, co, acc, requant);
+                    }
+                }
+            }
+        }
+        Kernel::Simd => {
+            if scratch.len() < conv_q8_scratch_len(s) {
+                return Err(Error::BufferSize {
+                    buffer: "conv scratch",
+                    expected: conv_q8_scratch_len(s),
+                    got: scratch.len(),
+                });
+            }
+            #[cfg(target_arch = "arm")]
+            if !(scratch.as_ptr() as usize).is_multiple_of(4) {
+                return Err(Error::BadParameter {
+                    what: "q8 convolution scratch not 4-byte aligned (the Arm kernel loads words)",
+                });
+            }
+            let rp = padded(rl);
+            let cols = &mut scratch[..Q8_PIXELS * rp];
+            cols.fill(0);
+            for oy in 0..oh {
+                let mut ox = 0;
+                while ox < ow {
+                    let np = (ow - ox).min(Q8_PIXELS);
+                    for j in 0..np {
+                        #[cfg(not(target_arch = "arm"))]
+                        {
+                            let c = &mut cols[j * rp..j * rp + rl];
+                            s.gather(parts, oy, ox + j, c, 0i16, |v| v as i16);
+                        }
+                        // Interleaved slots (see `gather_slot`); when `np < 4` the
+                        // unused slots keep stale values whose sums are not stored.
+                        #[cfg(target_arch = "arm")]
+                        gather_slot(s, parts, oy, ox + j, j, cols);
+                    }
+                    let mut co = 0;
+                    while co < s.cout {
+                        let nb = (s.cout - co).min(4);
+                        let sums = dot_block_i8(cols, rp, np, weights, co * rl, rl, nb);
+                        let base = (oy * ow + ox) * s.cout + co;
+                        out.store_block(base, s.cout, co, &sums[..np], nb, bias, requant);
+                        co += nb;
+                    }
+                    ox += np;
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
+/// `nb <= 4` exact int8 dot products of `col` with consecutive rows (`rl` each)
+/// (`col.len() == rl`; used by the q8 pyramid build).
+#[inline(always)]
+pub(crate) fn dot4_i8(col: &[i8], rows: &[i8], rl: usize, nb: usize) -> [i32; 4] {
+    let mut out = [0i32; 4];
+    for (j, o) in out.iter_mut().enumerate().take(nb) {
+        *o = dot_i8(col, &rows[j * rl..(j + 1) * rl]);
+    }
+    out
+}
+
+/// Portable scalar dot, the tail of every fast version.
+#[inline(always)]
+pub(crate) fn dot_i8_scalar(a: &[i8], b: &[i8]) -> i32 {
+    let mut acc = 0i32;
+    for (x, y) in a.iter().zip(b) {
+        acc = acc.wrapping_add(*x as i32 * *y as i32);
+    }
+    acc
+}

@@ -1,0 +1,156 @@
+//! The q8 SIMD dot products of every target but 32-bit Arm: int8 widened to
+//! `wide::i16x16`, multiplied and added in pairs (`pmaddwd` on x86-64, NEON on
+//! aarch64), four output channels per gathered column.
+
+use super::q8::dot_i8_scalar;
+use super::PIXELS;
+
+/// 16 int8 from `w[off..]` widened to i16, zero padded past the end of `w`.
+#[inline(always)]
+fn ld_i8(w: &[i8], off: usize) -> wide::i16x16 {
+    use wide::{i16x16, i8x16};
+    let a: [i8; 16] = if off + 16 <= w.len() {
+        w[off..off + 16].try_into().unwrap_or([0; 16])
+    } else {
+        let mut a = [0i8; 16];
+        if off < w.len() {
+            let n = (w.len() - off).min(16);
+            a[..n].copy_from_slice(&w[off..off + n]);
+        }
+        a
+    };
+    i16x16::from_i8x16(i8x16::new(a))
+}
+
+/// 16 int8 at `s[i..]` (in bounds by the caller's check) widened to i16.
+#[inline(always)]
+fn ld16(s: &[i8], i: usize) -> wide::i16x16 {
+    let a: [i8; 16] = s[i..i + 16].try_into().unwrap_or([0; 16]);
+    wide::i16x16::from_i8x16(wide::i8x16::new(a))
+}
+
+/// 16 int16 at `s[i..]`, zero padded past the end.
+#[inline(always)]
+fn ld_i16(s: &[i16], i: usize) -> wide::i16x16 {
+    let a: [i16; 16] = match s.get(i..i + 16) {
+        Some(v) => v.try_into().unwrap_or([0; 16]),
+        None => {
+            let mut a = [0i16; 16];
+            if i < s.len() {
+                let n = (s.len() - i).min(16);
+                a[..n].copy_from_slice(&s[i..i + n]);
+            }
+            a
+        }
+    };
+    wide::i16x16::new(a)
+}
+
+/// Exact dot product of two equal-length int8 slices.
+#[inline(always)]
+pub(super) fn dot_i8(a: &[i8], b: &[i8]) -> i32 {
+    use wide::i32x8;
+    let n = a.len().min(b.len());
+    let chunks = n / 16;
+    let mut acc = i32x8::ZERO;
+    for i in 0..chunks {
+        acc += ld_i8(a, i * 16).dot(ld_i8(b, i * 16));
+    }
+    acc.reduce_add()
+        .wrapping_add(dot_i8_scalar(&a[chunks * 16..n], &b[chunks * 16..n]))
+}
+
+/// The q8 block of [`dot_block`]: `i16x16` multiply-add pairs (`pmaddwd` /
+/// NEON `smlal`), i32 lanes, exact.
+#[inline(always)]
+pub(super) fn dot_block_i8(
+    cols: &[i16],
+    rp: usize,
+    np: usize,
+    w: &[i8],
+    w0: usize,
+    ws: usize,
+    nb: usize,
+) -> [[i32; 4]; PIXELS] {
+    use wide::i32x8;
+    let row = |j: usize| w0 + j.min(nb - 1) * ws;
+    let (r0, r1, r2, r3) = (row(0), row(1), row(2), row(3));
+    let c1 = if np > 1 { rp } else { 0 };
+    let (mut a0, mut a1, mut a2, mut a3) = (i32x8::ZERO, i32x8::ZERO, i32x8::ZERO, i32x8::ZERO);
+    let (mut b0, mut b1, mut b2, mut b3) = (i32x8::ZERO, i32x8::ZERO, i32x8::ZERO, i32x8::ZERO);
+    if r3 + rp > w.len() || c1 + rp > cols.len() {
+        // The layer's last rows: loads may pass the end of the weights (padded copies).
+        let mut i = 0;
+        while i < rp {
+            let (x0, x1) = (ld_i16(cols, i), ld_i16(cols, c1 + i));
+            let ws_ = [
+                ld_i8(w, r0 + i),
+                ld_i8(w, r1 + i),
+                ld_i8(w, r2 + i),
+                ld_i8(w, r3 + i),
+            ];
+            a0 += x0.dot(ws_[0]);
+            a1 += x0.dot(ws_[1]);
+            a2 += x0.dot(ws_[2]);
+            a3 += x0.dot(ws_[3]);
+            b0 += x1.dot(ws_[0]);
+            b1 += x1.dot(ws_[1]);
+            b2 += x1.dot(ws_[2]);
+            b3 += x1.dot(ws_[3]);
+            i += 16;
+        }
+        return [
+            [
+                a0.reduce_add(),
+                a1.reduce_add(),
+                a2.reduce_add(),
+                a3.reduce_add(),
+            ],
+            [
+                b0.reduce_add(),
+                b1.reduce_add(),
+                b2.reduce_add(),
+                b3.reduce_add(),
+            ],
+        ];
+    }
+    let (c0s, c1s) = (&cols[..rp], &cols[c1..c1 + rp]);
+    let (w0s, w1s, w2s, w3s) = (
+        &w[r0..r0 + rp],
+        &w[r1..r1 + rp],
+        &w[r2..r2 + rp],
+        &w[r3..r3 + rp],
+    );
+    let mut i = 0;
+    while i < rp {
+        let x0 = ld_i16(c0s, i);
+        let x1 = ld_i16(c1s, i);
+        let w_0 = ld16(w0s, i);
+        a0 += x0.dot(w_0);
+        b0 += x1.dot(w_0);
+        let w_1 = ld16(w1s, i);
+        a1 += x0.dot(w_1);
+        b1 += x1.dot(w_1);
+        let w_2 = ld16(w2s, i);
+        a2 += x0.dot(w_2);
+        b2 += x1.dot(w_2);
+        let w_3 = ld16(w3s, i);
+        a3 += x0.dot(w_3);
+        b3 += x1.dot(w_3);
+        i += 16;
+    }
+    [
+        [
+            a0.reduce_add(),
+            a1.reduce_add(),
+            a2.reduce_add(),
+            a3.reduce_add(),
+        ],
+        [
+            b0.reduce_add(),
+            b1.reduce_add(),
+            b2.reduce_add(),
+            b3.reduce_add(),
+        ],
+    ]
+}
