@@ -294,6 +294,35 @@ impl Layer {
 /// Upper bound on the number of layers of any spec.
 pub const MAX_LAYERS: usize = 64;
 
+/// The encoders' layers: the stem, then per level its entry convolution
+/// (`down2`, `down3`; the stem for level 1) and its residual block's two.
+const FEATURE_ENCODER: [&str; 10] = [
+    "fnet.stem",
+    "fnet.b1.conv1",
+    "fnet.b1.conv2",
+    "fnet.down2",
+    "fnet.b2.conv1",
+    "fnet.b2.conv2",
+    "fnet.down3",
+    "fnet.b3.conv1",
+    "fnet.b3.conv2",
+    "fnet.out",
+];
+
+/// See [`FEATURE_ENCODER`].
+const CONTEXT_ENCODER: [&str; 10] = [
+    "cnet.stem",
+    "cnet.b1.conv1",
+    "cnet.b1.conv2",
+    "cnet.down2",
+    "cnet.b2.conv1",
+    "cnet.b2.conv2",
+    "cnet.down3",
+    "cnet.b3.conv1",
+    "cnet.b3.conv2",
+    "cnet.out",
+];
+
 /// Every convolution of `spec`, in execution order.
 pub fn layers(spec: &Spec) -> heapless::Vec<Layer, MAX_LAYERS> {
     let mut v = heapless::Vec::new();
@@ -319,6 +348,7 @@ pub fn layer(spec: &Spec, name: &str) -> Option<Layer> {
 
 /// Calls `sink` with every convolution of `spec`, in execution order.
 fn each_layer(spec: &Spec, sink: &mut dyn FnMut(Layer)) {
+    use Output::{Activation, Head, Residual};
     let s = spec;
     let [e0, e1, e2] = s.enc.map(|c| c as usize);
     let mut push = |name, cin: usize, cout: usize, kh, kw, stride, out_div, runs, output| {
@@ -334,271 +364,62 @@ fn each_layer(spec: &Spec, sink: &mut dyn FnMut(Layer)) {
             output,
         });
     };
-    let sk = s.stem_k as usize;
-    macro_rules! encoder {
-        ($p:literal, $runs:expr, $out:expr) => {
-            push(
-                concat!($p, ".stem"),
-                3,
-                e0,
-                sk,
-                sk,
-                2,
-                2,
-                $runs,
-                Output::Activation,
-            );
-            push(
-                concat!($p, ".b1.conv1"),
-                e0,
-                e0,
-                3,
-                3,
-                1,
-                2,
-                $runs,
-                Output::Activation,
-            );
-            push(
-                concat!($p, ".b1.conv2"),
-                e0,
-                e0,
-                3,
-                3,
-                1,
-                2,
-                $runs,
-                Output::Residual,
-            );
-            push(
-                concat!($p, ".down2"),
-                e0,
-                e1,
-                3,
-                3,
-                2,
-                4,
-                $runs,
-                Output::Activation,
-            );
-            push(
-                concat!($p, ".b2.conv1"),
-                e1,
-                e1,
-                3,
-                3,
-                1,
-                4,
-                $runs,
-                Output::Activation,
-            );
-            push(
-                concat!($p, ".b2.conv2"),
-                e1,
-                e1,
-                3,
-                3,
-                1,
-                4,
-                $runs,
-                Output::Residual,
-            );
-            push(
-                concat!($p, ".down3"),
-                e1,
-                e2,
-                3,
-                3,
-                2,
-                8,
-                $runs,
-                Output::Activation,
-            );
-            push(
-                concat!($p, ".b3.conv1"),
-                e2,
-                e2,
-                3,
-                3,
-                1,
-                8,
-                $runs,
-                Output::Activation,
-            );
-            push(
-                concat!($p, ".b3.conv2"),
-                e2,
-                e2,
-                3,
-                3,
-                1,
-                8,
-                $runs,
-                Output::Residual,
-            );
-            push(
-                concat!($p, ".out"),
-                e2,
-                $out,
-                1,
-                1,
-                1,
-                8,
-                $runs,
-                Output::Activation,
-            );
-        };
+    let stem = s.stem_k as usize;
+    let widths = [e0, e1, e2];
+    let encoders = [
+        (&FEATURE_ENCODER, Runs::PerImage, s.feat as usize),
+        (
+            &CONTEXT_ENCODER,
+            Runs::Once,
+            s.hidden as usize + s.context as usize,
+        ),
+    ];
+    for (names, runs, out) in encoders {
+        push(names[0], 3, e0, stem, stem, 2, 2, runs, Activation);
+        for level in 0..3 {
+            let (c, div) = (widths[level], 2 << level);
+            if level > 0 {
+                let cin = widths[level - 1];
+                push(names[3 * level], cin, c, 3, 3, 2, div, runs, Activation);
+            }
+            push(names[3 * level + 1], c, c, 3, 3, 1, div, runs, Activation);
+            push(names[3 * level + 2], c, c, 3, 3, 1, div, runs, Residual);
+        }
+        push(names[9], e2, out, 1, 1, 1, 8, runs, Activation);
     }
-    encoder!("fnet", Runs::PerImage, s.feat as usize);
-    encoder!("cnet", Runs::Once, s.hidden as usize + s.context as usize);
 
+    let (flow, depth) = (Runs::PerFlowStep, Runs::PerDepthStep);
     let (fh, fc) = (s.flow_hidden as usize, s.flow_context as usize);
     let [m0, m1, m2] = s.motion.map(|c| c as usize);
-    push(
-        "flow.ctx",
-        e2,
-        fh + fc,
-        1,
-        1,
-        1,
-        8,
-        Runs::Once,
-        Output::Activation,
-    );
-    push(
-        "flow.menc.corr",
-        196,
-        m0,
-        1,
-        1,
-        1,
-        8,
-        Runs::PerFlowStep,
-        Output::Activation,
-    );
-    push(
-        "flow.menc.flow",
-        2,
-        m1,
-        7,
-        7,
-        1,
-        8,
-        Runs::PerFlowStep,
-        Output::Activation,
-    );
+    let motion_out = m2.saturating_sub(2);
+    push("flow.ctx", e2, fh + fc, 1, 1, 1, 8, Runs::Once, Activation);
+    push("flow.menc.corr", 196, m0, 1, 1, 1, 8, flow, Activation);
+    push("flow.menc.flow", 2, m1, 7, 7, 1, 8, flow, Activation);
     push(
         "flow.menc.out",
         m0 + m1,
-        m2.saturating_sub(2),
+        motion_out,
         3,
         3,
         1,
         8,
-        Runs::PerFlowStep,
-        Output::Activation,
+        flow,
+        Activation,
     );
-    gru(&mut push, s.gru, "flow.gru", fh, m2 + fc, Runs::PerFlowStep);
-    push(
-        "flow.head.conv1",
-        fh,
-        fh,
-        3,
-        3,
-        1,
-        8,
-        Runs::PerFlowStep,
-        Output::Activation,
-    );
-    push(
-        "flow.head.conv2",
-        fh,
-        2,
-        3,
-        3,
-        1,
-        8,
-        Runs::PerFlowStep,
-        Output::Head,
-    );
+    gru(&mut push, s.gru, "flow.gru", fh, m2 + fc, flow);
+    push("flow.head.conv1", fh, fh, 3, 3, 1, 8, flow, Activation);
+    push("flow.head.conv2", fh, 2, 3, 3, 1, 8, flow, Head);
 
     let (h, c) = (s.hidden as usize, s.context as usize);
     let [c0, c1] = s.cenc.map(|c| c as usize);
     let [d0, d1] = s.denc.map(|c| c as usize);
-    push(
-        "depth.cenc.conv1",
-        196,
-        c0,
-        1,
-        1,
-        1,
-        8,
-        Runs::PerDepthStep,
-        Output::Activation,
-    );
-    push(
-        "depth.cenc.conv2",
-        c0,
-        c1,
-        3,
-        3,
-        1,
-        8,
-        Runs::PerDepthStep,
-        Output::Activation,
-    );
-    push(
-        "depth.denc.conv1",
-        1,
-        d0,
-        3,
-        3,
-        1,
-        8,
-        Runs::PerDepthStep,
-        Output::Activation,
-    );
-    push(
-        "depth.denc.conv2",
-        d0,
-        d1,
-        3,
-        3,
-        1,
-        8,
-        Runs::PerDepthStep,
-        Output::Activation,
-    );
-    gru(
-        &mut push,
-        s.gru,
-        "depth.gru",
-        h,
-        c1 + d1 + c,
-        Runs::PerDepthStep,
-    );
-    push(
-        "depth.head.conv1",
-        h,
-        h,
-        3,
-        3,
-        1,
-        8,
-        Runs::PerDepthStep,
-        Output::Activation,
-    );
-    push(
-        "depth.head.conv2",
-        h,
-        1,
-        3,
-        3,
-        1,
-        8,
-        Runs::PerDepthStep,
-        Output::Head,
-    );
+    push("depth.cenc.conv1", 196, c0, 1, 1, 1, 8, depth, Activation);
+    push("depth.cenc.conv2", c0, c1, 3, 3, 1, 8, depth, Activation);
+    push("depth.denc.conv1", 1, d0, 3, 3, 1, 8, depth, Activation);
+    push("depth.denc.conv2", d0, d1, 3, 3, 1, 8, depth, Activation);
+    gru(&mut push, s.gru, "depth.gru", h, c1 + d1 + c, depth);
+    push("depth.head.conv1", h, h, 3, 3, 1, 8, depth, Activation);
+    push("depth.head.conv2", h, 1, 3, 3, 1, 8, depth, Head);
 
     let [u0, u1, u2] = s.up.map(|c| c as usize);
     let stages: [(&'static str, usize, usize, usize, usize); 3] = [
@@ -622,11 +443,11 @@ fn each_layer(spec: &Spec, sink: &mut dyn FnMut(Layer)) {
             1,
             div,
             Runs::Once,
-            Output::Activation,
+            Activation,
         );
-        push(n[1], u, u, 3, 3, 1, div, Runs::Once, Output::Activation);
-        push(n[2], u, u / 2, 3, 3, 1, div, Runs::Once, Output::Activation);
-        push(n[3], u / 2, 1, 3, 3, 1, div, Runs::Once, Output::Head);
+        push(n[1], u, u, 3, 3, 1, div, Runs::Once, Activation);
+        push(n[2], u, u / 2, 3, 3, 1, div, Runs::Once, Activation);
+        push(n[3], u / 2, 1, 3, 3, 1, div, Runs::Once, Head);
     }
 }
 

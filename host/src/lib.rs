@@ -20,6 +20,7 @@ pub mod checkpoint;
 pub mod corenet;
 pub mod datasets;
 pub mod export;
+pub mod firmware;
 pub mod golden;
 pub mod io;
 pub mod metrics;

@@ -8,11 +8,11 @@
 //! `-icount shift=0` for the instruction counts of BENCHMARKS.md.
 
 use corrdepth_host::corenet::{CoreInput, CoreNet};
+use corrdepth_host::firmware::{self, Board};
 use corrdepth_host::golden::{digest, scene_input};
 use corrdepth_host::io::parse_npy;
 use corrdepth_host::weights::Weights;
 use std::path::{Path, PathBuf};
-use std::process::Command;
 use std::time::Duration;
 
 fn root() -> PathBuf {
@@ -27,59 +27,18 @@ fn skip() -> bool {
     false
 }
 
-/// Builds the firmware with `features` (a board, optionally `,defmt`) and returns
-/// a copy of the ELF named after them.
+/// Builds the firmware with `features` (a board, optionally `,defmt`).
 fn build(features: &str) -> PathBuf {
-    let fw = root().join("firmware");
-    let st = Command::new(env!("CARGO"))
-        .current_dir(&fw)
-        .args([
-            "build",
-            "--release",
-            "--no-default-features",
-            "--features",
-            features,
-        ])
-        .status()
-        .expect("cargo build of the firmware");
-    assert!(st.success(), "firmware build with {features} failed");
-    let elf = fw.join("target/thumbv7em-none-eabihf/release/corrdepth-firmware");
-    let tag = features.replace(',', "-");
-    let copy = fw.join(format!("target/corrdepth-firmware-{tag}.elf"));
-    std::fs::copy(&elf, &copy).unwrap();
-    copy
+    firmware::build(&root().join("firmware"), features).unwrap()
 }
 
-/// Runs an ELF under QEMU (semihosting) with a timeout; returns stdout.
-fn run(board: &str, cpu: &str, elf: &Path) -> String {
-    let mut child = Command::new("qemu-system-arm")
-        .args(["-machine", &format!("mps2-{board}"), "-cpu", cpu, "-nographic"])
-        .args(["-semihosting-config", "enable=on,target=native", "-kernel"])
-        .arg(elf)
-        .stdout(std::process::Stdio::piped())
-        .spawn()
-        .expect("qemu-system-arm not found (apt-get install qemu-system-arm, or CORRDEPTH_SKIP_FIRMWARE=1)");
-    let start = std::time::Instant::now();
-    loop {
-        if let Some(st) = child.try_wait().unwrap() {
-            let out = child.wait_with_output().unwrap();
-            let text = String::from_utf8_lossy(&out.stdout).into_owned();
-            assert!(st.success(), "firmware on {board} failed ({st}):\n{text}");
-            return text;
-        }
-        if start.elapsed() > Duration::from_secs(300) {
-            let _ = child.kill();
-            panic!("firmware on {board} did not finish within 300 s");
-        }
-        std::thread::sleep(Duration::from_millis(100));
-    }
+/// Runs an ELF under QEMU without `-icount` (fast), for at most 300 s.
+fn run(board: Board, elf: &Path) -> String {
+    firmware::run(board, elf, false, Duration::from_secs(300)).unwrap()
 }
 
 fn field<'a>(out: &'a str, key: &str) -> &'a str {
-    out.lines()
-        .find_map(|l| l.trim().strip_prefix(key))
-        .unwrap_or_else(|| panic!("no `{key}` in the firmware output:\n{out}"))
-        .trim()
+    firmware::field(out, key).unwrap_or_else(|| panic!("no `{key}` in the firmware output:\n{out}"))
 }
 
 /// The host's q8 run of the firmware's scene: (digest, AbsRel vs ground truth).
@@ -116,21 +75,21 @@ fn firmware_output_is_bit_identical_to_the_host_on_both_boards() {
         return;
     }
     let (want, want_ar) = host_q8();
-    for (board, cpu) in [("an386", "cortex-m4"), ("an500", "cortex-m7")] {
-        let elf = build(board);
-        let out = run(board, cpu, &elf);
+    for board in Board::ALL {
+        let elf = build(board.name());
+        let out = run(board, &elf);
         eprintln!("{out}");
         let got = field(&out, "depth digest:");
         assert_eq!(
             got, want,
-            "{board}: firmware digest {got}, host q8 digest {want}"
+            "{board:?}: firmware digest {got}, host q8 digest {want}"
         );
         let ar: f64 = field(&out, "AbsRel vs ground truth:").parse().unwrap();
         assert!(
             (ar - want_ar).abs() < 1e-5,
-            "{board}: firmware AbsRel {ar}, host {want_ar}"
+            "{board:?}: firmware AbsRel {ar}, host {want_ar}"
         );
-        if board == "an386" {
+        if board == Board::An386 {
             check_sizes(&elf, &out);
         }
     }
@@ -138,7 +97,7 @@ fn firmware_output_is_bit_identical_to_the_host_on_both_boards() {
     // as a `{=str}` argument, which rzCOBS leaves readable past its first bytes, so
     // the digest shows in the raw stream (decoding proper needs `defmt-print`).
     let elf = build("an386,defmt");
-    let out = run("an386", "cortex-m4", &elf);
+    let out = run(Board::An386, &elf);
     let needle = format!("igest: {want}");
     assert!(
         out.contains(&needle),
