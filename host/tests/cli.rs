@@ -1,14 +1,27 @@
-//! The `corrdepth` command line end to end: synth, info, estimate, eval, and what
-//! happens on bad input (one line on stderr, exit status 1, no output files).
+//! The `corrdepth` command line end to end: synth, info, estimate, eval, the
+//! shipped weights found from any folder, and what happens on bad input (one line
+//! on stderr, exit status 1, no output files).
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::Command;
 
 fn corrdepth(args: &[&str]) -> (bool, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_corrdepth"))
-        .args(args)
-        .output()
-        .expect("run corrdepth");
+    corrdepth_in(None, None, args)
+}
+
+/// Runs corrdepth with `args` in the folder `dir` (the test's own current folder
+/// when `None`), with `CORRDEPTH_ROOT` set to `root` (removed when `None`).
+fn corrdepth_in(dir: Option<&Path>, root: Option<&Path>, args: &[&str]) -> (bool, String, String) {
+    let mut command = Command::new(env!("CARGO_BIN_EXE_corrdepth"));
+    command.args(args);
+    if let Some(dir) = dir {
+        command.current_dir(dir);
+    }
+    match root {
+        Some(root) => command.env("CORRDEPTH_ROOT", root),
+        None => command.env_remove("CORRDEPTH_ROOT"),
+    };
+    let out = command.output().expect("run corrdepth");
     let stderr = String::from_utf8_lossy(&out.stderr).into_owned();
     if !out.status.success() {
         // The promise: exit status 1 and exactly one line on stderr.
@@ -21,6 +34,21 @@ fn corrdepth(args: &[&str]) -> (bool, String, String) {
         String::from_utf8_lossy(&out.stdout).into_owned(),
         stderr,
     )
+}
+
+/// The repository root (where the shipped weights and fixture scenes are).
+fn repository() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+/// Random (untrained) tiny weights written to `dir`, for the checks that mean to
+/// run untrained weights (without --weights a command runs the shipped ones).
+fn random_weights(dir: &Path) -> PathBuf {
+    let spec = corrdepth_host::weights::spec_by_name("tiny").unwrap();
+    let weights = corrdepth_host::weights::Weights::init(&spec, 0).unwrap();
+    let path = dir.join("random.safetensors");
+    std::fs::write(&path, weights.to_bytes().unwrap()).unwrap();
+    path
 }
 
 fn p(path: &Path) -> &str {
@@ -45,6 +73,7 @@ fn synth_estimate_eval() {
         "1",
     ]);
     assert!(ok, "{err}");
+    let random = random_weights(tmp.path());
     let out = tmp.path().join("est");
     let (ok, stdout, err) = corrdepth(&[
         "estimate",
@@ -52,6 +81,8 @@ fn synth_estimate_eval() {
         p(&scenes.join("scene_000005")),
         "--out",
         p(&out),
+        "--weights",
+        p(&random),
     ]);
     assert!(ok, "{err}");
     assert!(
@@ -69,7 +100,15 @@ fn synth_estimate_eval() {
     assert!(ply.starts_with(b"ply\nformat binary_little_endian 1.0\n"));
 
     let json = tmp.path().join("eval.json");
-    let (ok, stdout, err) = corrdepth(&["eval", "--scenes", p(&scenes), "--json", p(&json)]);
+    let (ok, stdout, err) = corrdepth(&[
+        "eval",
+        "--scenes",
+        p(&scenes),
+        "--json",
+        p(&json),
+        "--weights",
+        p(&random),
+    ]);
     assert!(ok, "{err}");
     // Every tuple of every scene (a synthetic scene has one tuple).
     assert!(stdout.contains("mean of 2 tuples"), "{stdout}");
@@ -147,6 +186,109 @@ fn errors_are_one_line_and_leave_no_files() {
         assert!(!ok && err.contains("--features torch"), "{err}");
     }
     // Random weights with a bad scene: the error alone, no warning line.
-    let (ok, _, _) = corrdepth(&["eval", "--scenes", p(&tmp.path().join("missing"))]);
+    let random = random_weights(tmp.path());
+    let (ok, _, _) = corrdepth(&[
+        "eval",
+        "--scenes",
+        p(&tmp.path().join("missing")),
+        "--weights",
+        p(&random),
+    ]);
     assert!(!ok);
+}
+
+#[test]
+fn estimate_from_another_folder_uses_the_shipped_weights() {
+    // The README's first command, run from a folder outside the repository and with
+    // relative output: the shipped (trained) weights are found all the same.
+    let tmp = tempfile::tempdir().unwrap();
+    let root = repository();
+    let scene = root.join("fixtures/scenes/scene_000042");
+    let (ok, stdout, err) = corrdepth_in(
+        Some(tmp.path()),
+        None,
+        &["estimate", "--scene", p(&scene), "--out", "est"],
+    );
+    assert!(ok, "{err}");
+    assert!(!err.contains("UNTRAINED"), "random weights used: {err}");
+    assert!(stdout.contains("AbsRel"), "{stdout}");
+    for f in ["depth.png", "depth_color.png", "points.ply", "metrics.json"] {
+        assert!(tmp.path().join("est").join(f).is_file(), "{f} missing");
+    }
+    // The same depth as with the shipped float and q8 core files named explicitly.
+    let explicit = tmp.path().join("explicit");
+    let (ok, _, err) = corrdepth_in(
+        Some(tmp.path()),
+        None,
+        &[
+            "estimate",
+            "--scene",
+            p(&scene),
+            "--out",
+            p(&explicit),
+            "--weights",
+            p(&root.join("fixtures/weights/tiny.safetensors")),
+            "--core-weights",
+            p(&root.join("fixtures/weights/tiny-q8.cdw")),
+        ],
+    );
+    assert!(ok, "{err}");
+    assert_eq!(
+        std::fs::read(tmp.path().join("est/depth.png")).unwrap(),
+        std::fs::read(explicit.join("depth.png")).unwrap()
+    );
+}
+
+#[test]
+fn missing_shipped_weights_are_one_error_and_no_files() {
+    // CORRDEPTH_ROOT names a project without the shipped weights: an error, never a
+    // silent switch to random weights, and nothing written.
+    let root = tempfile::tempdir().unwrap();
+    let work = tempfile::tempdir().unwrap();
+    let scene = repository().join("fixtures/scenes/scene_000042");
+    let (ok, _, err) = corrdepth_in(
+        Some(work.path()),
+        Some(root.path()),
+        &["estimate", "--scene", p(&scene), "--out", "est"],
+    );
+    assert!(!ok);
+    assert!(
+        err.contains("the shipped weights fixtures/weights/tiny.safetensors are missing under")
+            && err.contains("--weights")
+            && err.contains("CORRDEPTH_ROOT"),
+        "{err}"
+    );
+    let (ok, _, err) = corrdepth_in(
+        Some(work.path()),
+        Some(root.path()),
+        &["eval", "--scenes", p(&scene), "--json", "eval.json"],
+    );
+    assert!(!ok && err.contains("are missing under"), "{err}");
+    assert_eq!(
+        std::fs::read_dir(work.path()).unwrap().count(),
+        0,
+        "files left behind"
+    );
+    assert_eq!(
+        std::fs::read_dir(root.path()).unwrap().count(),
+        0,
+        "files left behind"
+    );
+    // A spec without shipped weights, asked for explicitly, still gets random ones.
+    let other = tempfile::tempdir().unwrap();
+    let paper = other.path().join("paper.cdw");
+    let (ok, _, err) = corrdepth_in(
+        Some(work.path()),
+        Some(root.path()),
+        &[
+            "export",
+            "--spec",
+            "paper",
+            "--precision",
+            "f32",
+            "--out",
+            p(&paper),
+        ],
+    );
+    assert!(ok && err.contains("UNTRAINED") && paper.is_file(), "{err}");
 }

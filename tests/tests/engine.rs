@@ -118,6 +118,14 @@ fn core_f16_and_q8_against_the_reference() {
             "{:24} scale {:.3e} rel {:.4} max {:.3e}",
             e.name, e.scale, e.rel_rms, e.max_abs
         );
+        // The per-layer bound of the golden tests (q8 against float, each layer
+        // fed the float input): relative RMS within 0.25.
+        assert!(
+            e.rel_rms <= 0.25,
+            "{}: q8 relative RMS {} against float",
+            e.name,
+            e.rel_rms
+        );
     }
     for (name, file) in [("f16", &f16f), ("q8", &q8f)] {
         let mut net = CoreNet::new(file).unwrap();
@@ -148,6 +156,16 @@ fn core_f16_and_q8_against_the_reference() {
                 "{name} seed {seed}: AbsRel {ar:.5} delta1 {d1:.4} arena {}",
                 st.arena_used
             );
+            // The final-depth bounds of the golden tests (tests/tests/golden.rs):
+            // f16 from half precision's rounding compounded over the layers, q8
+            // the documented regression bound; a fresh export must meet them.
+            match name {
+                "f16" => assert!(ar <= 0.005, "f16 seed {seed}: AbsRel {ar}"),
+                _ => assert!(
+                    ar <= 0.03 && d1 >= 0.99,
+                    "q8 seed {seed}: AbsRel {ar}, delta1 {d1}"
+                ),
+            }
         }
     }
 }

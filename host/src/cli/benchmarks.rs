@@ -1,0 +1,208 @@
+//! `corrdepth benchmarks`: the generated sections of BENCHMARKS.md (the firmware
+//! under QEMU and, with --host, the host timings).
+
+use super::{given_or_project, project_path, project_root, spinner, ROOT_VARIABLE};
+use anyhow::{bail, Context, Result};
+use corrdepth_host::io::write_atomic;
+use corrdepth_host::report::{
+    elf_sizes, instructions_markdown, parse_firmware, replace_section, sizes_markdown, FirmwareRun,
+};
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+#[derive(clap::Args)]
+pub struct BenchmarksArgs {
+    /// The Markdown file whose marked sections are replaced [default: BENCHMARKS.md
+    /// in the project]
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Boards to run (an386 = Cortex-M4F, an500 = Cortex-M7).
+    #[arg(long, value_delimiter = ',', default_value = "an386,an500")]
+    boards: Vec<String>,
+    /// Also time the host (`corrdepth bench` with 1 and 2 candle threads).
+    #[arg(long)]
+    host: bool,
+    /// Also write the first board's sizes to firmware/expected-size.txt.
+    #[arg(long)]
+    update_expected_size: bool,
+    /// QEMU time limit per board, seconds.
+    #[arg(long, default_value_t = 1800)]
+    timeout: u64,
+}
+
+/// One board's ELF sizes: board (`mps2-an386`), text, data, bss.
+struct Sizes {
+    board: String,
+    text: u64,
+    data: u64,
+    bss: u64,
+}
+
+pub fn run(args: &BenchmarksArgs) -> Result<()> {
+    let out = given_or_project(&args.out, "BENCHMARKS.md");
+    let doc =
+        std::fs::read_to_string(&out).with_context(|| format!("cannot read {}", out.display()))?;
+    let firmware = project_path("firmware");
+    anyhow::ensure!(
+        firmware.join("Cargo.toml").is_file(),
+        "no firmware/Cargo.toml under {}: set {ROOT_VARIABLE} to the repository",
+        project_root().display()
+    );
+    if args.update_expected_size && !args.boards.iter().any(|board| board == "an386") {
+        bail!("--update-expected-size needs the an386 board among --boards");
+    }
+    let mut runs = Vec::new();
+    let mut sizes = Vec::new();
+    for board in args.boards.iter().filter(|board| !board.is_empty()) {
+        let (run, size) = measure_board(&firmware, board, args.timeout)?;
+        runs.push(run);
+        sizes.push(size);
+    }
+    let mut doc = doc;
+    if !runs.is_empty() {
+        doc = replace_section(&doc, "firmware-instructions", &instructions_markdown(&runs))?;
+        let mut body = String::new();
+        for (size, run) in sizes.iter().zip(&runs) {
+            body += &sizes_markdown(&size.board, size.text, size.data, size.bss, run);
+            body += "\n";
+        }
+        doc = replace_section(&doc, "firmware-sizes", &body)?;
+    }
+    if args.host {
+        doc = replace_section(&doc, "host-tiny", &host_timings()?)?;
+    }
+    write_atomic(&out, doc.as_bytes())?;
+    if args.update_expected_size {
+        write_expected_size(&firmware, &sizes, &runs)?;
+    }
+    println!("wrote {}", out.display());
+    Ok(())
+}
+
+/// Builds the firmware for `board` and runs it on QEMU.
+fn measure_board(firmware: &Path, board: &str, timeout: u64) -> Result<(FirmwareRun, Sizes)> {
+    let cpu = match board {
+        "an386" => "cortex-m4",
+        "an500" => "cortex-m7",
+        _ => bail!("unknown board `{board}` (an386 or an500)"),
+    };
+    let elf = build_firmware(firmware, board)?;
+    let (text, data, bss) = elf_sizes(&std::fs::read(&elf)?)?;
+    let progress = spinner(&format!(
+        "running on QEMU mps2-{board} with -icount (about 4 minutes)"
+    ));
+    let output = Command::new("timeout")
+        .arg(timeout.to_string())
+        .arg("qemu-system-arm")
+        .args([
+            "-machine",
+            &format!("mps2-{board}"),
+            "-cpu",
+            cpu,
+            "-nographic",
+        ])
+        .args(["-semihosting-config", "enable=on,target=native"])
+        .args(["-icount", "shift=0,sleep=off", "-kernel"])
+        .arg(&elf)
+        .output()
+        .context("cannot run qemu-system-arm (Debian: apt-get install qemu-system-arm)")?;
+    progress.finish_and_clear();
+    let stdout = String::from_utf8_lossy(&output.stdout).into_owned();
+    anyhow::ensure!(
+        output.status.success(),
+        "QEMU run on {board} failed ({}): {}{}",
+        output.status,
+        stdout,
+        String::from_utf8_lossy(&output.stderr)
+    );
+    let run = parse_firmware(&stdout)?;
+    println!(
+        "{}: {} instructions per inference, digest {}, flash {}, RAM {}",
+        run.board,
+        run.total,
+        run.digest,
+        text + data,
+        data + bss + run.stack
+    );
+    let board = format!("mps2-{board}");
+    Ok((
+        run,
+        Sizes {
+            board,
+            text,
+            data,
+            bss,
+        },
+    ))
+}
+
+/// The firmware ELF for `board`, built and copied to
+/// firmware/target/corrdepth-firmware-BOARD.elf.
+fn build_firmware(firmware: &Path, board: &str) -> Result<PathBuf> {
+    let progress = spinner(&format!("building the firmware for mps2-{board}"));
+    let status = Command::new("cargo")
+        .args([
+            "build",
+            "--release",
+            "-q",
+            "--no-default-features",
+            "--features",
+            board,
+        ])
+        .current_dir(firmware)
+        .status()
+        .context("cannot run cargo")?;
+    progress.finish_and_clear();
+    anyhow::ensure!(status.success(), "the firmware build for {board} failed");
+    let elf = firmware.join(format!("target/corrdepth-firmware-{board}.elf"));
+    std::fs::copy(
+        firmware.join("target/thumbv7em-none-eabihf/release/corrdepth-firmware"),
+        &elf,
+    )
+    .context("cannot copy the firmware ELF")?;
+    Ok(elf)
+}
+
+/// The host-tiny section: `corrdepth bench` with 1 and 2 candle threads.
+fn host_timings() -> Result<String> {
+    let exe = std::env::current_exe().context("cannot find the corrdepth executable")?;
+    let mut body = String::new();
+    for threads in ["1", "2"] {
+        let progress = spinner(&format!("timing the host with {threads} candle thread(s)"));
+        let output = Command::new(&exe)
+            .args(["bench", "--runs", "5"])
+            .env("RAYON_NUM_THREADS", threads)
+            .output()
+            .context("cannot run corrdepth bench")?;
+        progress.finish_and_clear();
+        anyhow::ensure!(
+            output.status.success(),
+            "corrdepth bench failed: {}",
+            String::from_utf8_lossy(&output.stderr)
+        );
+        body += &format!(
+            "`RAYON_NUM_THREADS={threads} corrdepth bench --runs 5`:\n\n```text\n{}```\n\n",
+            String::from_utf8_lossy(&output.stdout)
+        );
+    }
+    Ok(body)
+}
+
+/// firmware/expected-size.txt from the an386 build, which the firmware test checks
+/// the Cortex-M4F build against.
+fn write_expected_size(firmware: &Path, sizes: &[Sizes], runs: &[FirmwareRun]) -> Result<()> {
+    let Some((size, run)) = sizes
+        .iter()
+        .zip(runs)
+        .find(|(size, _)| size.board == "mps2-an386")
+    else {
+        bail!("--update-expected-size needs the an386 board among --boards");
+    };
+    let line = format!(
+        "text {} data {} bss {} stack {}\n",
+        size.text, size.data, size.bss, run.stack
+    );
+    write_atomic(&firmware.join("expected-size.txt"), line.as_bytes())?;
+    print!("firmware/expected-size.txt: {line}");
+    Ok(())
+}

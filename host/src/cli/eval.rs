@@ -1,0 +1,214 @@
+//! `corrdepth eval`: metrics over every scene folder under a directory, or with
+//! --compare every backend and the baselines side by side.
+
+use super::{bar, export_bytes, folder_name, load_weights, make_core, parse_precision};
+use super::{print_header, print_row, scene_dirs, shipped_core, spinner, warn_untrained};
+use super::{BackendArgs, WeightArgs};
+use anyhow::{bail, Context, Result};
+use corrdepth_host::corenet::CoreNet;
+use corrdepth_host::datasets::open_scene;
+use corrdepth_host::export::CALIB_SCENES;
+use corrdepth_host::io::write_atomic;
+use corrdepth_host::metrics::Metrics;
+use corrdepth_host::pipeline::{estimate, Net};
+use corrdepth_host::plane_sweep::SweepConfig;
+use corrdepth_host::weights::Weights;
+use std::path::{Path, PathBuf};
+
+#[derive(clap::Args)]
+pub struct EvalArgs {
+    /// Folder holding scene folders (each with manifest.json).
+    #[arg(long)]
+    scenes: PathBuf,
+    #[command(flatten)]
+    net: WeightArgs,
+    #[command(flatten)]
+    backend: BackendArgs,
+    /// Also write the per-scene and mean metrics as JSON here.
+    #[arg(long)]
+    json: Option<PathBuf>,
+    /// Compare instead of evaluating one backend: the float reference, the core
+    /// at f16 and q8, and the triangulated-init and median-constant baselines on
+    /// the same tuples; prints a Markdown table and writes table.md,
+    /// metrics.json and iterations.png (error per refinement iteration) to OUT.
+    #[arg(long, value_name = "OUT")]
+    compare: Option<PathBuf>,
+    /// With --compare: the constant baseline is the median depth of this scene's
+    /// frames (a real data set's training split) instead of synthetic training scenes.
+    #[arg(long)]
+    median_scene: Option<PathBuf>,
+    /// With --compare: the plane sweep's prior depth range, metres (A..B).
+    #[arg(long, default_value = "0.5..8")]
+    sweep_range: String,
+}
+
+/// One evaluated tuple: its scene's folder name, the tuple, its reference frame and
+/// the final depth's metrics.
+struct Row {
+    scene: String,
+    tuple: usize,
+    reference: usize,
+    metrics: Metrics,
+}
+
+pub fn run(args: &EvalArgs) -> Result<()> {
+    let weights = load_weights(&args.net)?;
+    let dirs = scene_dirs(&args.scenes)?;
+    if let Some(out) = &args.compare {
+        let sweep = compare_sweep(args)?;
+        return compare_backends(
+            &weights,
+            &args.net,
+            &dirs,
+            out,
+            args.median_scene.as_deref(),
+            &sweep,
+        );
+    }
+    let rows = evaluate(&weights, args, &dirs)?;
+    print_header("scene (tuples)");
+    for dir in &dirs {
+        let name = folder_name(dir);
+        let metrics: Vec<Metrics> = rows
+            .iter()
+            .filter(|row| row.scene == name)
+            .map(|row| row.metrics)
+            .collect();
+        if let Some(mean) = Metrics::mean(&metrics) {
+            print_row(&format!("{name} ({})", metrics.len()), &mean);
+        }
+    }
+    let all: Vec<Metrics> = rows.iter().map(|row| row.metrics).collect();
+    let mean = Metrics::mean(&all).context("no tuples")?;
+    print_row(&format!("mean of {} tuples", rows.len()), &mean);
+    if let Some(json) = &args.json {
+        write_json(json, &weights, &rows, &mean)?;
+    }
+    warn_untrained(&weights);
+    Ok(())
+}
+
+/// Every tuple of every scene in `dirs`, estimated with the backend `args` ask for.
+fn evaluate(weights: &Weights, args: &EvalArgs, dirs: &[PathBuf]) -> Result<Vec<Row>> {
+    let mut core = make_core(weights, &args.net, &args.backend)?;
+    let scenes: Vec<_> = dirs
+        .iter()
+        .map(|dir| open_scene(dir).map(|(manifest, data)| (dir, manifest, data)))
+        .collect::<Result<_>>()?;
+    let total: usize = scenes.iter().map(|scene| scene.1.tuples.len()).sum();
+    let progress = bar(total as u64, "evaluating");
+    let mut rows = Vec::new();
+    for (dir, manifest, data) in &scenes {
+        let name = folder_name(dir);
+        for tuple in 0..manifest.tuples.len() {
+            let result = match core.as_mut() {
+                Some(core) => estimate(manifest, data, tuple, &mut Net::Core(core)),
+                None => estimate(manifest, data, tuple, &mut Net::Reference(weights)),
+            }
+            .with_context(|| format!("scene {} tuple {tuple}", dir.display()))?;
+            let metrics = result.metrics.with_context(|| {
+                format!(
+                    "scene {} tuple {tuple}: no ground truth for its reference view",
+                    dir.display()
+                )
+            })?;
+            rows.push(Row {
+                scene: name.clone(),
+                tuple,
+                reference: manifest.tuples[tuple].reference,
+                metrics: metrics.final_depth,
+            });
+            progress.inc(1);
+        }
+    }
+    progress.finish_and_clear();
+    Ok(rows)
+}
+
+/// --json: the weights, every tuple's metrics and their mean.
+fn write_json(path: &Path, weights: &Weights, rows: &[Row], mean: &Metrics) -> Result<()> {
+    let tuples: Vec<serde_json::Value> = rows
+        .iter()
+        .map(|row| {
+            serde_json::json!({"scene": row.scene, "tuple": row.tuple, "reference_frame": row.reference, "metrics": row.metrics})
+        })
+        .collect();
+    let doc = serde_json::json!({
+        "weights": weights.note, "trained": weights.trained,
+        "tuples": tuples,
+        "mean": mean,
+    });
+    write_atomic(
+        path,
+        (serde_json::to_string_pretty(&doc)? + "\n").as_bytes(),
+    )
+}
+
+/// The plane sweep of --compare, after checking that no single-backend option is
+/// given with it.
+fn compare_sweep(args: &EvalArgs) -> Result<SweepConfig> {
+    let backend = &args.backend;
+    if backend.backend != "core"
+        || backend.precision != "q8"
+        || backend.core_weights.is_some()
+        || args.json.is_some()
+    {
+        bail!("--compare runs every backend itself: drop --backend, --precision, --core-weights and --json (it writes metrics.json)");
+    }
+    let (near, far) = corrdepth_host::datasets::tuples::parse_float_range(&args.sweep_range)?;
+    anyhow::ensure!(near > 0.0 && far > near, "--sweep-range needs 0 < A < B");
+    Ok(SweepConfig {
+        near,
+        far,
+        ..Default::default()
+    })
+}
+
+/// `corrdepth eval --compare`: see [`corrdepth_host::accuracy`].
+fn compare_backends(
+    weights: &Weights,
+    net: &WeightArgs,
+    dirs: &[PathBuf],
+    out: &Path,
+    median_scene: Option<&Path>,
+    sweep: &SweepConfig,
+) -> Result<()> {
+    use corrdepth_host::accuracy::{
+        compare, markdown, median_scene_depth, median_training_depth, write_report, Contender,
+        MEDIAN_SCENES,
+    };
+    let mut contenders = vec![Contender::Reference(weights)];
+    for precision in ["f16", "q8"] {
+        let bytes = match shipped_core(net, precision) {
+            Some(file) => std::fs::read(&file)
+                .with_context(|| format!("cannot read core weights {}", file.display()))?,
+            None => export_bytes(weights, parse_precision(precision)?, CALIB_SCENES)?,
+        };
+        contenders.push(Contender::Core(
+            format!("core {precision}"),
+            CoreNet::new(&bytes)?,
+        ));
+    }
+    let progress = spinner("median depth of the training data");
+    let (width, height) = (weights.spec.width as usize, weights.spec.height as usize);
+    let median = match median_scene {
+        Some(scene) => median_scene_depth(scene, width, height)?,
+        None => median_training_depth(width, height, MEDIAN_SCENES),
+    };
+    progress.finish_and_clear();
+    let mut total = 0u64;
+    for dir in dirs {
+        total += open_scene(dir)?.0.tuples.len() as u64;
+    }
+    let progress = bar(total, "comparing");
+    let rows = compare(dirs, &mut contenders, median, sweep, || progress.inc(1))?;
+    progress.finish_and_clear();
+    print!("{}", markdown(&rows));
+    write_report(out, &rows, &weights.note)?;
+    println!(
+        "wrote table.md, metrics.json and iterations.png to {}",
+        out.display()
+    );
+    warn_untrained(weights);
+    Ok(())
+}
