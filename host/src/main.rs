@@ -49,6 +49,11 @@ enum Command {
     /// repository corrdepth was built from); needs qemu-system-arm and the
     /// thumbv7em-none-eabihf target. About 4 minutes per board.
     Benchmarks(cli::benchmarks::BenchmarksArgs),
+    /// Build the example firmware and run it under QEMU on each board, printing
+    /// its depth digest (compare fixtures/golden/scene_000042/q8.digest), AbsRel,
+    /// instructions per stage (with --icount), sizes and peak stack. Needs
+    /// qemu-system-arm and the thumbv7em-none-eabihf target.
+    Firmware(cli::firmware::FirmwareArgs),
     /// Time the float reference and the core's three precisions on one scene and
     /// print a side-by-side table (set RAYON_NUM_THREADS to fix candle's threads;
     /// the core runs on one thread). Quick numbers; the criterion benches are the
@@ -67,6 +72,7 @@ fn run(command: Command) -> Result<()> {
         Command::Export(args) => cli::export::run(&args),
         Command::Golden(args) => cli::golden::run(&args),
         Command::Benchmarks(args) => cli::benchmarks::run(&args),
+        Command::Firmware(args) => cli::firmware::run(&args),
         Command::Bench(args) => cli::bench::run(&args),
     }
 }

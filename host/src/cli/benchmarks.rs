@@ -3,12 +3,14 @@
 
 use super::{given_or_project, project_path, project_root, spinner, ROOT_VARIABLE};
 use anyhow::{bail, Context, Result};
+use corrdepth_host::firmware::{self, Board};
 use corrdepth_host::io::write_atomic;
 use corrdepth_host::report::{
     elf_sizes, instructions_markdown, parse_firmware, replace_section, sizes_markdown, FirmwareRun,
 };
 use std::path::{Path, PathBuf};
 use std::process::Command;
+use std::time::Duration;
 
 #[derive(clap::Args)]
 pub struct BenchmarksArgs {
@@ -79,43 +81,21 @@ pub fn run(args: &BenchmarksArgs) -> Result<()> {
     Ok(())
 }
 
-/// Builds the firmware for `board` and runs it on QEMU.
-fn measure_board(firmware: &Path, board: &str, timeout: u64) -> Result<(FirmwareRun, Sizes)> {
-    let cpu = match board {
-        "an386" => "cortex-m4",
-        "an500" => "cortex-m7",
-        _ => bail!("unknown board `{board}` (an386 or an500)"),
-    };
-    let elf = build_firmware(firmware, board)?;
+/// Builds the firmware for `board` and runs it on QEMU with `-icount`.
+fn measure_board(firmware_dir: &Path, board: &str, timeout: u64) -> Result<(FirmwareRun, Sizes)> {
+    let board = Board::parse(board)?;
+    let progress = spinner(&format!("building the firmware for mps2-{}", board.name()));
+    let elf = firmware::build(firmware_dir, board.name());
+    progress.finish_and_clear();
+    let elf = elf?;
     let (text, data, bss) = elf_sizes(&std::fs::read(&elf)?)?;
     let progress = spinner(&format!(
-        "running on QEMU mps2-{board} with -icount (about 4 minutes)"
+        "running on QEMU mps2-{} with -icount (about 4 minutes)",
+        board.name()
     ));
-    let output = Command::new("timeout")
-        .arg(timeout.to_string())
-        .arg("qemu-system-arm")
-        .args([
-            "-machine",
-            &format!("mps2-{board}"),
-            "-cpu",
-            cpu,
-            "-nographic",
-        ])
-        .args(["-semihosting-config", "enable=on,target=native"])
-        .args(["-icount", "shift=0,sleep=off", "-kernel"])
-        .arg(&elf)
-        .output()
-        .context("cannot run qemu-system-arm (Debian: apt-get install qemu-system-arm)")?;
+    let stdout = firmware::run(board, &elf, true, Duration::from_secs(timeout));
     progress.finish_and_clear();
-    let stdout = String::from_utf8_lossy(&output.stdout).into_owned();
-    anyhow::ensure!(
-        output.status.success(),
-        "QEMU run on {board} failed ({}): {}{}",
-        output.status,
-        stdout,
-        String::from_utf8_lossy(&output.stderr)
-    );
-    let run = parse_firmware(&stdout)?;
+    let run = parse_firmware(&stdout?)?;
     println!(
         "{}: {} instructions per inference, digest {}, flash {}, RAM {}",
         run.board,
@@ -124,7 +104,7 @@ fn measure_board(firmware: &Path, board: &str, timeout: u64) -> Result<(Firmware
         text + data,
         data + bss + run.stack
     );
-    let board = format!("mps2-{board}");
+    let board = format!("mps2-{}", board.name());
     Ok((
         run,
         Sizes {
@@ -134,33 +114,6 @@ fn measure_board(firmware: &Path, board: &str, timeout: u64) -> Result<(Firmware
             bss,
         },
     ))
-}
-
-/// The firmware ELF for `board`, built and copied to
-/// firmware/target/corrdepth-firmware-BOARD.elf.
-fn build_firmware(firmware: &Path, board: &str) -> Result<PathBuf> {
-    let progress = spinner(&format!("building the firmware for mps2-{board}"));
-    let status = Command::new("cargo")
-        .args([
-            "build",
-            "--release",
-            "-q",
-            "--no-default-features",
-            "--features",
-            board,
-        ])
-        .current_dir(firmware)
-        .status()
-        .context("cannot run cargo")?;
-    progress.finish_and_clear();
-    anyhow::ensure!(status.success(), "the firmware build for {board} failed");
-    let elf = firmware.join(format!("target/corrdepth-firmware-{board}.elf"));
-    std::fs::copy(
-        firmware.join("target/thumbv7em-none-eabihf/release/corrdepth-firmware"),
-        &elf,
-    )
-    .context("cannot copy the firmware ELF")?;
-    Ok(elf)
 }
 
 /// The host-tiny section: `corrdepth bench` with 1 and 2 candle threads.

@@ -7,6 +7,7 @@ pub mod benchmarks;
 pub mod estimate;
 pub mod eval;
 pub mod export;
+pub mod firmware;
 pub mod golden;
 pub mod import;
 pub mod info;
