@@ -1,8 +1,9 @@
 //! The example firmware under QEMU (mps2-an386 Cortex-M4F and mps2-an500
 //! Cortex-M7): its depth digest and AbsRel must equal the host's q8 run of the
 //! same scene and weights, and its sizes must stay within 5 % of
-//! `firmware/expected-size.txt`. Needs `qemu-system-arm` (CI installs it; set
-//! CORRDEPTH_SKIP_FIRMWARE=1 to skip on a machine without it).
+//! `firmware/expected-size.txt`. Needs `qemu-system-arm` and the
+//! thumbv7em-none-eabihf target (`./scripts/test` installs both); without them the
+//! test fails, it never reports a pass it did not check.
 //!
 //! The runs here are without `-icount` (fast); `./scripts/firmware` runs with
 //! `-icount shift=0` for the instruction counts of BENCHMARKS.md.
@@ -17,14 +18,6 @@ use std::time::Duration;
 
 fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
-}
-
-fn skip() -> bool {
-    if std::env::var("CORRDEPTH_SKIP_FIRMWARE").is_ok_and(|v| v == "1") {
-        eprintln!("SKIPPED: CORRDEPTH_SKIP_FIRMWARE=1");
-        return true;
-    }
-    false
 }
 
 /// Builds the firmware with `features` (a board, optionally `,defmt`).
@@ -71,9 +64,6 @@ fn host_q8() -> (String, f64) {
 
 #[test]
 fn firmware_output_is_bit_identical_to_the_host_on_both_boards() {
-    if skip() {
-        return;
-    }
     let (want, want_ar) = host_q8();
     for board in Board::ALL {
         let elf = build(board.name());

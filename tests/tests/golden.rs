@@ -6,7 +6,7 @@
 use corrdepth_core::Precision;
 use corrdepth_host::corenet::{Collect, CoreInput, CoreNet};
 use corrdepth_host::export::export_float;
-use corrdepth_host::golden::{agreement, load_npy, reference_run, scene_input};
+use corrdepth_host::golden::{agreement, load_npy, scene_input};
 use corrdepth_host::weights::Weights;
 use std::path::{Path, PathBuf};
 
@@ -197,15 +197,39 @@ fn golden_files_match_a_fresh_reference_run() {
     for scene in scenes() {
         let gdir = root().join("fixtures/golden").join(&scene);
         let w = golden_weights(&gdir);
-        let (imgs, k, poses) =
-            scene_input(&w, &root().join("fixtures/scenes").join(&scene)).unwrap();
-        let out = reference_run(&w, &imgs, &k, &poses).unwrap();
-        let (_, _, want) = load_npy(&gdir, "depth.npy").unwrap();
-        let d = diff(&out.depth().unwrap(), &want);
-        // candle's threaded matmuls may sum in another order between runs.
-        assert!(
-            d.max_rel <= 1e-5,
-            "{scene}: reference drifted from the golden files: {d:?}"
+        let fresh = corrdepth_host::golden::make(
+            &w,
+            &root().join("fixtures/scenes").join(&scene),
+            None,
+            None,
+        )
+        .unwrap();
+        let mut compared = 0;
+        for (name, bytes) in fresh.iter().filter(|(name, _)| name.ends_with(".npy")) {
+            let (_, _, now) = corrdepth_host::io::parse_npy(bytes).unwrap();
+            let (_, _, want) = load_npy(&gdir, name).unwrap();
+            let d = diff(&now, &want);
+            // candle's threaded matmuls may sum in another order between runs:
+            // f32 rounding, far below 1e-5 of a tensor's range.
+            assert!(
+                d.max_over_range <= 1e-5,
+                "{scene}/{name}: reference drifted from the golden file: {d:?}"
+            );
+            compared += 1;
+        }
+        let committed = std::fs::read_dir(&gdir)
+            .unwrap()
+            .filter(|e| {
+                e.as_ref()
+                    .unwrap()
+                    .path()
+                    .extension()
+                    .is_some_and(|x| x == "npy")
+            })
+            .count();
+        assert_eq!(
+            compared, committed,
+            "{scene}: every golden stage file compared"
         );
     }
 }
