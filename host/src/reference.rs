@@ -2,6 +2,10 @@
 //! code path driven by [`Spec`] and the layer table of [`corrdepth_core::spec`].
 //!
 //! # Pipeline (module docs of `corrdepth_core::spec` list the layers)
+//! [`Reference::forward`] runs one method per stage, in the order of the core
+//! engine's stages (`corrdepth_core::engine`): `encode` (1), `pyramids` (2),
+//! `flow_init` and `triangulate` (3), `refine` (4), [`Reference::upsample`] (5).
+//!
 //! 1. `fnet` on every image (batched), `cnet` on the reference: F1 (1/2), F2
 //!    (1/4), F3 (1/8) = [hidden | context]; hidden state `tanh`, context `relu`.
 //!    Images enter as `2 * rgb - 1`.
@@ -158,6 +162,116 @@ pub struct RefPyramid {
     flat: Vec<Tensor>,
 }
 
+/// The 1/8 grid the flow and depth iterations run on.
+struct LowGrid {
+    /// Rows of the grid (cells).
+    height: usize,
+    /// Columns of the grid (cells).
+    width: usize,
+    /// The cameras scaled to the grid (intrinsics in 1/8-resolution pixels).
+    cameras: Cameras,
+}
+
+impl LowGrid {
+    /// Cells of the grid, `height * width`.
+    fn cells(&self) -> usize {
+        self.height * self.width
+    }
+}
+
+/// The encoders' outputs (stage 1).
+struct Encoded {
+    /// `fnet` outputs, `[views + 1, D, h, w]`, reference first.
+    features: Tensor,
+    /// The reference image as the network sees it, `[1, 3, H, W]` in [-1, 1].
+    image: Tensor,
+    /// `cnet`'s F1 (1/2), F2 (1/4) and F3 (1/8, its output = [hidden | context]).
+    context: [Tensor; 3],
+    /// `cnet`'s last residual block at 1/8 (before `cnet.out`), the input of
+    /// `flow.ctx`.
+    flow_features: Tensor,
+}
+
+/// The flow network's context, shared by every source view (`[1, C, h, w]`).
+struct FlowContext {
+    /// The initial hidden state, `tanh`, `flow_hidden` channels.
+    hidden: Tensor,
+    /// The context input of every GRU step, `relu`, `flow_context` channels.
+    input: Tensor,
+}
+
+/// One source view's flow iterations.
+struct ViewFlow {
+    /// The flow after each iteration, `[1, 2, h, w]` (x, y; 1/8-resolution pixels).
+    per_iteration: Vec<Tensor>,
+    /// The final flow (zero when there are no iterations).
+    last: Tensor,
+}
+
+/// The flow initialisation's outputs (stage 3, before triangulation).
+struct FlowInit {
+    /// Per source view, the flow after each iteration, `[1, 2, h, w]`.
+    flows: Vec<Vec<Tensor>>,
+    /// Per source view, the matches to triangulate, `(x, y)` per reference cell
+    /// (`2 * h * w`, 1/8-resolution pixels).
+    matches: Vec<Vec<f32>>,
+}
+
+/// The triangulated initial depth (stage 3).
+struct InitialDepth {
+    /// Filled depth at 1/8, metres, `h * w`.
+    depth: Vec<f32>,
+    /// Flags per cell (`corrdepth_core::geometry::flags`).
+    flags: Vec<u8>,
+    /// Counts.
+    stats: TriangulationStats,
+}
+
+/// The depth refinement's outputs (stage 4).
+struct Refined {
+    /// Depth after each iteration, `[1, 1, h, w]`, metres.
+    depths: Vec<Tensor>,
+    /// The final log-depth `ln D`, `[1, 1, h, w]` (the initial one when there are
+    /// no iterations), the upsampler's input.
+    log_depth: Tensor,
+}
+
+/// The level-0 positions `grid + flow` (`2 n`, `(x, y)` interleaved) of the grid
+/// positions `grid` (`2 n`) displaced by `flow` `[1, 2, h, w]` (x plane, y plane).
+fn positions(grid: &[f32], flow: &Tensor) -> Result<Vec<f32>> {
+    let n = grid.len() / 2;
+    let fl = flow.flatten_all()?.to_vec1::<f32>()?;
+    Ok((0..n)
+        .flat_map(|p| [grid[2 * p] + fl[p], grid[2 * p + 1] + fl[n + p]])
+        .collect())
+}
+
+/// Triangulates the per-view `matches` with the core's closed form on the 1/8
+/// cameras (same validity flags and fill rule as on the device).
+fn triangulate(low: &LowGrid, matches: &[Vec<f32>]) -> Result<InitialDepth> {
+    let n = low.cells();
+    let mut depth = vec![0.0f32; n];
+    let mut flags = vec![0u8; n];
+    let views: Vec<&[f32]> = matches.iter().map(|m| m.as_slice()).collect();
+    let stats = triangulate_map(
+        Kernel::Simd,
+        low.width,
+        low.height,
+        &low.cameras.k_ref,
+        &low.cameras.sources,
+        &views,
+        &TriangulationConfig::default(),
+        &mut depth,
+        &mut flags,
+    )
+    .map_err(|e| anyhow::anyhow!("triangulation: {e}"))?;
+    Ok(InitialDepth {
+        depth,
+        flags,
+        stats,
+    })
+}
+
 /// `sigmoid(x) = (1 + tanh(x / 2)) / 2`: no overflow of `exp` for large |x|, so the
 /// gradient stays finite.
 fn sigmoid(x: &Tensor) -> Result<Tensor> {
@@ -170,7 +284,7 @@ fn up_matrix(n: usize, dev: &Device) -> Result<Tensor> {
     Ok(Tensor::from_vec(up_matrix_values(n), (2 * n, n), dev)?)
 }
 
-/// The entries of [`up_matrix`], row-major `2n x n` (shared with the libtorch backend).
+/// The entries of `up_matrix`, row-major `2n x n` (shared with the libtorch backend).
 pub fn up_matrix_values(n: usize) -> Vec<f32> {
     let m = 2 * n;
     let mut a = vec![0.0f32; m * n];
@@ -364,8 +478,43 @@ impl<'w> Reference<'w> {
         Ok(v.t()?.contiguous()?.reshape((1, CHANNELS, h, w))?)
     }
 
-    /// Runs the network. `inject` replaces stages (see [`Inject`]).
+    /// Runs the network. `inject` replaces stages (see [`Inject`]). The stages run
+    /// in the core engine's order (`corrdepth_core::engine`): encoders, correlation
+    /// pyramids, flow initialisation and triangulation, depth refinement,
+    /// upsampling.
     pub fn forward(&self, input: &Input<'_>, inject: &Inject) -> Result<Output> {
+        self.check_input(input)?;
+        let cameras = cameras(&input.k, &input.poses)?;
+        let low = LowGrid {
+            height: self.spec.low_h(),
+            width: self.spec.low_w(),
+            cameras: cameras.scaled(8.0),
+        };
+        let encoded = self.encode(input)?;
+        let pyramids = self.pyramids(&encoded.features)?;
+        let flow = self.flow_init(&low, &pyramids, &encoded.flow_features, inject)?;
+        let initial = triangulate(&low, &flow.matches)?;
+        let [_, _, f3] = &encoded.context;
+        let refined = self.refine(&low, &pyramids, f3, &initial.depth)?;
+        let up_depths = self.upsample(&refined.log_depth, &encoded.context, &encoded.image)?;
+        Ok(Output {
+            features: encoded.features,
+            image: encoded.image,
+            context: encoded.context,
+            pyramids,
+            flows: flow.flows,
+            matches: flow.matches,
+            init_depth: initial.depth,
+            init_flags: initial.flags,
+            init_stats: initial.stats,
+            depths: refined.depths,
+            up_depths,
+        })
+    }
+
+    /// Checks `input` against the spec: `views + 1` images of `width x height` RGB,
+    /// one intrinsics and one pose per image.
+    fn check_input(&self, input: &Input<'_>) -> Result<()> {
         let s = self.spec;
         let (wd, ht) = (s.width as usize, s.height as usize);
         let nv = s.views as usize;
@@ -387,13 +536,14 @@ impl<'w> Reference<'w> {
                 wd * ht * 3
             );
         }
-        let cams = cameras(&input.k, &input.poses)?;
-        let low = cams.scaled(8.0);
-        let (h, w) = (s.low_h(), s.low_w());
-        let n = h * w;
+        Ok(())
+    }
 
-        // 1. Encoders.
-        let imgs: Vec<Tensor> = input
+    /// Stage 1, the encoders: `fnet` on every image (batched), `cnet` on the
+    /// reference. Images (RGB in `[0, 1]`, HWC) enter as `2 * rgb - 1`, CHW.
+    fn encode(&self, input: &Input<'_>) -> Result<Encoded> {
+        let (wd, ht) = (self.spec.width as usize, self.spec.height as usize);
+        let images: Vec<Tensor> = input
             .images
             .iter()
             .map(|im| {
@@ -402,62 +552,62 @@ impl<'w> Reference<'w> {
                     .affine(2.0, -1.0)
             })
             .collect::<candle_core::Result<_>>()?;
-        let batch = Tensor::stack(&imgs, 0)?;
+        let batch = Tensor::stack(&images, 0)?;
         let [_, _, _, features] = self.encoder("fnet", &batch)?;
-        let ref_img = batch.narrow(0, 0, 1)?;
-        let [f1, f2, c8, f3] = self.encoder("cnet", &ref_img)?;
+        let image = batch.narrow(0, 0, 1)?;
+        let [f1, f2, flow_features, f3] = self.encoder("cnet", &image)?;
+        Ok(Encoded {
+            features,
+            image,
+            context: [f1, f2, f3],
+            flow_features,
+        })
+    }
 
-        // 2. Pyramids.
-        let e = features.get(0)?;
-        let pyramids: Vec<RefPyramid> = (0..nv)
-            .map(|k| self.pyramid(&e, &features.get(k + 1)?))
-            .collect::<Result<_>>()?;
+    /// Stage 2: the correlation pyramid of the reference's features against each
+    /// source view's, from the `fnet` outputs `[views + 1, D, h, w]` (reference
+    /// first); one pyramid per source view, in input order.
+    fn pyramids(&self, features: &Tensor) -> Result<Vec<RefPyramid>> {
+        let reference = features.get(0)?;
+        (0..self.spec.views as usize)
+            .map(|k| self.pyramid(&reference, &features.get(k + 1)?))
+            .collect()
+    }
 
-        // 3. Flow initialisation and triangulation.
+    /// Stage 3, the flow initialisation: per source view, RAFT-style iterations
+    /// from zero flow over that view's pyramid, from the `flow.ctx` context of
+    /// `cnet`'s 1/8 feature `flow_features`; the matches `p + flow` (or the
+    /// injected ones) go to [`triangulate`].
+    fn flow_init(
+        &self,
+        low: &LowGrid,
+        pyramids: &[RefPyramid],
+        flow_features: &Tensor,
+        inject: &Inject,
+    ) -> Result<FlowInit> {
+        let n = low.cells();
         let grid: Vec<f32> = (0..n)
-            .flat_map(|p| [(p % w) as f32, (p / w) as f32])
+            .flat_map(|p| [(p % low.width) as f32, (p / low.width) as f32])
             .collect();
-        let (fh, fc) = (s.flow_hidden as usize, s.flow_context as usize);
-        let fctx = self.conv("flow.ctx", &c8, 1)?;
-        let fh0 = fctx.narrow(1, 0, fh)?.tanh()?;
-        let finp = fctx.narrow(1, fh, fc)?.relu()?;
-        let mut flows = Vec::with_capacity(nv);
-        let mut matches = Vec::with_capacity(nv);
-        for (k, pyr) in pyramids.iter().enumerate() {
-            let mut hid = fh0.clone();
-            let mut flow = Tensor::zeros((1, 2, h, w), DType::F32, &self.dev)?;
-            let mut per_iter = Vec::new();
-            for _ in 0..s.flow_iters {
-                flow = flow.detach();
-                let fl = flow.flatten_all()?.to_vec1::<f32>()?; // [2, n]: x plane then y plane
-                let coords: Vec<f32> = (0..n)
-                    .flat_map(|p| [grid[2 * p] + fl[p], grid[2 * p + 1] + fl[n + p]])
-                    .collect();
-                let corr = self.lookup(pyr, &coords, h, w)?;
-                let m = self.relu_conv("flow.menc.corr", &corr, 1)?;
-                let f = self.relu_conv("flow.menc.flow", &flow, 1)?;
-                let mo = self.relu_conv("flow.menc.out", &Tensor::cat(&[&m, &f], 1)?, 1)?;
-                let motion = Tensor::cat(&[&mo, &flow], 1)?;
-                hid = self.gru("flow.gru", &hid, &Tensor::cat(&[&motion, &finp], 1)?)?;
-                let dflow = self.conv(
-                    "flow.head.conv2",
-                    &self.relu_conv("flow.head.conv1", &hid, 1)?,
-                    1,
-                )?;
-                flow = (flow + dflow)?;
-                per_iter.push(flow.clone());
-            }
+        let (fh, fc) = (
+            self.spec.flow_hidden as usize,
+            self.spec.flow_context as usize,
+        );
+        let fctx = self.conv("flow.ctx", flow_features, 1)?;
+        let context = FlowContext {
+            hidden: fctx.narrow(1, 0, fh)?.tanh()?,
+            input: fctx.narrow(1, fh, fc)?.relu()?,
+        };
+        let mut flows = Vec::with_capacity(pyramids.len());
+        let mut matches = Vec::with_capacity(pyramids.len());
+        for (k, pyramid) in pyramids.iter().enumerate() {
+            let view = self.flow_view(low, pyramid, &grid, &context)?;
             let m = match &inject.matches {
                 Some(mm) => mm
                     .get(k)
                     .context("injected matches missing a view")?
                     .clone(),
-                None => {
-                    let fl = flow.flatten_all()?.to_vec1::<f32>()?;
-                    (0..n)
-                        .flat_map(|p| [grid[2 * p] + fl[p], grid[2 * p + 1] + fl[n + p]])
-                        .collect()
-                }
+                None => positions(&grid, &view.last)?,
             };
             ensure!(
                 m.len() == 2 * n,
@@ -465,109 +615,172 @@ impl<'w> Reference<'w> {
                 m.len(),
                 2 * n
             );
-            flows.push(per_iter);
+            flows.push(view.per_iteration);
             matches.push(m);
         }
-        let mut init_depth = vec![0.0f32; n];
-        let mut init_flags = vec![0u8; n];
-        let mref: Vec<&[f32]> = matches.iter().map(|m| m.as_slice()).collect();
-        let init_stats = triangulate_map(
-            Kernel::Simd,
-            w,
-            h,
-            &low.k_ref,
-            &low.sources,
-            &mref,
-            &TriangulationConfig::default(),
-            &mut init_depth,
-            &mut init_flags,
-        )
-        .map_err(|e| anyhow::anyhow!("triangulation: {e}"))?;
+        Ok(FlowInit { flows, matches })
+    }
 
-        // 4. Depth refinement on log-depth.
-        let (hd, cd) = (s.hidden as usize, s.context as usize);
-        let mut hid = f3.narrow(1, 0, hd)?.tanh()?;
-        let ctx = f3.narrow(1, hd, cd)?.relu()?;
+    /// The flow iterations of one source view: the flow (detached at the start of
+    /// each iteration, so the lookup's coordinates carry no gradient) is updated
+    /// by [`Reference::flow_update`] from the lookup at `grid + flow`.
+    fn flow_view(
+        &self,
+        low: &LowGrid,
+        pyramid: &RefPyramid,
+        grid: &[f32],
+        context: &FlowContext,
+    ) -> Result<ViewFlow> {
+        let mut hidden = context.hidden.clone();
+        let mut flow = Tensor::zeros((1, 2, low.height, low.width), DType::F32, &self.dev)?;
+        let mut per_iteration = Vec::new();
+        for _ in 0..self.spec.flow_iters {
+            flow = flow.detach();
+            let coords = positions(grid, &flow)?;
+            let corr = self.lookup(pyramid, &coords, low.height, low.width)?;
+            let (next, delta) = self.flow_update(&corr, &flow, &hidden, &context.input)?;
+            hidden = next;
+            flow = (flow + delta)?;
+            per_iteration.push(flow.clone());
+        }
+        Ok(ViewFlow {
+            per_iteration,
+            last: flow,
+        })
+    }
+
+    /// One flow update: the motion encoder over the lookup `corr` `[1, 196, h, w]`
+    /// and `flow` `[1, 2, h, w]`, the GRU over `hidden` with the context `input`,
+    /// and the head; returns the new hidden state and the flow increment
+    /// `[1, 2, h, w]` (1/8-resolution pixels).
+    fn flow_update(
+        &self,
+        corr: &Tensor,
+        flow: &Tensor,
+        hidden: &Tensor,
+        input: &Tensor,
+    ) -> Result<(Tensor, Tensor)> {
+        let m = self.relu_conv("flow.menc.corr", corr, 1)?;
+        let f = self.relu_conv("flow.menc.flow", flow, 1)?;
+        let mo = self.relu_conv("flow.menc.out", &Tensor::cat(&[&m, &f], 1)?, 1)?;
+        let motion = Tensor::cat(&[&mo, flow], 1)?;
+        let hidden = self.gru("flow.gru", hidden, &Tensor::cat(&[&motion, input], 1)?)?;
+        let delta = self.conv(
+            "flow.head.conv2",
+            &self.relu_conv("flow.head.conv1", &hidden, 1)?,
+            1,
+        )?;
+        Ok((hidden, delta))
+    }
+
+    /// Stage 4, depth refinement on log-depth `L = ln D` from the triangulated
+    /// `init_depth` (metres, `h * w`, floored at 1 mm), with `cnet`'s F3 =
+    /// [hidden | context] `[1, hidden + context, h, w]`: per iteration `L` is
+    /// detached, the views' lookups are fused ([`Reference::fused_lookup`]) and
+    /// `L <- L + ΔL` ([`Reference::depth_update`]).
+    fn refine(
+        &self,
+        low: &LowGrid,
+        pyramids: &[RefPyramid],
+        f3: &Tensor,
+        init_depth: &[f32],
+    ) -> Result<Refined> {
+        let (hd, cd) = (self.spec.hidden as usize, self.spec.context as usize);
+        let mut hidden = f3.narrow(1, 0, hd)?.tanh()?;
+        let context = f3.narrow(1, hd, cd)?.relu()?;
         let log0: Vec<f32> = init_depth.iter().map(|d| d.max(1e-3).ln()).collect();
-        let mut logd = Tensor::from_vec(log0, (1, 1, h, w), &self.dev)?;
+        let mut log_depth = Tensor::from_vec(log0, (1, 1, low.height, low.width), &self.dev)?;
         let mut depths = Vec::new();
+        for _ in 0..self.spec.depth_iters {
+            log_depth = log_depth.detach();
+            let fused = self.fused_lookup(low, pyramids, &log_depth)?;
+            let (next, delta) = self.depth_update(&fused, &log_depth, &hidden, &context)?;
+            hidden = next;
+            log_depth = (log_depth + delta)?;
+            depths.push(log_depth.exp()?);
+        }
+        Ok(Refined { depths, log_depth })
+    }
+
+    /// The lookups of every source view at the reprojection of the depth
+    /// `exp(log_depth)` (`[1, 1, h, w]`, detached), fused by the mean over the
+    /// views the pixel is in front of (zero where it is in front of none):
+    /// `[1, 196, h, w]`.
+    fn fused_lookup(
+        &self,
+        low: &LowGrid,
+        pyramids: &[RefPyramid],
+        log_depth: &Tensor,
+    ) -> Result<Tensor> {
+        let (h, w, n) = (low.height, low.width, low.cells());
+        let depth: Vec<f32> = log_depth.exp()?.flatten_all()?.to_vec1::<f32>()?;
         let mut xy = vec![0.0f32; 2 * n];
         let mut front = vec![0u8; n];
-        for _ in 0..s.depth_iters {
-            logd = logd.detach();
-            let dvals: Vec<f32> = logd.exp()?.flatten_all()?.to_vec1::<f32>()?;
-            let mut sum: Option<Tensor> = None;
-            let mut count = vec![0.0f32; n];
-            for (k, pyr) in pyramids.iter().enumerate() {
-                reproject(
-                    Kernel::Simd,
-                    &dvals,
-                    w,
-                    h,
-                    &low.k_ref,
-                    &low.sources[k],
-                    &mut xy,
-                    &mut front,
-                )
-                .map_err(|e| anyhow::anyhow!("reprojection: {e}"))?;
-                let mask: Vec<f32> = front.iter().map(|&f| f as f32).collect();
-                for (c, m) in count.iter_mut().zip(&mask) {
-                    *c += m;
-                }
-                let v = self
-                    .lookup(pyr, &xy, h, w)?
-                    .broadcast_mul(&Tensor::from_vec(mask, (1, 1, h, w), &self.dev)?)?;
-                sum = Some(match sum {
-                    Some(acc) => (acc + v)?,
-                    None => v,
-                });
+        let mut sum: Option<Tensor> = None;
+        let mut count = vec![0.0f32; n];
+        for (k, pyramid) in pyramids.iter().enumerate() {
+            reproject(
+                Kernel::Simd,
+                &depth,
+                w,
+                h,
+                &low.cameras.k_ref,
+                &low.cameras.sources[k],
+                &mut xy,
+                &mut front,
+            )
+            .map_err(|e| anyhow::anyhow!("reprojection: {e}"))?;
+            let mask: Vec<f32> = front.iter().map(|&f| f as f32).collect();
+            for (c, m) in count.iter_mut().zip(&mask) {
+                *c += m;
             }
-            let inv: Vec<f32> = count
-                .iter()
-                .map(|&c| if c > 0.0 { 1.0 / c } else { 0.0 })
-                .collect();
-            let fused = sum.context("no views")?.broadcast_mul(&Tensor::from_vec(
-                inv,
-                (1, 1, h, w),
-                &self.dev,
-            )?)?;
-            let c = self.relu_conv(
-                "depth.cenc.conv2",
-                &self.relu_conv("depth.cenc.conv1", &fused, 1)?,
-                1,
-            )?;
-            let d = self.relu_conv(
-                "depth.denc.conv2",
-                &self.relu_conv("depth.denc.conv1", &logd, 1)?,
-                1,
-            )?;
-            hid = self.gru("depth.gru", &hid, &Tensor::cat(&[&c, &d, &ctx], 1)?)?;
-            let dl = self.conv(
-                "depth.head.conv2",
-                &self.relu_conv("depth.head.conv1", &hid, 1)?,
-                1,
-            )?;
-            logd = (logd + dl)?;
-            depths.push(logd.exp()?);
+            let v = self
+                .lookup(pyramid, &xy, h, w)?
+                .broadcast_mul(&Tensor::from_vec(mask, (1, 1, h, w), &self.dev)?)?;
+            sum = Some(match sum {
+                Some(acc) => (acc + v)?,
+                None => v,
+            });
         }
+        let inv: Vec<f32> = count
+            .iter()
+            .map(|&c| if c > 0.0 { 1.0 / c } else { 0.0 })
+            .collect();
+        Ok(sum.context("no views")?.broadcast_mul(&Tensor::from_vec(
+            inv,
+            (1, 1, h, w),
+            &self.dev,
+        )?)?)
+    }
 
-        // 5. Upsampling 1/8 -> 1/4 -> 1/2 -> 1/1.
-        let context = [f1, f2, f3];
-        let up_depths = self.upsample(&logd, &context, &ref_img)?;
-
-        Ok(Output {
-            features,
-            image: ref_img,
-            context,
-            pyramids,
-            flows,
-            matches,
-            init_depth,
-            init_flags,
-            init_stats,
-            depths,
-            up_depths,
-        })
+    /// One depth update: the correlation encoder over `fused` `[1, 196, h, w]`,
+    /// the depth encoder over `log_depth` `[1, 1, h, w]`, the GRU over `hidden`
+    /// with `context`, and the head; returns the new hidden state and `ΔL`
+    /// `[1, 1, h, w]` (log-metres).
+    fn depth_update(
+        &self,
+        fused: &Tensor,
+        log_depth: &Tensor,
+        hidden: &Tensor,
+        context: &Tensor,
+    ) -> Result<(Tensor, Tensor)> {
+        let c = self.relu_conv(
+            "depth.cenc.conv2",
+            &self.relu_conv("depth.cenc.conv1", fused, 1)?,
+            1,
+        )?;
+        let d = self.relu_conv(
+            "depth.denc.conv2",
+            &self.relu_conv("depth.denc.conv1", log_depth, 1)?,
+            1,
+        )?;
+        let hidden = self.gru("depth.gru", hidden, &Tensor::cat(&[&c, &d, context], 1)?)?;
+        let delta = self.conv(
+            "depth.head.conv2",
+            &self.relu_conv("depth.head.conv1", &hidden, 1)?,
+            1,
+        )?;
+        Ok((hidden, delta))
     }
 }
 
