@@ -224,7 +224,7 @@ pub fn bench(w: &Weights, scene: &Path, runs: usize, calib_scenes: usize) -> Res
     let threads = std::env::var("RAYON_NUM_THREADS").unwrap_or_else(|_| "all".into());
     println!(
         "scene {} ({}x{}, {} source views), {runs} runs each; candle threads: {threads}, core: 1 thread",
-        scene.display(),
+        scene.file_name().unwrap_or(scene.as_os_str()).to_string_lossy(),
         w.spec.width,
         w.spec.height,
         w.spec.views
