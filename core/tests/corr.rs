@@ -441,3 +441,40 @@ fn patch_sampler_is_bit_identical_to_scalar() {
         assert_eq!(a.map(f32::to_bits), b.map(f32::to_bits), "f32 at {x}, {y}");
     }
 }
+
+/// A reference pixel past the pyramid samples zeros with every sampler (the
+/// SIMD and patch samplers used to panic on the slice index; the scalar one
+/// returned zeros), and the fused lookup of such a pixel is zero too.
+#[test]
+fn pixels_past_the_pyramid_sample_zeros_with_every_kernel() {
+    use corrdepth_core::corr::{lookup_pixel, sample_patch, sample_scalar, sample_simd};
+    let mut rng = Rng(21);
+    let s = Shape { h: 4, w: 6, d: 4 };
+    let n = s.pixels();
+    let (e, f) = (rng.features(n * s.d), rng.features(n * s.d));
+    let (mut data, _) = build::<f32>(s, &e, &f, Scales::Measure, Kernel::Scalar, 4);
+    let pyr = CorrPyramid::new(s, &mut data).unwrap();
+    for p in [n, n + 1, usize::MAX / 2] {
+        for sampler in [
+            sample_scalar::<f32>,
+            sample_patch::<f32>,
+            sample_simd::<f32>,
+        ] {
+            let mut out = [1.0f32; CHANNELS];
+            sampler(&pyr, p, 2.0, 1.0, &mut out);
+            assert!(out.iter().all(|v| *v == 0.0), "pixel {p}");
+        }
+    }
+    let coords = vec![2.0f32; 2 * (n + 1)];
+    let front = vec![1u8; n + 1];
+    let views = [ViewLookup {
+        pyramid: &pyr,
+        coords: &coords,
+        front: &front,
+    }];
+    for kernel in [Kernel::Scalar, Kernel::Simd] {
+        let mut out = [1.0f32; CHANNELS];
+        lookup_pixel(kernel, &views, Fusion::Mean, n, &mut out);
+        assert!(out.iter().all(|v| *v == 0.0));
+    }
+}

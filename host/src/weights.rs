@@ -58,28 +58,45 @@ pub fn spec_to_json(s: &Spec) -> String {
 /// Parses [`spec_to_json`]'s output and validates it.
 pub fn spec_from_json(text: &str) -> Result<Spec> {
     let v: serde_json::Value = serde_json::from_str(text).context("spec metadata is not JSON")?;
-    let n = |k: &str| -> Result<u64> {
-        v.get(k)
-            .and_then(|x| x.as_u64())
-            .with_context(|| format!("spec field `{k}` missing or not an integer"))
+    // Every field is range-checked into its type: a value that does not fit is an
+    // error, never truncated (`views: 258` must not run as 2 views).
+    let int = |k: &str, x: Option<&serde_json::Value>| -> Result<u64> {
+        x.and_then(|x| x.as_u64())
+            .with_context(|| format!("spec field `{k}` missing or not a non-negative integer"))
+    };
+    let u16_field = |k: &str| -> Result<u16> {
+        let x = int(k, v.get(k))?;
+        u16::try_from(x).with_context(|| format!("spec field `{k}` = {x} exceeds {}", u16::MAX))
+    };
+    let u8_field = |k: &str| -> Result<u8> {
+        let x = int(k, v.get(k))?;
+        u8::try_from(x).with_context(|| format!("spec field `{k}` = {x} exceeds {}", u8::MAX))
+    };
+    let widths = |k: &str, len: usize| -> Result<Vec<u16>> {
+        let a = v
+            .get(k)
+            .and_then(|x| x.as_array())
+            .with_context(|| format!("spec field `{k}` missing or not an array"))?;
+        anyhow::ensure!(
+            a.len() == len,
+            "spec field `{k}` has {} values, expected {len}",
+            a.len()
+        );
+        a.iter()
+            .map(|x| {
+                let x = int(k, Some(x))?;
+                u16::try_from(x)
+                    .with_context(|| format!("spec field `{k}` value {x} exceeds {}", u16::MAX))
+            })
+            .collect()
     };
     let a2 = |k: &str| -> Result<[u16; 2]> {
-        let a = v
-            .get(k)
-            .and_then(|x| x.as_array())
-            .with_context(|| format!("spec field `{k}` missing"))?;
-        Ok([
-            a.first().and_then(|x| x.as_u64()).unwrap_or(0) as u16,
-            a.get(1).and_then(|x| x.as_u64()).unwrap_or(0) as u16,
-        ])
+        let w = widths(k, 2)?;
+        Ok([w[0], w[1]])
     };
     let a3 = |k: &str| -> Result<[u16; 3]> {
-        let a = v
-            .get(k)
-            .and_then(|x| x.as_array())
-            .with_context(|| format!("spec field `{k}` missing"))?;
-        let g = |i: usize| a.get(i).and_then(|x| x.as_u64()).unwrap_or(0) as u16;
-        Ok([g(0), g(1), g(2)])
+        let w = widths(k, 3)?;
+        Ok([w[0], w[1], w[2]])
     };
     let gru = match v.get("gru").and_then(|x| x.as_str()) {
         Some("conv") => GruKind::Conv,
@@ -87,22 +104,22 @@ pub fn spec_from_json(text: &str) -> Result<Spec> {
         other => bail!("spec field `gru` is {other:?}, expected \"conv\" or \"sepconv\""),
     };
     let s = Spec {
-        width: n("width")? as u16,
-        height: n("height")? as u16,
-        views: n("views")? as u8,
-        stem_k: n("stem_k")? as u8,
+        width: u16_field("width")?,
+        height: u16_field("height")?,
+        views: u8_field("views")?,
+        stem_k: u8_field("stem_k")?,
         enc: a3("enc")?,
-        feat: n("feat")? as u16,
-        hidden: n("hidden")? as u16,
-        context: n("context")? as u16,
-        flow_hidden: n("flow_hidden")? as u16,
-        flow_context: n("flow_context")? as u16,
+        feat: u16_field("feat")?,
+        hidden: u16_field("hidden")?,
+        context: u16_field("context")?,
+        flow_hidden: u16_field("flow_hidden")?,
+        flow_context: u16_field("flow_context")?,
         motion: a3("motion")?,
         cenc: a2("cenc")?,
         denc: a2("denc")?,
         up: a3("up")?,
-        flow_iters: n("flow_iters")? as u8,
-        depth_iters: n("depth_iters")? as u8,
+        flow_iters: u8_field("flow_iters")?,
+        depth_iters: u8_field("depth_iters")?,
         gru,
     };
     s.validate().map_err(|e| anyhow::anyhow!("{e}"))?;
@@ -288,6 +305,29 @@ impl Weights {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn spec_fields_out_of_range_are_errors_not_truncated() {
+        let tiny = super::spec_to_json(&corrdepth_core::spec::Spec::TINY);
+        assert_eq!(
+            super::spec_from_json(&tiny).unwrap(),
+            corrdepth_core::spec::Spec::TINY
+        );
+        let mut v: serde_json::Value = serde_json::from_str(&tiny).unwrap();
+        for (field, value) in [("views", 258u64), ("width", 70_000), ("flow_iters", 300)] {
+            let mut bad = v.clone();
+            bad[field] = value.into();
+            let e = super::spec_from_json(&bad.to_string())
+                .unwrap_err()
+                .to_string();
+            assert!(e.contains(field) && e.contains("exceeds"), "{field}: {e}");
+        }
+        v["enc"] = serde_json::json!([12, 20]);
+        let e = super::spec_from_json(&v.to_string())
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("enc"), "{e}");
+    }
+
     use super::*;
 
     #[test]

@@ -197,6 +197,11 @@ pub fn sample_patch<T: CorrElem>(
     out: &mut [f32; CHANNELS],
 ) {
     let s = pyr.shape();
+    if p >= s.pixels() {
+        // A pixel past the pyramid samples nothing, as in [`sample_scalar`].
+        out.fill(0.0);
+        return;
+    }
     let scales = pyr.scales();
     for l in 0..LEVELS {
         let o = &mut out[l * WINDOW_LEN..(l + 1) * WINDOW_LEN];
@@ -248,6 +253,11 @@ pub fn sample_simd<T: CorrElem>(
     out: &mut [f32; CHANNELS],
 ) {
     let s = pyr.shape();
+    if p >= s.pixels() {
+        // A pixel past the pyramid samples nothing, as in [`sample_scalar`].
+        out.fill(0.0);
+        return;
+    }
     let scales = pyr.scales();
     for l in 0..LEVELS {
         let o = &mut out[l * WINDOW_LEN..(l + 1) * WINDOW_LEN];

@@ -358,10 +358,13 @@ impl<'a, T: CorrElem> CorrPyramid<'a, T> {
         self.data[i].dequantize(self.scales[l])
     }
 
-    /// One level of reference pixel `p` (row-major `h_l x w_l`).
+    /// One level of reference pixel `p` (row-major `h_l x w_l`; empty for `p` or
+    /// `l` out of range).
     pub(crate) fn level(&self, p: usize, l: usize) -> &[T] {
         let s = &self.shape;
         let start = p * s.row_len() + s.level_offset(l);
-        &self.data[start..start + s.level_h(l) * s.level_w(l)]
+        self.data
+            .get(start..start + s.level_h(l) * s.level_w(l))
+            .unwrap_or(&[])
     }
 }
