@@ -200,9 +200,29 @@ impl Spec {
         if self.flow_iters == 0 || self.depth_iters == 0 {
             return bad("spec iteration counts must be positive");
         }
+        if self.width > MAX_SIDE || self.height > MAX_SIDE {
+            return bad("spec input size above MAX_SIDE (2048) on a side");
+        }
+        if chans.iter().any(|&c| c > MAX_CHANNELS) {
+            return bad("spec channel count above MAX_CHANNELS (1024)");
+        }
+        // The pyramids dominate the arena: 4 bytes per entry at f32. Sizes whose
+        // plan would not fit the target's address space (with headroom for the
+        // other buffers) are refused here, so no plan arithmetic wraps.
+        let n = self.low_pixels() as u64;
+        let pyramids = self.views as u64 * n * (n + n / 3 + 1) * 4;
+        if pyramids > (usize::MAX / 4) as u64 {
+            return bad("spec too large for this target's address space (correlation pyramids)");
+        }
         Ok(())
     }
 }
+
+/// The largest input side a spec may have (pixels; `paper` is 640x480).
+pub const MAX_SIDE: u16 = 2048;
+
+/// The largest channel count of any layer of a spec.
+pub const MAX_CHANNELS: u16 = 1024;
 
 /// Where a layer runs, for counting multiply-accumulates.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -532,6 +552,29 @@ mod tests {
             (10_000_000..=13_000_000).contains(&paper),
             "paper has {paper} parameters"
         );
+    }
+
+    #[test]
+    fn sizes_past_the_limits_are_refused() {
+        let huge = Spec {
+            width: 65528,
+            height: 65528,
+            ..Spec::TINY
+        };
+        assert!(huge.validate().is_err());
+        let wide = Spec {
+            feat: 4096,
+            ..Spec::TINY
+        };
+        assert!(wide.validate().is_err());
+        let largest = Spec {
+            width: MAX_SIDE,
+            height: MAX_SIDE,
+            ..Spec::TINY
+        };
+        // 2048x2048, 2 views: 256x256 at 1/8, pyramids of 2 x 65536 x 87382 x 4
+        // bytes = 45.8 GB: fine on 64-bit, refused on 32-bit targets.
+        assert_eq!(largest.validate().is_ok(), usize::BITS == 64);
     }
 
     #[test]
