@@ -343,6 +343,11 @@ pub struct AdamW {
     v: BTreeMap<String, Tensor>,
     /// beta1, beta2, eps, weight decay.
     pub hyper: [f64; 4],
+    /// Exponential moving average of the parameters ([`AdamW::average`]); empty
+    /// when the run keeps none.
+    ema: BTreeMap<String, Tensor>,
+    /// Its decay per update (0: no average).
+    pub ema_decay: f64,
 }
 
 impl AdamW {
@@ -359,7 +364,71 @@ impl AdamW {
             m,
             v,
             hyper: [0.9, 0.999, 1e-8, 1e-4],
+            ema: BTreeMap::new(),
+            ema_decay: 0.0,
         })
+    }
+
+    /// Keeps an exponential moving average of the parameters with this decay per
+    /// update (Polyak averaging: validation and `best.safetensors` then use the
+    /// average, which swings far less from step to step than the raw weights).
+    /// The average starts at the current weights.
+    pub fn keep_average(&mut self, w: &Weights, decay: f64) -> Result<()> {
+        anyhow::ensure!(
+            (0.0..1.0).contains(&decay),
+            "the average's decay must be in [0, 1), got {decay}"
+        );
+        self.ema_decay = decay;
+        self.ema = if decay > 0.0 {
+            w.vars
+                .iter()
+                .map(|(n, var)| Ok((n.clone(), var.as_tensor().detach().copy()?)))
+                .collect::<Result<_>>()?
+        } else {
+            BTreeMap::new()
+        };
+        Ok(())
+    }
+
+    /// The moving average by parameter name (empty: none kept).
+    pub fn average(&self) -> &BTreeMap<String, Tensor> {
+        &self.ema
+    }
+
+    /// Replaces the moving average (same names and shapes as the weights).
+    pub fn set_average(&mut self, ema: BTreeMap<String, Tensor>) -> Result<()> {
+        for (name, old) in &self.ema {
+            let new = ema
+                .get(name)
+                .with_context(|| format!("average lacks `{name}`"))?;
+            anyhow::ensure!(
+                new.dims() == old.dims(),
+                "average of `{name}` has another shape"
+            );
+        }
+        self.ema = ema;
+        Ok(())
+    }
+
+    /// Moves the average one update towards `w`: ema = d·ema + (1 − d)·w.
+    fn update_average(&mut self, w: &Weights) -> Result<()> {
+        let d = self.ema_decay;
+        for (n, e) in self.ema.iter_mut() {
+            let theta = w.get(n)?.detach();
+            *e = ((&*e * d)? + (theta * (1.0 - d))?)?.detach();
+        }
+        Ok(())
+    }
+
+    /// The weights to validate and keep: the moving average where the run keeps
+    /// one, else `w` itself.
+    pub fn evaluated(&self, w: &Weights) -> Result<Weights> {
+        if self.ema.is_empty() {
+            return w.duplicate();
+        }
+        let mut average = w.with_values(&self.ema)?;
+        average.note += &format!(" (moving average, decay {})", self.ema_decay);
+        Ok(average)
     }
 
     /// The first and second moments by parameter name (for another backend).
@@ -418,6 +487,7 @@ impl AdamW {
             self.m.insert(n.clone(), m);
             self.v.insert(n.clone(), v);
         }
+        self.update_average(w)?;
         Ok(true)
     }
 
@@ -425,7 +495,7 @@ impl AdamW {
     /// `run` (the run's arguments, checked on resume).
     pub fn to_bytes(&self, run: &str) -> Result<Vec<u8>> {
         let mut all: Vec<(String, Vec<usize>, Vec<u8>)> = Vec::new();
-        for (pre, map) in [("m", &self.m), ("v", &self.v)] {
+        for (pre, map) in [("m", &self.m), ("v", &self.v), ("e", &self.ema)] {
             for (n, t) in map {
                 let bytes: Vec<u8> = t
                     .flatten_all()?
@@ -448,6 +518,9 @@ impl AdamW {
         let mut meta = std::collections::HashMap::new();
         meta.insert("step".to_string(), self.t.to_string());
         meta.insert("run".to_string(), run.to_string());
+        if !self.ema.is_empty() {
+            meta.insert("ema_decay".to_string(), self.ema_decay.to_string());
+        }
         Ok(safetensors::serialize(views, Some(meta))?)
     }
 
@@ -486,10 +559,15 @@ impl AdamW {
             .and_then(|m| m.get("step"))
             .and_then(|s| s.parse().ok())
             .context("optimiser state has no step")?;
+        let ema_decay: f64 = match meta.metadata().as_ref().and_then(|m| m.get("ema_decay")) {
+            Some(d) => d.parse().context("optimiser state has a bad ema_decay")?,
+            None => 0.0,
+        };
         let st = safetensors::SafeTensors::deserialize(bytes)?;
         let mut s = AdamW::new(w)?;
         s.t = t;
-        for (pre, map) in [("m", &mut s.m), ("v", &mut s.v)] {
+        s.keep_average(w, ema_decay)?;
+        for (pre, map) in [("m", &mut s.m), ("v", &mut s.v), ("e", &mut s.ema)] {
             for (n, t) in map.iter_mut() {
                 let tv = st
                     .tensor(&format!("{pre}.{n}"))
@@ -628,6 +706,60 @@ mod tests {
             assert!((TRAIN_SEEDS..VAL_SEEDS).contains(&s));
         }
         const { assert!(TRAIN_SEEDS + TRAIN_RANGE <= VAL_SEEDS && VAL_SEEDS + 1_000_000 <= TEST_SEEDS) };
+    }
+
+    /// The moving average is ema_t = d·ema_{t-1} + (1 − d)·w_t from ema_0 = w_0,
+    /// checked against that recurrence evaluated in f64 on the recorded weights;
+    /// it survives a save/load, and `evaluated` hands it out as weights.
+    #[test]
+    fn moving_average_follows_its_recurrence_and_round_trips() {
+        let w = Weights::init(&Spec::TINY, 4).unwrap();
+        let mut opt = AdamW::new(&w).unwrap();
+        let decay = 0.75;
+        opt.keep_average(&w, decay).unwrap();
+        let name = "fnet.stem.weight";
+        let flat = |t: &Tensor| t.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        let mut expected: Vec<f64> = flat(w.get(name).unwrap())
+            .iter()
+            .map(|&x| x as f64)
+            .collect();
+        for _ in 0..3 {
+            // Any loss will do: the sum of squares of two tensors.
+            let loss = (w.get(name).unwrap().sqr().unwrap().sum_all().unwrap()
+                + w.get("fnet.stem.bias").unwrap().sum_all().unwrap())
+            .unwrap();
+            assert!(opt.step(&w, &loss.backward().unwrap(), 1e-2).unwrap());
+            for (e, x) in expected.iter_mut().zip(flat(w.get(name).unwrap())) {
+                *e = decay * *e + (1.0 - decay) * x as f64;
+            }
+        }
+        let got = flat(&opt.average()[name]);
+        let scale = expected.iter().fold(0f64, |m, x| m.max(x.abs()));
+        // Three f32 updates, each rounding twice: well under 8 ulps of the largest value.
+        for (g, e) in got.iter().zip(&expected) {
+            assert!(
+                (*g as f64 - e).abs() <= 8.0 * f32::EPSILON as f64 * scale,
+                "{g} vs {e}"
+            );
+        }
+        assert_ne!(
+            got,
+            flat(w.get(name).unwrap()),
+            "the average is not the weights"
+        );
+        let back = AdamW::from_bytes(&opt.to_bytes("run").unwrap(), &w).unwrap();
+        assert_eq!(back.ema_decay, decay);
+        assert_eq!(flat(&back.average()[name]), got);
+        let evaluated = back.evaluated(&w).unwrap();
+        assert_eq!(flat(evaluated.get(name).unwrap()), got);
+        // Without an average, the evaluated weights are the weights.
+        let plain = AdamW::new(&w).unwrap();
+        let plain_back = AdamW::from_bytes(&plain.to_bytes("run").unwrap(), &w).unwrap();
+        assert!(plain_back.average().is_empty() && plain_back.ema_decay == 0.0);
+        assert_eq!(
+            flat(plain.evaluated(&w).unwrap().get(name).unwrap()),
+            flat(w.get(name).unwrap())
+        );
     }
 
     /// A batch's losses and gradients are the means of its examples' (computed on

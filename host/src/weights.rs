@@ -179,6 +179,35 @@ impl Weights {
             .with_context(|| format!("weights have no tensor `{name}`"))
     }
 
+    /// An independent copy (new variables with the same values).
+    pub fn duplicate(&self) -> Result<Weights> {
+        let values: BTreeMap<String, Tensor> = self
+            .vars
+            .iter()
+            .map(|(n, v)| (n.clone(), v.as_tensor().clone()))
+            .collect();
+        self.with_values(&values)
+    }
+
+    /// The same spec and note with every tensor taken from `values` (same names
+    /// and shapes), as new variables.
+    pub fn with_values(&self, values: &BTreeMap<String, Tensor>) -> Result<Weights> {
+        let mut vars = BTreeMap::new();
+        for (name, var) in &self.vars {
+            let t = values
+                .get(name)
+                .with_context(|| format!("no value for `{name}`"))?;
+            anyhow::ensure!(t.dims() == var.dims(), "`{name}` has another shape");
+            vars.insert(name.clone(), Var::from_tensor(&t.detach().copy()?)?);
+        }
+        Ok(Weights {
+            spec: self.spec,
+            vars,
+            trained: self.trained,
+            note: self.note.clone(),
+        })
+    }
+
     /// All variables, for an optimiser.
     pub fn all_vars(&self) -> Vec<Var> {
         self.vars.values().cloned().collect()

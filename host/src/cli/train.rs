@@ -100,6 +100,11 @@ pub struct MixArgs {
     /// A folder of photographs (PNG/JPEG) for --photo-textures; repeat for several.
     #[arg(long)]
     texture_dir: Vec<PathBuf>,
+    /// Keep an exponential moving average of the weights with this decay per update
+    /// (e.g. 0.999; 0 keeps none). Validation, val-real.csv and best.safetensors then
+    /// use the average; weights.safetensors stays the raw weights.
+    #[arg(long, default_value_t = 0.0)]
+    ema: f64,
     /// Make every example of this call before training starts, so the logged rate
     /// is the training step alone (timing; use with a short --until).
     #[arg(long)]
@@ -132,6 +137,9 @@ impl MixArgs {
                 .collect();
             text += &format!(" photo_textures={}", dirs.join(","));
         }
+        if self.ema > 0.0 {
+            text += &format!(" ema={}", self.ema);
+        }
         if self.backend.bf16 {
             // Arithmetic changes the run; the backend alone (f32) does not.
             text += " bf16";
@@ -159,6 +167,9 @@ impl MixArgs {
         }
         for dir in &self.texture_dir {
             text += &format!(" --texture-dir {}", dir.display());
+        }
+        if self.ema > 0.0 {
+            text += &format!(" --ema {}", self.ema);
         }
         if self.backend.backend != "candle" {
             text += &format!(" --backend {}", self.backend.backend);
@@ -377,7 +388,8 @@ fn start_fresh(args: &TrainArgs, spec: &Spec) -> Result<(Weights, AdamW)> {
     if weights.spec != *spec {
         bail!("--init weights hold another spec than `{}`", args.spec);
     }
-    let optimiser = AdamW::new(&weights)?;
+    let mut optimiser = AdamW::new(&weights)?;
+    optimiser.keep_average(&weights, args.mix.ema)?;
     Ok((weights, optimiser))
 }
 
@@ -653,11 +665,12 @@ impl<'a> Session<'a> {
     fn validate_and_checkpoint(&mut self, done: u64) -> Result<()> {
         self.mark_trained(done)?;
         let out = &self.args.out;
+        let evaluated = self.optimiser.evaluated(&self.weights)?;
         if !self.validation.real.is_empty() {
             let csv = out.join("val-real.csv");
-            validate_real(&self.weights, &self.validation.real, done, &csv, out)?;
+            validate_real(&evaluated, &self.validation.real, done, &csv, out)?;
         }
-        let (metrics, iterations) = validate(&self.weights, &self.validation.synthetic)?;
+        let (metrics, iterations) = validate(&evaluated, &self.validation.synthetic)?;
         let per_iteration = abs_rel_per_iteration(&iterations);
         let val_path = out.join("val.csv");
         let mut text = std::fs::read_to_string(&val_path).unwrap_or_default();

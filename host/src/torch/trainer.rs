@@ -94,6 +94,9 @@ pub struct TorchTrainer {
     /// Updates applied (AdamW's step count).
     pub t: u64,
     hyper: [f64; 4],
+    /// The parameters' moving average (empty: none kept) and its decay.
+    ema: BTreeMap<String, Tensor>,
+    ema_decay: f64,
 }
 
 impl TorchTrainer {
@@ -123,6 +126,8 @@ impl TorchTrainer {
             v: to_torch(v0)?,
             t: opt.t,
             hyper: opt.hyper,
+            ema: to_torch(opt.average())?,
+            ema_decay: opt.ema_decay,
             net,
         })
     }
@@ -196,6 +201,11 @@ impl TorchTrainer {
                 self.m.insert(name.clone(), m);
                 self.v.insert(name.clone(), v);
             }
+            let d = self.ema_decay;
+            for (name, e) in self.ema.iter_mut() {
+                let next = &*e * d + &self.net.params[name] * (1.0 - d);
+                e.f_copy_(&next)?;
+            }
             Ok(())
         })?;
         Ok(true)
@@ -222,6 +232,7 @@ impl TorchTrainer {
                     .collect()
             };
         opt.set_moments(to_candle(&self.m)?, to_candle(&self.v)?)?;
+        opt.set_average(to_candle(&self.ema)?)?;
         opt.t = self.t;
         Ok(())
     }
