@@ -13,7 +13,7 @@
 use super::backend::Backend;
 use super::plan::{Act, Buf, Memory, Stack};
 use super::taps::{show, At, Taps};
-use super::{Engine, Input};
+use super::Engine;
 use crate::error::Error;
 use crate::nn::conv::Part;
 use crate::spec::Spec;
@@ -112,17 +112,112 @@ pub const fn plan(s: &Spec, stack: &mut Stack) -> EncoderPlan {
     }
 }
 
-/// Runs `cnet` on the reference, then `fnet` on every image.
+/// Where a run's source-view features come from.
+pub enum Sources<'s> {
+    /// Encoded from these RGB8 images, one per source view (a one-shot run).
+    Images(&'s [&'s [u8]]),
+    /// Copied from a ring of encoded frames ([`super::stream`]).
+    Ring(RingCopy<'s>),
+}
+
+/// The cached side of a streaming run: the ring's bytes (slot after slot of
+/// `slot_bytes`, each one image's `fnet` features as the backend stores them),
+/// the slots of the source views in view order, and the slot the reference's
+/// own features go to afterwards, if any.
+pub struct RingCopy<'s> {
+    /// The ring, `slot_bytes` per slot.
+    pub ring: &'s mut [u8],
+    /// Bytes per slot (at least one image's features).
+    pub slot_bytes: usize,
+    /// Slot of each source view.
+    pub sources: &'s [usize],
+    /// Slot that receives the reference's features (after the sources are read).
+    pub keep: Option<usize>,
+}
+
+/// Runs `cnet` on the reference, then `fnet` on the reference and on every
+/// source image, or copies the sources' features from a ring.
 #[inline(never)]
 pub fn run<B: Backend>(
     engine: &Engine<'_>,
     mem: &mut Memory<'_>,
-    input: &Input<'_>,
+    reference: &[u8],
+    sources: Sources<'_>,
     taps: &mut dyn Taps,
 ) -> Result<(), Error> {
-    encode::<B>(engine, mem, input.images[0], &CONTEXT, 0, taps)?;
-    for (index, image) in input.images.iter().enumerate() {
-        encode::<B>(engine, mem, image, &FEATURES, index, taps)?;
+    encode::<B>(engine, mem, reference, &CONTEXT, 0, taps)?;
+    encode::<B>(engine, mem, reference, &FEATURES, 0, taps)?;
+    match sources {
+        Sources::Images(images) => {
+            for (index, image) in images.iter().enumerate() {
+                encode::<B>(engine, mem, image, &FEATURES, index + 1, taps)?;
+            }
+            Ok(())
+        }
+        Sources::Ring(copy) => copy_ring::<B>(engine, mem, copy),
+    }
+}
+
+/// `fnet` alone on `image`, its features copied into `slot` (the first
+/// [`image_feature_bytes`] bytes).
+#[inline(never)]
+pub fn features_into<B: Backend>(
+    engine: &Engine<'_>,
+    mem: &mut Memory<'_>,
+    image: &[u8],
+    slot: &mut [u8],
+    taps: &mut dyn Taps,
+) -> Result<(), Error> {
+    encode::<B>(engine, mem, image, &FEATURES, 0, taps)?;
+    let per_image = image_feature_bytes(&engine.spec, B::P);
+    let all = mem.take::<B, _>(engine.plan.encoder.features.as_bytes(B::P))?;
+    let to = slot.get_mut(..per_image).ok_or(RING_SLOT)?;
+    to.copy_from_slice(all.get(..per_image).ok_or(RING_SLOT)?);
+    Ok(())
+}
+
+const RING_SLOT: Error = Error::BadParameter {
+    what: "frame ring slot out of range or smaller than one image's features (internal error)",
+};
+
+/// Bytes of one image's `fnet` features at `precision` (1/8 resolution, `feat`
+/// channels, HWC).
+pub const fn image_feature_bytes(s: &Spec, precision: crate::weights::Precision) -> usize {
+    s.low_w()
+        * s.low_h()
+        * s.feat as usize
+        * super::plan::elem_size(super::plan::Kind::Act, precision)
+}
+
+/// Copies the sources' cached features behind the reference's, then the
+/// reference's into its ring slot (in that order, so the slot may be a source's).
+fn copy_ring<B: Backend>(
+    engine: &Engine<'_>,
+    mem: &mut Memory<'_>,
+    copy: RingCopy<'_>,
+) -> Result<(), Error> {
+    let per_image = image_feature_bytes(&engine.spec, B::P);
+    let all = mem.take::<B, _>(engine.plan.encoder.features.as_bytes(B::P))?;
+    let slot = |index: usize| {
+        index
+            .checked_mul(copy.slot_bytes)
+            .and_then(|start| start.checked_add(per_image).map(|end| start..end))
+    };
+    if copy.sources.len() + 1 != all.len() / per_image.max(1) || copy.slot_bytes < per_image {
+        return Err(RING_SLOT);
+    }
+    for (view, &index) in copy.sources.iter().enumerate() {
+        let from = slot(index)
+            .and_then(|r| copy.ring.get(r))
+            .ok_or(RING_SLOT)?;
+        let start = (view + 1) * per_image;
+        all[start..start + per_image].copy_from_slice(from);
+    }
+    if let Some(index) = copy.keep {
+        let to = slot(index)
+            .and_then(|r| copy.ring.get_mut(r))
+            .ok_or(RING_SLOT)?;
+        to.copy_from_slice(&all[..per_image]);
     }
     Ok(())
 }

@@ -55,6 +55,7 @@ pub mod layer;
 pub mod plan;
 pub mod pyramid;
 pub mod refine;
+pub mod stream;
 pub mod taps;
 pub mod update;
 pub mod upsample;
@@ -80,6 +81,17 @@ pub struct Input<'a> {
     /// Cameras at the input resolution (reference intrinsics, sources with
     /// relative poses; [`Cameras::new`] validates them).
     pub cameras: &'a Cameras,
+}
+
+/// What one run reads: the reference image, the cameras, and where the source
+/// views' features come from.
+pub(crate) struct Frames<'f> {
+    /// RGB8, HWC, at the spec's size.
+    pub reference: &'f [u8],
+    /// Reference intrinsics and the sources' relative poses.
+    pub cameras: &'f Cameras,
+    /// Encoded from images or copied from a ring.
+    pub sources: encoder::Sources<'f>,
 }
 
 /// What a run reports besides the depth.
@@ -236,40 +248,7 @@ impl<'w> Engine<'w> {
         depth: &mut [f32],
         taps: &mut dyn Taps,
     ) -> Result<RunStats, Error> {
-        match self.precision {
-            Precision::F32 => self.run_with::<Float<f32>>(arena, input, depth, taps),
-            Precision::F16 => self.run_with::<Float<f16>>(arena, input, depth, taps),
-            Precision::Q8 => self.run_with::<Q8>(arena, input, depth, taps),
-        }
-    }
-
-    /// The pipeline, stage after stage.
-    fn run_with<B: Backend>(
-        &self,
-        arena: &mut [u8],
-        input: &Input<'_>,
-        depth: &mut [f32],
-        taps: &mut dyn Taps,
-    ) -> Result<RunStats, Error> {
-        self.check_input(arena, input, depth)?;
-        let lead = arena.as_ptr().align_offset(ALIGN).min(arena.len());
-        let mut mem = Memory::new(&mut arena[lead..], self.plan.total);
-        // Geometry at the 1/8 grid of the network's iterations.
-        let low = input.cameras.scaled(8.0);
-        encoder::run::<B>(self, &mut mem, input, taps)?;
-        let scales = pyramid::run::<B>(self, &mut mem, taps)?;
-        let triangulation = flow_init::run::<B>(self, &scales, &low, &mut mem, taps)?;
-        refine::run::<B>(self, &scales, &low, &mut mem, taps)?;
-        upsample::run::<B>(self, input, depth, &mut mem, taps)?;
-        Ok(RunStats {
-            arena_used: mem.high_water(),
-            triangulation,
-        })
-    }
-
-    fn check_input(&self, arena: &[u8], input: &Input<'_>, depth: &[f32]) -> Result<(), Error> {
-        let s = &self.spec;
-        let views = s.views as usize;
+        let views = self.spec.views as usize;
         if input.images.len() != views + 1 {
             return Err(Error::ViewCount {
                 got: input.images.len().saturating_sub(1),
@@ -277,23 +256,126 @@ impl<'w> Engine<'w> {
                 max: views,
             });
         }
-        if input.cameras.sources.len() != views {
+        for image in &input.images[1..] {
+            self.check_image(image)?;
+        }
+        let frames = Frames {
+            reference: input.images[0],
+            cameras: input.cameras,
+            sources: encoder::Sources::Images(&input.images[1..]),
+        };
+        self.run_frames(arena, frames, depth, taps)
+    }
+
+    /// [`Engine::run`] on `frames` (sources encoded or cached), after checking
+    /// the reference, cameras, depth and arena.
+    pub(crate) fn run_frames(
+        &self,
+        arena: &mut [u8],
+        frames: Frames<'_>,
+        depth: &mut [f32],
+        taps: &mut dyn Taps,
+    ) -> Result<RunStats, Error> {
+        self.check_input(arena, &frames, depth)?;
+        match self.precision {
+            Precision::F32 => self.run_with::<Float<f32>>(arena, frames, depth, taps),
+            Precision::F16 => self.run_with::<Float<f16>>(arena, frames, depth, taps),
+            Precision::Q8 => self.run_with::<Q8>(arena, frames, depth, taps),
+        }
+    }
+
+    /// The pipeline, stage after stage.
+    fn run_with<B: Backend>(
+        &self,
+        arena: &mut [u8],
+        frames: Frames<'_>,
+        depth: &mut [f32],
+        taps: &mut dyn Taps,
+    ) -> Result<RunStats, Error> {
+        let mut mem = self.memory(arena);
+        // Geometry at the 1/8 grid of the network's iterations.
+        let low = frames.cameras.scaled(8.0);
+        encoder::run::<B>(self, &mut mem, frames.reference, frames.sources, taps)?;
+        let scales = pyramid::run::<B>(self, &mut mem, taps)?;
+        let triangulation = flow_init::run::<B>(self, &scales, &low, &mut mem, taps)?;
+        refine::run::<B>(self, &scales, &low, &mut mem, taps)?;
+        upsample::run::<B>(self, frames.reference, depth, &mut mem, taps)?;
+        Ok(RunStats {
+            arena_used: mem.high_water(),
+            triangulation,
+        })
+    }
+
+    /// The plan's memory in `arena` (checked to be large enough).
+    fn memory<'a>(&self, arena: &'a mut [u8]) -> Memory<'a> {
+        let lead = arena.as_ptr().align_offset(ALIGN).min(arena.len());
+        Memory::new(&mut arena[lead..], self.plan.total)
+    }
+
+    /// `fnet` alone on `image` (RGB8 at the spec's size), its features written to
+    /// the start of `slot` ([`stream::Stream`] keeps them).
+    pub(crate) fn encode_features(
+        &self,
+        arena: &mut [u8],
+        image: &[u8],
+        slot: &mut [u8],
+    ) -> Result<(), Error> {
+        self.check_image(image)?;
+        self.check_arena(arena)?;
+        let mut mem = self.memory(arena);
+        let taps = &mut NoTaps;
+        match self.precision {
+            Precision::F32 => {
+                encoder::features_into::<Float<f32>>(self, &mut mem, image, slot, taps)
+            }
+            Precision::F16 => {
+                encoder::features_into::<Float<f16>>(self, &mut mem, image, slot, taps)
+            }
+            Precision::Q8 => encoder::features_into::<Q8>(self, &mut mem, image, slot, taps),
+        }
+    }
+
+    pub(crate) fn check_image(&self, image: &[u8]) -> Result<(), Error> {
+        let expected = 3 * self.spec.width as usize * self.spec.height as usize;
+        if image.len() != expected {
+            return Err(Error::BufferSize {
+                buffer: "image (RGB8 at the spec's size)",
+                expected,
+                got: image.len(),
+            });
+        }
+        Ok(())
+    }
+
+    fn check_arena(&self, arena: &[u8]) -> Result<(), Error> {
+        let lead = arena.as_ptr().align_offset(ALIGN).min(arena.len());
+        if arena.len() - lead < self.plan.total {
+            return Err(Error::ArenaTooSmall {
+                buffer: "engine arena",
+                needed: Self::arena_len(&self.spec, self.precision),
+                available: arena.len(),
+            });
+        }
+        Ok(())
+    }
+
+    pub(crate) fn check_input(
+        &self,
+        arena: &[u8],
+        frames: &Frames<'_>,
+        depth: &[f32],
+    ) -> Result<(), Error> {
+        let s = &self.spec;
+        let views = s.views as usize;
+        if frames.cameras.sources.len() != views {
             return Err(Error::ViewCount {
-                got: input.cameras.sources.len(),
+                got: frames.cameras.sources.len(),
                 min: views,
                 max: views,
             });
         }
+        self.check_image(frames.reference)?;
         let px = s.width as usize * s.height as usize;
-        for im in input.images {
-            if im.len() != 3 * px {
-                return Err(Error::BufferSize {
-                    buffer: "image (RGB8 at the spec's size)",
-                    expected: 3 * px,
-                    got: im.len(),
-                });
-            }
-        }
         if depth.len() != px {
             return Err(Error::BufferSize {
                 buffer: "depth output",
@@ -301,15 +383,7 @@ impl<'w> Engine<'w> {
                 got: depth.len(),
             });
         }
-        let lead = arena.as_ptr().align_offset(ALIGN).min(arena.len());
-        if arena.len() - lead < self.plan.total {
-            return Err(Error::ArenaTooSmall {
-                buffer: "engine arena",
-                needed: Self::arena_len(s, self.precision),
-                available: arena.len(),
-            });
-        }
-        Ok(())
+        self.check_arena(arena)
     }
 
     /// The weight views of layer `name` (found in the spec's table and the file;

@@ -147,6 +147,17 @@ impl<K> Buf<K> {
     };
 }
 
+impl<K: Slot> Buf<K> {
+    /// The same buffer seen as its bytes at `precision` (to copy it whole).
+    pub const fn as_bytes(&self, precision: Precision) -> Buf<u8> {
+        Buf {
+            region: self.region,
+            elems: self.elems * elem_size(K::KIND, precision),
+            marker: PhantomData,
+        }
+    }
+}
+
 /// A position of both stacks, to pop back to.
 #[derive(Clone, Copy, Debug)]
 pub struct Mark {

@@ -15,7 +15,7 @@
 use super::backend::{Backend, Quant};
 use super::plan::{Act, Buf, Memory, Stack};
 use super::taps::{show, At, TapData, Taps};
-use super::{Engine, Input};
+use super::Engine;
 use crate::error::Error;
 use crate::nn::conv::Part;
 use crate::nn::ops::up2_float;
@@ -144,7 +144,7 @@ pub const fn plan(s: &Spec, skip_half: &Buf<Act>, stack: &mut Stack) -> Upsample
 #[inline(never)]
 pub fn run<B: Backend>(
     engine: &Engine<'_>,
-    input: &Input<'_>,
+    reference: &[u8],
     depth: &mut [f32],
     mem: &mut Memory<'_>,
     taps: &mut dyn Taps,
@@ -208,7 +208,7 @@ pub fn run<B: Backend>(
                 *o = B::from_f32(&engine.q, Quant::UpLogd(i), x);
             }
             if last {
-                for (o, &u) in skip.iter_mut().zip(input.images[0]) {
+                for (o, &u) in skip.iter_mut().zip(reference) {
                     *o = B::pixel(u);
                 }
             }
