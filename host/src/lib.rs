@@ -37,6 +37,7 @@ pub mod synth;
 pub mod torch;
 pub mod train;
 pub mod training_data;
+pub mod video;
 pub mod viz;
 pub mod weights;
 

@@ -59,6 +59,10 @@ enum Command {
     /// the core runs on one thread). Quick numbers; the criterion benches are the
     /// reference measurements.
     Bench(cli::bench::BenchArgs),
+    /// Streaming depth along a sequence: keyframes from the poses, each frame
+    /// encoded once (the core's frame ring); a depth PNG and a picture per frame,
+    /// metrics per frame and for the sequence, and a manifest `corrdepth fuse` reads.
+    Video(cli::video::VideoArgs),
 }
 
 fn run(command: Command) -> Result<()> {
@@ -74,6 +78,7 @@ fn run(command: Command) -> Result<()> {
         Command::Benchmarks(args) => cli::benchmarks::run(&args),
         Command::Firmware(args) => cli::firmware::run(&args),
         Command::Bench(args) => cli::bench::run(&args),
+        Command::Video(args) => cli::video::run(&args),
     }
 }
 

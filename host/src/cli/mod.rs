@@ -13,6 +13,7 @@ pub mod import;
 pub mod info;
 pub mod synth;
 pub mod train;
+pub mod video;
 
 use anyhow::{bail, Context, Result};
 use corrdepth_core::Precision;

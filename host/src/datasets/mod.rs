@@ -161,6 +161,30 @@ pub fn open_scene(path: &Path) -> Result<(Manifest, PathBuf)> {
     }
 }
 
+/// Opens `--scene PATH` as a sequence (`corrdepth video`, `corrdepth fuse`): a
+/// manifest as it is, or every frame of a dataset folder in time order (no
+/// tuples). Returns the manifest and the folder its relative paths start from.
+pub fn open_sequence(path: &Path) -> Result<(Manifest, PathBuf)> {
+    if path.is_file() || path.join("manifest.json").is_file() {
+        return Manifest::load(path);
+    }
+    let Some(format) = detect(path) else {
+        return open_scene(path);
+    };
+    let frames = read_frames(format, path)?;
+    let (w, h, _) = read_rgb8(Path::new(&frames[0].image))?;
+    let m = Manifest {
+        version: MANIFEST_VERSION,
+        width: w,
+        height: h,
+        seed: None,
+        frames,
+        tuples: Vec::new(),
+    };
+    m.validate()?;
+    Ok((m, path.to_path_buf()))
+}
+
 /// A frame with the optional manifest fields absent: depth (if the file exists) in
 /// units of `depth_scale` metres.
 pub(crate) fn frame(
