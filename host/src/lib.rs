@@ -21,6 +21,7 @@ pub mod corenet;
 pub mod datasets;
 pub mod export;
 pub mod firmware;
+pub mod fusion;
 pub mod golden;
 pub mod io;
 pub mod metrics;

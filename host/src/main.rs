@@ -63,6 +63,14 @@ enum Command {
     /// encoded once (the core's frame ring); a depth PNG and a picture per frame,
     /// metrics per frame and for the sequence, and a manifest `corrdepth fuse` reads.
     Video(cli::video::VideoArgs),
+    /// Fuse depth maps (ground truth, or the estimates `corrdepth video` wrote) into a
+    /// TSDF volume and write the surface as a coloured PLY mesh.
+    Fuse(cli::fuse::FuseArgs),
+    /// Compare a reconstruction with a reference mesh: accuracy, completeness,
+    /// precision, recall and F-score at a distance threshold.
+    CompareMesh(cli::fuse::CompareMeshArgs),
+    /// Draw meshes side by side from one viewpoint (shaded, PNG).
+    RenderMesh(cli::fuse::RenderMeshArgs),
 }
 
 fn run(command: Command) -> Result<()> {
@@ -79,6 +87,9 @@ fn run(command: Command) -> Result<()> {
         Command::Firmware(args) => cli::firmware::run(&args),
         Command::Bench(args) => cli::bench::run(&args),
         Command::Video(args) => cli::video::run(&args),
+        Command::Fuse(args) => cli::fuse::run(&args),
+        Command::CompareMesh(args) => cli::fuse::compare_mesh(&args),
+        Command::RenderMesh(args) => cli::fuse::render_mesh(&args),
     }
 }
 

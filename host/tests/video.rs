@@ -109,4 +109,72 @@ fn video_streams_every_frame_and_matches_the_one_shot_run() {
             .unwrap();
     assert_eq!(summary["estimated"], 3);
     assert_eq!(summary["keyframes"], 5);
+    fuse_compare_and_render(&scene, &cached, dir.path());
+}
+
+/// `fuse` of the ground truth and of the estimates, `compare-mesh` and
+/// `render-mesh` on them.
+fn fuse_compare_and_render(scene: &Path, video: &Path, dir: &Path) {
+    let (truth, estimate) = (dir.join("truth.ply"), dir.join("estimate.ply"));
+    let picture = dir.join("truth.png");
+    let printed = corrdepth(&[
+        "fuse",
+        "--scene",
+        path(scene),
+        "--out",
+        path(&truth),
+        "--voxel",
+        "0.05",
+        "--picture",
+        path(&picture),
+    ]);
+    assert!(printed.contains("fused 5 frames"), "{printed}");
+    let printed = corrdepth(&[
+        "fuse",
+        "--scene",
+        path(video),
+        "--out",
+        path(&estimate),
+        "--voxel",
+        "0.05",
+    ]);
+    assert!(printed.contains("fused 3 frames"), "{printed}");
+    assert!(std::fs::read(&picture).unwrap().starts_with(b"\x89PNG"));
+    // A mesh against itself: every point matched at distance 0.
+    let json = dir.join("self.json");
+    // Points 5 cm apart: the meshes are coarse (5 cm voxels), and far from each
+    // other, which makes exact nearest-neighbour queries slow in a debug build.
+    let coarse = ["--spacing", "0.05", "--json", path(&json)];
+    corrdepth(&[&["compare-mesh", path(&truth), path(&truth)][..], &coarse].concat());
+    let figures: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    assert_eq!(figures["f_score"], 1.0);
+    assert_eq!(figures["accuracy_m"], 0.0);
+    corrdepth(
+        &[
+            &["compare-mesh", path(&estimate), path(&truth)][..],
+            &coarse,
+        ]
+        .concat(),
+    );
+    let figures: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    let f = figures["f_score"].as_f64().unwrap();
+    let (p, r) = (
+        figures["precision"].as_f64().unwrap(),
+        figures["recall"].as_f64().unwrap(),
+    );
+    assert!(
+        (0.0..=1.0).contains(&f) && (f - 2.0 * p * r / (p + r).max(1e-12)).abs() < 1e-9,
+        "{figures}"
+    );
+    let both = dir.join("both.png");
+    corrdepth(&[
+        "render-mesh",
+        path(&truth),
+        path(&estimate),
+        "--out",
+        path(&both),
+    ]);
+    assert!(std::fs::read(&both).unwrap().starts_with(b"\x89PNG"));
 }

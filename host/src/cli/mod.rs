@@ -8,6 +8,7 @@ pub mod estimate;
 pub mod eval;
 pub mod export;
 pub mod firmware;
+pub mod fuse;
 pub mod golden;
 pub mod import;
 pub mod info;
