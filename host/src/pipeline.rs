@@ -173,12 +173,10 @@ pub struct Outputs {
     pub metrics_json: Option<String>,
 }
 
-/// Encodes an estimate's files.
-pub fn outputs(e: &Estimate) -> Result<Outputs> {
-    let v = &e.view;
-    let (w, h) = (v.width, v.height);
-    let mm: Vec<u16> = e
-        .depth
+/// Depth in metres as the 16-bit PNG's millimetres (0 = no value; saturates at
+/// 65.535 m).
+pub fn millimetres(depth: &[f32]) -> Vec<u16> {
+    depth
         .iter()
         .map(|d| {
             if d.is_finite() && *d > 0.0 {
@@ -187,8 +185,14 @@ pub fn outputs(e: &Estimate) -> Result<Outputs> {
                 0
             }
         })
-        .collect();
-    let depth_png = png_gray16(w, h, &mm)?;
+        .collect()
+}
+
+/// Encodes an estimate's files.
+pub fn outputs(e: &Estimate) -> Result<Outputs> {
+    let v = &e.view;
+    let (w, h) = (v.width, v.height);
+    let depth_png = png_gray16(w, h, &millimetres(&e.depth))?;
     let range = match &v.depth {
         Some(gt) => depth_range(gt),
         None => depth_range(&e.depth),

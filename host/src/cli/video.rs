@@ -26,6 +26,7 @@ use corrdepth_host::io::{
     MANIFEST_VERSION,
 };
 use corrdepth_host::metrics::{compute, Metrics};
+use corrdepth_host::pipeline::millimetres;
 use corrdepth_host::reference::cameras;
 use corrdepth_host::video::{KeyframePolicy, Pose};
 use corrdepth_host::viz::{depth_picture, depth_range, Picture};
@@ -311,19 +312,9 @@ fn write_frame(
         vec![(out.join(format!("{stem}.png")), png_rgb8(w, h, &rgb8)?)];
     let mut metrics = None;
     if let Some(depth) = depth {
-        let millimetres: Vec<u16> = depth
-            .iter()
-            .map(|d| {
-                if d.is_finite() && *d > 0.0 {
-                    (d * 1000.0).round().clamp(0.0, 65535.0) as u16
-                } else {
-                    0
-                }
-            })
-            .collect();
         files.push((
             out.join(format!("{stem}.depth.png")),
-            png_gray16(w, h, &millimetres)?,
+            png_gray16(w, h, &millimetres(depth))?,
         ));
         let range = view
             .depth
