@@ -25,6 +25,12 @@
 //! exposure gain 0.6-1.4, vignetting `1 - v r^2` with `v` in 0-0.4 (`r` = distance to
 //! the image centre over the half-diagonal), a Gaussian blur of sigma 0-1 px and
 //! signal-dependent noise (sigma `0.01 sqrt(x)` on top of the augmentation's).
+//!
+//! # Geometric augmentation
+//! Optionally (`--geometric-augment`) every example, real or synthetic, is mirrored
+//! left-right with probability 1/2 and its whole scene scaled by `s` (log-uniform in
+//! [`SCALE_RANGE`]); see [`geometric_augment`]. Both keep the example exactly
+//! consistent: the same multi-view geometry, seen in a mirror or at another size.
 
 use crate::corenet::to_rgb8;
 use crate::datasets::open_scene;
@@ -141,6 +147,8 @@ pub struct DataMix {
     pub real: Vec<RealSet>,
     /// Sensor effects on synthetic images.
     pub sensor_effects: bool,
+    /// Mirror and scale augmentation ([`geometric_augment`]) on every example.
+    pub geometric: bool,
     /// Photographs on synthetic surfaces ([`crate::synth::generate_with`]).
     pub textures: Option<TextureBank>,
 }
@@ -150,15 +158,23 @@ impl DataMix {
     pub fn example(&self, i: u64) -> Result<Example> {
         let mut mix = Rng::new(self.seed ^ MIX_STREAM, i);
         let total: usize = self.real.iter().map(RealSet::len).sum();
-        if total > 0 && mix.f64() < self.ratio {
-            return self.real_example(&mut mix, total);
-        }
-        let bank = self.textures.as_ref();
-        let mut ex = train_example_with(self.width, self.height, self.views, self.seed, i, bank);
-        if self.sensor_effects {
-            for img in &mut ex.images {
-                sensor_effects(img, self.width, self.height, &mut mix);
+        let mut ex = if total > 0 && mix.f64() < self.ratio {
+            self.real_example(&mut mix, total)?
+        } else {
+            let bank = self.textures.as_ref();
+            let mut ex =
+                train_example_with(self.width, self.height, self.views, self.seed, i, bank);
+            if self.sensor_effects {
+                for img in &mut ex.images {
+                    sensor_effects(img, self.width, self.height, &mut mix);
+                }
             }
+            ex
+        };
+        if self.geometric {
+            let mirror = mix.f64() < 0.5;
+            let scale = mix.range(SCALE_RANGE.0.ln(), SCALE_RANGE.1.ln()).exp();
+            geometric_augment(&mut ex, self.width, mirror, scale);
         }
         Ok(ex)
     }
@@ -194,6 +210,58 @@ impl DataMix {
             *img = augment(&to_rgb8(img), rng);
         }
         Ok(ex)
+    }
+}
+
+/// Range of the scene scale of [`geometric_augment`] (drawn log-uniformly).
+pub const SCALE_RANGE: (f64, f64) = (0.7, 1.4);
+
+/// Mirrors an example left-right (when `mirror`) and scales its scene by `scale`.
+///
+/// Mirror: with `F = diag(-1, 1, 1)` applied to every camera frame and to the world,
+/// an image column `x` becomes `width - 1 - x` (pixel centres at integers), so
+/// `cx' = width - 1 - cx`, and a camera-to-world pose `P = [R | t]` becomes
+/// `F P F` (`R' = F R F` stays a rotation, `t' = F t`). Scale: depth and camera
+/// positions times `scale`; rotations, intrinsics and images unchanged. Either
+/// way every pixel's match in every source moves exactly as the image does.
+pub fn geometric_augment(ex: &mut Example, width: usize, mirror: bool, scale: f64) {
+    if mirror {
+        for img in &mut ex.images {
+            mirror_rows(img, width, 3);
+        }
+        mirror_rows(&mut ex.depth, width, 1);
+        for k in &mut ex.k {
+            k[2] = (width - 1) as f64 - k[2];
+        }
+        for pose in &mut ex.poses {
+            for (i, row) in pose.iter_mut().enumerate().take(3) {
+                for (j, v) in row.iter_mut().enumerate() {
+                    // F P F: flip the sign where exactly one of row and column is x.
+                    if (i == 0) != (j == 0) {
+                        *v = -*v;
+                    }
+                }
+            }
+        }
+    }
+    for pose in &mut ex.poses {
+        for row in pose.iter_mut().take(3) {
+            row[3] *= scale;
+        }
+    }
+    for d in &mut ex.depth {
+        *d = (*d as f64 * scale) as f32;
+    }
+}
+
+/// Reverses every row of an interleaved `channels`-per-pixel image `width` wide.
+fn mirror_rows<T: Copy>(img: &mut [T], width: usize, channels: usize) {
+    for row in img.chunks_exact_mut(width * channels) {
+        for x in 0..width / 2 {
+            for c in 0..channels {
+                row.swap(x * channels + c, (width - 1 - x) * channels + c);
+            }
+        }
     }
 }
 
@@ -264,6 +332,7 @@ mod tests {
             ratio,
             real,
             sensor_effects,
+            geometric: false,
             textures: None,
         }
     }
@@ -283,6 +352,50 @@ mod tests {
         assert_ne!(s.images, b.images);
         assert_eq!((s.depth, s.poses), (b.depth, b.poses));
         assert!(s.images.iter().flatten().all(|v| (0.0..=1.0).contains(v)));
+    }
+
+    /// The mirrored, scaled example's matches are the original's, mirrored: every
+    /// valid pixel `(x, y)` matching `(u, v)` in a source becomes pixel
+    /// `(W-1-x, y)` matching `(W-1-u, v)`. Matches are computed through f32 cameras
+    /// (`cameras`), so they agree to about 1e-5 relative of ~30 px: 1e-3 px.
+    #[test]
+    fn mirror_and_scale_keep_every_match_consistent() {
+        use crate::reference::cameras;
+        use crate::supervision::matches_from_depth;
+        use crate::train::train_example;
+        let (w, h) = (32, 24);
+        let matches = |ex: &Example| {
+            let cams = cameras(&ex.k, &ex.poses).unwrap();
+            let s = &cams.sources[0];
+            matches_from_depth(&ex.depth, w, h, &cams.k_ref, &s.k, &s.rel)
+        };
+        let ex = train_example(w, h, 2, 3, 0);
+        let before = matches(&ex);
+        let mut aug = train_example(w, h, 2, 3, 0);
+        geometric_augment(&mut aug, w, true, 1.3);
+        let after = matches(&aug);
+        let mut checked = 0;
+        for y in 0..h {
+            for x in 0..w {
+                let (i, j) = (y * w + x, y * w + (w - 1 - x));
+                assert!((aug.depth[j] - 1.3 * ex.depth[i]).abs() <= 1e-5 * ex.depth[i]);
+                if before[2 * i].is_finite() {
+                    let u = (w - 1) as f32 - before[2 * i];
+                    assert!((after[2 * j] - u).abs() < 1e-3, "x {x} y {y}");
+                    assert!((after[2 * j + 1] - before[2 * i + 1]).abs() < 1e-3);
+                    checked += 1;
+                }
+            }
+        }
+        assert!(checked > w * h / 2, "{checked}");
+        // Mirroring twice at scale 1 gives the example back.
+        let mut twice = train_example(w, h, 2, 3, 0);
+        geometric_augment(&mut twice, w, true, 1.0);
+        geometric_augment(&mut twice, w, true, 1.0);
+        assert_eq!(
+            (twice.images, twice.depth, twice.poses),
+            (ex.images, ex.depth, ex.poses)
+        );
     }
 
     #[test]

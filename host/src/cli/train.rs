@@ -82,6 +82,11 @@ pub struct MixArgs {
     /// Camera effects (exposure, vignetting, blur, noise) on the synthetic images.
     #[arg(long)]
     sensor_effects: bool,
+    /// Geometric augmentation on every example: a left-right mirror (half the
+    /// examples) and a scale of the whole scene, depth and camera positions, by
+    /// 0.7-1.4 (images unchanged, geometry consistent).
+    #[arg(long)]
+    geometric_augment: bool,
     /// A real validation scene; repeat for several. Validation on them is written to
     /// val-real.csv, and the checkpoint with the lowest mean AbsRel over them is kept
     /// as best.safetensors (checkpoints are chosen on validation data only).
@@ -129,6 +134,9 @@ impl MixArgs {
         if self.sensor_effects {
             text += " sensor_effects";
         }
+        if self.geometric_augment {
+            text += " geometric_augment";
+        }
         if self.photo_textures {
             let dirs: Vec<String> = self
                 .texture_dir
@@ -161,6 +169,9 @@ impl MixArgs {
         }
         if self.sensor_effects {
             text += " --sensor-effects";
+        }
+        if self.geometric_augment {
+            text += " --geometric-augment";
         }
         if self.photo_textures {
             text += " --photo-textures";
@@ -471,6 +482,7 @@ fn data_mix(args: &TrainArgs, spec: &Spec) -> Result<DataMix> {
         ratio: mix.real_ratio,
         real,
         sensor_effects: mix.sensor_effects,
+        geometric: mix.geometric_augment,
         textures,
     })
 }
