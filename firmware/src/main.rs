@@ -4,11 +4,16 @@
 //! - Weights (`fixtures/weights/tiny-q8.cdw`), the scene's images and cameras
 //!   (`fixtures/golden/scene_000042/input.bin`) and its ground-truth depth are in
 //!   flash (`include_bytes!`).
-//! - The arena is a `static` of exactly `Engine::arena_len(&Spec::TINY, Q8)` bytes.
+//! - The arena is a `static` of exactly `Stream::arena_len(&Spec::TINY, Q8, 2)`
+//!   bytes: a streaming ring of two encoded frames plus the engine's arena (the
+//!   one-shot run uses the same buffer).
 //! - Prints over semihosting: the digest of the depth buffer (FNV-1a 64 of its
 //!   little-endian f32 bytes, the same as the host's `q8.digest`), AbsRel against
 //!   the ground truth, instructions per stage, instructions per multiply-accumulate
-//!   of the q8 3x3 convolution (DSP and scalar kernels), sizes and the peak stack.
+//!   of the q8 3x3 convolution (DSP and scalar kernels), sizes and the peak stack;
+//!   then the same frame streamed (its two sources encoded beforehand into the
+//!   ring): the instructions of that frame alone and its digest, which must equal
+//!   the one-shot digest.
 //!   With the `defmt` feature the same lines go out as defmt frames (decode them
 //!   with `defmt-print -e <ELF>`).
 //!
@@ -22,7 +27,8 @@
 
 use core::fmt::Write as _;
 use core::ptr::{addr_of, addr_of_mut};
-use corrdepth_core::engine::{Input, Tap, Taps};
+use corrdepth_core::engine::stream::Stream;
+use corrdepth_core::engine::{Input, NoTaps, Tap, Taps};
 use corrdepth_core::fixture;
 use corrdepth_core::nn::conv::conv_q8_scratch_len;
 use corrdepth_core::nn::{conv_q8, ConvShape, Part, QOut, Requant};
@@ -42,7 +48,9 @@ static GT: &Aligned<[u8]> = &Aligned(*include_bytes!(
 
 const W: usize = 160;
 const H: usize = 128;
-const ARENA_LEN: usize = Engine::arena_len(&Spec::TINY, Precision::Q8);
+/// Frames the streaming ring holds.
+const KEYFRAMES: usize = 2;
+const ARENA_LEN: usize = Stream::arena_len(&Spec::TINY, Precision::Q8, KEYFRAMES);
 
 static mut ARENA: [u8; ARENA_LEN] = [0; ARENA_LEN];
 static mut DEPTH: [f32; W * H] = [0.0; W * H];
@@ -309,6 +317,39 @@ fn run() -> Result<(), &'static str> {
     say!("weights bytes: {}", WEIGHTS.0.len());
     say!("arena bytes: {} (plan {})", ARENA_LEN, st.arena_used);
     say!("peak stack bytes: {}", peak_stack());
+    stream(engine, &fixture, arena, depth)
+}
+
+/// The fixture's reference frame streamed: its sources encoded into the ring
+/// first (as earlier frames of a video would have been), then the frame itself.
+fn stream(
+    engine: &Engine<'_>,
+    fixture: &fixture::FixtureInput<'_>,
+    arena: &mut [u8],
+    depth: &mut [f32],
+) -> Result<(), &'static str> {
+    let mut ring = Stream::new(engine, arena, KEYFRAMES).map_err(|_| "stream arena")?;
+    let images = &fixture.images;
+    let t0 = ticks();
+    ring.add(1, images[1]).map_err(|_| "stream add")?;
+    ring.add(2, images[2]).map_err(|_| "stream add")?;
+    let t1 = ticks();
+    ring.estimate(
+        images[0],
+        &fixture.cameras,
+        &[1, 2],
+        Some(3),
+        depth,
+        &mut NoTaps,
+    )
+    .map_err(|_| "stream estimate")?;
+    let t2 = ticks();
+    say!("stream digest: {:016x}", fixture::digest(depth));
+    say!("instructions per streamed frame: {}", insns(t1, t2));
+    say!(
+        "instructions to encode a source frame: {}",
+        insns(t0, t1) / 2
+    );
     Ok(())
 }
 

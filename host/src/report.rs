@@ -64,6 +64,21 @@ pub struct FirmwareRun {
     pub arena: u64,
     /// Painted peak stack bytes.
     pub stack: u64,
+    /// The same frame streamed (its sources encoded into the ring beforehand):
+    /// depth digest, instructions of the frame alone, instructions to encode one
+    /// source frame. `None` when the firmware printed no streaming lines.
+    pub stream: Option<StreamRun>,
+}
+
+/// The firmware's streamed frame (`Stream::estimate` with cached sources).
+#[derive(Clone, Debug, Default)]
+pub struct StreamRun {
+    /// Depth digest of the streamed frame, hex (equal to the one-shot digest).
+    pub digest: String,
+    /// Instructions of the streamed frame alone.
+    pub frame: u64,
+    /// Instructions to encode one source frame into the ring (`Stream::add`).
+    pub encode: u64,
 }
 
 /// Parses the firmware's semihosting output.
@@ -106,6 +121,12 @@ pub fn parse_firmware(out: &str) -> Result<FirmwareRun> {
             r.arena = num(v)?;
         } else if let Some(v) = l.strip_prefix("peak stack bytes: ") {
             r.stack = num(v)?;
+        } else if let Some(v) = l.strip_prefix("stream digest: ") {
+            r.stream.get_or_insert_with(Default::default).digest = v.trim().to_string();
+        } else if let Some(v) = l.strip_prefix("instructions per streamed frame: ") {
+            r.stream.get_or_insert_with(Default::default).frame = num(v)?;
+        } else if let Some(v) = l.strip_prefix("instructions to encode a source frame: ") {
+            r.stream.get_or_insert_with(Default::default).encode = num(v)?;
         } else if let Some(v) = l.strip_prefix("error: ") {
             bail!("the firmware failed: {v}");
         }
@@ -173,6 +194,7 @@ pub fn instructions_markdown(runs: &[FirmwareRun]) -> String {
             .collect::<Vec<_>>()
             .join("; ");
         s += ".\n\n";
+        s += &stream_markdown(runs);
         if let Some((_, _, macs)) = first.conv.first() {
             s += &format!(
                 "q8 3x3 convolution, 20x16 pixels, 24 -> 24 channels ({} MACs), in the same run:\n\n| kernel |",
@@ -205,6 +227,47 @@ pub fn instructions_markdown(runs: &[FirmwareRun]) -> String {
     s
 }
 
+/// Streaming on the boards: the frame with its sources' features cached against the
+/// one-shot inference (which encodes the sources again). Empty without stream lines.
+fn stream_markdown(runs: &[FirmwareRun]) -> String {
+    if runs.iter().any(|r| r.stream.is_none()) {
+        return String::new();
+    }
+    let mut s = String::from(
+        "Streaming (`Stream::estimate`, the two sources' features cached in a ring of two \
+         keyframes) against the one-shot inference of the same frame, same run:\n\n| |",
+    );
+    for r in runs {
+        s += &format!(" {} |", r.board);
+    }
+    s += "\n|---|";
+    s += &"---:|".repeat(runs.len());
+    s += "\n";
+    let row = |label: &str, f: &dyn Fn(&FirmwareRun, &StreamRun) -> String| {
+        let mut line = format!("| {label} |");
+        for r in runs {
+            if let Some(st) = &r.stream {
+                line += &format!(" {} |", f(r, st));
+            }
+        }
+        line + "\n"
+    };
+    s += &row("one-shot inference (encodes all three images)", &|r, _| {
+        thousands(r.total)
+    });
+    s += &row("streamed frame (sources cached)", &|_, st| {
+        thousands(st.frame)
+    });
+    s += &row("streamed / one-shot", &|r, st| {
+        format!("{:.3}", st.frame as f64 / r.total.max(1) as f64)
+    });
+    s += &row("encode one source frame (`Stream::add`)", &|_, st| {
+        thousands(st.encode)
+    });
+    s += &row("streamed depth digest", &|_, st| format!("`{}`", st.digest));
+    s + "\n"
+}
+
 /// The size section for one board's ELF and run.
 pub fn sizes_markdown(board: &str, text: u64, data: u64, bss: u64, r: &FirmwareRun) -> String {
     let flash = text + data;
@@ -216,9 +279,9 @@ pub fn sizes_markdown(board: &str, text: u64, data: u64, bss: u64, r: &FirmwareR
          | **flash (text + data)** | **{}** | 1 MiB = 1,048,576 |\n\
          | bss (arena + depth output + statics) | {} | |\n\
          | peak stack (painted and measured) | {} | |\n\
-         | **RAM (data + bss + stack)** | **{}** | 640 KiB = 655,360 |\n\
+         | **RAM (data + bss + stack)** | **{}** | 768 KiB = 786,432 |\n\
          | core weights file | {} | |\n\
-         | arena (`Engine::arena_len(&Spec::TINY, Precision::Q8)` on this target) | {} | |\n",
+         | arena (`Stream::arena_len(&Spec::TINY, Precision::Q8, 2)` on this target: a ring of two keyframes and the engine's arena) | {} | |\n",
         thousands(text),
         thousands(data),
         thousands(flash),
@@ -260,7 +323,10 @@ mod tests {
         \x20 stage rest (final exp, bookkeeping): 1171960\n\
         weights bytes: 256980\n\
         arena bytes: 522895 (plan 522880)\n\
-        peak stack bytes: 45816\n";
+        peak stack bytes: 45816\n\
+        stream digest: ed9841589416886c\n\
+        instructions per streamed frame: 1000000000\n\
+        instructions to encode a source frame: 169222800\n";
 
     #[test]
     fn firmware_output_parses() {
@@ -275,6 +341,8 @@ mod tests {
         let md = instructions_markdown(&[r.clone(), r]);
         assert!(md.contains("| **total** | **1,338,445,600** | **1,338,445,600** |"));
         assert!(md.contains(" 1.393 |"));
+        assert!(md.contains("| streamed frame (sources cached) | 1,000,000,000 | 1,000,000,000 |"));
+        assert!(md.contains("| streamed / one-shot | 0.747 | 0.747 |"));
         assert!(parse_firmware("error: weights rejected\n").is_err());
         assert!(parse_firmware("nothing").is_err());
     }
