@@ -287,8 +287,12 @@ impl Layer {
     /// `paper` needs about 1e12 per inference).
     pub const fn macs_once(&self, spec: &Spec) -> u64 {
         let div = if self.out_div == 0 { 1 } else { self.out_div };
-        let px = ((spec.width as usize / div) * (spec.height as usize / div)) as u64;
-        px * (self.cout as u64) * (self.cin as u64) * (self.kh as u64) * (self.kw as u64)
+        let px = (spec.width as u64 / div as u64) * (spec.height as u64 / div as u64);
+        // Saturating: any spec the type can hold gives a count, never a wrap
+        // (65535^2 pixels x 65535^2 channels x 7^2 taps is past u64).
+        px.saturating_mul(self.cout as u64)
+            .saturating_mul(self.cin as u64)
+            .saturating_mul(self.kh as u64 * self.kw as u64)
     }
 
     /// Multiply-accumulates per inference.
@@ -299,7 +303,7 @@ impl Layer {
             Runs::PerFlowStep => spec.views as u64 * spec.flow_iters as u64,
             Runs::PerDepthStep => spec.depth_iters as u64,
         };
-        self.macs_once(spec) * times
+        self.macs_once(spec).saturating_mul(times)
     }
 
     /// The stage a layer belongs to: the part of its name before the first dot.
@@ -575,6 +579,33 @@ mod tests {
         // 2048x2048, 2 views: 256x256 at 1/8, pyramids of 2 x 65536 x 87382 x 4
         // bytes = 45.8 GB: fine on 64-bit, refused on 32-bit targets.
         assert_eq!(largest.validate().is_ok(), usize::BITS == 64);
+    }
+
+    /// The count is exact where it fits (tiny's stem by hand) and saturates, never
+    /// wraps or panics, for the largest spec the type can hold.
+    #[test]
+    fn macs_are_exact_or_saturate() {
+        let s = Spec::TINY;
+        let stem = layer(&s, "fnet.stem").unwrap();
+        let by_hand = (s.width as u64 / stem.out_div.max(1) as u64)
+            * (s.height as u64 / stem.out_div.max(1) as u64)
+            * stem.cout as u64
+            * stem.cin as u64
+            * (stem.kh as u64 * stem.kw as u64);
+        assert_eq!(stem.macs_once(&s), by_hand);
+        assert_eq!(stem.macs(&s), by_hand * (s.views as u64 + 1));
+        let huge = Spec {
+            width: u16::MAX,
+            height: u16::MAX,
+            enc: [u16::MAX; 3],
+            feat: u16::MAX,
+            hidden: u16::MAX,
+            views: u8::MAX,
+            flow_iters: u8::MAX,
+            depth_iters: u8::MAX,
+            ..Spec::TINY
+        };
+        assert!(layers(&huge).iter().any(|l| l.macs(&huge) == u64::MAX));
     }
 
     #[test]

@@ -555,6 +555,21 @@ fn zero_sized_maps_and_overflowing_features_are_errors() {
         p.build(&big, &big, Scales::Measure, Kernel::Scalar, &mut scratch),
         Err(Error::BadParameter { .. })
     ));
+    // Correlations that f32 holds but f16 rounds to infinity: d = 1, so c = e^2.
+    // 255^2 = 65025 is stored (finite); 256^2 = 65536 >= 65520 is refused, with
+    // both kernels, where the f16 pyramid used to store inf and return Ok.
+    let mut hdata = vec![half::f16::ZERO; CorrPyramid::<half::f16>::storage_len(s)];
+    let mut hp = CorrPyramid::new(s, &mut hdata).unwrap();
+    for kernel in [Kernel::Scalar, Kernel::Simd] {
+        let fits = vec![255.0f32; 4];
+        hp.build(&fits, &fits, Scales::Measure, kernel, &mut scratch)
+            .unwrap();
+        let over = vec![256.0f32; 4];
+        match hp.build(&over, &over, Scales::Measure, kernel, &mut scratch) {
+            Err(Error::BadParameter { what }) => assert!(what.contains("f16"), "{what}"),
+            other => panic!("{kernel:?}: {other:?}"),
+        }
+    }
     // An infinite max_depth is refused (it would let inf through as a depth).
     let cfg = TriangulationConfig {
         max_depth: f32::INFINITY,

@@ -172,40 +172,149 @@ pub fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
     write_all_atomic(&[(path.to_path_buf(), bytes)])
 }
 
-/// Writes several files as one step: every file goes to a temporary name first, and
-/// only when all are written are they renamed into place; on failure the temporary
-/// files are removed and no target is touched.
+/// Writes several files as one step, all or nothing: every file goes to a
+/// temporary name first (`.NAME.tmpPID` beside it); when all are written, each
+/// existing target is moved aside (`.NAME.oldPID`) and the new file renamed into
+/// place. If any step fails, the files already placed are taken out again and the
+/// old ones moved back, so every target keeps its old content (or stays absent),
+/// and no temporary file is left. Temporary and set-aside files of the same names
+/// that a killed writer left behind (its process gone) are cleaned up first: a
+/// set-aside file whose target is missing is moved back, the rest removed.
 pub fn write_all_atomic(files: &[(PathBuf, &[u8])]) -> Result<()> {
-    let mut tmps: Vec<(PathBuf, PathBuf)> = Vec::new();
+    let pid = std::process::id();
+    let mut staged: Vec<Staged> = Vec::new();
     let result = (|| -> Result<()> {
         for (path, bytes) in files {
-            let dir = path
-                .parent()
-                .filter(|p| !p.as_os_str().is_empty())
-                .unwrap_or(Path::new("."));
-            fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
-            let name = path
-                .file_name()
-                .map(|n| n.to_string_lossy().into_owned())
-                .unwrap_or_default();
-            let tmp = dir.join(format!(".{name}.tmp{}", std::process::id()));
-            tmps.push((tmp.clone(), path.clone()));
+            let (dir, name) = split_target(path);
+            fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+            clean_orphans(&dir, &name)?;
+            let tmp = dir.join(format!(".{name}.tmp{pid}"));
+            staged.push(Staged {
+                tmp: tmp.clone(),
+                aside: dir.join(format!(".{name}.old{pid}")),
+                path: path.clone(),
+                had_old: false,
+                placed: false,
+            });
             let mut f = fs::File::create(&tmp)
                 .with_context(|| format!("cannot write {}", tmp.display()))?;
-            f.write_all(bytes)?;
-            f.sync_all()?;
+            f.write_all(bytes)
+                .and_then(|()| f.sync_all())
+                .with_context(|| format!("cannot write {} (disk full?)", path.display()))?;
         }
-        for (tmp, path) in &tmps {
-            fs::rename(tmp, path).with_context(|| format!("cannot write {}", path.display()))?;
+        for st in &mut staged {
+            st.place()?;
         }
         Ok(())
     })();
-    if result.is_err() {
-        for (tmp, _) in &tmps {
-            let _ = fs::remove_file(tmp);
+    match &result {
+        Ok(()) => {
+            for st in &staged {
+                let _ = fs::remove_file(&st.aside);
+            }
+        }
+        Err(_) => {
+            for st in staged.iter().rev() {
+                st.undo();
+            }
         }
     }
     result
+}
+
+/// One file of [`write_all_atomic`] on its way into place.
+struct Staged {
+    tmp: PathBuf,
+    aside: PathBuf,
+    path: PathBuf,
+    had_old: bool,
+    placed: bool,
+}
+
+impl Staged {
+    /// Moves the old target aside (if any) and the temporary file into place.
+    fn place(&mut self) -> Result<()> {
+        if fs::symlink_metadata(&self.path).is_ok_and(|m| m.is_file()) {
+            fs::rename(&self.path, &self.aside)
+                .with_context(|| format!("cannot replace {}", self.path.display()))?;
+            self.had_old = true;
+        }
+        fs::rename(&self.tmp, &self.path)
+            .with_context(|| format!("cannot write {}", self.path.display()))?;
+        self.placed = true;
+        Ok(())
+    }
+
+    /// Undoes [`Staged::place`] as far as it went, and removes the temporary file.
+    fn undo(&self) {
+        if self.placed {
+            let _ = fs::remove_file(&self.path);
+        }
+        if self.had_old {
+            let _ = fs::rename(&self.aside, &self.path);
+        }
+        let _ = fs::remove_file(&self.tmp);
+    }
+}
+
+/// The folder (`.` for a bare name) and file name of a target path.
+fn split_target(path: &Path) -> (PathBuf, String) {
+    let dir = path
+        .parent()
+        .filter(|p| !p.as_os_str().is_empty())
+        .unwrap_or(Path::new("."));
+    let name = path
+        .file_name()
+        .map(|n| n.to_string_lossy().into_owned())
+        .unwrap_or_default();
+    (dir.to_path_buf(), name)
+}
+
+/// Removes the `.NAME.tmpPID` files of `name` in `dir` whose writer is gone, and
+/// puts back a `.NAME.oldPID` whose target is missing (a writer killed between
+/// its renames); other set-aside files of dead writers are removed.
+fn clean_orphans(dir: &Path, name: &str) -> Result<()> {
+    let Ok(entries) = fs::read_dir(dir) else {
+        return Ok(());
+    };
+    let target = dir.join(name);
+    for entry in entries.flatten() {
+        let file = entry.file_name().to_string_lossy().into_owned();
+        let Some(rest) = file.strip_prefix(&format!(".{name}.")) else {
+            continue;
+        };
+        let (kind, pid) = rest.split_at(rest.len().min(3));
+        let Ok(pid) = pid.parse::<u32>() else {
+            continue;
+        };
+        if !matches!(kind, "tmp" | "old") || !writer_gone(pid, &entry.path()) {
+            continue;
+        }
+        let path = entry.path();
+        if kind == "old" && !target.exists() {
+            fs::rename(&path, &target)
+        } else {
+            fs::remove_file(&path)
+        }
+        .with_context(|| format!("cannot clean up {}", path.display()))?;
+    }
+    Ok(())
+}
+
+/// Whether the process `pid` that wrote `file` is gone: not this process, and no
+/// `/proc/PID` (Linux); where there is no `/proc`, when the file is a day old.
+fn writer_gone(pid: u32, file: &Path) -> bool {
+    if pid == std::process::id() {
+        return false;
+    }
+    if Path::new("/proc/self").exists() {
+        return !Path::new("/proc").join(pid.to_string()).exists();
+    }
+    fs::metadata(file)
+        .and_then(|m| m.modified())
+        .ok()
+        .and_then(|t| t.elapsed().ok())
+        .is_some_and(|age| age.as_secs() > 24 * 3600)
 }
 
 /// Encodes an 8-bit RGB image as PNG.
@@ -584,6 +693,57 @@ impl View {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A rename that fails part-way (the third target is a folder) leaves every
+    /// target as it was and no temporary or set-aside file; orphans of a dead
+    /// writer are cleaned up by the next write (a set-aside file with its target
+    /// missing is put back).
+    #[test]
+    fn multi_file_writes_are_all_or_nothing_and_orphans_are_cleaned() {
+        let tmp = tempfile::tempdir().unwrap();
+        let d = tmp.path();
+        let (a, b, c) = (d.join("a.png"), d.join("b.png"), d.join("c.json"));
+        fs::write(&a, b"old a").unwrap();
+        fs::write(&b, b"old b").unwrap();
+        fs::create_dir(&c).unwrap();
+        let files = [
+            (a.clone(), &b"new a"[..]),
+            (b.clone(), &b"new b"[..]),
+            (c.clone(), &b"new c"[..]),
+        ];
+        let err = write_all_atomic(&files).unwrap_err();
+        assert!(format!("{err:#}").contains("c.json"), "{err:#}");
+        assert_eq!(fs::read(&a).unwrap(), b"old a");
+        assert_eq!(fs::read(&b).unwrap(), b"old b");
+        let names = |d: &Path| -> Vec<String> {
+            let mut v: Vec<String> = fs::read_dir(d)
+                .unwrap()
+                .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+                .collect();
+            v.sort();
+            v
+        };
+        assert_eq!(names(d), ["a.png", "b.png", "c.json"]);
+        fs::remove_dir(&c).unwrap();
+        write_all_atomic(&files).unwrap();
+        assert_eq!(fs::read(&c).unwrap(), b"new c");
+        // A dead writer's leftovers: a temporary file, a set-aside file whose target
+        // is there, and one whose target is missing.
+        let dead = u32::MAX - 1;
+        fs::write(d.join(format!(".a.png.tmp{dead}")), b"half").unwrap();
+        fs::write(d.join(format!(".a.png.old{dead}")), b"older a").unwrap();
+        fs::remove_file(d.join("b.png")).unwrap();
+        fs::write(d.join(format!(".b.png.old{dead}")), b"old b").unwrap();
+        write_atomic(&a, b"newer a").unwrap();
+        write_atomic(&d.join("b.txt"), b"x").unwrap();
+        // Only the written name's orphans are touched: b.png's set-aside file stays.
+        let aside = format!(".b.png.old{dead}");
+        assert_eq!(names(d), [aside.as_str(), "a.png", "b.txt", "c.json"]);
+        assert_eq!(fs::read(&a).unwrap(), b"newer a");
+        clean_orphans(d, "b.png").unwrap();
+        assert_eq!(fs::read(&b).unwrap(), b"old b");
+        assert_eq!(names(d), ["a.png", "b.png", "b.txt", "c.json"]);
+    }
 
     #[test]
     fn npy_round_trip() {

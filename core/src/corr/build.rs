@@ -25,8 +25,9 @@
 //! values differ from the scalar kernel's by a few ulps of `sum |e_c f_c| / sqrt(d)`;
 //! after f16 rounding or int8 quantization that can move a value by one step.
 //!
-//! A correlation that overflows f32 (features of magnitude ~1e19) is reported as
-//! [`Error::BadParameter`], never stored.
+//! A correlation that overflows f32 (features of magnitude ~1e19), or in an f16
+//! pyramid reaches 65520 (which f16 rounds to infinity), is reported as
+//! [`Error::BadParameter`], never stored ([`CorrElem::OVERFLOW`]).
 
 use super::{CorrElem, CorrPyramid, Shape, LEVELS};
 use crate::error::{check_len, Error};
@@ -137,7 +138,7 @@ impl<'a, T: CorrElem> CorrPyramid<'a, T> {
                     let mut p0 = 0;
                     while p0 < s.pixels() {
                         let nrows = rows.min(s.pixels() - p0);
-                        ctx.block_checked(p0, nrows, apack, block)?;
+                        ctx.block_checked(p0, nrows, apack, block, T::OVERFLOW)?;
                         for r in 0..nrows {
                             let row = &block[r * s.row_len()..(r + 1) * s.row_len()];
                             for (l, m) in maxabs.iter_mut().enumerate() {
@@ -156,7 +157,7 @@ impl<'a, T: CorrElem> CorrPyramid<'a, T> {
         let mut p0 = 0;
         while p0 < s.pixels() {
             let nrows = rows.min(s.pixels() - p0);
-            ctx.block_checked(p0, nrows, apack, block)?;
+            ctx.block_checked(p0, nrows, apack, block, T::OVERFLOW)?;
             for r in 0..nrows {
                 let src = &block[r * s.row_len()..(r + 1) * s.row_len()];
                 let dst = &mut self.data[(p0 + r) * s.row_len()..(p0 + r + 1) * s.row_len()];
@@ -211,24 +212,25 @@ impl Ctx<'_> {
         }
     }
 
-    /// [`Ctx::block`], then a check that all its values are finite.
+    /// [`Ctx::block`], then a check that every value is below `overflow.0` in
+    /// magnitude (so finite after conversion to the storage type; NaN fails too),
+    /// else the error `overflow.1` ([`CorrElem::OVERFLOW`]).
     fn block_checked(
         &self,
         p0: usize,
         nrows: usize,
         apack: &mut [[f32; MR]],
         block: &mut [f32],
+        overflow: (f32, &'static str),
     ) -> Result<(), Error> {
         self.block(p0, nrows, apack, block);
         if block[..nrows * self.s.row_len()]
             .iter()
-            .all(|v| v.is_finite())
+            .all(|v| libm::fabsf(*v) < overflow.0)
         {
             Ok(())
         } else {
-            Err(Error::BadParameter {
-                what: "correlation overflows f32 (features too large)",
-            })
+            Err(Error::BadParameter { what: overflow.1 })
         }
     }
 }

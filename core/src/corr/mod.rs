@@ -155,6 +155,13 @@ impl Shape {
 pub trait CorrElem: Element {
     /// True for the quantized type (int8), whose scales matter.
     const QUANTIZED: bool;
+    /// The smallest f32 magnitude this type cannot store finitely (f16: 65520,
+    /// which rounds to infinity; f32: infinity; int8 saturates, so infinity), and
+    /// the error when a correlation reaches it ([`CorrPyramid::build`]).
+    const OVERFLOW: (f32, &'static str) = (
+        f32::INFINITY,
+        "correlation overflows f32 (features too large)",
+    );
     /// Converts an f32 correlation, given `inv_scale = 1 / scale_l`.
     fn quantize(v: f32, inv_scale: f32) -> Self;
     /// Converts back: `value = q * scale` for int8, exact widening for floats.
@@ -197,6 +204,10 @@ impl CorrElem for f32 {
 /// target has them, bit-identical software otherwise).
 impl CorrElem for f16 {
     const QUANTIZED: bool = false;
+    const OVERFLOW: (f32, &'static str) = (
+        65520.0,
+        "correlation exceeds the f16 range (|c| >= 65520 rounds to infinity; features too large)",
+    );
     #[inline]
     fn quantize(v: f32, _: f32) -> f16 {
         f16::from_f32(v)
