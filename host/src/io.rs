@@ -28,7 +28,7 @@
 //!   dataset's original files instead of copying them.
 //! - `seed` is present for synthetic scenes only.
 
-use anyhow::{bail, Context, Result};
+use anyhow::{bail, ensure, Context, Result};
 use corrdepth_core::geometry::{scale_coord, unscale_coord};
 use serde::{Deserialize, Serialize};
 use std::fs;
@@ -164,6 +164,14 @@ impl Manifest {
         }
         Ok(())
     }
+}
+
+/// Whether `bytes` start as a JPEG (SOI marker `FF D8`) but lack the end-of-image
+/// marker `FF D9` in their last 64 bytes (a file cut short; writers may append a
+/// few padding bytes after the marker, hence the window).
+pub fn is_truncated_jpeg(bytes: &[u8]) -> bool {
+    let tail = &bytes[bytes.len().saturating_sub(64)..];
+    bytes.starts_with(&[0xFF, 0xD8]) && !tail.windows(2).any(|w| w == [0xFF, 0xD9])
 }
 
 /// Writes `bytes` to `path` atomically: a temporary file in the same folder, then
@@ -341,7 +349,14 @@ pub fn png_gray16(width: usize, height: usize, v: &[u16]) -> Result<Vec<u8>> {
 
 /// Reads an image (PNG, JPEG, ...) as 8-bit RGB: `(width, height, rgb)`.
 pub fn read_rgb8(path: &Path) -> Result<(usize, usize, Vec<u8>)> {
-    let img = image::open(path)
+    let bytes = fs::read(path).with_context(|| format!("cannot read image {}", path.display()))?;
+    ensure!(
+        !is_truncated_jpeg(&bytes),
+        "image {} is a truncated JPEG (no end-of-image marker): the decoder would fill \
+         the missing rows with grey",
+        path.display()
+    );
+    let img = image::load_from_memory(&bytes)
         .with_context(|| format!("cannot read image {}", path.display()))?
         .to_rgb8();
     Ok((img.width() as usize, img.height() as usize, img.into_raw()))
@@ -554,6 +569,14 @@ pub struct View {
 pub fn load_view(m: &Manifest, dir: &Path, i: usize) -> Result<View> {
     let f = m.frames.get(i).with_context(|| format!("no frame {i}"))?;
     let (w, h, rgb) = read_rgb8(&dir.join(&f.image))?;
+    ensure!(
+        (w, h) == (m.width, m.height),
+        "frame {i}: the image {} is {w}x{h} but the manifest says {}x{} (its intrinsics are \
+         for that size)",
+        f.image,
+        m.width,
+        m.height
+    );
     let depth = match &f.depth {
         Some(p) => {
             let (dw, dh, mut d) = read_depth(&dir.join(p), f.depth_scale, f.depth_invalid)?;
@@ -693,6 +716,31 @@ impl View {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// A JPEG cut short is an error naming the file; the whole file reads.
+    #[test]
+    fn truncated_jpegs_are_refused() {
+        let tmp = tempfile::tempdir().unwrap();
+        let img =
+            image::RgbImage::from_fn(32, 24, |x, y| image::Rgb([x as u8 * 8, y as u8 * 10, 7]));
+        let mut jpeg = Vec::new();
+        img.write_to(
+            &mut std::io::Cursor::new(&mut jpeg),
+            image::ImageFormat::Jpeg,
+        )
+        .unwrap();
+        assert!(!is_truncated_jpeg(&jpeg));
+        let whole = tmp.path().join("whole.jpg");
+        fs::write(&whole, &jpeg).unwrap();
+        assert_eq!(read_rgb8(&whole).unwrap().0, 32);
+        let cut = tmp.path().join("cut.jpg");
+        fs::write(&cut, &jpeg[..jpeg.len() * 2 / 3]).unwrap();
+        let err = format!("{:#}", read_rgb8(&cut).unwrap_err());
+        assert!(
+            err.contains("truncated JPEG") && err.contains("cut.jpg"),
+            "{err}"
+        );
+    }
 
     /// A rename that fails part-way (the third target is a folder) leaves every
     /// target as it was and no temporary or set-aside file; orphans of a dead

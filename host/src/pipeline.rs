@@ -27,6 +27,8 @@ pub struct Estimate {
     pub full_depths: Vec<Vec<f32>>,
     /// Per-stage metrics (when the reference has ground truth).
     pub metrics: Option<StageMetrics>,
+    /// The tuple's [`geometry_warnings`] (empty from [`estimate_views`]).
+    pub warnings: Vec<String>,
 }
 
 /// Metrics of the final depth and of the intermediate stages.
@@ -53,6 +55,53 @@ pub enum Net<'a> {
 
 /// The reference view and its sources of tuple `t`, fitted to the spec's size.
 pub fn load_tuple(m: &Manifest, dir: &Path, t: usize, spec: &Spec) -> Result<Vec<View>> {
+    load_tuple_views(m, dir, t, spec).map(|(views, _)| views)
+}
+
+/// Shortest baseline between a source camera and the reference, metres, below
+/// which a tuple is warned about: no parallax to measure depth from.
+pub const MIN_BASELINE: f64 = 1e-3;
+
+/// What is wrong, though not fatal, with a tuple's geometry: a source that is the
+/// reference frame itself, or a source camera within [`MIN_BASELINE`] of the
+/// reference's centre (poses camera-to-world: the centre is the translation).
+pub fn geometry_warnings(m: &Manifest, t: usize, views: &[View]) -> Vec<String> {
+    let Some(tuple) = m.tuples.get(t) else {
+        return Vec::new();
+    };
+    let centre = |v: &View| [v.pose[0][3], v.pose[1][3], v.pose[2][3]];
+    let reference = views.first().map(centre).unwrap_or_default();
+    let mut out = Vec::new();
+    for (i, (v, &frame)) in views.iter().skip(1).zip(&tuple.sources).enumerate() {
+        let c = centre(v);
+        let baseline = (0..3)
+            .map(|a| (c[a] - reference[a]).powi(2))
+            .sum::<f64>()
+            .sqrt();
+        if frame == tuple.reference {
+            out.push(format!(
+                "tuple {t}: source {} is the reference frame itself ({frame})",
+                i + 1
+            ));
+        } else if baseline < MIN_BASELINE {
+            out.push(format!(
+                "tuple {t}: source {} (frame {frame}) is {:.2} mm from the reference camera: \
+                 no baseline, so no parallax to measure depth from",
+                i + 1,
+                baseline * 1e3
+            ));
+        }
+    }
+    out
+}
+
+/// [`load_tuple`] and the tuple's [`geometry_warnings`].
+fn load_tuple_views(
+    m: &Manifest,
+    dir: &Path,
+    t: usize,
+    spec: &Spec,
+) -> Result<(Vec<View>, Vec<String>)> {
     let tuple = m
         .tuples
         .get(t)
@@ -64,10 +113,12 @@ pub fn load_tuple(m: &Manifest, dir: &Path, t: usize, spec: &Spec) -> Result<Vec
         tuple.sources.len()
     );
     let (ww, hh) = (spec.width as usize, spec.height as usize);
-    std::iter::once(tuple.reference)
+    let views = std::iter::once(tuple.reference)
         .chain(tuple.sources.iter().copied().take(nv))
         .map(|i| Ok(load_view(m, dir, i)?.fit(ww, hh)))
-        .collect()
+        .collect::<Result<Vec<_>>>()?;
+    let warnings = geometry_warnings(m, t, &views);
+    Ok((views, warnings))
 }
 
 impl Net<'_> {
@@ -82,8 +133,10 @@ impl Net<'_> {
 
 /// Runs `net` on tuple `t` of a scene folder.
 pub fn estimate(m: &Manifest, dir: &Path, t: usize, net: &mut Net<'_>) -> Result<Estimate> {
-    let views = load_tuple(m, dir, t, &net.spec()?)?;
-    estimate_views(views, net)
+    let (views, warnings) = load_tuple_views(m, dir, t, &net.spec()?)?;
+    let mut e = estimate_views(views, net)?;
+    e.warnings = warnings;
+    Ok(e)
 }
 
 /// Runs `net` on loaded views (reference first, fitted to the spec's size as
@@ -136,6 +189,7 @@ pub fn estimate_views(views: Vec<View>, net: &mut Net<'_>) -> Result<Estimate> {
             (depth, low, Vec::new())
         }
     };
+    check_depth(&depth)?;
     let view = views.into_iter().next().context("no reference view")?;
     let metrics = match &view.depth {
         Some(gt) => {
@@ -158,7 +212,26 @@ pub fn estimate_views(views: Vec<View>, net: &mut Net<'_>) -> Result<Estimate> {
         low_depths,
         full_depths,
         metrics,
+        warnings: Vec::new(),
     })
+}
+
+/// Refuses a depth map with non-finite or non-positive values: the network's
+/// output is `exp(log depth)`, so such a value means it overflowed or saturated
+/// (bad or badly quantized weights), and writing it would give an all-zero
+/// `depth.png`, an empty point cloud and metrics of nulls with exit status 0.
+pub fn check_depth(depth: &[f32]) -> Result<()> {
+    let bad = depth
+        .iter()
+        .filter(|d| !(d.is_finite() && **d > 0.0))
+        .count();
+    anyhow::ensure!(
+        bad == 0,
+        "the network produced {bad} of {} depth values that are not finite and positive \
+         (its activations overflowed or saturated: check the weights); nothing written",
+        depth.len()
+    );
+    Ok(())
 }
 
 /// The files of an estimate, in memory (written together by the caller).

@@ -179,14 +179,17 @@ impl Weights {
             .with_context(|| format!("weights have no tensor `{name}`"))
     }
 
-    /// An independent copy (new variables with the same values).
-    pub fn duplicate(&self) -> Result<Weights> {
-        let values: BTreeMap<String, Tensor> = self
-            .vars
+    /// Every tensor by name (sharing storage with the variables).
+    pub fn values(&self) -> BTreeMap<String, Tensor> {
+        self.vars
             .iter()
             .map(|(n, v)| (n.clone(), v.as_tensor().clone()))
-            .collect();
-        self.with_values(&values)
+            .collect()
+    }
+
+    /// An independent copy (new variables with the same values).
+    pub fn duplicate(&self) -> Result<Weights> {
+        self.with_values(&self.values())
     }
 
     /// The same spec and note with every tensor taken from `values` (same names

@@ -122,6 +122,103 @@ fn synth_estimate_eval() {
     assert!(ok && stdout.contains("total"));
 }
 
+/// Weights whose output overflows give a non-finite depth: an error and no
+/// files, never an all-zero depth.png with exit status 0.
+#[test]
+fn non_finite_depth_is_an_error_and_writes_nothing() {
+    use std::collections::BTreeMap;
+    let tmp = tempfile::tempdir().unwrap();
+    let spec = corrdepth_host::weights::spec_by_name("tiny").unwrap();
+    let w = corrdepth_host::weights::Weights::init(&spec, 0).unwrap();
+    let huge: BTreeMap<String, candle_core::Tensor> = w
+        .values()
+        .into_iter()
+        .map(|(name, t)| {
+            // The last layer (the full-resolution log-depth head) a million times
+            // too large: its output's exp overflows.
+            let scale = if name.starts_with("up.s3.head2") {
+                1e6
+            } else {
+                1.0
+            };
+            (name, (t * scale).unwrap())
+        })
+        .collect();
+    let bad = tmp.path().join("overflowing.safetensors");
+    std::fs::write(&bad, w.with_values(&huge).unwrap().to_bytes().unwrap()).unwrap();
+    let out = tmp.path().join("out");
+    let scene = repository().join("fixtures/scenes/scene_000042");
+    let (ok, _, err) = corrdepth(&[
+        "estimate",
+        "--scene",
+        p(&scene),
+        "--out",
+        p(&out),
+        "--weights",
+        p(&bad),
+    ]);
+    assert!(!ok, "estimate succeeded with overflowing weights");
+    assert!(err.contains("not finite and positive"), "{err}");
+    assert!(!out.exists(), "output written for a non-finite depth");
+}
+
+/// Degenerate geometry is said, not silently run: a source that is the reference
+/// frame, a source camera at the reference's position; a manifest whose size
+/// disagrees with its images is an error.
+#[test]
+fn degenerate_tuples_are_warned_about_and_wrong_sizes_refused() {
+    let tmp = tempfile::tempdir().unwrap();
+    let scene = tmp.path().join("scene");
+    copy_dir(&repository().join("fixtures/scenes/scene_000042"), &scene);
+    let path = scene.join("manifest.json");
+    let original: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&path).unwrap()).unwrap();
+    let mut m = original.clone();
+    let reference = m["tuples"][0]["reference"].clone();
+    m["tuples"][0]["sources"][0] = reference.clone();
+    let second = m["tuples"][0]["sources"][1].as_u64().unwrap() as usize;
+    let ref_pose = m["frames"][reference.as_u64().unwrap() as usize]["pose"].clone();
+    m["frames"][second]["pose"] = ref_pose;
+    std::fs::write(&path, m.to_string()).unwrap();
+    let out = tmp.path().join("out");
+    let (ok, _, err) = corrdepth(&["estimate", "--scene", p(&scene), "--out", p(&out)]);
+    assert!(ok, "{err}");
+    assert!(
+        err.contains("warning: tuple 0: source 1 is the reference frame itself"),
+        "{err}"
+    );
+    assert!(
+        err.contains("source 2") && err.contains("no baseline"),
+        "{err}"
+    );
+    // The manifest says 320x256 for 160x128 images.
+    let mut m = original;
+    m["width"] = 320.into();
+    m["height"] = 256.into();
+    std::fs::write(&path, m.to_string()).unwrap();
+    let out = tmp.path().join("out2");
+    let (ok, _, err) = corrdepth(&["estimate", "--scene", p(&scene), "--out", p(&out)]);
+    assert!(
+        !ok && err.contains("is 160x128 but the manifest says 320x256"),
+        "{err}"
+    );
+    assert!(!out.exists());
+}
+
+/// Copies a folder tree.
+fn copy_dir(from: &Path, to: &Path) {
+    std::fs::create_dir_all(to).unwrap();
+    for entry in std::fs::read_dir(from).unwrap() {
+        let entry = entry.unwrap();
+        let target = to.join(entry.file_name());
+        if entry.file_type().unwrap().is_dir() {
+            copy_dir(&entry.path(), &target);
+        } else {
+            std::fs::copy(entry.path(), &target).unwrap();
+        }
+    }
+}
+
 #[test]
 fn errors_are_one_line_and_leave_no_files() {
     let tmp = tempfile::tempdir().unwrap();
@@ -154,6 +251,13 @@ fn errors_are_one_line_and_leave_no_files() {
     std::fs::write(&junk, b"not weights").unwrap();
     let (ok, _, err) = corrdepth(&["eval", "--scenes", p(tmp.path()), "--weights", p(&junk)]);
     assert!(!ok && err.starts_with("error:"), "{err}");
+    // A synthetic scene too large to render is an error, not an allocation abort.
+    let (ok, _, err) = corrdepth(&["synth", "--out", p(&out), "--width", "200000"]);
+    assert!(
+        !ok && err.contains("above the largest synthetic scene"),
+        "{err}"
+    );
+    assert!(!out.exists());
     let (ok, _, err) = corrdepth(&["info", "--spec", "huge"]);
     assert!(!ok && err.contains("unknown spec"), "{err}");
     // Argument errors are one line too (clap's own message), with status 1.

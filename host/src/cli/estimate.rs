@@ -38,6 +38,9 @@ pub fn run(args: &EstimateArgs) -> Result<()> {
     let result = result?;
     write_outputs(&result, &args.out)?;
     print_metrics(&result);
+    for w in &result.warnings {
+        eprintln!("warning: {w}");
+    }
     warn_untrained(&weights);
     Ok(())
 }

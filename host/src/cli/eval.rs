@@ -49,6 +49,8 @@ struct Row {
     tuple: usize,
     reference: usize,
     metrics: Metrics,
+    /// The tuple's geometry warnings (`pipeline::geometry_warnings`).
+    warnings: Vec<String>,
 }
 
 pub fn run(args: &EvalArgs) -> Result<()> {
@@ -84,6 +86,11 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     if let Some(json) = &args.json {
         write_json(json, &weights, &rows, &mean)?;
     }
+    for row in &rows {
+        for w in &row.warnings {
+            eprintln!("warning: scene {}: {w}", row.scene);
+        }
+    }
     warn_untrained(&weights);
     Ok(())
 }
@@ -117,6 +124,7 @@ fn evaluate(weights: &Weights, args: &EvalArgs, dirs: &[PathBuf]) -> Result<Vec<
                 tuple,
                 reference: manifest.tuples[tuple].reference,
                 metrics: metrics.final_depth,
+                warnings: result.warnings,
             });
             progress.inc(1);
         }
@@ -130,7 +138,7 @@ fn write_json(path: &Path, weights: &Weights, rows: &[Row], mean: &Metrics) -> R
     let tuples: Vec<serde_json::Value> = rows
         .iter()
         .map(|row| {
-            serde_json::json!({"scene": row.scene, "tuple": row.tuple, "reference_frame": row.reference, "metrics": row.metrics})
+            serde_json::json!({"scene": row.scene, "tuple": row.tuple, "reference_frame": row.reference, "metrics": row.metrics, "warnings": row.warnings})
         })
         .collect();
     let doc = serde_json::json!({

@@ -34,12 +34,22 @@ pub struct SynthArgs {
     force: bool,
 }
 
+/// The largest side of a synthetic scene, pixels: twice the largest spec
+/// input side (`corrdepth_core::spec::MAX_SIDE`), so any spec's scenes can be made
+/// with room to spare, and a mistyped size is an error, not an allocation abort.
+pub const MAX_SYNTH_SIDE: usize = 4096;
+
 pub fn run(args: &SynthArgs) -> Result<()> {
     let (width, height, sources, supersample) =
         (args.width, args.height, args.sources, args.supersample);
     anyhow::ensure!(
         width >= 8 && height >= 8,
         "image size {width}x{height} is below 8x8"
+    );
+    anyhow::ensure!(
+        width <= MAX_SYNTH_SIDE && height <= MAX_SYNTH_SIDE,
+        "image size {width}x{height} is above the largest synthetic scene, \
+         {MAX_SYNTH_SIDE}x{MAX_SYNTH_SIDE} (the largest spec input is 2048 on a side)"
     );
     anyhow::ensure!(
         (1..=16).contains(&sources),

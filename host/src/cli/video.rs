@@ -26,7 +26,7 @@ use corrdepth_host::io::{
     MANIFEST_VERSION,
 };
 use corrdepth_host::metrics::{compute, Metrics};
-use corrdepth_host::pipeline::millimetres;
+use corrdepth_host::pipeline::{check_depth, millimetres};
 use corrdepth_host::reference::cameras;
 use corrdepth_host::video::{KeyframePolicy, Pose};
 use corrdepth_host::viz::{depth_picture, depth_range, Picture};
@@ -198,6 +198,7 @@ fn stream_frames(
                 } else {
                     run.streamed(&mut ring, ids, keep)
                 };
+                let depth = depth.and_then(|d| check_depth(&d).map(|()| d));
                 Some(depth.with_context(|| format!("frame {index}"))?)
             }
         };
