@@ -194,7 +194,7 @@ pub fn write_all_atomic(files: &[(PathBuf, &[u8])]) -> Result<()> {
     let result = (|| -> Result<()> {
         for (path, bytes) in files {
             let (dir, name) = split_target(path);
-            fs::create_dir_all(&dir).with_context(|| format!("cannot create {}", dir.display()))?;
+            create_folder(&dir)?;
             clean_orphans(&dir, &name)?;
             let tmp = dir.join(format!(".{name}.tmp{pid}"));
             staged.push(Staged {
@@ -263,6 +263,18 @@ impl Staged {
         }
         let _ = fs::remove_file(&self.tmp);
     }
+}
+
+/// Creates an output folder (and its parents), saying so when a file stands in
+/// the way (e.g. `--out` naming an existing file).
+pub fn create_folder(dir: &Path) -> Result<()> {
+    if dir.is_file() {
+        bail!(
+            "the output folder {} is an existing file: choose another path",
+            dir.display()
+        );
+    }
+    fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))
 }
 
 /// The folder (`.` for a bare name) and file name of a target path.

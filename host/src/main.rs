@@ -5,7 +5,7 @@
 mod cli;
 
 use anyhow::Result;
-use clap::{Parser, Subcommand};
+use clap::{CommandFactory, Parser, Subcommand};
 use std::process::ExitCode;
 
 #[derive(Parser)]
@@ -93,6 +93,31 @@ fn run(command: Command) -> Result<()> {
     }
 }
 
+/// clap's message on one line: every line before its usage text (the missing
+/// arguments' names included, which clap puts on lines of their own), then where
+/// to look: `corrdepth COMMAND --help` for the command given, if any.
+fn argument_error(text: &str) -> String {
+    let message: Vec<&str> = text
+        .lines()
+        .map(str::trim)
+        .take_while(|line| !line.starts_with("Usage:"))
+        .filter(|line| !line.is_empty())
+        .collect();
+    let message = if message.is_empty() {
+        "error: bad arguments".to_string()
+    } else {
+        message.join(" ")
+    };
+    let command = std::env::args()
+        .skip(1)
+        .find(|a| !a.starts_with('-'))
+        .filter(|a| Cli::command().find_subcommand(a).is_some());
+    match command {
+        Some(c) => format!("{message} (see `corrdepth {c} --help`)"),
+        None => format!("{message} (see `corrdepth --help`)"),
+    }
+}
+
 fn main() -> ExitCode {
     let parsed = match Cli::try_parse() {
         Ok(parsed) => parsed,
@@ -107,13 +132,7 @@ fn main() -> ExitCode {
                 let _ = error.print();
                 return ExitCode::SUCCESS;
             }
-            // clap's first line, e.g. "error: unexpected argument '--x' found".
-            let text = error.to_string();
-            let first = text
-                .lines()
-                .find(|line| !line.trim().is_empty())
-                .unwrap_or("error: bad arguments");
-            eprintln!("{} (see `corrdepth --help`)", first.trim_end());
+            eprintln!("{}", argument_error(&error.to_string()));
             return ExitCode::FAILURE;
         }
     };

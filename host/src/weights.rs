@@ -263,6 +263,13 @@ impl Weights {
     pub fn load(path: &Path) -> Result<Weights> {
         let bytes = std::fs::read(path)
             .with_context(|| format!("cannot read weights {}", path.display()))?;
+        if bytes.starts_with(&corrdepth_core::weights::MAGIC) {
+            bail!(
+                "{} is a core weights file (.cdw, from `corrdepth export`): pass it as \
+                 --core-weights; --weights takes the float .safetensors",
+                path.display()
+            );
+        }
         Self::from_bytes(&bytes).with_context(|| format!("in weights file {}", path.display()))
     }
 

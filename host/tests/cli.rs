@@ -251,6 +251,41 @@ fn errors_are_one_line_and_leave_no_files() {
     std::fs::write(&junk, b"not weights").unwrap();
     let (ok, _, err) = corrdepth(&["eval", "--scenes", p(tmp.path()), "--weights", p(&junk)]);
     assert!(!ok && err.starts_with("error:"), "{err}");
+    // Missing required arguments are named, with the command's help to read.
+    let (ok, _, err) = corrdepth(&["estimate"]);
+    assert!(!ok && err.contains("--scene <SCENE> --out <OUT>"), "{err}");
+    assert!(err.contains("corrdepth estimate --help"), "{err}");
+    // --out naming an existing file.
+    let file = tmp.path().join("a-file");
+    std::fs::write(&file, b"x").unwrap();
+    let scene = repository().join("fixtures/scenes/scene_000042");
+    let (ok, _, err) = corrdepth(&["estimate", "--scene", p(&scene), "--out", p(&file)]);
+    assert!(!ok && err.contains("is an existing file"), "{err}");
+    assert_eq!(std::fs::read(&file).unwrap(), b"x");
+    // A core weights file given as float weights gets the flag to use instead.
+    let cdw = repository().join("fixtures/weights/tiny-q8.cdw");
+    let (ok, _, err) = corrdepth(&[
+        "estimate",
+        "--scene",
+        p(&scene),
+        "--out",
+        p(&out),
+        "--weights",
+        p(&cdw),
+    ]);
+    assert!(!ok && err.contains("--core-weights"), "{err}");
+    // A corrupt optimiser state names its file.
+    let run = tmp.path().join("run-corrupt");
+    std::fs::create_dir_all(&run).unwrap();
+    std::fs::write(
+        run.join("weights.safetensors"),
+        std::fs::read(random_weights(tmp.path())).unwrap(),
+    )
+    .unwrap();
+    std::fs::write(run.join("optim.safetensors"), b"garbage").unwrap();
+    let (ok, _, err) = corrdepth(&["train", "--out", p(&run), "--resume"]);
+    assert!(!ok && err.contains("optim.safetensors"), "{err}");
+    assert!(!out.exists());
     // A synthetic scene too large to render is an error, not an allocation abort.
     let (ok, _, err) = corrdepth(&["synth", "--out", p(&out), "--width", "200000"]);
     assert!(

@@ -298,7 +298,7 @@ fn train(args: &TrainArgs) -> Result<()> {
         start_fresh(args, &spec)?
     };
     let out = &args.out;
-    std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+    corrdepth_host::io::create_folder(out)?;
     let start = optimiser.t;
     if start >= args.steps {
         println!("the run is already at step {start} of {}", args.steps);
