@@ -53,3 +53,32 @@ fn check_scene(seed: u64) {
     );
     let _ = std::fs::remove_dir_all(&tmp);
 }
+
+/// The shipped core weights files are exactly what `corrdepth export` makes from
+/// the shipped float weights now: f16 directly, q8 after calibrating on the
+/// `CALIB_SCENES` synthetic scenes (the core's f32 engine, deterministic). So the
+/// q8 golden test and the firmware run what the exporter produces, and a change
+/// to the exporter or the calibration shows up here (regenerate with
+/// `./scripts/fixtures`).
+#[test]
+fn shipped_core_files_are_a_fresh_export() {
+    use corrdepth_core::Precision;
+    use corrdepth_host::export::{
+        calibrate, calibration_inputs, export_float, export_q8, CALIB_SCENES, CALIB_SEED,
+    };
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../fixtures/weights");
+    let w = corrdepth_host::weights::Weights::load(&root.join("tiny.safetensors")).unwrap();
+    let f16 = export_float(&w, Precision::F16).unwrap();
+    let f32 = export_float(&w, Precision::F32).unwrap();
+    let inputs = calibration_inputs(&w.spec, CALIB_SCENES, CALIB_SEED);
+    let q8 = export_q8(&w, &calibrate(&f32, &inputs, || {}).unwrap()).unwrap();
+    for (name, fresh) in [("tiny-f16.cdw", f16), ("tiny-q8.cdw", q8)] {
+        let committed = std::fs::read(root.join(name)).unwrap();
+        assert!(
+            committed == fresh,
+            "fixtures/weights/{name} differs from a fresh export ({} vs {} bytes): run ./scripts/fixtures",
+            committed.len(),
+            fresh.len()
+        );
+    }
+}
