@@ -150,11 +150,6 @@ pub fn thousands(v: u64) -> String {
     out
 }
 
-/// Clock and cycles-per-instruction assumed for the implied M4F time.
-pub const ASSUMED_MHZ: f64 = 168.0;
-/// See [`ASSUMED_MHZ`].
-pub const ASSUMED_CPI: f64 = 1.5;
-
 /// The instruction-count section: per stage and board, the implied time, and the
 /// q8 3x3 kernel per MAC.
 pub fn instructions_markdown(runs: &[FirmwareRun]) -> String {
@@ -179,14 +174,6 @@ pub fn instructions_markdown(runs: &[FirmwareRun]) -> String {
             s += &format!(" **{}** |", thousands(r.total));
         }
         s += "\n\n";
-        let secs = first.total as f64 * ASSUMED_CPI / (ASSUMED_MHZ * 1e6);
-        s += &format!(
-            "At an assumed {ASSUMED_CPI} cycles per instruction (a typical figure for this mix of \
-             loads, `SMLAD`s and branches on a Cortex-M core running from zero-wait-state SRAM; \
-             flash wait states would add more), the {} inference takes about {secs:.1} s at \
-             {ASSUMED_MHZ:.0} MHz.\n\n",
-            first.board
-        );
         s += "Depth digest and AbsRel against the ground truth: ";
         s += &runs
             .iter()
@@ -229,7 +216,7 @@ pub fn instructions_markdown(runs: &[FirmwareRun]) -> String {
 
 /// Streaming on the boards: the frame with its sources' features cached against the
 /// one-shot inference (which encodes the sources again). Empty without stream lines.
-fn stream_markdown(runs: &[FirmwareRun]) -> String {
+pub fn stream_markdown(runs: &[FirmwareRun]) -> String {
     if runs.iter().any(|r| r.stream.is_none()) {
         return String::new();
     }

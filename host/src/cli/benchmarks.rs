@@ -6,7 +6,8 @@ use anyhow::{bail, Context, Result};
 use corrdepth_host::firmware::{self, Board};
 use corrdepth_host::io::write_atomic;
 use corrdepth_host::report::{
-    elf_sizes, instructions_markdown, parse_firmware, replace_section, sizes_markdown, FirmwareRun,
+    elf_sizes, instructions_markdown, parse_firmware, replace_section, sizes_markdown,
+    stream_markdown, FirmwareRun,
 };
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -30,6 +31,12 @@ pub struct BenchmarksArgs {
     /// QEMU time limit per board, seconds.
     #[arg(long, default_value_t = 1800)]
     timeout: u64,
+    /// Write nothing: measure the firmware sections (instruction counts, sizes,
+    /// digests; deterministic under QEMU -icount with the pinned toolchain) and fail
+    /// when they differ from the committed BENCHMARKS.md and README.md (the test
+    /// script runs this).
+    #[arg(long, conflicts_with_all = ["host", "update_expected_size"])]
+    check: bool,
 }
 
 /// One board's ELF sizes: board (`mps2-an386`), text, data, bss.
@@ -60,25 +67,66 @@ pub fn run(args: &BenchmarksArgs) -> Result<()> {
         runs.push(run);
         sizes.push(size);
     }
-    let mut doc = doc;
+    let mut new_doc = doc.clone();
+    let readme = project_path("README.md");
+    let readme_doc = std::fs::read_to_string(&readme)
+        .with_context(|| format!("cannot read {}", readme.display()))?;
+    let mut new_readme = readme_doc.clone();
     if !runs.is_empty() {
-        doc = replace_section(&doc, "firmware-instructions", &instructions_markdown(&runs))?;
+        new_doc = replace_section(
+            &new_doc,
+            "firmware-instructions",
+            &instructions_markdown(&runs),
+        )?;
         let mut body = String::new();
         for (size, run) in sizes.iter().zip(&runs) {
             body += &sizes_markdown(&size.board, size.text, size.data, size.bss, run);
             body += "\n";
         }
-        doc = replace_section(&doc, "firmware-sizes", &body)?;
+        new_doc = replace_section(&new_doc, "firmware-sizes", &body)?;
+        new_readme = replace_section(&new_readme, "firmware-stream", &stream_markdown(&runs))?;
+    }
+    if args.check {
+        check_same(&out, &doc, &new_doc)?;
+        check_same(&readme, &readme_doc, &new_readme)?;
+        println!(
+            "the firmware figures of {} and {} are current",
+            out.display(),
+            readme.display()
+        );
+        return Ok(());
     }
     if args.host {
-        doc = replace_section(&doc, "host-tiny", &host_timings()?)?;
+        new_doc = replace_section(&new_doc, "host-tiny", &host_timings()?)?;
     }
-    write_atomic(&out, doc.as_bytes())?;
+    write_atomic(&out, new_doc.as_bytes())?;
+    write_atomic(&readme, new_readme.as_bytes())?;
     if args.update_expected_size {
         write_expected_size(&firmware, &sizes, &runs)?;
     }
     println!("wrote {}", out.display());
     Ok(())
+}
+
+/// Fails, showing the first differing lines, when `now` (regenerated) differs from
+/// the committed `doc` of `path`.
+fn check_same(path: &Path, doc: &str, now: &str) -> Result<()> {
+    if doc == now {
+        return Ok(());
+    }
+    let differing: Vec<String> = doc
+        .lines()
+        .zip(now.lines())
+        .filter(|(a, b)| a != b)
+        .take(4)
+        .map(|(a, b)| format!("committed `{a}`, measured `{b}`"))
+        .collect();
+    bail!(
+        "{} has firmware figures that the current code does not give ({}); run `corrdepth \
+         benchmarks --update-expected-size` and commit",
+        path.display(),
+        differing.join("; ")
+    )
 }
 
 /// Builds the firmware for `board` and runs it on QEMU with `-icount`.
