@@ -113,14 +113,17 @@ fn core_stages(
 
 /// Per-stage check of one precision; the bounds and their reasons:
 /// - f32 runs the reference's arithmetic in another order: max |diff| within
-///   1e-4 of each tensor's range (measured on the fixtures: at most 3e-6).
+///   1e-4 of each tensor's range.
 /// - f16 rounds every stored activation and weight to 11 significant bits
 ///   (relative 4.9e-4) and the errors compound over ~40 layers: max |diff| within
-///   1e-2 of the range (measured: at most 3.4e-3).
+///   1e-2 of the range.
 /// - q8 (int8 activations, 1/127 of each tensor's range per step): relative RMS
-///   within 0.25 per stage (measured: at most 0.10); individual pixels can differ
+///   within 0.25 per stage; individual pixels can differ
 ///   more where a quantized flow tips a triangulation, which the final-depth
 ///   criteria (AbsRel, delta) bound.
+///
+/// The measured errors are printed with `--nocapture`; the README's table
+/// (Golden tests) quotes them from that output.
 fn check(p: Precision, d: &Diff) -> bool {
     match p {
         Precision::F32 => d.max_over_range <= 1e-4,
