@@ -67,6 +67,27 @@ pub struct CoreInput<'a> {
     pub poses: Vec<[[f64; 4]; 4]>,
 }
 
+/// The largest arena the host allocates for a core network, bytes (16 GiB; the
+/// `paper` spec's q8 arena is 143 MB, the largest spec the core accepts, 2048x2048,
+/// needs about 46 GB at f32).
+pub const MAX_ARENA: usize = 16 << 30;
+
+/// A zeroed arena of `len` bytes, or an error (past [`MAX_ARENA`], or when the
+/// memory is not there) instead of an allocation abort.
+fn allocate_arena(len: usize) -> Result<Vec<u8>> {
+    anyhow::ensure!(
+        len <= MAX_ARENA,
+        "the spec needs an arena of {len} bytes, above the host's limit of {MAX_ARENA} \
+         (16 GiB): use a smaller spec or a lower precision"
+    );
+    let mut arena = Vec::new();
+    arena
+        .try_reserve_exact(len)
+        .map_err(|_| anyhow!("cannot allocate the core arena of {len} bytes"))?;
+    arena.resize(len, 0);
+    Ok(arena)
+}
+
 impl CoreNet {
     /// Parses and checks a core weights file.
     pub fn new(file: &[u8]) -> Result<Self> {
@@ -75,7 +96,7 @@ impl CoreNet {
             let e = Engine::new(bytes.as_slice()).map_err(|e| anyhow!("core weights: {e}"))?;
             Engine::arena_len(e.spec(), e.precision())
         };
-        let arena = vec![0u8; len];
+        let arena = allocate_arena(len)?;
         Ok(CoreNet {
             bytes,
             arena,
@@ -206,5 +227,28 @@ impl Taps for AbsMax {
         if m > *e {
             *e = m;
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A valid spec whose arena is past the host's limit is an error, not an
+    /// allocation abort (2048x2048 at f32: about 46 GB of correlation pyramids).
+    #[test]
+    fn arenas_past_the_limit_are_errors() {
+        let spec = corrdepth_core::spec::Spec {
+            width: 2048,
+            height: 2048,
+            ..corrdepth_core::spec::Spec::TINY
+        };
+        let w = crate::weights::Weights::init(&spec, 0).unwrap();
+        let file = crate::export::export_float(&w, corrdepth_core::Precision::F32).unwrap();
+        let err = CoreNet::new(&file)
+            .err()
+            .expect("a 46 GB arena was accepted");
+        assert!(err.to_string().contains("above the host's limit"), "{err}");
+        assert!(allocate_arena(1 << 20).is_ok());
     }
 }

@@ -166,6 +166,10 @@ impl Manifest {
     }
 }
 
+/// The largest image side the loaders decode, pixels (larger files are refused
+/// before decoding, so a corrupt or hostile header cannot ask for gigabytes).
+pub const MAX_IMAGE_SIDE: usize = 16384;
+
 /// Whether `bytes` start as a JPEG (SOI marker `FF D8`) but lack the end-of-image
 /// marker `FF D9` in their last 64 bytes (a file cut short; writers may append a
 /// few padding bytes after the marker, hence the window).
@@ -366,6 +370,17 @@ pub fn read_rgb8(path: &Path) -> Result<(usize, usize, Vec<u8>)> {
         !is_truncated_jpeg(&bytes),
         "image {} is a truncated JPEG (no end-of-image marker): the decoder would fill \
          the missing rows with grey",
+        path.display()
+    );
+    let reader = image::ImageReader::new(std::io::Cursor::new(&bytes))
+        .with_guessed_format()
+        .with_context(|| format!("cannot read image {}", path.display()))?;
+    let (w, h) = reader
+        .into_dimensions()
+        .with_context(|| format!("cannot read image {}", path.display()))?;
+    ensure!(
+        w as usize <= MAX_IMAGE_SIDE && h as usize <= MAX_IMAGE_SIDE,
+        "image {} is {w}x{h}, above the largest image read, {MAX_IMAGE_SIDE} on a side",
         path.display()
     );
     let img = image::load_from_memory(&bytes)
@@ -728,6 +743,20 @@ impl View {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// An image whose header asks for more than the largest side is refused before
+    /// it is decoded (a PNM header of 20000x20000 with three bytes of data).
+    #[test]
+    fn images_past_the_largest_side_are_refused() {
+        let tmp = tempfile::tempdir().unwrap();
+        let path = tmp.path().join("huge.ppm");
+        fs::write(&path, b"P6\n20000 20000\n255\nabc").unwrap();
+        let err = format!("{:#}", read_rgb8(&path).unwrap_err());
+        assert!(err.contains("above the largest image"), "{err}");
+        let small = tmp.path().join("small.ppm");
+        fs::write(&small, b"P6\n1 1\n255\nabc").unwrap();
+        assert_eq!(read_rgb8(&small).unwrap(), (1, 1, b"abc".to_vec()));
+    }
 
     /// A JPEG cut short is an error naming the file; the whole file reads.
     #[test]
