@@ -206,15 +206,23 @@ impl Spec {
         if chans.iter().any(|&c| c > MAX_CHANNELS) {
             return bad("spec channel count above MAX_CHANNELS (1024)");
         }
-        // The pyramids dominate the arena: 4 bytes per entry at f32. Sizes whose
-        // plan would not fit the target's address space (with headroom for the
-        // other buffers) are refused here, so no plan arithmetic wraps.
-        let n = self.low_pixels() as u64;
-        let pyramids = self.views as u64 * n * (n + n / 3 + 1) * 4;
-        if pyramids > (usize::MAX / 4) as u64 {
+        if !self.fits_address_space() {
             return bad("spec too large for this target's address space (correlation pyramids)");
         }
         Ok(())
+    }
+
+    /// Whether the arena plan of this spec fits the target's address space, so
+    /// that no plan arithmetic can wrap: the pyramids dominate the arena (4 bytes
+    /// per entry at f32, `views x n x (n + n/3 + 1)` entries for `n` pixels at
+    /// 1/8), and they must fit a quarter of `usize`, leaving headroom for the
+    /// other buffers and for channel counts up to [`MAX_CHANNELS`] at sides up to
+    /// [`MAX_SIDE`]. Computed in u64 (saturating), so it is itself exact.
+    pub const fn fits_address_space(&self) -> bool {
+        let n = (self.width as u64 / 8) * (self.height as u64 / 8);
+        let entries = n.saturating_mul(n + n / 3 + 1);
+        let pyramids = entries.saturating_mul(self.views as u64).saturating_mul(4);
+        self.width <= MAX_SIDE && self.height <= MAX_SIDE && pyramids <= (usize::MAX / 4) as u64
     }
 }
 
@@ -579,6 +587,23 @@ mod tests {
         // 2048x2048, 2 views: 256x256 at 1/8, pyramids of 2 x 65536 x 87382 x 4
         // bytes = 45.8 GB: fine on 64-bit, refused on 32-bit targets.
         assert_eq!(largest.validate().is_ok(), usize::BITS == 64);
+        // The arena size never wraps: past the address space it is usize::MAX (on
+        // 32-bit targets this spec's plan is 45.8e9 bytes, which used to wrap to
+        // 2,851,754,895), and within it at least the level-0 correlations (one byte each at q8).
+        use crate::engine::stream::Stream;
+        use crate::{Engine, Precision};
+        for p in [Precision::F32, Precision::F16, Precision::Q8] {
+            let len = Engine::arena_len(&largest, p);
+            if usize::BITS == 64 {
+                assert!(len as u64 > 2 * 65536 * 65536, "{p:?}: {len}");
+            } else {
+                assert_eq!(len, usize::MAX, "{p:?}");
+                assert_eq!(Stream::arena_len(&largest, p, 2), usize::MAX);
+                assert_eq!(Engine::plan_len(&largest, p), usize::MAX);
+            }
+            assert_eq!(Engine::arena_len(&huge, p), usize::MAX);
+            assert_eq!(Stream::arena_len(&huge, p, 16), usize::MAX);
+        }
     }
 
     /// The count is exact where it fits (tiny's stem by hand) and saturates, never

@@ -230,12 +230,24 @@ impl<'w> Engine<'w> {
 
     /// Arena bytes a run needs for `spec` at `precision`, whatever the buffer's
     /// alignment: the plan plus `ALIGN - 1` bytes of lead-in.
+    ///
+    /// A spec too large for the target's address space
+    /// ([`Spec::fits_address_space`]; e.g. 2048x2048 on 32-bit) gives `usize::MAX`,
+    /// never a wrapped size: a `static` of that length fails to compile, and a
+    /// run-time arena can never be that large, so [`Engine::run`] refuses it.
     pub const fn arena_len(spec: &Spec, precision: Precision) -> usize {
+        if !spec.fits_address_space() {
+            return usize::MAX;
+        }
         plan(spec, precision).total + ALIGN - 1
     }
 
     /// The plan's size without the lead-in.
+    /// `usize::MAX` for a spec past the address space, like [`Engine::arena_len`].
     pub const fn plan_len(spec: &Spec, precision: Precision) -> usize {
+        if !spec.fits_address_space() {
+            return usize::MAX;
+        }
         plan(spec, precision).total
     }
 

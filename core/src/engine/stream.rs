@@ -57,8 +57,14 @@ impl<'e, 'w, 'a> Stream<'e, 'w, 'a> {
 
     /// Arena bytes for a stream of `keyframes` frames, whatever the buffer's
     /// alignment: the ring, the engine's plan and `ALIGN - 1` bytes of lead-in.
+    /// Saturates at `usize::MAX` like [`Engine::arena_len`].
     pub const fn arena_len(spec: &Spec, precision: Precision, keyframes: usize) -> usize {
-        keyframes * Self::slot_bytes(spec, precision) + Engine::arena_len(spec, precision)
+        if !spec.fits_address_space() {
+            return usize::MAX;
+        }
+        keyframes
+            .saturating_mul(Self::slot_bytes(spec, precision))
+            .saturating_add(Engine::arena_len(spec, precision))
     }
 
     /// A stream over `arena` holding up to `keyframes` (1 ..= [`MAX_KEYFRAMES`])
