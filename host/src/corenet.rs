@@ -104,6 +104,14 @@ impl CoreNet {
         })
     }
 
+    /// Another network over the same weights file with its own arena (for a worker
+    /// thread), with the same kernels.
+    pub fn duplicate(&self) -> Result<Self> {
+        let mut net = CoreNet::new(self.bytes.as_slice())?;
+        net.kernel = self.kernel;
+        Ok(net)
+    }
+
     /// Selects the kernels.
     pub fn set_kernel(&mut self, k: Kernel) {
         self.kernel = k;

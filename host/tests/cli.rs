@@ -117,6 +117,23 @@ fn synth_estimate_eval() {
     assert_eq!(rows.len(), 2);
     assert_eq!(rows[1]["scene"], "scene_000006");
     assert_eq!(rows[1]["tuple"], 0);
+    // One worker thread gives the same rows, in the same order, as every core
+    // (the default above).
+    let json2 = tmp.path().join("eval2.json");
+    let (ok, _, err) = corrdepth(&[
+        "eval",
+        "--scenes",
+        p(&scenes),
+        "--json",
+        p(&json2),
+        "--weights",
+        p(&random),
+        "--threads",
+        "1",
+    ]);
+    assert!(ok, "{err}");
+    let e2: serde_json::Value = serde_json::from_slice(&std::fs::read(&json2).unwrap()).unwrap();
+    assert_eq!(e2["tuples"], e["tuples"]);
 
     let (ok, stdout, _) = corrdepth(&["info", "--spec", "paper"]);
     assert!(ok && stdout.contains("total"));

@@ -40,6 +40,10 @@ pub struct EvalArgs {
     /// With --compare: the plane sweep's prior depth range, metres (A..B).
     #[arg(long, default_value = "0.5..8")]
     sweep_range: String,
+    /// Worker threads, each estimating its own tuples (default: every core). The
+    /// core stays single-threaded per inference; the results do not depend on this.
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
+    threads: Option<u32>,
 }
 
 /// One evaluated tuple: its scene's folder name, the tuple, its reference frame and
@@ -95,42 +99,83 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     Ok(())
 }
 
-/// Every tuple of every scene in `dirs`, estimated with the backend `args` ask for.
+/// Every tuple of every scene in `dirs`, estimated with the backend `args` ask for,
+/// on `--threads` worker threads (each with its own copy of the core network; the
+/// tuples are independent, so the rows are the same whatever the thread count).
 fn evaluate(weights: &Weights, args: &EvalArgs, dirs: &[PathBuf]) -> Result<Vec<Row>> {
-    let mut core = make_core(weights, &args.net, &args.backend)?;
+    let core = make_core(weights, &args.net, &args.backend)?;
     let scenes: Vec<_> = dirs
         .iter()
         .map(|dir| open_scene(dir).map(|(manifest, data)| (dir, manifest, data)))
         .collect::<Result<_>>()?;
-    let total: usize = scenes.iter().map(|scene| scene.1.tuples.len()).sum();
-    let progress = bar(total as u64, "evaluating");
-    let mut rows = Vec::new();
-    for (dir, manifest, data) in &scenes {
-        let name = folder_name(dir);
-        for tuple in 0..manifest.tuples.len() {
-            let result = match core.as_mut() {
-                Some(core) => estimate(manifest, data, tuple, &mut Net::Core(core)),
-                None => estimate(manifest, data, tuple, &mut Net::Reference(weights)),
-            }
-            .with_context(|| format!("scene {} tuple {tuple}", dir.display()))?;
-            let metrics = result.metrics.with_context(|| {
-                format!(
-                    "scene {} tuple {tuple}: no ground truth for its reference view",
-                    dir.display()
-                )
-            })?;
-            rows.push(Row {
-                scene: name.clone(),
-                tuple,
-                reference: manifest.tuples[tuple].reference,
-                metrics: metrics.final_depth,
-                warnings: result.warnings,
-            });
-            progress.inc(1);
-        }
+    let jobs: Vec<(usize, usize)> = scenes
+        .iter()
+        .enumerate()
+        .flat_map(|(s, scene)| (0..scene.1.tuples.len()).map(move |t| (s, t)))
+        .collect();
+    let threads = worker_threads(args.threads).min(jobs.len()).max(1);
+    let progress = bar(jobs.len() as u64, "evaluating");
+    let mut nets = Vec::new();
+    for _ in 0..threads {
+        nets.push(core.as_ref().map(CoreNet::duplicate).transpose()?);
     }
+    let evaluate_job = |net: &mut Option<CoreNet>, (s, tuple): (usize, usize)| -> Result<Row> {
+        let (dir, manifest, data) = &scenes[s];
+        let result = match net.as_mut() {
+            Some(core) => estimate(manifest, data, tuple, &mut Net::Core(core)),
+            None => estimate(manifest, data, tuple, &mut Net::Reference(weights)),
+        }
+        .with_context(|| format!("scene {} tuple {tuple}", dir.display()))?;
+        let metrics = result.metrics.with_context(|| {
+            format!(
+                "scene {} tuple {tuple}: no ground truth for its reference view",
+                dir.display()
+            )
+        })?;
+        progress.inc(1);
+        Ok(Row {
+            scene: folder_name(dir),
+            tuple,
+            reference: manifest.tuples[tuple].reference,
+            metrics: metrics.final_depth,
+            warnings: result.warnings,
+        })
+    };
+    // Worker w takes jobs w, w + threads, ...; the rows are put back in job order,
+    // and the first failing job (in that order) is the error reported.
+    let mut slots: Vec<Option<Result<Row>>> = (0..jobs.len()).map(|_| None).collect();
+    std::thread::scope(|scope| {
+        let handles: Vec<_> = nets
+            .into_iter()
+            .enumerate()
+            .map(|(w, mut net)| {
+                let (jobs, evaluate_job) = (&jobs, &evaluate_job);
+                scope.spawn(move || {
+                    (w..jobs.len())
+                        .step_by(threads)
+                        .map(|i| (i, evaluate_job(&mut net, jobs[i])))
+                        .collect::<Vec<_>>()
+                })
+            })
+            .collect();
+        for handle in handles {
+            for (i, row) in handle.join().expect("an evaluation thread panicked") {
+                slots[i] = Some(row);
+            }
+        }
+    });
     progress.finish_and_clear();
-    Ok(rows)
+    slots
+        .into_iter()
+        .map(|slot| slot.context("a tuple was not evaluated")?)
+        .collect()
+}
+
+/// `--threads`, or every core the machine has.
+fn worker_threads(given: Option<u32>) -> usize {
+    given
+        .map(|n| n as usize)
+        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
 }
 
 /// --json: the weights, every tuple's metrics and their mean.
