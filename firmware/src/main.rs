@@ -10,7 +10,8 @@
 //! - Prints over semihosting: the digest of the depth buffer (FNV-1a 64 of its
 //!   little-endian f32 bytes, the same as the host's `q8.digest`), AbsRel against
 //!   the ground truth, instructions per stage, instructions per multiply-accumulate
-//!   of the q8 3x3 convolution (DSP and scalar kernels), sizes and the peak stack;
+//!   and per tap (layer), the instructions of the q8 3x3 convolution (DSP and scalar
+//!   kernels), sizes and the peak stack;
 //!   then the same frame streamed (its two sources encoded beforehand into the
 //!   ring): the instructions of that frame alone and its digest, which must equal
 //!   the one-shot digest.
@@ -110,16 +111,48 @@ fn insns(from: u32, to: u32) -> u64 {
     to.wrapping_sub(from) as u64 * INSN_PER_TICK
 }
 
-/// Records the timer at the end of each stage (from the engine's taps).
+/// Most distinct tap names the per-layer profile keeps (tiny has 77).
+const MAX_TAPS: usize = 96;
+
+/// Records the timer at the end of each stage (from the engine's taps), and per
+/// tap name the instructions since the previous tap (summed over views and
+/// iterations): a convolution's tap closes the work that produced its output.
 struct Stages {
     marks: [(&'static str, u32); 12],
     n: usize,
     flow_started: bool,
     views: u8,
     depth_iters: u8,
+    layers: [(&'static str, u64); MAX_TAPS],
+    n_layers: usize,
+    last: u32,
 }
 
 impl Stages {
+    /// Adds the instructions since the previous tap to `name`'s total.
+    fn account(&mut self, name: &'static str) {
+        let t = ticks();
+        let spent = insns(self.last, t);
+        self.last = t;
+        // The per-pixel lookup taps repeat one name hundreds of times: try the
+        // last entry first, so the profile costs a few instructions per tap.
+        let last = self.n_layers.checked_sub(1);
+        let known = match last {
+            Some(i) if core::ptr::eq(self.layers[i].0, name) => Some(i),
+            _ => self.layers[..self.n_layers]
+                .iter()
+                .position(|(n, _)| *n == name),
+        };
+        match known {
+            Some(i) => self.layers[i].1 += spent,
+            None if self.n_layers < MAX_TAPS => {
+                self.layers[self.n_layers] = (name, spent);
+                self.n_layers += 1;
+            }
+            None => {}
+        }
+    }
+
     fn mark(&mut self, name: &'static str) {
         if self.n < self.marks.len() {
             let t = ticks();
@@ -134,6 +167,7 @@ impl Taps for Stages {
         false
     }
     fn tap(&mut self, t: &Tap<'_>) {
+        self.account(t.name);
         match t.name {
             "flow.ctx" => self.mark("context encoder (cnet)"),
             "fnet.out" if t.view == self.views => self.mark("feature encoder (fnet, 3 images)"),
@@ -290,8 +324,12 @@ fn run() -> Result<(), &'static str> {
         flow_started: false,
         views: 2,
         depth_iters: 4,
+        layers: [("", 0); MAX_TAPS],
+        n_layers: 0,
+        last: 0,
     };
     let t0 = ticks();
+    stages.last = t0;
     let st = engine
         .run(
             arena,
@@ -313,6 +351,9 @@ fn run() -> Result<(), &'static str> {
         prev = t;
     }
     say!("  stage rest (final exp, bookkeeping): {}", insns(prev, t1));
+    for &(name, spent) in &stages.layers[..stages.n_layers] {
+        say!("  layer {name}: {spent}");
+    }
     say!("triangulation: {} valid of 320", st.triangulation.valid);
     say!("weights bytes: {}", WEIGHTS.0.len());
     say!("arena bytes: {} (plan {})", ARENA_LEN, st.arena_used);

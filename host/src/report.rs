@@ -56,6 +56,9 @@ pub struct FirmwareRun {
     pub total: u64,
     /// Instructions per stage, in order.
     pub stages: Vec<(String, u64)>,
+    /// Instructions per tap name (layer), in first-seen order, summed over views
+    /// and iterations: the work since the previous tap.
+    pub layers: Vec<(String, u64)>,
     /// q8 3x3 convolution benchmark: (kernel, instructions, MACs).
     pub conv: Vec<(String, u64, u64)>,
     /// Core weights bytes.
@@ -99,6 +102,9 @@ pub fn parse_firmware(out: &str) -> Result<FirmwareRun> {
             r.abs_rel = v.trim().parse().context("bad AbsRel")?;
         } else if let Some(v) = l.strip_prefix("instructions per inference: ") {
             r.total = num(v)?;
+        } else if let Some(v) = l.strip_prefix("  layer ") {
+            let (name, n) = v.rsplit_once(": ").context("bad layer line")?;
+            r.layers.push((name.to_string(), num(n)?));
         } else if let Some(v) = l.strip_prefix("  stage ") {
             let (name, n) = v.rsplit_once(": ").context("bad stage line")?;
             r.stages.push((name.to_string(), num(n)?));
@@ -255,6 +261,81 @@ pub fn stream_markdown(runs: &[FirmwareRun]) -> String {
     s + "\n"
 }
 
+/// Convolutions the engine runs pixel by pixel inside the lookup (1x1, fused with
+/// it: `engine::update`), with the lookup's tap: their work is under that tap.
+pub const FUSED_WITH_LOOKUP: [(&str, &str); 2] = [
+    ("flow.menc.corr", "flow.corr"),
+    ("depth.cenc.conv1", "depth.corr"),
+];
+
+/// Multiply-accumulates per tap of `taps` (names in run order) for `spec`: a layer
+/// of the spec's table with its own tap counts there; one without (e.g. a GRU's
+/// z and r convolutions, a head's last convolution) counts at the next tap after
+/// the last tapped layer before it in the table, the tap that closes its work.
+pub fn macs_per_tap(spec: &corrdepth_core::spec::Spec, taps: &[String]) -> Vec<u64> {
+    let mut macs = vec![0u64; taps.len()];
+    let mut last = 0;
+    for layer in corrdepth_core::spec::layers(spec).iter() {
+        let fused = FUSED_WITH_LOOKUP
+            .iter()
+            .find(|(conv, _)| *conv == layer.name)
+            .and_then(|(_, lookup)| taps.iter().position(|t| t == lookup));
+        if let Some(i) = fused {
+            macs[i] += layer.macs(spec);
+            continue;
+        }
+        let at = match taps.iter().position(|t| t == layer.name) {
+            Some(i) => {
+                last = i;
+                i
+            }
+            None => (last + 1).min(taps.len().saturating_sub(1)),
+        };
+        if let Some(m) = macs.get_mut(at) {
+            *m += layer.macs(spec);
+        }
+    }
+    macs
+}
+
+/// The per-layer profile of one board's run of `tiny`: instructions, MACs and
+/// instructions per MAC for every tap, and each one's share of the inference.
+pub fn layers_markdown(run: &FirmwareRun) -> String {
+    let spec = corrdepth_core::spec::Spec::TINY;
+    let names: Vec<String> = run.layers.iter().map(|(n, _)| n.clone()).collect();
+    let macs = macs_per_tap(&spec, &names);
+    let mut s = format!(
+        "Per tap (layer) on {}, same run (instructions since the previous tap, summed over \
+         views and iterations; a tap without MACs is elementwise work: residual adds, \
+         triangulation, exponentials; `flow.corr` and `depth.corr` are the lookups with \
+         the 1x1 convolution fused into them, `report::FUSED_WITH_LOOKUP`):\n\n\
+         | tap | instructions | share | MACs | instructions / MAC |\n|---|---:|---:|---:|---:|\n",
+        run.board
+    );
+    for ((name, insns), m) in run.layers.iter().zip(&macs) {
+        let per_mac = if *m > 0 {
+            format!("{:.2}", *insns as f64 / *m as f64)
+        } else {
+            "-".into()
+        };
+        s += &format!(
+            "| `{name}` | {} | {:.1} % | {} | {per_mac} |\n",
+            thousands(*insns),
+            100.0 * *insns as f64 / run.total.max(1) as f64,
+            thousands(*m)
+        );
+    }
+    let (insns, m): (u64, u64) = (run.layers.iter().map(|l| l.1).sum(), macs.iter().sum());
+    s += &format!(
+        "| **all taps** | **{}** | {:.1} % | **{}** | {:.2} |\n",
+        thousands(insns),
+        100.0 * insns as f64 / run.total.max(1) as f64,
+        thousands(m),
+        insns as f64 / m.max(1) as f64
+    );
+    s
+}
+
 /// The size section for one board's ELF and run.
 pub fn sizes_markdown(board: &str, text: u64, data: u64, bss: u64, r: &FirmwareRun) -> String {
     let flash = text + data;
@@ -308,6 +389,8 @@ mod tests {
         instructions per inference: 1338445600\n\
         \x20 stage context encoder (cnet): 84773520\n\
         \x20 stage rest (final exp, bookkeeping): 1171960\n\
+        \x20 layer fnet.stem: 3000\n\
+        \x20 layer flow.gru.convq1: 9000\n\
         weights bytes: 256980\n\
         arena bytes: 522895 (plan 522880)\n\
         peak stack bytes: 45816\n\
@@ -322,6 +405,7 @@ mod tests {
         assert_eq!(r.digest, "ed9841589416886c");
         assert_eq!(r.total, 1_338_445_600);
         assert_eq!(r.stages.len(), 2);
+        assert_eq!(r.layers[1], ("flow.gru.convq1".into(), 9000));
         assert_eq!(r.stages[0], ("context encoder (cnet)".into(), 84_773_520));
         assert_eq!(r.conv[0], ("dsp".into(), 2_310_800, 1_658_880));
         assert_eq!((r.weights, r.arena, r.stack), (256_980, 522_895, 45_816));
@@ -332,6 +416,27 @@ mod tests {
         assert!(md.contains("| streamed / one-shot | 0.747 | 0.747 |"));
         assert!(parse_firmware("error: weights rejected\n").is_err());
         assert!(parse_firmware("nothing").is_err());
+    }
+
+    /// Every MAC of the spec is counted at some tap, and a tapped layer's at its
+    /// own: over tiny's real tap list the sum equals the spec's total.
+    #[test]
+    fn macs_per_tap_count_every_layer_once() {
+        let spec = corrdepth_core::spec::Spec::TINY;
+        let taps: Vec<String> = corrdepth_core::spec::layers(&spec)
+            .iter()
+            .filter(|l| !l.name.contains(".convz") && !l.name.contains(".convr"))
+            .map(|l| l.name.to_string())
+            .collect();
+        let macs = macs_per_tap(&spec, &taps);
+        let total: u64 = corrdepth_core::spec::layers(&spec)
+            .iter()
+            .map(|l| l.macs(&spec))
+            .sum();
+        assert_eq!(macs.iter().sum::<u64>(), total);
+        let stem = taps.iter().position(|t| t == "fnet.stem").unwrap();
+        let layer = corrdepth_core::spec::layer(&spec, "fnet.stem").unwrap();
+        assert_eq!(macs[stem], layer.macs(&spec));
     }
 
     #[test]

@@ -6,8 +6,8 @@ use anyhow::{bail, Context, Result};
 use corrdepth_host::firmware::{self, Board};
 use corrdepth_host::io::write_atomic;
 use corrdepth_host::report::{
-    elf_sizes, instructions_markdown, parse_firmware, replace_section, sizes_markdown,
-    stream_markdown, FirmwareRun,
+    elf_sizes, instructions_markdown, layers_markdown, parse_firmware, replace_section,
+    sizes_markdown, stream_markdown, FirmwareRun,
 };
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -84,6 +84,9 @@ pub fn run(args: &BenchmarksArgs) -> Result<()> {
             body += "\n";
         }
         new_doc = replace_section(&new_doc, "firmware-sizes", &body)?;
+        if let Some(first) = runs.first() {
+            new_doc = replace_section(&new_doc, "firmware-layers", &layers_markdown(first))?;
+        }
         new_readme = replace_section(&new_readme, "firmware-stream", &stream_markdown(&runs))?;
     }
     if args.check {
