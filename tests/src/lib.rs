@@ -1,1 +1,4 @@
-//! Cross-crate tests live in `tests/tests/`; this library is empty on purpose.
+//! Cross-crate tests live in `tests/tests/`; this library holds what they share
+//! with the fuzz targets in `fuzz/`: the fuzz harnesses ([`fuzz`]).
+
+pub mod fuzz;
