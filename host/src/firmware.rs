@@ -50,11 +50,37 @@ impl Board {
 /// Builds the firmware in `firmware_dir` with the cargo `features` (a board name,
 /// optionally `,defmt`) and returns a copy of the ELF named after them
 /// (`target/corrdepth-firmware-FEATURES.elf`, commas as dashes).
+///
+/// The build is reproducible wherever the repository and cargo's home are: the
+/// absolute paths rustc embeds (panic locations of the path dependency
+/// `corrdepth-core` and of registry crates) are remapped to `/corrdepth` and
+/// `/cargo-home` (`--remap-path-prefix`), so the ELF's sizes, and with them the
+/// figures `corrdepth benchmarks --check` compares, do not depend on the checkout
+/// folder. These flags replace `firmware/.cargo/config.toml`'s `rustflags`, so its
+/// linker script argument is repeated here.
 pub fn build(firmware_dir: &Path, features: &str) -> Result<PathBuf> {
     let cargo = std::env::var_os("CARGO").unwrap_or_else(|| "cargo".into());
+    let root = firmware_dir
+        .canonicalize()
+        .with_context(|| format!("no firmware folder {}", firmware_dir.display()))?
+        .parent()
+        .context("the firmware folder has no parent")?
+        .to_path_buf();
+    let cargo_home = std::env::var_os("CARGO_HOME")
+        .map(PathBuf::from)
+        .or_else(|| std::env::var_os("HOME").map(|h| PathBuf::from(h).join(".cargo")))
+        .context("neither CARGO_HOME nor HOME is set")?;
+    let flags = [
+        "-C".to_string(),
+        "link-arg=-Tlink.x".to_string(),
+        format!("--remap-path-prefix={}=/corrdepth", root.display()),
+        format!("--remap-path-prefix={}=/cargo-home", cargo_home.display()),
+    ];
     let status = Command::new(cargo)
         .args(["build", "--release", "-q", "--no-default-features"])
         .args(["--features", features])
+        .env("CARGO_ENCODED_RUSTFLAGS", flags.join("\u{1f}"))
+        .env_remove("RUSTFLAGS")
         .current_dir(firmware_dir)
         .status()
         .context("cannot run cargo to build the firmware")?;
