@@ -111,25 +111,53 @@ pub fn run(args: &BenchmarksArgs) -> Result<()> {
     Ok(())
 }
 
+/// Bytes by which the firmware's code size may differ between checkouts: cargo
+/// derives a path dependency's symbol hashes from its absolute path, and other
+/// symbol names reorder the linked sections, moving the padding by a few bytes
+/// (measured: 8 bytes between /work/main and /work/ci-clone, with everything else,
+/// instruction counts included, identical).
+const TEXT_SLACK: u64 = 256;
+
 /// Fails, showing the first differing lines, when `now` (regenerated) differs from
-/// the committed `doc` of `path`.
+/// the committed `doc` of `path`. Every figure must be equal, except the code-size
+/// lines (text, flash), which may differ by [`TEXT_SLACK`] bytes.
 fn check_same(path: &Path, doc: &str, now: &str) -> Result<()> {
-    if doc == now {
-        return Ok(());
-    }
+    let same_lines = doc.lines().count() == now.lines().count();
     let differing: Vec<String> = doc
         .lines()
         .zip(now.lines())
-        .filter(|(a, b)| a != b)
+        .filter(|(a, b)| a != b && !within_text_slack(a, b))
         .take(4)
         .map(|(a, b)| format!("committed `{a}`, measured `{b}`"))
         .collect();
+    if same_lines && differing.is_empty() {
+        return Ok(());
+    }
     bail!(
         "{} has firmware figures that the current code does not give ({}); run `corrdepth \
          benchmarks --update-expected-size` and commit",
         path.display(),
-        differing.join("; ")
+        if differing.is_empty() {
+            "a different number of lines".to_string()
+        } else {
+            differing.join("; ")
+        }
     )
+}
+
+/// Whether two lines are the same code-size row (text or flash) with byte counts
+/// within [`TEXT_SLACK`] of each other.
+fn within_text_slack(a: &str, b: &str) -> bool {
+    let size_row = |l: &str| l.starts_with("| text (") || l.starts_with("| **flash (");
+    let bytes = |l: &str| -> Option<(String, u64)> {
+        let cells: Vec<&str> = l.split('|').collect();
+        let value = cells.get(2)?.trim().trim_matches('*').replace(',', "");
+        Some((cells.get(1)?.to_string(), value.parse().ok()?))
+    };
+    match (size_row(a) && size_row(b), bytes(a), bytes(b)) {
+        (true, Some((la, va)), Some((lb, vb))) => la == lb && va.abs_diff(vb) <= TEXT_SLACK,
+        _ => false,
+    }
 }
 
 /// Builds the firmware for `board` and runs it on QEMU with `-icount`.
@@ -209,4 +237,36 @@ fn write_expected_size(firmware: &Path, sizes: &[Sizes], runs: &[FirmwareRun]) -
     write_atomic(&firmware.join("expected-size.txt"), line.as_bytes())?;
     print!("firmware/expected-size.txt: {line}");
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn only_code_size_rows_have_slack() {
+        let text = |v: &str| {
+            format!("| text (code + read-only data: weights, scene, ground truth) | {v} | |")
+        };
+        assert!(within_text_slack(&text("806,408"), &text("806,400")));
+        assert!(!within_text_slack(&text("806,408"), &text("807,000")));
+        let flash = |v: &str| format!("| **flash (text + data)** | **{v}** | 1 MiB = 1,048,576 |");
+        assert!(within_text_slack(&flash("806,408"), &flash("806,480")));
+        let stack = |v: &str| format!("| peak stack (painted and measured) | {v} | |");
+        assert!(!within_text_slack(&stack("15,232"), &stack("15,240")));
+        let doc = format!("a\n{}\nb\n", text("806,408"));
+        assert!(check_same(
+            Path::new("x"),
+            &doc,
+            &format!("a\n{}\nb\n", text("806,400"))
+        )
+        .is_ok());
+        assert!(check_same(Path::new("x"), &doc, "a\nc\nb\n").is_err());
+        assert!(check_same(
+            Path::new("x"),
+            &doc,
+            &format!("a\n{}\nb\nextra\n", text("806,408"))
+        )
+        .is_err());
+    }
 }
