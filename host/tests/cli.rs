@@ -448,3 +448,78 @@ fn missing_shipped_weights_are_one_error_and_no_files() {
     );
     assert!(ok && err.contains("UNTRAINED") && paper.is_file(), "{err}");
 }
+
+/// A write that fails part-way (here: the file-size limit of `ulimit -f`, the same
+/// `write` error path as a full disk) is one clear error naming the file, and the
+/// outputs of the run before stay as they were: the files already staged are
+/// removed, nothing is half-replaced, no temporary file is left.
+#[cfg(unix)]
+#[test]
+fn a_failing_write_keeps_the_old_outputs_and_leaves_no_temporary_files() {
+    let tmp = tempfile::tempdir().unwrap();
+    let scene = repository().join("fixtures/scenes/scene_000042");
+    let out = tmp.path().join("out");
+    // First run: random weights, so its outputs differ from the shipped weights'.
+    let random = random_weights(tmp.path());
+    let (ok, _, err) = corrdepth(&[
+        "estimate",
+        "--scene",
+        p(&scene),
+        "--out",
+        p(&out),
+        "--weights",
+        p(&random),
+    ]);
+    assert!(ok, "{err}");
+    let names = ["depth.png", "depth_color.png", "points.ply", "metrics.json"];
+    let before: Vec<Vec<u8>> = names
+        .iter()
+        .map(|n| std::fs::read(out.join(n)).unwrap())
+        .collect();
+    // The limit lies between the images (written first, under 100 KB here) and
+    // the point cloud (over 100 KB): two files staged, the third fails.
+    let sizes: Vec<usize> = before.iter().map(Vec::len).collect();
+    let limit_blocks = 200; // sh's `ulimit -f` counts 512-byte blocks: 100 KiB
+    assert!(
+        sizes[0] < limit_blocks * 512 && sizes[1] < limit_blocks * 512,
+        "{sizes:?}"
+    );
+    assert!(sizes[2] > limit_blocks * 512, "{sizes:?}");
+    let script = format!(
+        "trap '' XFSZ; ulimit -f {limit_blocks}; exec \"$0\" estimate --scene \"$1\" --out \"$2\""
+    );
+    let run = Command::new("sh")
+        .args([
+            "-c",
+            &script,
+            env!("CARGO_BIN_EXE_corrdepth"),
+            p(&scene),
+            p(&out),
+        ])
+        .env_remove("CORRDEPTH_ROOT")
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&run.stderr);
+    assert_eq!(run.status.code(), Some(1), "{err}");
+    assert_eq!(err.lines().count(), 1, "{err}");
+    assert!(
+        err.starts_with("error:") && err.contains("points.ply") && err.contains("disk full?"),
+        "{err}"
+    );
+    for (name, old) in names.iter().zip(&before) {
+        assert_eq!(
+            &std::fs::read(out.join(name)).unwrap(),
+            old,
+            "{name} changed"
+        );
+    }
+    let mut left: Vec<String> = std::fs::read_dir(&out)
+        .unwrap()
+        .map(|e| e.unwrap().file_name().to_string_lossy().into_owned())
+        .collect();
+    left.sort();
+    assert_eq!(
+        left,
+        ["depth.png", "depth_color.png", "metrics.json", "points.ply"]
+    );
+}
