@@ -379,9 +379,21 @@ fn pool_row(s: Shape, row: &mut [f32]) {
     }
 }
 
-/// Scratch i32 elements [`CorrPyramid::build_q8`] needs: one row.
+/// Reference pixels per step of the integer build (four, the 32-bit Arm q8
+/// convolution's pixel block, on every target so that the arena is the same).
+const Q8_ROWS: usize = 4;
+
+/// Scratch i32 elements [`CorrPyramid::build_q8`] needs: [`Q8_ROWS`] rows of the
+/// volume, then (as int16 pairs) the convolution kernel's gathered columns.
 pub const fn build_q8_scratch_len(shape: Shape) -> usize {
-    shape.row_len()
+    Q8_ROWS * shape.row_len() + Q8_ROWS * shape.d.div_ceil(16) * 16 / 2
+}
+
+/// The int16 column scratch at the end of the integer build's i32 scratch.
+fn as_i16(words: &mut [i32]) -> &mut [i16] {
+    // SAFETY: i16 has no stricter alignment than i32, `2 len` i16 cover exactly
+    // the same bytes, any bits are valid for both, and the borrow is exclusive.
+    unsafe { core::slice::from_raw_parts_mut(words.as_mut_ptr().cast::<i16>(), 2 * words.len()) }
 }
 
 impl CorrPyramid<'_, i8> {
@@ -394,8 +406,11 @@ impl CorrPyramid<'_, i8> {
     /// `requant[l].to_i8(acc_l)`: the exporter chooses `requant[l]` as the factor
     /// `s_ref s_src / (sqrt(D) 4^l scale_l)`, so the stored value times
     /// `scales[l]` is the correlation of DESIGN.md. `row` needs
-    /// [`build_q8_scratch_len`] elements. Kernels: [`Kernel::Simd`] takes four
-    /// source pixels per step with the convolution's int8 dot product.
+    /// [`build_q8_scratch_len`] elements. Kernels: [`Kernel::Scalar`] one dot
+    /// product at a time; [`Kernel::Simd`] four reference pixels against four
+    /// source pixels per step with the q8 convolution's block kernel
+    /// (`crate::nn::conv::dot_rows_i8`: `SMLAD` on Cortex-M4/M7, `pmaddwd` on
+    /// x86-64, NEON on aarch64).
     #[allow(clippy::too_many_arguments)]
     pub fn build_q8(
         &mut self,
@@ -410,10 +425,10 @@ impl CorrPyramid<'_, i8> {
         let (n, d) = (s.pixels(), s.d);
         check_len("ref_feat", ref_feat, n * d)?;
         check_len("src_feat", src_feat, n * d)?;
-        if row.len() < s.row_len() {
+        if row.len() < build_q8_scratch_len(s) {
             return Err(Error::BufferSize {
                 buffer: "q8 build scratch",
-                expected: s.row_len(),
+                expected: build_q8_scratch_len(s),
                 got: row.len(),
             });
         }
@@ -430,51 +445,69 @@ impl CorrPyramid<'_, i8> {
             });
         }
         self.scales = scales;
-        let row = &mut row[..s.row_len()];
-        for p in 0..n {
-            let e = &ref_feat[p * d..(p + 1) * d];
-            let l0 = &mut row[..n];
+        let rl = s.row_len();
+        let (rows, cols) = row[..build_q8_scratch_len(s)].split_at_mut(Q8_ROWS * rl);
+        let cols = as_i16(cols);
+        for p0 in (0..n).step_by(Q8_ROWS) {
+            let np = (n - p0).min(Q8_ROWS);
             match kernel {
                 Kernel::Scalar => {
-                    for (q, o) in l0.iter_mut().enumerate() {
-                        *o = crate::nn::conv::dot_i8_scalar(e, &src_feat[q * d..(q + 1) * d]);
+                    for i in 0..np {
+                        let e = &ref_feat[(p0 + i) * d..(p0 + i + 1) * d];
+                        for (q, o) in rows[i * rl..i * rl + n].iter_mut().enumerate() {
+                            *o = crate::nn::conv::dot_i8_scalar(e, &src_feat[q * d..(q + 1) * d]);
+                        }
                     }
                 }
                 Kernel::Simd => {
-                    let mut q = 0;
-                    while q < n {
-                        let nb = (n - q).min(4);
-                        let sums =
-                            crate::nn::conv::dot4_i8(e, &src_feat[q * d..(q + nb) * d], d, nb);
-                        l0[q..q + nb].copy_from_slice(&sums[..nb]);
-                        q += nb;
+                    let mut at = p0;
+                    while at < p0 + np {
+                        let k = (p0 + np - at).min(crate::nn::conv::Q8_PIXELS);
+                        let base = (at - p0) * rl;
+                        crate::nn::conv::dot_rows_i8(
+                            ref_feat,
+                            at,
+                            k,
+                            src_feat,
+                            d,
+                            cols,
+                            |i, q, v| rows[base + i * rl + q] = v,
+                        );
+                        at += k;
                     }
                 }
             }
-            for l in 1..LEVELS {
-                let (hp, wp) = (s.level_h(l - 1), s.level_w(l - 1));
-                let (hl, wl) = (s.level_h(l), s.level_w(l));
-                let (prev, cur) =
-                    row[s.level_offset(l - 1)..s.level_offset(l + 1)].split_at_mut(hp * wp);
-                for y in 0..hl {
-                    for x in 0..wl {
-                        let a = (2 * y) * wp + 2 * x;
-                        let b = a + wp;
-                        cur[y * wl + x] = prev[a]
-                            .wrapping_add(prev[a + 1])
-                            .wrapping_add(prev[b])
-                            .wrapping_add(prev[b + 1]);
+            for (i, r) in rows.chunks_exact_mut(rl).enumerate().take(np) {
+                pool_q8(s, r);
+                let dst = &mut self.data[(p0 + i) * rl..(p0 + i + 1) * rl];
+                for (l, rq) in requant.iter().enumerate() {
+                    let seg = s.level_offset(l)..s.level_offset(l + 1);
+                    for (o, v) in dst[seg.clone()].iter_mut().zip(&r[seg]) {
+                        *o = rq.to_i8(*v, -127);
                     }
-                }
-            }
-            let dst = &mut self.data[p * s.row_len()..(p + 1) * s.row_len()];
-            for (l, rq) in requant.iter().enumerate() {
-                let seg = s.level_offset(l)..s.level_offset(l + 1);
-                for (o, v) in dst[seg.clone()].iter_mut().zip(&row[seg]) {
-                    *o = rq.to_i8(*v, -127);
                 }
             }
         }
         Ok(())
+    }
+}
+
+/// Levels 1..LEVELS of one integer row from its level 0, in place (2x2 sums,
+/// floor pooling, wrapping like the level-0 sums).
+fn pool_q8(s: Shape, row: &mut [i32]) {
+    for l in 1..LEVELS {
+        let (hp, wp) = (s.level_h(l - 1), s.level_w(l - 1));
+        let (hl, wl) = (s.level_h(l), s.level_w(l));
+        let (prev, cur) = row[s.level_offset(l - 1)..s.level_offset(l + 1)].split_at_mut(hp * wp);
+        for y in 0..hl {
+            for x in 0..wl {
+                let a = (2 * y) * wp + 2 * x;
+                let b = a + wp;
+                cur[y * wl + x] = prev[a]
+                    .wrapping_add(prev[a + 1])
+                    .wrapping_add(prev[b])
+                    .wrapping_add(prev[b + 1]);
+            }
+        }
     }
 }

@@ -6,7 +6,7 @@ use super::backend::Backend;
 use super::plan::{Buf, Corr, Memory, Stack};
 use super::taps::{show, At, TapData, Taps};
 use super::Engine;
-use crate::corr::{build_scratch_len, CorrElem, CorrPyramid, Shape, LEVELS};
+use crate::corr::{build_q8_scratch_len, build_scratch_len, CorrElem, CorrPyramid, Shape, LEVELS};
 use crate::error::Error;
 use crate::geometry::MAX_SOURCE_VIEWS;
 use crate::spec::Spec;
@@ -32,7 +32,8 @@ pub const fn corr_shape(s: &Spec) -> Shape {
 pub struct PyramidPlan {
     /// One pyramid per source view (high stack, alive through the refinement).
     pub pyramids: [Buf<Corr>; MAX_SOURCE_VIEWS],
-    /// Build scratch: a row of the volume (q8) or blocks of rows (float).
+    /// Build scratch: four rows of the volume and their gathered columns (q8) or
+    /// blocks of rows (float).
     build: Buf<u8>,
     /// The reference's and the source's features widened to f32 (f16 only).
     widened: [Buf<u8>; 2],
@@ -55,7 +56,10 @@ pub const fn plan(s: &Spec, stack: &mut Stack) -> PyramidPlan {
     }
     let start = stack.mark();
     let (build, widened) = match stack.precision() {
-        Precision::Q8 => (stack.lo::<u8>(f32_bytes(shape.row_len())), [Buf::EMPTY; 2]),
+        Precision::Q8 => (
+            stack.lo::<u8>(f32_bytes(build_q8_scratch_len(shape))),
+            [Buf::EMPTY; 2],
+        ),
         Precision::F32 => (
             stack.lo::<u8>(f32_bytes(build_scratch_len(shape, BUILD_ROWS))),
             [Buf::EMPTY; 2],

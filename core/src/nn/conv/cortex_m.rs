@@ -3,7 +3,6 @@
 //! weight word (DSP instructions under `cfg(corrdepth_dsp)`, set by the build
 //! script for `thumbv7em-*`; portable versions of the same arithmetic elsewhere).
 
-use super::q8::dot_i8_scalar;
 use super::{ConvShape, Part, Q8_PIXELS};
 
 /// 32-bit Arm column layout: the [`Q8_PIXELS`] = 4 pixels' int16 columns are
@@ -331,35 +330,4 @@ fn sxtb16(x: u32) -> u32 {
 fn smlad(a: u32, b: u32, acc: i32) -> i32 {
     let p = |x: u32, y: u32| (x as u16 as i16 as i32) * (y as u16 as i16 as i32);
     acc.wrapping_add(p(a, b)).wrapping_add(p(a >> 16, b >> 16))
-}
-
-/// `acc + sum_{i<4} a_i * b_i` over four packed int8 (the pyramid build's dot).
-#[inline(always)]
-fn mac4(a: u32, b: u32, acc: i32) -> i32 {
-    let acc = smlad(sxtb16(a), sxtb16(b), acc);
-    smlad(sxtb16(a.rotate_right(8)), sxtb16(b.rotate_right(8)), acc)
-}
-
-/// Exact dot product of two equal-length int8 slices (Arm).
-#[inline(always)]
-pub(super) fn dot_i8(a: &[i8], b: &[i8]) -> i32 {
-    let n = a.len().min(b.len());
-    let words = n / 4;
-    let mut acc = 0i32;
-    for i in 0..words {
-        let x = u32::from_le_bytes([
-            a[4 * i] as u8,
-            a[4 * i + 1] as u8,
-            a[4 * i + 2] as u8,
-            a[4 * i + 3] as u8,
-        ]);
-        let y = u32::from_le_bytes([
-            b[4 * i] as u8,
-            b[4 * i + 1] as u8,
-            b[4 * i + 2] as u8,
-            b[4 * i + 3] as u8,
-        ]);
-        acc = mac4(x, y, acc);
-    }
-    acc.wrapping_add(dot_i8_scalar(&a[words * 4..n], &b[words * 4..n]))
 }

@@ -43,7 +43,7 @@ mod x86_neon;
 pub(crate) use float::as_f32;
 pub use float::{conv_float, conv_float_add, FloatElem};
 pub use q8::{conv_q8, QOut};
-pub(crate) use q8::{dot4_i8, dot_i8_scalar};
+pub(crate) use q8::{dot_i8_scalar, dot_rows_i8};
 
 use crate::error::{check_len, Error};
 

@@ -4,9 +4,9 @@
 //! so every kernel gives the scalar reference's bits.
 
 #[cfg(target_arch = "arm")]
-use super::cortex_m::{dot_block_i8, dot_i8, gather_slot};
+use super::cortex_m::{dot_block_i8, gather_slot};
 #[cfg(not(target_arch = "arm"))]
-use super::x86_neon::{dot_block_i8, dot_i8};
+use super::x86_neon::dot_block_i8;
 use super::{conv_q8_scratch_len, padded, ConvShape, Part, Q8_PIXELS};
 use crate::error::{check_len, Error};
 use crate::kernel::Kernel;
@@ -206,15 +206,70 @@ pub fn conv_q8(
     Ok(())
 }
 
-/// `nb <= 4` exact int8 dot products of `col` with consecutive rows (`rl` each)
-/// (`col.len() == rl`; used by the q8 pyramid build).
-#[inline(always)]
-pub(crate) fn dot4_i8(col: &[i8], rows: &[i8], rl: usize, nb: usize) -> [i32; 4] {
-    let mut out = [0i32; 4];
-    for (j, o) in out.iter_mut().enumerate().take(nb) {
-        *o = dot_i8(col, &rows[j * rl..(j + 1) * rl]);
+/// Exact int8 dot products of the `np <= Q8_PIXELS` consecutive rows
+/// `a[p0 .. p0 + np]` (`d` values each, row-major) with every row of `b`: calls
+/// `f(i, q, sum_c a[p0 + i][c] * b[q][c])` for `i < np` and every row `q` of `b`.
+///
+/// This is the q8 convolution's SIMD block kernel on a 1x1 convolution whose input
+/// pixels are the rows of `a` and whose output channels' weights are the rows of
+/// `b` (the q8 correlation's level 0): on Cortex-M4/M7 four rows' interleaved
+/// columns feed eight `SMLAD` per word of `b`. `cols` needs
+/// `Q8_PIXELS * padded(d)` values, 4-byte aligned on 32-bit Arm; without
+/// them, or with `np` out of range or lengths not whole rows, nothing is called.
+pub(crate) fn dot_rows_i8(
+    a: &[i8],
+    p0: usize,
+    np: usize,
+    b: &[i8],
+    d: usize,
+    cols: &mut [i16],
+    mut f: impl FnMut(usize, usize, i32),
+) {
+    let rp = padded(d);
+    let whole = d > 0 && a.len().is_multiple_of(d) && b.len().is_multiple_of(d);
+    if !whole || np == 0 || np > Q8_PIXELS || p0 + np > a.len() / d || cols.len() < Q8_PIXELS * rp {
+        return;
     }
-    out
+    #[cfg(target_arch = "arm")]
+    if !(cols.as_ptr() as usize).is_multiple_of(4) {
+        return;
+    }
+    let s = ConvShape {
+        h: 1,
+        w: a.len() / d,
+        cin: d,
+        cout: b.len() / d,
+        kh: 1,
+        kw: 1,
+        stride: 1,
+    };
+    let parts = [Part { data: a, c: d }];
+    let cols = &mut cols[..Q8_PIXELS * rp];
+    cols.fill(0);
+    for j in 0..np {
+        #[cfg(not(target_arch = "arm"))]
+        s.gather(
+            &parts,
+            0,
+            p0 + j,
+            &mut cols[j * rp..j * rp + d],
+            0i16,
+            |v| v as i16,
+        );
+        #[cfg(target_arch = "arm")]
+        gather_slot(&s, &parts, 0, p0 + j, j, cols);
+    }
+    let mut q = 0;
+    while q < s.cout {
+        let nb = (s.cout - q).min(4);
+        let sums = dot_block_i8(cols, rp, np, b, q * d, d, nb);
+        for (i, row) in sums.iter().enumerate().take(np) {
+            for (k, v) in row.iter().enumerate().take(nb) {
+                f(i, q + k, *v);
+            }
+        }
+        q += nb;
+    }
 }
 
 /// Portable scalar dot, the tail of every fast version.

@@ -2,7 +2,6 @@
 //! `wide::i16x16`, multiplied and added in pairs (`pmaddwd` on x86-64, NEON on
 //! aarch64), four output channels per gathered column.
 
-use super::q8::dot_i8_scalar;
 use super::PIXELS;
 
 /// 16 int8 from `w[off..]` widened to i16, zero padded past the end of `w`.
@@ -44,20 +43,6 @@ fn ld_i16(s: &[i16], i: usize) -> wide::i16x16 {
         }
     };
     wide::i16x16::new(a)
-}
-
-/// Exact dot product of two equal-length int8 slices.
-#[inline(always)]
-pub(super) fn dot_i8(a: &[i8], b: &[i8]) -> i32 {
-    use wide::i32x8;
-    let n = a.len().min(b.len());
-    let chunks = n / 16;
-    let mut acc = i32x8::ZERO;
-    for i in 0..chunks {
-        acc += ld_i8(a, i * 16).dot(ld_i8(b, i * 16));
-    }
-    acc.reduce_add()
-        .wrapping_add(dot_i8_scalar(&a[chunks * 16..n], &b[chunks * 16..n]))
 }
 
 /// The q8 block of [`dot_block`]: `i16x16` multiply-add pairs (`pmaddwd` /
