@@ -329,6 +329,11 @@ pub fn step<B: Backend, L: Lookup<B>>(
     Ok(())
 }
 
+/// Reference pixels per call of the lookup's fused 1x1 convolution (the q8
+/// kernel's block on 32-bit Arm: one call per pixel would leave three of its four
+/// pixel slots idle).
+const LOOKUP_GROUP: usize = 4;
+
 /// Steps 1-3: the encoders' outputs for the GRU.
 #[inline(never)]
 fn encode<B: Backend, L: Lookup<B>>(
@@ -353,8 +358,11 @@ fn encode<B: Backend, L: Lookup<B>>(
         1 => (corr_last, None),
         _ => (corr_first, Some(corr_last)),
     };
-    let mut values = [B::A::default(); CHANNELS];
-    let one_pixel = first.shape(1, 1);
+    // Pixels go through the 1x1 convolution in groups of `LOOKUP_GROUP` (the
+    // lookup visits them in order), so the q8 kernel's four-pixel block is full.
+    let mut values = [B::A::default(); CHANNELS * LOOKUP_GROUP];
+    let (mut start, mut count) = (0usize, 0usize);
+    let total = pixels;
     lookup.each(sources, x, &mut |pixel, lookups| {
         show(
             taps,
@@ -363,18 +371,41 @@ fn encode<B: Backend, L: Lookup<B>>(
             [1, 1, CHANNELS],
             TapData::F32(lookups),
         );
-        B::corr_values(q, block.lookup_quant, lookups, &mut values);
+        if count == 0 {
+            start = pixel;
+        }
+        let slot: Result<&mut [B::A; CHANNELS], _> =
+            (&mut values[count * CHANNELS..(count + 1) * CHANNELS]).try_into();
+        if pixel != start + count || slot.is_err() {
+            return Err(Error::BadParameter {
+                what: "lookup pixels out of order (internal error)",
+            });
+        }
+        if let Ok(slot) = slot {
+            B::corr_values(q, block.lookup_quant, lookups, slot);
+        }
+        count += 1;
+        if count < LOOKUP_GROUP && pixel + 1 < total {
+            return Ok(());
+        }
         let out = first_out
-            .get_mut(pixel * width..(pixel + 1) * width)
+            .get_mut(start * width..(start + count) * width)
             .ok_or(Error::BadParameter {
                 what: "lookup pixel past the grid (internal error)",
             })?;
         let parts = [Part {
-            data: &values[..],
+            data: &values[..count * CHANNELS],
             c: CHANNELS,
         }];
-        B::conv(k, &first, &one_pixel, &parts, true, out, col)
+        let group = first.shape(1, count);
+        count = 0;
+        B::conv(k, &first, &group, &parts, true, out, col)
     })?;
+    if count != 0 {
+        return Err(Error::BadParameter {
+            what: "lookup ended before the last pixel (internal error)",
+        });
+    }
     let shape = [grid[0], grid[1], width];
     show(
         taps,

@@ -40,7 +40,9 @@ fn words_mut(cols: &mut [i16]) -> Option<&mut [u32]> {
 /// Gathers the receptive field of output pixel `(oy, ox)` into slot `j` of the
 /// interleaved columns (layout above); zeros outside the input. Parts whose
 /// channels come in whole quads are widened four at a time (one word load, two
-/// `SXTB16`); other parts value by value. `cols` must be 4-byte aligned (checked
+/// `SXTB16`); so are the whole quads of the column inside a part of 8 or more
+/// channels at another position (its up to three values before and after them
+/// go one by one, like every value of a smaller part). `cols` must be 4-byte aligned (checked
 /// by [`conv_q8`]; otherwise nothing is written).
 pub(super) fn gather_slot(
     s: &ConvShape,
@@ -98,6 +100,25 @@ pub(super) fn gather_slot(
                             let v = load_u32(q4);
                             d[2 * j] = sxtb16(v);
                             d[2 * j + 1] = sxtb16_ror8(v);
+                        }
+                    }
+                    (true, false) if p.c >= 8 => {
+                        let src = &p.data[pix * p.c..(pix + 1) * p.c];
+                        let head = (4 - i % 4) % 4;
+                        for (k, &v) in src[..head].iter().enumerate() {
+                            put(words, i + k, v as i16);
+                        }
+                        // The whole quads of the column inside the part.
+                        let quads = (p.c - head) / 4;
+                        let w0 = (i + head) / 4 * 8;
+                        let dst = words[w0..w0 + 8 * quads].chunks_exact_mut(8);
+                        for (d, q4) in dst.zip(src[head..head + 4 * quads].chunks_exact(4)) {
+                            let v = load_u32(q4);
+                            d[2 * j] = sxtb16(v);
+                            d[2 * j + 1] = sxtb16_ror8(v);
+                        }
+                        for k in head + 4 * quads..p.c {
+                            put(words, i + k, src[k] as i16);
                         }
                     }
                     (true, false) => {
