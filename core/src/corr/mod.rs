@@ -252,32 +252,43 @@ impl CorrElem for i8 {
         self as f32 * scale
     }
     /// Eight lanes at a time with `wide`, the same operations as
-    /// [`CorrElem::quantize`] (bit-identical; tested).
+    /// [`CorrElem::quantize`] (bit-identical; tested). On 32-bit Arm, which has no
+    /// f32 vectors for `wide` to use, value by value.
     fn store(src: &[f32], dst: &mut [i8], inv_scale: f32) {
-        use wide::f32x8;
-        let n = dst.len().min(src.len());
-        let (sc, st) = src[..n].as_chunks::<8>();
-        let (dc, dt) = dst[..n].as_chunks_mut::<8>();
-        let inv = f32x8::splat(inv_scale);
-        let one = f32x8::splat(1.0);
-        for (s8, d8) in sc.iter().zip(dc.iter_mut()) {
-            let t = f32x8::new(*s8) * inv;
-            let not_nan = t.simd_eq(t);
-            let c = (t & not_nan)
-                .max(f32x8::splat(-127.0))
-                .min(f32x8::splat(127.0));
-            let q = f32x8::from_i32x8(c.fast_trunc_int());
-            let f = c - q;
-            let r =
-                q + (f.simd_ge(f32x8::splat(0.5)) & one) - (f.simd_le(f32x8::splat(-0.5)) & one);
-            let r = r.to_array();
-            for (d, v) in d8.iter_mut().zip(r) {
-                *d = v as i8;
-            }
-        }
-        for (d, s) in dt.iter_mut().zip(st) {
+        #[cfg(target_arch = "arm")]
+        for (d, s) in dst.iter_mut().zip(src) {
             *d = Self::quantize(*s, inv_scale);
         }
+        #[cfg(not(target_arch = "arm"))]
+        store_i8_lanes(src, dst, inv_scale)
+    }
+}
+
+/// [`CorrElem::store`] for int8 in `wide::f32x8` lanes.
+#[cfg(not(target_arch = "arm"))]
+fn store_i8_lanes(src: &[f32], dst: &mut [i8], inv_scale: f32) {
+    use wide::f32x8;
+    let n = dst.len().min(src.len());
+    let (sc, st) = src[..n].as_chunks::<8>();
+    let (dc, dt) = dst[..n].as_chunks_mut::<8>();
+    let inv = f32x8::splat(inv_scale);
+    let one = f32x8::splat(1.0);
+    for (s8, d8) in sc.iter().zip(dc.iter_mut()) {
+        let t = f32x8::new(*s8) * inv;
+        let not_nan = t.simd_eq(t);
+        let c = (t & not_nan)
+            .max(f32x8::splat(-127.0))
+            .min(f32x8::splat(127.0));
+        let q = f32x8::from_i32x8(c.fast_trunc_int());
+        let f = c - q;
+        let r = q + (f.simd_ge(f32x8::splat(0.5)) & one) - (f.simd_le(f32x8::splat(-0.5)) & one);
+        let r = r.to_array();
+        for (d, v) in d8.iter_mut().zip(r) {
+            *d = v as i8;
+        }
+    }
+    for (d, s) in dt.iter_mut().zip(st) {
+        *d = <i8 as CorrElem>::quantize(*s, inv_scale);
     }
 }
 
