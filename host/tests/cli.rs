@@ -55,6 +55,19 @@ fn p(path: &Path) -> &str {
     path.to_str().unwrap()
 }
 
+/// `corrdepth estimate --scene SCENE --out OUT --weights WEIGHTS`.
+fn estimate_with(scene: &Path, out: &Path, weights: &Path) -> (bool, String, String) {
+    corrdepth(&[
+        "estimate",
+        "--scene",
+        p(scene),
+        "--out",
+        p(out),
+        "--weights",
+        p(weights),
+    ])
+}
+
 #[test]
 fn synth_estimate_eval() {
     let tmp = tempfile::tempdir().unwrap();
@@ -165,15 +178,7 @@ fn non_finite_depth_is_an_error_and_writes_nothing() {
     std::fs::write(&bad, w.with_values(&huge).unwrap().to_bytes().unwrap()).unwrap();
     let out = tmp.path().join("out");
     let scene = repository().join("fixtures/scenes/scene_000042");
-    let (ok, _, err) = corrdepth(&[
-        "estimate",
-        "--scene",
-        p(&scene),
-        "--out",
-        p(&out),
-        "--weights",
-        p(&bad),
-    ]);
+    let (ok, _, err) = estimate_with(&scene, &out, &bad);
     assert!(!ok, "estimate succeeded with overflowing weights");
     assert!(err.contains("not finite and positive"), "{err}");
     assert!(!out.exists(), "output written for a non-finite depth");
@@ -461,15 +466,7 @@ fn a_failing_write_keeps_the_old_outputs_and_leaves_no_temporary_files() {
     let out = tmp.path().join("out");
     // First run: random weights, so its outputs differ from the shipped weights'.
     let random = random_weights(tmp.path());
-    let (ok, _, err) = corrdepth(&[
-        "estimate",
-        "--scene",
-        p(&scene),
-        "--out",
-        p(&out),
-        "--weights",
-        p(&random),
-    ]);
+    let (ok, _, err) = estimate_with(&scene, &out, &random);
     assert!(ok, "{err}");
     let names = ["depth.png", "depth_color.png", "points.ply", "metrics.json"];
     let before: Vec<Vec<u8>> = names

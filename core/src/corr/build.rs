@@ -363,8 +363,11 @@ fn micro(
     }
 }
 
-/// Pools levels 1..LEVELS of one row from its level 0, in place (2x2, floor).
-fn pool_row(s: Shape, row: &mut [f32]) {
+/// Pools levels 1..LEVELS of one row from its level 0, in place: each value of
+/// level `l` is `pool(a0, a1, b0, b1)` of the 2x2 block below it in level `l - 1`
+/// (`a` the upper row, `b` the lower; floor pooling: an odd last row or column is
+/// dropped).
+fn pool_levels<T: Copy>(s: Shape, row: &mut [T], pool: impl Fn(T, T, T, T) -> T) {
     for l in 1..LEVELS {
         let (hp, wp) = (s.level_h(l - 1), s.level_w(l - 1));
         let (hl, wl) = (s.level_h(l), s.level_w(l));
@@ -373,10 +376,15 @@ fn pool_row(s: Shape, row: &mut [f32]) {
             let a = &prev[2 * y * wp..(2 * y + 1) * wp];
             let b = &prev[(2 * y + 1) * wp..(2 * y + 2) * wp];
             for x in 0..wl {
-                cur[y * wl + x] = ((a[2 * x] + a[2 * x + 1]) + (b[2 * x] + b[2 * x + 1])) * 0.25;
+                cur[y * wl + x] = pool(a[2 * x], a[2 * x + 1], b[2 * x], b[2 * x + 1]);
             }
         }
     }
+}
+
+/// Float pooling: the mean of the 2x2 block.
+fn pool_row(s: Shape, row: &mut [f32]) {
+    pool_levels(s, row, |a0, a1, b0, b1| ((a0 + a1) + (b0 + b1)) * 0.25);
 }
 
 /// Reference pixels per step of the integer build (four, the 32-bit Arm q8
@@ -492,22 +500,9 @@ impl CorrPyramid<'_, i8> {
     }
 }
 
-/// Levels 1..LEVELS of one integer row from its level 0, in place (2x2 sums,
-/// floor pooling, wrapping like the level-0 sums).
+/// Integer pooling: the sum of the 2x2 block (wrapping like the level-0 sums).
 fn pool_q8(s: Shape, row: &mut [i32]) {
-    for l in 1..LEVELS {
-        let (hp, wp) = (s.level_h(l - 1), s.level_w(l - 1));
-        let (hl, wl) = (s.level_h(l), s.level_w(l));
-        let (prev, cur) = row[s.level_offset(l - 1)..s.level_offset(l + 1)].split_at_mut(hp * wp);
-        for y in 0..hl {
-            for x in 0..wl {
-                let a = (2 * y) * wp + 2 * x;
-                let b = a + wp;
-                cur[y * wl + x] = prev[a]
-                    .wrapping_add(prev[a + 1])
-                    .wrapping_add(prev[b])
-                    .wrapping_add(prev[b + 1]);
-            }
-        }
-    }
+    pool_levels(s, row, |a0, a1, b0, b1| {
+        a0.wrapping_add(a1).wrapping_add(b0).wrapping_add(b1)
+    });
 }
