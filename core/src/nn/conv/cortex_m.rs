@@ -41,9 +41,11 @@ fn words_mut(cols: &mut [i16]) -> Option<&mut [u32]> {
 /// interleaved columns (layout above); zeros outside the input. Parts whose
 /// channels come in whole quads are widened four at a time (one word load, two
 /// `SXTB16`); so are the whole quads of the column inside a part of 8 or more
-/// channels at another position (its up to three values before and after them
-/// go one by one, like every value of a smaller part). `cols` must be 4-byte aligned (checked
-/// by [`conv_q8`]; otherwise nothing is written).
+/// channels at another position, and inside a whole kernel row of a one-part
+/// input (contiguous in the input row: the 3-channel stems), with their up to
+/// three values before and after them one by one ([`put_run`]), like every value
+/// of a smaller part. `cols` must be 4-byte aligned (checked by [`conv_q8`];
+/// otherwise nothing is written).
 pub(super) fn gather_slot(
     s: &ConvShape,
     parts: &[Part<'_, i8>],
@@ -58,19 +60,20 @@ pub(super) fn gather_slot(
     if j >= Q8_PIXELS {
         return;
     }
-    let put = |words: &mut [u32], i: usize, v: i16| {
-        let idx = (i / 4) * 16 + 4 * j + SWAP[i % 4];
-        let w = &mut words[idx / 2];
-        *w = if idx.is_multiple_of(2) {
-            (*w & 0xFFFF_0000) | (v as u16 as u32)
-        } else {
-            (*w & 0x0000_FFFF) | ((v as u16 as u32) << 16)
-        };
-    };
+    let put = |words: &mut [u32], i: usize, v: i16| put_value(words, i, j, v);
     let (ph, pw) = (s.kh / 2, s.kw / 2);
     let mut i = 0;
+    // With one part, a kernel row inside the input is one run of the input row.
+    let x0 = (ox * s.stride) as isize - pw as isize;
+    let row_inside = parts.len() == 1 && x0 >= 0 && x0 as usize + s.kw <= s.w;
     for ky in 0..s.kh {
         let iy = (oy * s.stride + ky) as isize - ph as isize;
+        if let ([p], true, true) = (parts, row_inside, iy >= 0 && (iy as usize) < s.h) {
+            let start = (iy as usize * s.w + x0 as usize) * p.c;
+            put_run(words, i, j, &p.data[start..start + s.kw * p.c]);
+            i += s.kw * p.c;
+            continue;
+        }
         for kx in 0..s.kw {
             let ix = (ox * s.stride + kx) as isize - pw as isize;
             let inside = iy >= 0 && (iy as usize) < s.h && ix >= 0 && (ix as usize) < s.w;
@@ -103,23 +106,7 @@ pub(super) fn gather_slot(
                         }
                     }
                     (true, false) if p.c >= 8 => {
-                        let src = &p.data[pix * p.c..(pix + 1) * p.c];
-                        let head = (4 - i % 4) % 4;
-                        for (k, &v) in src[..head].iter().enumerate() {
-                            put(words, i + k, v as i16);
-                        }
-                        // The whole quads of the column inside the part.
-                        let quads = (p.c - head) / 4;
-                        let w0 = (i + head) / 4 * 8;
-                        let dst = words[w0..w0 + 8 * quads].chunks_exact_mut(8);
-                        for (d, q4) in dst.zip(src[head..head + 4 * quads].chunks_exact(4)) {
-                            let v = load_u32(q4);
-                            d[2 * j] = sxtb16(v);
-                            d[2 * j + 1] = sxtb16_ror8(v);
-                        }
-                        for k in head + 4 * quads..p.c {
-                            put(words, i + k, src[k] as i16);
-                        }
+                        put_run(words, i, j, &p.data[pix * p.c..(pix + 1) * p.c]);
                     }
                     (true, false) => {
                         let src = &p.data[pix * p.c..(pix + 1) * p.c];
@@ -131,6 +118,40 @@ pub(super) fn gather_slot(
                 i += p.c;
             }
         }
+    }
+}
+
+/// Writes value `i` of slot `j`'s column (one halfword of the layout above).
+#[inline(always)]
+fn put_value(words: &mut [u32], i: usize, j: usize, v: i16) {
+    let idx = (i / 4) * 16 + 4 * j + SWAP[i % 4];
+    let w = &mut words[idx / 2];
+    *w = if idx.is_multiple_of(2) {
+        (*w & 0xFFFF_0000) | (v as u16 as u32)
+    } else {
+        (*w & 0x0000_FFFF) | ((v as u16 as u32) << 16)
+    };
+}
+
+/// Writes `src` as values `i .. i + src.len()` of slot `j`'s column: the whole
+/// quads of the column it covers with one word load and two `SXTB16` each, the up
+/// to three values before and after them one by one.
+#[inline(always)]
+fn put_run(words: &mut [u32], i: usize, j: usize, src: &[i8]) {
+    let head = ((4 - i % 4) % 4).min(src.len());
+    for (k, &v) in src[..head].iter().enumerate() {
+        put_value(words, i + k, j, v as i16);
+    }
+    let quads = (src.len() - head) / 4;
+    let w0 = (i + head) / 4 * 8;
+    let dst = words[w0..w0 + 8 * quads].chunks_exact_mut(8);
+    for (d, q4) in dst.zip(src[head..head + 4 * quads].chunks_exact(4)) {
+        let v = load_u32(q4);
+        d[2 * j] = sxtb16(v);
+        d[2 * j + 1] = sxtb16_ror8(v);
+    }
+    for (k, &v) in src.iter().enumerate().skip(head + 4 * quads) {
+        put_value(words, i + k, j, v as i16);
     }
 }
 
