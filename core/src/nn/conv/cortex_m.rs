@@ -12,7 +12,13 @@ use super::{ConvShape, Part, Q8_PIXELS};
 /// from four packed int8 weights (bytes 0, 2 and, rotated by 8, bytes 1, 3) — so
 /// two `LDM` load all four pixels' operands for one weight word. Values past the
 /// row length stay zero.
-const SWAP: [usize; 4] = [0, 2, 1, 3];
+///
+/// `swap(r)`: the halfword (0..4) of a quad's value `r` within its pixel's two
+/// words.
+const fn swap(r: usize) -> usize {
+    // 0, 2, 1, 3: pairs (c0, c2) then (c1, c3).
+    ((r & 1) << 1) | (r >> 1)
+}
 
 /// The int16 columns as little-endian words (word k = `(cols[2k], cols[2k+1])`);
 /// `None` unless 4-byte aligned (which [`conv_q8`] checks up front).
@@ -124,13 +130,14 @@ pub(super) fn gather_slot(
 /// Writes value `i` of slot `j`'s column (one halfword of the layout above).
 #[inline(always)]
 fn put_value(words: &mut [u32], i: usize, j: usize, v: i16) {
-    let idx = (i / 4) * 16 + 4 * j + SWAP[i % 4];
-    let w = &mut words[idx / 2];
-    *w = if idx.is_multiple_of(2) {
-        (*w & 0xFFFF_0000) | (v as u16 as u32)
-    } else {
-        (*w & 0x0000_FFFF) | ((v as u16 as u32) << 16)
-    };
+    let idx = (i / 4) * 16 + 4 * j + swap(i % 4);
+    if idx < 2 * words.len() {
+        // SAFETY: halfword `idx` lies inside `words` (checked), which is an
+        // exclusive borrow of the i16 columns; one STRH, no read-modify-write of the
+        // word. (Little-endian: halfword `2k` is the low half of word `k`, as in
+        // the layout above.)
+        unsafe { words.as_mut_ptr().cast::<i16>().add(idx).write(v) }
+    }
 }
 
 /// Writes `src` as values `i .. i + src.len()` of slot `j`'s column: the whole
