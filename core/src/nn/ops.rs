@@ -74,10 +74,11 @@ pub fn up2_i8(h: usize, w: usize, c: usize, src: &[i8], dst: &mut [i8]) -> Resul
         for ox in 0..2 * w {
             let (x0, x1, fx) = taps(ox, w);
             let o = &mut dst[(oy * 2 * w + ox) * c..(oy * 2 * w + ox + 1) * c];
+            let at = |y: usize, x: usize| &src[(y * w + x) * c..(y * w + x + 1) * c];
+            let (a, b, d, e) = (at(y0, x0), at(y0, x1), at(y1, x0), at(y1, x1));
             for (ch, v) in o.iter_mut().enumerate() {
-                let g = |y: usize, x: usize| src[(y * w + x) * c + ch] as i32;
-                let top = (4 - fx) * g(y0, x0) + fx * g(y0, x1);
-                let bot = (4 - fx) * g(y1, x0) + fx * g(y1, x1);
+                let top = (4 - fx) * a[ch] as i32 + fx * b[ch] as i32;
+                let bot = (4 - fx) * d[ch] as i32 + fx * e[ch] as i32;
                 *v = (((4 - fy) * top + fy * bot + 8) >> 4).clamp(-127, 127) as i8;
             }
         }
