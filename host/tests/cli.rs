@@ -473,9 +473,16 @@ fn a_failing_write_keeps_the_old_outputs_and_leaves_no_temporary_files() {
         .iter()
         .map(|n| std::fs::read(out.join(n)).unwrap())
         .collect();
-    // The limit lies between the images (written first, under 100 KB here) and
-    // the point cloud (over 100 KB): two files staged, the third fails.
-    let sizes: Vec<usize> = before.iter().map(Vec::len).collect();
+    // The limit lies between the images (written first) and the point cloud of the
+    // run that is to fail (the shipped weights, measured in a probe run): two files
+    // staged, the third fails.
+    let probe = tmp.path().join("probe");
+    let (ok, _, err) = corrdepth(&["estimate", "--scene", p(&scene), "--out", p(&probe)]);
+    assert!(ok, "{err}");
+    let sizes: Vec<usize> = names
+        .iter()
+        .map(|n| std::fs::metadata(probe.join(n)).unwrap().len() as usize)
+        .collect();
     let limit_blocks = 200; // sh's `ulimit -f` counts 512-byte blocks: 100 KiB
     assert!(
         sizes[0] < limit_blocks * 512 && sizes[1] < limit_blocks * 512,

@@ -415,10 +415,10 @@ impl CorrPyramid<'_, i8> {
     /// `s_ref s_src / (sqrt(D) 4^l scale_l)`, so the stored value times
     /// `scales[l]` is the correlation of DESIGN.md. `row` needs
     /// [`build_q8_scratch_len`] elements. Kernels: [`Kernel::Scalar`] one dot
-    /// product at a time; [`Kernel::Simd`] four reference pixels against four
-    /// source pixels per step with the q8 convolution's block kernel
-    /// (`crate::nn::conv::dot_rows_i8`: `SMLAD` on Cortex-M4/M7, `pmaddwd` on
-    /// x86-64, NEON on aarch64).
+    /// product at a time; [`Kernel::Simd`] the q8 convolution's block kernel
+    /// (`crate::nn::conv::dot_rows_i8`): four reference pixels against four source
+    /// pixels per step with `SMLAD` on Cortex-M4/M7, two against four with
+    /// `pmaddwd` on x86-64 and NEON on aarch64.
     #[allow(clippy::too_many_arguments)]
     pub fn build_q8(
         &mut self,

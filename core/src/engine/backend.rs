@@ -591,8 +591,8 @@ impl Backend for Q8 {
         }
     }
 
-    /// Vectorised quantization ([`CorrElem::store`] for int8, bit-identical to
-    /// the scalar rule).
+    /// [`CorrElem::store`] for int8 (vectorised, or value by value on 32-bit Arm;
+    /// bit-identical to the scalar rule either way).
     fn corr_values(q: &QParams, which: Quant, v: &[f32; CHANNELS], out: &mut [i8; CHANNELS]) {
         let s = match which {
             Quant::DepthCorr => q.depth_corr,

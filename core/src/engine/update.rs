@@ -358,8 +358,11 @@ fn encode<B: Backend, L: Lookup<B>>(
         1 => (corr_last, None),
         _ => (corr_first, Some(corr_last)),
     };
-    // Pixels go through the 1x1 convolution in groups of `LOOKUP_GROUP` (the
-    // lookup visits them in order), so the q8 kernel's four-pixel block is full.
+    // Pixels go through the convolution in groups of `LOOKUP_GROUP` (the lookup
+    // visits them in order), so the q8 kernel's four-pixel block is full on 32-bit
+    // Arm (two blocks of two elsewhere). This needs the first layer to be 1x1 with
+    // stride 1 (every spec's `*.corr` layer is): each pixel's output then depends on
+    // that pixel's values only, whatever the group.
     let mut values = [B::A::default(); CHANNELS * LOOKUP_GROUP];
     let (mut start, mut count) = (0usize, 0usize);
     let total = pixels;
