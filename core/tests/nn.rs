@@ -3,10 +3,10 @@
 //! formulas.
 
 use corrdepth_core::corr::{build_q8_scratch_len, CorrPyramid, Shape, LEVELS};
-use corrdepth_core::nn::conv::{conv_q8_scratch_len, conv_scratch_len};
+use corrdepth_core::nn::conv::{conv_q8_band_len, conv_q8_scratch_len, conv_scratch_len};
 use corrdepth_core::nn::quant::Requant;
 use corrdepth_core::nn::{conv_float, conv_q8, ConvShape, Part, QOut};
-use corrdepth_core::Kernel;
+use corrdepth_core::{Error, Kernel};
 use half::f16;
 use proptest::prelude::*;
 
@@ -118,9 +118,11 @@ proptest! {
     }
 
     /// q8: the SIMD kernel (pmaddwd / NEON here, SMLAD on Cortex-M) equals the
-    /// scalar kernel bit for bit, for int8, int16 and f32 outputs.
+    /// scalar kernel bit for bit, for int8, int16 and f32 outputs. Widths up to
+    /// 19 cover inputs of several parts gathered through the row band over one,
+    /// two and three tiles of 8 columns (and a partial last tile).
     #[test]
-    fn q8_conv_simd_is_bit_exact(k in 0usize..5, stride in 1usize..3, h in 1usize..9, w in 1usize..9,
+    fn q8_conv_simd_is_bit_exact(k in 0usize..5, stride in 1usize..3, h in 1usize..9, w in 1usize..20,
                                  cin in 1usize..60, cout in 1usize..11, np in 1usize..4, seed: u64, relu: bool) {
         let s = shape(k, stride, h, w, cin, cout);
         prop_assume!(h + 2 * (s.kh / 2) >= s.kh && w + 2 * (s.kw / 2) >= s.kw);
@@ -134,7 +136,14 @@ proptest! {
         let sc: Vec<f32> = (0..cout).map(|i| 0.01 * (i + 1) as f32).collect();
         let parts: Vec<Part<i8>> = data.iter().zip(&sizes).map(|(d, &c)| Part { data: d, c }).collect();
         let n = s.out_h() * s.out_w() * cout;
-        let mut scratch = vec![0i16; conv_q8_scratch_len(&s)];
+        let band = if parts.len() > 1 { conv_q8_band_len(&s) } else { 0 };
+        let mut scratch = vec![0i16; conv_q8_scratch_len(&s) + band];
+        if band > 0 {
+            // Without room for the band, several parts are a typed error.
+            let short = &mut scratch[..conv_q8_scratch_len(&s)];
+            let e = conv_q8(Kernel::Simd, &s, &parts, &wt, &b, &rq, QOut::I16 { out: &mut vec![0i16; n] }, short);
+            prop_assert!(matches!(e, Err(Error::BufferSize { buffer: "conv scratch", .. })), "{e:?}");
+        }
         let (mut a, mut bb) = (vec![0i8; n], vec![0i8; n]);
         conv_q8(Kernel::Scalar, &s, &parts, &wt, &b, &rq, QOut::I8 { out: &mut a, relu }, &mut scratch).unwrap();
         conv_q8(Kernel::Simd, &s, &parts, &wt, &b, &rq, QOut::I8 { out: &mut bb, relu }, &mut scratch).unwrap();

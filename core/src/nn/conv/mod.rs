@@ -26,6 +26,8 @@
 //!
 //! # Modules
 //! - this module: the shapes, the scratch sizes, the input gathering;
+//! - `band`: a multi-part q8 input packed into one part, a kernel's height of
+//!   rows by a tile of columns at a time, so that the gather copies contiguous runs;
 //! - [`float`]: the float kernels (scalar reference and `wide::f32x8`);
 //! - [`q8`]: the q8 driver, its output stores and the scalar reference;
 //! - `x86_neon` (x86-64, aarch64 and every non-Arm target): the `i16x16`
@@ -33,6 +35,7 @@
 //! - `cortex_m` (32-bit Arm): the interleaved four-pixel columns and the
 //!   `SXTB16`/`SMLAD` dot products (portable versions without the DSP extension).
 
+mod band;
 #[cfg(target_arch = "arm")]
 mod cortex_m;
 pub mod float;
@@ -255,8 +258,18 @@ pub const Q8_PIXELS: usize = 4;
 #[cfg(not(target_arch = "arm"))]
 pub const Q8_PIXELS: usize = PIXELS;
 
-/// int16 scratch the q8 SIMD kernel needs: [`Q8_PIXELS`] zero-padded columns,
-/// widened once per pixel (the weights are widened as they are loaded).
+/// int16 scratch the q8 SIMD kernel needs for a one-part input: [`Q8_PIXELS`]
+/// zero-padded columns, widened once per pixel (the weights are widened as they
+/// are loaded). An input of several parts needs [`conv_q8_band_len`] more.
 pub const fn conv_q8_scratch_len(shape: &ConvShape) -> usize {
     Q8_PIXELS * padded(shape.row_len())
+}
+
+/// int16 scratch, after [`conv_q8_scratch_len`], that the q8 SIMD kernel needs
+/// for an input of several parts at stride 1 with at most 32 channels: the row
+/// band that packs them into one part (`kh` rows of `TILE + kw - 1` = 10 pixels
+/// for 3x3, `cin` int8 values each); 0 for other shapes, which gather part by
+/// part.
+pub const fn conv_q8_band_len(shape: &ConvShape) -> usize {
+    band::len(shape).div_ceil(2)
 }

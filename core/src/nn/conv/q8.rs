@@ -3,11 +3,12 @@
 //! instruction set's module (`x86_neon` or `cortex_m`); integer sums are exact,
 //! so every kernel gives the scalar reference's bits.
 
+use super::band::{Band, TILE};
 #[cfg(target_arch = "arm")]
 use super::cortex_m::{dot_block_i8, gather_slot};
 #[cfg(not(target_arch = "arm"))]
 use super::x86_neon::dot_block_i8;
-use super::{conv_q8_scratch_len, padded, ConvShape, Part, Q8_PIXELS};
+use super::{conv_q8_band_len, conv_q8_scratch_len, padded, ConvShape, Part, Q8_PIXELS};
 use crate::error::{check_len, Error};
 use crate::kernel::Kernel;
 use crate::nn::quant::Requant;
@@ -117,8 +118,9 @@ impl QOut<'_> {
 /// q8 convolution: `acc = bias[co] + sum w * x` (int32, exact), then stored by
 /// `out` with `requant[co]` ([`QOut`]). `requant` may be empty for [`QOut::F32`].
 ///
-/// `scratch` (at least [`conv_q8_scratch_len`] int16) holds the gathered columns
-/// for the SIMD kernel.
+/// `scratch` (at least [`conv_q8_scratch_len`] int16, plus
+/// [`conv_q8_band_len`](super::conv_q8_band_len) for an input of several parts)
+/// holds the gathered columns and the row band of the SIMD kernel.
 #[allow(clippy::too_many_arguments)]
 pub fn conv_q8(
     kernel: Kernel,
@@ -143,7 +145,7 @@ pub fn conv_q8(
             }
         }
     }
-    let (oh, ow, rl) = (s.out_h(), s.out_w(), s.row_len());
+    let (oh, ow) = (s.out_h(), s.out_w());
     match kernel {
         Kernel::Scalar => {
             for oy in 0..oh {
@@ -158,52 +160,136 @@ pub fn conv_q8(
                 }
             }
         }
-        Kernel::Simd => {
-            if scratch.len() < conv_q8_scratch_len(s) {
-                return Err(Error::BufferSize {
-                    buffer: "conv scratch",
-                    expected: conv_q8_scratch_len(s),
-                    got: scratch.len(),
-                });
-            }
-            #[cfg(target_arch = "arm")]
-            if !(scratch.as_ptr() as usize).is_multiple_of(4) {
-                return Err(Error::BadParameter {
-                    what: "q8 convolution scratch not 4-byte aligned (the Arm kernel loads words)",
-                });
-            }
-            let rp = padded(rl);
-            let cols = &mut scratch[..Q8_PIXELS * rp];
-            cols.fill(0);
-            for oy in 0..oh {
-                let mut ox = 0;
-                while ox < ow {
-                    let np = (ow - ox).min(Q8_PIXELS);
-                    for j in 0..np {
-                        #[cfg(not(target_arch = "arm"))]
-                        {
-                            let c = &mut cols[j * rp..j * rp + rl];
-                            s.gather(parts, oy, ox + j, c, 0i16, |v| v as i16);
-                        }
-                        // Interleaved slots (see `gather_slot`); when `np < 4` the
-                        // unused slots keep stale values whose sums are not stored.
-                        #[cfg(target_arch = "arm")]
-                        gather_slot(s, parts, oy, ox + j, j, cols);
-                    }
-                    let mut co = 0;
-                    while co < s.cout {
-                        let nb = (s.cout - co).min(4);
-                        let sums = dot_block_i8(cols, rp, np, weights, co * rl, rl, nb);
-                        let base = (oy * ow + ox) * s.cout + co;
-                        out.store_block(base, s.cout, co, &sums[..np], nb, bias, requant);
-                        co += nb;
-                    }
-                    ox += np;
+        Kernel::Simd => conv_q8_simd(s, parts, weights, bias, requant, &mut out, scratch)?,
+    }
+    Ok(())
+}
+
+/// The SIMD driver of [`conv_q8`] (arguments checked there): blocks of
+/// [`Q8_PIXELS`] pixels by four output channels. An input of several parts with
+/// a row band (`band`: stride 1, few channels) goes through it tile by tile, so
+/// that every gather reads one part.
+fn conv_q8_simd(
+    s: &ConvShape,
+    parts: &[Part<'_, i8>],
+    weights: &[i8],
+    bias: &[i32],
+    requant: &[Requant],
+    out: &mut QOut<'_>,
+    scratch: &mut [i16],
+) -> Result<(), Error> {
+    let banded = parts.len() > 1 && conv_q8_band_len(s) > 0;
+    let need = conv_q8_scratch_len(s) + if banded { conv_q8_band_len(s) } else { 0 };
+    if scratch.len() < need {
+        return Err(Error::BufferSize {
+            buffer: "conv scratch",
+            expected: need,
+            got: scratch.len(),
+        });
+    }
+    #[cfg(target_arch = "arm")]
+    if !(scratch.as_ptr() as usize).is_multiple_of(4) {
+        return Err(Error::BadParameter {
+            what: "q8 convolution scratch not 4-byte aligned (the Arm kernel loads words)",
+        });
+    }
+    let (oh, ow) = (s.out_h(), s.out_w());
+    let rp = padded(s.row_len());
+    let (cols, rest) = scratch.split_at_mut(Q8_PIXELS * rp);
+    cols.fill(0);
+    let mut blocks = Blocks {
+        s,
+        weights,
+        bias,
+        requant,
+        out,
+        cols,
+        rp,
+    };
+    match Band::new(s, as_i8(rest)).filter(|_| banded) {
+        Some(mut band) => {
+            let mut x0 = 0;
+            while x0 < ow {
+                let x1 = (x0 + TILE).min(ow);
+                band.start_tile(x0);
+                for oy in 0..oh {
+                    band.pack(s, parts, oy);
+                    let (row, bx) = band.pixel(x0);
+                    blocks.row(&band.shape, &[band.part()], (row, bx), oy, x0, x1);
                 }
+                x0 = x1;
+            }
+        }
+        None => {
+            for oy in 0..oh {
+                blocks.row(s, parts, (oy, 0), oy, 0, ow);
             }
         }
     }
     Ok(())
+}
+
+/// One q8 SIMD convolution's fixed arguments and column scratch.
+struct Blocks<'a, 'o> {
+    s: &'a ConvShape,
+    weights: &'a [i8],
+    bias: &'a [i32],
+    requant: &'a [Requant],
+    out: &'a mut QOut<'o>,
+    cols: &'a mut [i16],
+    rp: usize,
+}
+
+impl Blocks<'_, '_> {
+    /// Output pixels `(oy, x0 .. x1)`, gathered from `inputs` of `shape` (the
+    /// convolution's, or the band's) at its output pixel `at` for `(oy, x0)` and
+    /// the next columns for the next pixels.
+    #[inline(always)]
+    fn row(
+        &mut self,
+        shape: &ConvShape,
+        inputs: &[Part<'_, i8>],
+        at: (usize, usize),
+        oy: usize,
+        x0: usize,
+        x1: usize,
+    ) {
+        let (s, rp, rl) = (self.s, self.rp, self.s.row_len());
+        let mut ox = x0;
+        while ox < x1 {
+            let np = (x1 - ox).min(Q8_PIXELS);
+            let gx = at.1 + ox - x0;
+            for j in 0..np {
+                #[cfg(not(target_arch = "arm"))]
+                {
+                    let c = &mut self.cols[j * rp..j * rp + rl];
+                    shape.gather(inputs, at.0, gx + j, c, 0i16, |v| v as i16);
+                }
+                // Interleaved slots (see `gather_slot`); when `np < 4` the
+                // unused slots keep stale values whose sums are not stored.
+                #[cfg(target_arch = "arm")]
+                gather_slot(shape, inputs, at.0, gx + j, j, self.cols);
+            }
+            let mut co = 0;
+            while co < s.cout {
+                let nb = (s.cout - co).min(4);
+                let sums = dot_block_i8(self.cols, rp, np, self.weights, co * rl, rl, nb);
+                let base = (oy * s.out_w() + ox) * s.cout + co;
+                let sums = &sums[..np];
+                self.out
+                    .store_block(base, s.cout, co, sums, nb, self.bias, self.requant);
+                co += nb;
+            }
+            ox += np;
+        }
+    }
+}
+
+/// The int16 scratch as int8 values (twice as many).
+fn as_i8(v: &mut [i16]) -> &mut [i8] {
+    // SAFETY: i8 has no alignment requirement, `2 len` i8 cover exactly the same
+    // bytes, any bits are valid for both, and the borrow is exclusive.
+    unsafe { core::slice::from_raw_parts_mut(v.as_mut_ptr().cast::<i8>(), 2 * v.len()) }
 }
 
 /// Exact int8 dot products of the `np <= Q8_PIXELS` consecutive rows
