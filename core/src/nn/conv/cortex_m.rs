@@ -187,13 +187,49 @@ fn dot_slots(words: &[u32], w: &[i8]) -> [i32; 4] {
     acc
 }
 
+/// One octet of [`dot_octets`] (26 instructions, 32 MACs): two weight `LDR`,
+/// four `SXTB16`, four `LDM` (two per quad: pixels 0-1, 2-3), 16 `SMLAD`.
+#[cfg(corrdepth_dsp)]
+macro_rules! octet {
+    () => {
+        concat!(
+            "ldr {v}, [{w}], #4\n",
+            "sxtb16 {t}, {v}, ror #8\n",
+            "sxtb16 {v}, {v}\n",
+            "ldm {c}!, {{r0, r1, r2, r3}}\n",
+            "smlad {a0}, r0, {v}, {a0}\n",
+            "smlad {a1}, r2, {v}, {a1}\n",
+            "smlad {a0}, r1, {t}, {a0}\n",
+            "smlad {a1}, r3, {t}, {a1}\n",
+            "ldm {c}!, {{r0, r1, r2, r3}}\n",
+            "smlad {a2}, r0, {v}, {a2}\n",
+            "smlad {a3}, r2, {v}, {a3}\n",
+            "smlad {a2}, r1, {t}, {a2}\n",
+            "smlad {a3}, r3, {t}, {a3}\n",
+            "ldr {v}, [{w}], #4\n",
+            "sxtb16 {t}, {v}, ror #8\n",
+            "sxtb16 {v}, {v}\n",
+            "ldm {c}!, {{r0, r1, r2, r3}}\n",
+            "smlad {a0}, r0, {v}, {a0}\n",
+            "smlad {a1}, r2, {v}, {a1}\n",
+            "smlad {a0}, r1, {t}, {a0}\n",
+            "smlad {a1}, r3, {t}, {a1}\n",
+            "ldm {c}!, {{r0, r1, r2, r3}}\n",
+            "smlad {a2}, r0, {v}, {a2}\n",
+            "smlad {a3}, r2, {v}, {a3}\n",
+            "smlad {a2}, r1, {t}, {a2}\n",
+            "smlad {a3}, r3, {t}, {a3}\n",
+        )
+    };
+}
+
 /// Sums over whole octets (8 row values: two quads, 16 column words, 2 weight
-/// words): `words.len() == 16 n`, `w.len() == 8 n`. Cortex-M4/M7, per octet: two
-/// weight `LDR`, four `SXTB16`, four `LDM` (two per quad: pixels 0-1, 2-3), 16
-/// `SMLAD`; then reload the end from the stack, compare and branch: 29
-/// instructions for 32 MACs. (Twelve registers hold the loop; the end pointer
-/// lives on the stack because Rust reserves r6, r7 / r11, sp and pc; a target that
-/// also reserves r9 (RWPI) would need the portable version.)
+/// words): `words.len() == 16 n`, `w.len() == 8 n`. Cortex-M4/M7: an odd octet
+/// first ([`octet`], 26 instructions), then two octets per loop round (52, then
+/// reload the end from the stack, compare and branch): 55 instructions for 64
+/// MACs. (Twelve registers hold the loop; the end pointer lives on the stack
+/// because Rust reserves r6, r7 / r11, sp and pc; a target that also reserves r9
+/// (RWPI) would need the portable version.)
 #[cfg(corrdepth_dsp)]
 #[inline(always)]
 fn dot_octets(words: &[u32], w: &[i8]) -> [i32; 4] {
@@ -203,60 +239,62 @@ fn dot_octets(words: &[u32], w: &[i8]) -> [i32; 4] {
     }
     let mut c = words.as_ptr();
     let mut wp = w.as_ptr();
-    // SAFETY: the loop reads `words.len()` words from `c` and `w.len()` bytes from
-    // `wp` (unaligned word loads, which ARMv7 performs in one LDR), both in bounds,
-    // `w.len() / 8 >= 1` times round; `end` is one past the columns and is kept in
-    // an 8-byte slot pushed below sp and popped before the block ends. Registers
-    // r0-r3 are declared clobbered; no memory is written other than that slot.
-    unsafe {
-        let end = c.add(words.len());
-        core::arch::asm!(
-            "str {t}, [sp, #-8]!",
-            "2:",
-            "ldr {v}, [{w}], #4",
-            "sxtb16 {t}, {v}, ror #8",
-            "sxtb16 {v}, {v}",
-            "ldm {c}!, {{r0, r1, r2, r3}}",
-            "smlad {a0}, r0, {v}, {a0}",
-            "smlad {a1}, r2, {v}, {a1}",
-            "smlad {a0}, r1, {t}, {a0}",
-            "smlad {a1}, r3, {t}, {a1}",
-            "ldm {c}!, {{r0, r1, r2, r3}}",
-            "smlad {a2}, r0, {v}, {a2}",
-            "smlad {a3}, r2, {v}, {a3}",
-            "smlad {a2}, r1, {t}, {a2}",
-            "smlad {a3}, r3, {t}, {a3}",
-            "ldr {v}, [{w}], #4",
-            "sxtb16 {t}, {v}, ror #8",
-            "sxtb16 {v}, {v}",
-            "ldm {c}!, {{r0, r1, r2, r3}}",
-            "smlad {a0}, r0, {v}, {a0}",
-            "smlad {a1}, r2, {v}, {a1}",
-            "smlad {a0}, r1, {t}, {a0}",
-            "smlad {a1}, r3, {t}, {a1}",
-            "ldm {c}!, {{r0, r1, r2, r3}}",
-            "smlad {a2}, r0, {v}, {a2}",
-            "smlad {a3}, r2, {v}, {a3}",
-            "smlad {a2}, r1, {t}, {a2}",
-            "smlad {a3}, r3, {t}, {a3}",
-            "ldr {t}, [sp]",
-            "cmp {c}, {t}",
-            "bne 2b",
-            "add sp, sp, #8",
-            c = inout(reg) c,
-            w = inout(reg) wp,
-            t = inout(reg) end => _,
-            v = out(reg) _,
-            a0 = inout(reg) a0,
-            a1 = inout(reg) a1,
-            a2 = inout(reg) a2,
-            a3 = inout(reg) a3,
-            out("r0") _,
-            out("r1") _,
-            out("r2") _,
-            out("r3") _,
-            options(readonly),
-        );
+    let octets = w.len() / 8;
+    if octets % 2 == 1 {
+        // SAFETY: reads 16 words from `c` and 8 bytes from `wp` (unaligned word
+        // loads, one LDR each on ARMv7), the first octet of the `octets >= 1` in
+        // bounds; registers r0-r3 are declared clobbered; nothing is written.
+        unsafe {
+            core::arch::asm!(
+                octet!(),
+                c = inout(reg) c,
+                w = inout(reg) wp,
+                t = out(reg) _,
+                v = out(reg) _,
+                a0 = inout(reg) a0,
+                a1 = inout(reg) a1,
+                a2 = inout(reg) a2,
+                a3 = inout(reg) a3,
+                out("r0") _,
+                out("r1") _,
+                out("r2") _,
+                out("r3") _,
+                options(readonly, nostack),
+            );
+        }
+    }
+    if octets >= 2 {
+        // SAFETY: the loop reads the remaining `words` from `c` and bytes of `w`
+        // from `wp` (an even number `>= 2` of octets), both in bounds; `end` is
+        // one past the columns and is kept in an 8-byte slot pushed below sp and
+        // popped before the block ends. Registers r0-r3 are declared clobbered; no
+        // memory is written other than that slot.
+        unsafe {
+            let end = words.as_ptr().add(words.len());
+            core::arch::asm!(
+                "str {t}, [sp, #-8]!",
+                "2:",
+                octet!(),
+                octet!(),
+                "ldr {t}, [sp]",
+                "cmp {c}, {t}",
+                "bne 2b",
+                "add sp, sp, #8",
+                c = inout(reg) c,
+                w = inout(reg) wp,
+                t = inout(reg) end => _,
+                v = out(reg) _,
+                a0 = inout(reg) a0,
+                a1 = inout(reg) a1,
+                a2 = inout(reg) a2,
+                a3 = inout(reg) a3,
+                out("r0") _,
+                out("r1") _,
+                out("r2") _,
+                out("r3") _,
+                options(readonly),
+            );
+        }
     }
     let _ = (c, wp);
     [a0, a1, a2, a3]
