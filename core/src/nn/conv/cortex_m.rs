@@ -187,10 +187,11 @@ fn dot_slots(words: &[u32], w: &[i8]) -> [i32; 4] {
     acc
 }
 
-/// One octet of [`dot_octets`] (26 instructions, 32 MACs): two weight `LDR`,
-/// four `SXTB16`, four `LDM` (two per quad: pixels 0-1, 2-3), 16 `SMLAD`.
+/// One weight word of [`dot_octets`] (13 instructions, 16 MACs): the word's
+/// `LDR`, two `SXTB16` (bytes 0, 2 and 1, 3), two `LDM` of the four pixels'
+/// operand pairs (pixels 0-1, 2-3), eight `SMLAD`.
 #[cfg(corrdepth_dsp)]
-macro_rules! octet {
+macro_rules! quad {
     () => {
         concat!(
             "ldr {v}, [{w}], #4\n",
@@ -206,19 +207,41 @@ macro_rules! octet {
             "smlad {a3}, r2, {v}, {a3}\n",
             "smlad {a2}, r1, {t}, {a2}\n",
             "smlad {a3}, r3, {t}, {a3}\n",
-            "ldr {v}, [{w}], #4\n",
-            "sxtb16 {t}, {v}, ror #8\n",
-            "sxtb16 {v}, {v}\n",
-            "ldm {c}!, {{r0, r1, r2, r3}}\n",
-            "smlad {a0}, r0, {v}, {a0}\n",
-            "smlad {a1}, r2, {v}, {a1}\n",
-            "smlad {a0}, r1, {t}, {a0}\n",
-            "smlad {a1}, r3, {t}, {a1}\n",
-            "ldm {c}!, {{r0, r1, r2, r3}}\n",
-            "smlad {a2}, r0, {v}, {a2}\n",
-            "smlad {a3}, r2, {v}, {a3}\n",
-            "smlad {a2}, r1, {t}, {a2}\n",
-            "smlad {a3}, r3, {t}, {a3}\n",
+        )
+    };
+}
+
+/// One octet of [`dot_octets`] (26 instructions, 32 MACs): two [`quad`]s.
+#[cfg(corrdepth_dsp)]
+macro_rules! octet {
+    () => {
+        concat!(quad!(), quad!())
+    };
+}
+
+/// An `asm!` block over the octet registers: the column and weight pointers and
+/// the four accumulators `(c, w, a0, a1, a2, a3)` (in and out), the `{t}`
+/// operand as given, `{v}` and r0-r3 as scratch, then the options and the
+/// template lines.
+#[cfg(corrdepth_dsp)]
+macro_rules! octet_asm {
+    (($c:ident, $w:ident, $a0:ident, $a1:ident, $a2:ident, $a3:ident), t = [$($t:tt)*],
+     $($opt:ident),+; $($line:expr),+) => {
+        core::arch::asm!(
+            $($line),+,
+            c = inout(reg) $c,
+            w = inout(reg) $w,
+            t = $($t)*,
+            v = out(reg) _,
+            a0 = inout(reg) $a0,
+            a1 = inout(reg) $a1,
+            a2 = inout(reg) $a2,
+            a3 = inout(reg) $a3,
+            out("r0") _,
+            out("r1") _,
+            out("r2") _,
+            out("r3") _,
+            options($($opt),+),
         )
     };
 }
@@ -245,22 +268,7 @@ fn dot_octets(words: &[u32], w: &[i8]) -> [i32; 4] {
         // loads, one LDR each on ARMv7), the first octet of the `octets >= 1` in
         // bounds; registers r0-r3 are declared clobbered; nothing is written.
         unsafe {
-            core::arch::asm!(
-                octet!(),
-                c = inout(reg) c,
-                w = inout(reg) wp,
-                t = out(reg) _,
-                v = out(reg) _,
-                a0 = inout(reg) a0,
-                a1 = inout(reg) a1,
-                a2 = inout(reg) a2,
-                a3 = inout(reg) a3,
-                out("r0") _,
-                out("r1") _,
-                out("r2") _,
-                out("r3") _,
-                options(readonly, nostack),
-            );
+            octet_asm!((c, wp, a0, a1, a2, a3), t = [out(reg) _], readonly, nostack; octet!());
         }
     }
     if octets >= 2 {
@@ -271,7 +279,8 @@ fn dot_octets(words: &[u32], w: &[i8]) -> [i32; 4] {
         // memory is written other than that slot.
         unsafe {
             let end = words.as_ptr().add(words.len());
-            core::arch::asm!(
+            octet_asm!(
+                (c, wp, a0, a1, a2, a3), t = [inout(reg) end => _], readonly;
                 "str {t}, [sp, #-8]!",
                 "2:",
                 octet!(),
@@ -279,20 +288,7 @@ fn dot_octets(words: &[u32], w: &[i8]) -> [i32; 4] {
                 "ldr {t}, [sp]",
                 "cmp {c}, {t}",
                 "bne 2b",
-                "add sp, sp, #8",
-                c = inout(reg) c,
-                w = inout(reg) wp,
-                t = inout(reg) end => _,
-                v = out(reg) _,
-                a0 = inout(reg) a0,
-                a1 = inout(reg) a1,
-                a2 = inout(reg) a2,
-                a3 = inout(reg) a3,
-                out("r0") _,
-                out("r1") _,
-                out("r2") _,
-                out("r3") _,
-                options(readonly),
+                "add sp, sp, #8"
             );
         }
     }
