@@ -527,3 +527,63 @@ fn a_failing_write_keeps_the_old_outputs_and_leaves_no_temporary_files() {
         ["depth.png", "depth_color.png", "metrics.json", "points.ply"]
     );
 }
+
+#[test]
+fn train_freeze_keeps_exactly_those_tensors() {
+    // One candle step with `--freeze fnet.`: every `fnet.` tensor is bit-identical
+    // to the --init weights and every other tensor moved (a nonzero learning rate
+    // with weight decay moves every tensor that has a gradient or not, but a tensor
+    // dropped from the update must not move at all).
+    let tmp = tempfile::tempdir().unwrap();
+    let init = random_weights(tmp.path());
+    let run = tmp.path().join("run");
+    let (ok, _, err) = corrdepth(&[
+        "train",
+        "--out",
+        p(&run),
+        "--init",
+        p(&init),
+        "--steps",
+        "3",
+        "--warmup",
+        "0",
+        "--val-every",
+        "1",
+        "--val-scenes",
+        "1",
+        "--until",
+        "1",
+        "--freeze",
+        "fnet.",
+    ]);
+    assert!(ok, "{err}");
+    let before = corrdepth_host::weights::Weights::load(&init)
+        .unwrap()
+        .values();
+    let after = corrdepth_host::weights::Weights::load(&run.join("weights.safetensors"))
+        .unwrap()
+        .values();
+    let mut moved = 0;
+    for (name, tensor) in &before {
+        let b = tensor.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        let a = after[name].flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        if name.starts_with("fnet.") {
+            assert_eq!(a, b, "{name} is frozen but changed");
+        } else if a != b {
+            moved += 1;
+        }
+    }
+    let unfrozen = before.keys().filter(|n| !n.starts_with("fnet.")).count();
+    assert_eq!(moved, unfrozen, "every tensor outside fnet. should move");
+    // A prefix that names nothing is an error, not a silent full fine-tune.
+    let (ok, _, err) = corrdepth(&[
+        "train",
+        "--out",
+        p(&tmp.path().join("run2")),
+        "--init",
+        p(&init),
+        "--freeze",
+        "fent.",
+    ]);
+    assert!(!ok && err.contains("--freeze fent."), "{err}");
+}

@@ -110,6 +110,11 @@ pub struct MixArgs {
     /// use the average; weights.safetensors stays the raw weights.
     #[arg(long, default_value_t = 0.0)]
     ema: f64,
+    /// Keep the tensors whose names start with this prefix fixed (e.g. `fnet.` for
+    /// the feature encoder): their gradients are dropped before each update, so
+    /// neither the step nor the weight decay moves them. Repeat for several.
+    #[arg(long)]
+    freeze: Vec<String>,
     /// Make every example of this call before training starts, so the logged rate
     /// is the training step alone (timing; use with a short --until).
     #[arg(long)]
@@ -148,6 +153,9 @@ impl MixArgs {
         if self.ema > 0.0 {
             text += &format!(" ema={}", self.ema);
         }
+        if !self.freeze.is_empty() {
+            text += &format!(" freeze={}", self.freeze.join(","));
+        }
         if self.backend.bf16 {
             // Arithmetic changes the run; the backend alone (f32) does not.
             text += " bf16";
@@ -181,6 +189,9 @@ impl MixArgs {
         }
         if self.ema > 0.0 {
             text += &format!(" --ema {}", self.ema);
+        }
+        for prefix in &self.freeze {
+            text += &format!(" --freeze {prefix}");
         }
         if self.backend.backend != "candle" {
             text += &format!(" --backend {}", self.backend.backend);
@@ -399,6 +410,15 @@ fn start_fresh(args: &TrainArgs, spec: &Spec) -> Result<(Weights, AdamW)> {
     if weights.spec != *spec {
         bail!("--init weights hold another spec than `{}`", args.spec);
     }
+    for prefix in &args.mix.freeze {
+        if !weights
+            .vars
+            .keys()
+            .any(|name| name.starts_with(prefix.as_str()))
+        {
+            bail!("--freeze {prefix}: no tensor of the `{}` spec has a name starting with it (see `corrdepth info --layers`)", args.spec);
+        }
+    }
     let mut optimiser = AdamW::new(&weights)?;
     optimiser.keep_average(&weights, args.mix.ema)?;
     Ok((weights, optimiser))
@@ -613,12 +633,20 @@ impl<'a> Session<'a> {
     /// The gradients of `batch` and the update at learning rate `rate`: the flow
     /// and depth losses and whether the update was applied.
     fn update(&mut self, batch: &[Example], rate: f64) -> Result<(f32, f32, bool)> {
+        let frozen = |name: &str| self.args.mix.freeze.iter().any(|p| name.starts_with(p));
         match &mut self.stepper {
             Stepper::Candle => {
                 let spec = self.weights.spec;
                 let (width, height) = (spec.width as usize, spec.height as usize);
-                let (flow_loss, depth_loss, grads) =
+                let (flow_loss, depth_loss, mut grads) =
                     batch_gradients(&self.weights, batch, width, height)?;
+                if let Some(grads) = grads.as_mut() {
+                    for (name, var) in &self.weights.vars {
+                        if frozen(name) {
+                            grads.remove(var.as_tensor());
+                        }
+                    }
+                }
                 let applied = match grads {
                     Some(grads) => self.optimiser.step(&self.weights, &grads, rate)?,
                     None => false,
@@ -627,7 +655,10 @@ impl<'a> Session<'a> {
             }
             #[cfg(feature = "torch")]
             Stepper::Torch(trainer) => {
-                let (flow_loss, depth_loss, grads) = trainer.gradients(batch)?;
+                let (flow_loss, depth_loss, mut grads) = trainer.gradients(batch)?;
+                if let Some(grads) = grads.as_mut() {
+                    grads.retain(|name, _| !frozen(name));
+                }
                 let applied = match grads {
                     Some(grads) => trainer.step(&grads, rate)?,
                     None => false,
