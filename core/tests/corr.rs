@@ -478,3 +478,127 @@ fn pixels_past_the_pyramid_sample_zeros_with_every_kernel() {
         assert!(out.iter().all(|v| *v == 0.0));
     }
 }
+
+/// An int8 pyramid (measured scales) of random features, and its scales.
+fn int8_pyramid(rng: &mut Rng, s: Shape) -> (Vec<i8>, [f32; LEVELS]) {
+    let n = s.pixels();
+    let (e, f) = (rng.features(n * s.d), rng.features(n * s.d));
+    build::<i8>(s, &e, &f, Scales::Measure, Kernel::Scalar, 4)
+}
+
+/// The integer lookup's two kernels give the same sums at every kind of position
+/// (interior, borders, outside, far outside, non-finite) and for pixels past the
+/// pyramid (nothing added).
+#[test]
+fn integer_lookup_kernels_are_bit_identical() {
+    use corrdepth_core::corr::{accumulate_patch, accumulate_scalar};
+    let mut rng = Rng(41);
+    for s in [
+        Shape { h: 6, w: 9, d: 8 },
+        Shape { h: 16, w: 20, d: 4 },
+        Shape { h: 1, w: 3, d: 2 },
+    ] {
+        let (mut data, scales) = int8_pyramid(&mut rng, s);
+        let pyr = CorrPyramid::from_parts(s, &mut data, scales).unwrap();
+        for p in 0..s.pixels() + 2 {
+            for (x, y) in positions(&mut rng, s.h, s.w) {
+                let (mut a, mut b) = ([3i32; CHANNELS], [3i32; CHANNELS]);
+                accumulate_scalar(&pyr, p, x, y, &mut a);
+                accumulate_patch(&pyr, p, x, y, &mut b);
+                assert_eq!(a, b, "pixel {p} at ({x}, {y}) in {s:?}");
+                if p >= s.pixels() {
+                    assert!(
+                        a.iter().all(|&v| v == 3),
+                        "a pixel past the pyramid adds nothing"
+                    );
+                }
+            }
+        }
+    }
+}
+
+/// The integer samples against the float lookup of the same int8 pyramid: each Q14
+/// weight is within 2^-15 of the exact one, so `|S s_l / 2^14 - v| <= 4 * 127 *
+/// 2^-15 s_l` (0.0155 steps), plus the float lookup's own rounding (four products
+/// and three sums of terms <= 127 s_l: under 8 * 127 * 2^-24 s_l). And the weights
+/// themselves: within half a Q14 step of the exact products (f64).
+#[test]
+fn integer_lookup_is_the_float_lookup_within_its_weight_rounding() {
+    use corrdepth_core::corr::{accumulate_scalar, sample_scalar, weights_q14, WINDOW_LEN};
+    let mut rng = Rng(43);
+    for _ in 0..2000 {
+        let (fx, fy) = (rng.f64() as f32, rng.f64() as f32);
+        let w = weights_q14(fx, fy);
+        let (fx, fy) = (fx as f64, fy as f64);
+        let exact = [
+            (1.0 - fx) * (1.0 - fy),
+            fx * (1.0 - fy),
+            (1.0 - fx) * fy,
+            fx * fy,
+        ];
+        for (q, e) in w.iter().zip(exact) {
+            assert!((*q as f64 - e * 16384.0).abs() <= 0.5 + 1e-3, "{q} vs {e}");
+        }
+    }
+    let s = Shape { h: 16, w: 20, d: 8 };
+    let (mut data, scales) = int8_pyramid(&mut rng, s);
+    let pyr = CorrPyramid::from_parts(s, &mut data, scales).unwrap();
+    let mut worst = 0.0f64;
+    for p in 0..s.pixels() {
+        for (x, y) in positions(&mut rng, s.h, s.w) {
+            let mut sums = [0i32; CHANNELS];
+            let mut float = [0.0f32; CHANNELS];
+            accumulate_scalar(&pyr, p, x, y, &mut sums);
+            sample_scalar(&pyr, p, x, y, &mut float);
+            for (c, (&sum, &v)) in sums.iter().zip(&float).enumerate() {
+                let step = scales[c / WINDOW_LEN] as f64;
+                let got = sum as f64 * step / 16384.0;
+                let bound = (4.0 * 127.0 / 32768.0 + 8.0 * 127.0 / 16777216.0) * step;
+                let err = (got - v as f64).abs();
+                assert!(
+                    err <= bound,
+                    "pixel {p} ({x}, {y}) channel {c}: {got} vs {v}"
+                );
+                worst = worst.max(err / step);
+            }
+        }
+    }
+    assert!(worst > 0.0, "the weights' rounding should show somewhere");
+}
+
+/// The rescale to int8 against the same quantity in f64: `round(sum * s_l / (k s_out
+/// 2^14))`, saturated to +-127. The 31-bit multiplier is within 2^-31 relative of
+/// the factor, so the two agree wherever the exact value is more than 1e-6 from a
+/// rounding tie (and within one step there).
+#[test]
+fn integer_lookup_rescale_matches_f64() {
+    use corrdepth_core::corr::{LookupRescale, WINDOW_LEN};
+    let mut rng = Rng(47);
+    let levels = [0.021f32, 0.013, 0.0072, 0.0051];
+    let out_scale = 0.017f32;
+    let table = LookupRescale::new(levels, out_scale, "test").unwrap();
+    for k in 1..=4usize {
+        let mut sums = [0i32; CHANNELS];
+        for s in sums.iter_mut() {
+            *s = rng.range(-(k as f64) * 127.0 * 16384.0, k as f64 * 127.0 * 16384.0) as i32;
+        }
+        sums[0] = 0;
+        let mut out = [0i8; CHANNELS];
+        table.apply(&sums, k, &mut out);
+        for (c, (&sum, &o)) in sums.iter().zip(&out).enumerate() {
+            let factor = levels[c / WINDOW_LEN] as f64 / (k as f64 * out_scale as f64 * 16384.0);
+            let exact = sum as f64 * factor;
+            let want = exact.round().clamp(-127.0, 127.0);
+            let tie = (exact - exact.floor() - 0.5).abs() < 1e-6;
+            if tie {
+                assert!((o as f64 - want).abs() <= 1.0);
+            } else {
+                assert_eq!(o as f64, want, "k {k} channel {c}: sum {sum}");
+            }
+        }
+    }
+    let mut out = [5i8; CHANNELS];
+    table.apply(&[1000; CHANNELS], 0, &mut out);
+    assert!(out.iter().all(|&o| o == 0), "no view in front: zeros");
+    assert!(LookupRescale::new(levels, 0.0, "test").is_err());
+}

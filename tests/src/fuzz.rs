@@ -23,9 +23,9 @@
 
 use corrdepth_core::arena::ALIGN;
 use corrdepth_core::corr::{
-    build_q8_scratch_len, build_scratch_len, lookup_fused, lookup_pixel, lookup_pixel_with,
-    sample_patch, sample_scalar, sample_simd, CorrElem, CorrPyramid, Fusion, Scales, Shape,
-    ViewLookup, CHANNELS, LEVELS,
+    accumulate_patch, accumulate_scalar, build_q8_scratch_len, build_scratch_len, lookup_fused,
+    lookup_pixel, lookup_pixel_with, sample_patch, sample_scalar, sample_simd, CorrElem,
+    CorrPyramid, Fusion, Scales, Shape, ViewLookup, CHANNELS, LEVELS,
 };
 use corrdepth_core::geometry::{Cameras, Intrinsics, Pose, SourceView, MAX_SOURCE_VIEWS};
 use corrdepth_core::nn::Requant;
@@ -772,6 +772,8 @@ trait Elem: CorrElem + core::fmt::Debug {
     fn build_int(r: &mut Reader<'_>, shape: Shape, storage: &mut [Self]) -> Option<[f32; LEVELS]> {
         build_float(r, shape, storage, Kernel::Simd, true)
     }
+    /// The integer lookup's two kernels at one sample (int8 storage only).
+    fn check_integer_lookup(_: &CorrPyramid<'_, Self>, _: usize, _: f32, _: f32) {}
 }
 impl Elem for f32 {
     const ZERO: f32 = 0.0;
@@ -792,6 +794,18 @@ impl Elem for i8 {
     }
     fn build_int(r: &mut Reader<'_>, shape: Shape, storage: &mut [i8]) -> Option<[f32; LEVELS]> {
         build_q8(r, shape, storage)
+    }
+    fn check_integer_lookup(pyr: &CorrPyramid<'_, i8>, p: usize, x: f32, y: f32) {
+        let (mut a, mut b) = ([0i32; CHANNELS], [0i32; CHANNELS]);
+        accumulate_scalar(pyr, p, x, y, &mut a);
+        accumulate_patch(pyr, p, x, y, &mut b);
+        assert_eq!(
+            a, b,
+            "accumulate_patch vs accumulate_scalar at pixel {p} ({x}, {y})"
+        );
+        if p >= pyr.shape().pixels() {
+            assert!(a.iter().all(|&v| v == 0));
+        }
     }
 }
 
@@ -936,6 +950,7 @@ fn lookup_with<T: Elem>(r: &mut Reader<'_>, flags: u8) -> Outcome {
             assert!(a.iter().chain(&b).chain(&c).all(|v| *v == 0.0));
         }
         assert_same("sample_patch vs sample_scalar", &c, &a, p, x, y);
+        T::check_integer_lookup(&pyr, p, x, y);
         assert_close("sample_simd vs sample_scalar", &b, &a, max_abs, p, x, y);
     }
 

@@ -103,7 +103,8 @@ pub fn lookup_pixel<T: CorrElem>(
 /// One view's 196 samples of reference pixel `p` at level-0 position `(x, y)`.
 pub type Sampler<T> = fn(&CorrPyramid<'_, T>, usize, f32, f32, &mut [f32; CHANNELS]);
 
-/// [`lookup_pixel`] with an explicit sampling kernel.
+/// [`lookup_pixel`] with an explicit sampling kernel (at most
+/// [`crate::geometry::MAX_SOURCE_VIEWS`] views are read).
 pub fn lookup_pixel_with<T: CorrElem>(
     sample: Sampler<T>,
     views: &[ViewLookup<'_, '_, T>],
@@ -111,39 +112,72 @@ pub fn lookup_pixel_with<T: CorrElem>(
     p: usize,
     o: &mut [f32; CHANNELS],
 ) -> u32 {
-    let mut tmp = [0.0f32; CHANNELS];
-    o.fill(0.0);
-    let mut count = 0u32;
+    let mut probes: heapless::Vec<Probe<'_, '_, T>, { crate::geometry::MAX_SOURCE_VIEWS }> =
+        heapless::Vec::new();
     for v in views {
         if v.front.get(p).copied().unwrap_or(0) == 0 || 2 * p + 1 >= v.coords.len() {
             continue;
         }
-        let (x, y) = (v.coords[2 * p], v.coords[2 * p + 1]);
-        sample(v.pyramid, p, x, y, &mut tmp);
-        match (fusion, count) {
+        let probe = Probe {
+            pyramid: v.pyramid,
+            x: v.coords[2 * p],
+            y: v.coords[2 * p + 1],
+        };
+        if probes.push(probe).is_err() {
+            break;
+        }
+    }
+    fuse(sample, &probes, fusion, p, o);
+    probes.len() as u32
+}
+
+/// Where one view samples one reference pixel: its pyramid and the level-0
+/// source position `(x, y)`.
+pub struct Probe<'p, 'a, T: CorrElem> {
+    /// The pyramid of the reference and this source view.
+    pub pyramid: &'p CorrPyramid<'a, T>,
+    /// Level-0 source column.
+    pub x: f32,
+    /// Level-0 source row.
+    pub y: f32,
+}
+
+/// Samples reference pixel `p` at every probe with `sample` and fuses the views
+/// into `o` (zeros when there is none): the mean divides the sum by the count
+/// when there are two or more.
+pub fn fuse<T: CorrElem>(
+    sample: Sampler<T>,
+    probes: &[Probe<'_, '_, T>],
+    fusion: Fusion,
+    p: usize,
+    o: &mut [f32; CHANNELS],
+) {
+    let mut tmp = [0.0f32; CHANNELS];
+    o.fill(0.0);
+    for (i, probe) in probes.iter().enumerate() {
+        sample(probe.pyramid, p, probe.x, probe.y, &mut tmp);
+        match (fusion, i) {
             (Fusion::Mean, _) => o.iter_mut().zip(&tmp).for_each(|(a, b)| *a += b),
             (Fusion::Max, 0) => o.copy_from_slice(&tmp),
             (Fusion::Max, _) => o.iter_mut().zip(&tmp).for_each(|(a, b)| *a = a.max(*b)),
         }
-        count += 1;
     }
-    if fusion == Fusion::Mean && count > 1 {
-        let c = count as f32;
+    if fusion == Fusion::Mean && probes.len() > 1 {
+        let c = probes.len() as f32;
         o.iter_mut().for_each(|a| *a /= c);
     }
-    count
 }
 
 /// Level-`l` centre of level-0 position `c`.
 #[inline]
-fn level_centre(c: f32, l: usize) -> f32 {
+pub(super) fn level_centre(c: f32, l: usize) -> f32 {
     scale_coord(c, (1u32 << l) as f32)
 }
 
 /// True when the window around `c` (level size `n`) may touch the level: finite
 /// and within `[-R - 1, n + R]`, which also keeps the integer casts in range.
 #[inline]
-fn near(c: f32, n: usize) -> bool {
+pub(super) fn near(c: f32, n: usize) -> bool {
     c > -(RADIUS as f32) - 1.0 && c < (n + RADIUS) as f32
 }
 

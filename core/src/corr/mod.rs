@@ -27,12 +27,14 @@
 
 mod build;
 mod lookup;
+mod lookup_i8;
 
 pub use build::{build_q8_scratch_len, build_scratch_len, Scales};
 pub use lookup::{
-    lookup_fused, lookup_pixel, lookup_pixel_with, sample_patch, sample_scalar, sample_simd,
-    Fusion, Sampler, ViewLookup,
+    fuse, lookup_fused, lookup_pixel, lookup_pixel_with, sample_patch, sample_scalar, sample_simd,
+    Fusion, Probe, Sampler, ViewLookup,
 };
+pub use lookup_i8::{accumulate_patch, accumulate_scalar, weights_q14, LookupRescale};
 
 use crate::arena::{bytes_for, Arena, Element};
 use crate::error::{check_len, Error};

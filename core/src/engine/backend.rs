@@ -6,8 +6,8 @@ use super::layer::{as_f32, tensor_name, LayerRef};
 use super::taps::TapData;
 use crate::arena::Element;
 use crate::corr::{
-    sample_patch, sample_scalar, sample_simd, CorrElem, CorrPyramid, Sampler, Scales, CHANNELS,
-    LEVELS,
+    accumulate_patch, accumulate_scalar, fuse, sample_scalar, sample_simd, CorrElem, CorrPyramid,
+    Fusion, LookupRescale, Probe, Sampler, Scales, CHANNELS, LEVELS,
 };
 use crate::error::Error;
 use crate::nn::conv::{conv_float, conv_q8, ConvShape, FloatElem, Part, QOut};
@@ -36,8 +36,25 @@ pub struct QParams {
     pub corr_scale: [f32; LEVELS],
     /// See `corr_scale`.
     pub corr_rq: [Requant; LEVELS],
+    /// The integer lookups' rescales to `flow_corr` and `depth_corr`.
+    pub flow_lookup: LookupRescale,
+    /// See `flow_lookup`.
+    pub depth_lookup: LookupRescale,
     /// int8 -> Q3.12 for the initial hidden states (`cnet.hidden`, `flow.hidden`).
     pub hidden_rq: [Requant; 2],
+}
+
+impl QParams {
+    /// The int8 scale of the tensor `which` converts to.
+    pub fn scale(&self, which: Quant) -> f32 {
+        match which {
+            Quant::FlowCorr => self.flow_corr,
+            Quant::Flow => self.flow_flow,
+            Quant::DepthCorr => self.depth_corr,
+            Quant::DepthLogd => self.depth_logd,
+            Quant::UpLogd(i) => self.up_logd[i.min(2)],
+        }
+    }
 }
 
 /// Reads the q8 parameters of a file.
@@ -78,6 +95,8 @@ pub fn read_qparams(f: &WeightsFile<'_>) -> Result<QParams, Error> {
     }
     q.corr_rq
         .copy_from_slice(rq("corr.requant", "corr.requant", LEVELS)?);
+    q.flow_lookup = LookupRescale::new(q.corr_scale, q.flow_corr, "act.flow.corr")?;
+    q.depth_lookup = LookupRescale::new(q.corr_scale, q.depth_corr, "act.depth.corr")?;
     q.hidden_rq[0] = rq("cnet.hidden.requant", "cnet.hidden.requant", 1)?[0];
     q.hidden_rq[1] = rq("flow.hidden.requant", "flow.hidden.requant", 1)?[0];
     Ok(q)
@@ -196,20 +215,27 @@ pub trait Backend {
         src32: &mut [u8],
     ) -> Result<(), Error>;
 
-    /// The lookup sampler for kernel `k`: float uses the scalar or the SIMD
-    /// sampler; q8 the scalar one or [`crate::corr::sample_patch`], which is
-    /// bit-identical to it (so q8 results do not depend on the kernel choice).
-    fn sampler(k: Kernel) -> Sampler<Self::C> {
-        match k {
+    /// One reference pixel `p`'s lookup in the views in front of it (`probes`),
+    /// fused by the mean over them, as the input activations of the lookup's
+    /// convolution (`which`: the flow or the depth lookup's scale). Float: the
+    /// scalar or SIMD float sampler ([`crate::corr::fuse`]), then each value
+    /// converted. q8 overrides it with the integer lookup.
+    fn lookup(
+        k: Kernel,
+        q: &QParams,
+        which: Quant,
+        probes: &[Probe<'_, '_, Self::C>],
+        p: usize,
+        out: &mut [Self::A; CHANNELS],
+    ) {
+        let sampler: Sampler<Self::C> = match k {
             Kernel::Scalar => sample_scalar,
             Kernel::Simd => sample_simd,
-        }
-    }
-
-    /// The 196 lookup values of one pixel as activations.
-    fn corr_values(q: &QParams, which: Quant, v: &[f32; CHANNELS], out: &mut [Self::A; CHANNELS]) {
-        for (o, &c) in out.iter_mut().zip(v) {
-            *o = Self::from_f32(q, which, c);
+        };
+        let mut values = [0.0f32; CHANNELS];
+        fuse(sampler, probes, Fusion::Mean, p, &mut values);
+        for (o, &v) in out.iter_mut().zip(&values) {
+            *o = Self::from_f32(q, which, v);
         }
     }
 
@@ -525,14 +551,7 @@ impl Backend for Q8 {
     }
 
     fn from_f32(q: &QParams, which: Quant, v: f32) -> i8 {
-        let s = match which {
-            Quant::FlowCorr => q.flow_corr,
-            Quant::Flow => q.flow_flow,
-            Quant::DepthCorr => q.depth_corr,
-            Quant::DepthLogd => q.depth_logd,
-            Quant::UpLogd(i) => q.up_logd[i.min(2)],
-        };
-        quantize_i8(v, 1.0 / s)
+        quantize_i8(v, 1.0 / q.scale(which))
     }
 
     fn pixel(u: u8) -> i8 {
@@ -584,21 +603,30 @@ impl Backend for Q8 {
         )
     }
 
-    fn sampler(k: Kernel) -> Sampler<i8> {
-        match k {
-            Kernel::Scalar => sample_scalar,
-            Kernel::Simd => sample_patch,
-        }
-    }
-
-    /// [`CorrElem::store`] for int8 (vectorised, or value by value on 32-bit Arm;
-    /// bit-identical to the scalar rule either way).
-    fn corr_values(q: &QParams, which: Quant, v: &[f32; CHANNELS], out: &mut [i8; CHANNELS]) {
-        let s = match which {
-            Quant::DepthCorr => q.depth_corr,
-            _ => q.flow_corr,
+    /// The integer lookup ([`crate::corr::accumulate_scalar`] or its bit-identical
+    /// patch kernel, then [`LookupRescale::apply`]): q8 results do not depend on
+    /// the kernel choice.
+    fn lookup(
+        k: Kernel,
+        q: &QParams,
+        which: Quant,
+        probes: &[Probe<'_, '_, i8>],
+        p: usize,
+        out: &mut [i8; CHANNELS],
+    ) {
+        let accumulate = match k {
+            Kernel::Scalar => accumulate_scalar,
+            Kernel::Simd => accumulate_patch,
         };
-        <i8 as CorrElem>::store(v, out, 1.0 / s);
+        let mut sums = [0i32; CHANNELS];
+        for probe in probes {
+            accumulate(probe.pyramid, p, probe.x, probe.y, &mut sums);
+        }
+        let table = match which {
+            Quant::DepthCorr => &q.depth_lookup,
+            _ => &q.flow_lookup,
+        };
+        table.apply(&sums, probes.len(), out);
     }
 
     fn tap_act<'t>(a: &'t [i8], scale: f32) -> TapData<'t> {

@@ -3,13 +3,13 @@
 //! that view's pyramid; the matches (pixel + flow) of all views are then
 //! triangulated in closed form into the initial depth ([`crate::geometry`]).
 
-use super::backend::Backend;
+use super::backend::{Backend, Quant};
 use super::plan::{Buf, Corr, Memory, Stack};
 use super::pyramid::{corr_shape, Scales};
 use super::taps::{show, At, TapData, Taps};
 use super::update::{self, BlockPlan, Lookup, Visit, Widths, FLOW};
 use super::Engine;
-use crate::corr::{CorrPyramid, Sampler, Shape, CHANNELS};
+use crate::corr::{CorrPyramid, Probe, Shape, CHANNELS};
 use crate::error::Error;
 use crate::geometry::{
     triangulate_map, Cameras, TriangulationConfig, TriangulationStats, MAX_SOURCE_VIEWS,
@@ -50,28 +50,38 @@ pub const fn plan(s: &Spec, stack: &mut Stack) -> FlowPlan {
 }
 
 /// The flow block's lookup: one view's pyramid at `pixel + flow`.
-struct ViewAtFlow<C: crate::corr::CorrElem> {
+struct ViewAtFlow {
     pyramid: Buf<Corr>,
     scales: [f32; crate::corr::LEVELS],
     shape: Shape,
-    sampler: Sampler<C>,
 }
 
-impl<B: Backend> Lookup<B> for ViewAtFlow<B::C> {
+impl<B: Backend> Lookup<B> for ViewAtFlow {
     type Bufs = Buf<Corr>;
 
     fn bufs(&self) -> Buf<Corr> {
         self.pyramid
     }
 
-    fn each(&self, storage: &mut [B::C], flow: &[f32], visit: &mut Visit<'_>) -> Result<(), Error> {
+    fn each(
+        &self,
+        engine: &Engine<'_>,
+        which: Quant,
+        storage: &mut [B::C],
+        flow: &[f32],
+        visit: &mut Visit<'_, B::A>,
+    ) -> Result<(), Error> {
         let pyramid = CorrPyramid::from_parts(self.shape, storage, self.scales)?;
-        let mut values = [0.0f32; CHANNELS];
+        let mut values = [B::A::default(); CHANNELS];
         let w = self.shape.w;
         for (pixel, f) in flow.chunks_exact(2).enumerate() {
-            let x = (pixel % w) as f32 + f[0];
-            let y = (pixel / w) as f32 + f[1];
-            (self.sampler)(&pyramid, pixel, x, y, &mut values);
+            let probe = Probe {
+                pyramid: &pyramid,
+                x: (pixel % w) as f32 + f[0],
+                y: (pixel / w) as f32 + f[1],
+            };
+            let probes = core::slice::from_ref(&probe);
+            B::lookup(engine.kernel, &engine.q, which, probes, pixel, &mut values);
             visit(pixel, &values)?;
         }
         Ok(())
@@ -95,11 +105,10 @@ pub fn run<B: Backend>(
         let context = engine.plan.encoder.flow_context;
         update::init::<B>(engine, &FLOW, &plan.block.state, context, mem)?;
         mem.take::<B, _>(plan.flow)?.fill(0.0);
-        let lookup = ViewAtFlow::<B::C> {
+        let lookup = ViewAtFlow {
             pyramid: engine.plan.pyramid.pyramids[view],
             scales: scales[view],
             shape: corr_shape(s),
-            sampler: B::sampler(engine.kernel),
         };
         for iter in 0..s.flow_iters as usize {
             let at = At { view, iter };

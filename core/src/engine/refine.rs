@@ -3,15 +3,13 @@
 //! current depth is reprojected into every source view, and the block's lookup
 //! samples each view's pyramid there and takes the mean over the views in front.
 
-use super::backend::Backend;
+use super::backend::{Backend, Quant};
 use super::plan::{Buf, Corr, Memory, Stack};
 use super::pyramid::{corr_shape, Scales};
 use super::taps::{show, At, TapData, Taps};
 use super::update::{self, BlockPlan, Lookup, Visit, Widths, DEPTH};
 use super::Engine;
-use crate::corr::{
-    lookup_pixel_with, CorrElem, CorrPyramid, Fusion, Sampler, Shape, ViewLookup, CHANNELS,
-};
+use crate::corr::{CorrPyramid, Probe, Shape, CHANNELS};
 use crate::error::Error;
 use crate::geometry::{reproject, Cameras, MAX_SOURCE_VIEWS};
 use crate::spec::Spec;
@@ -56,20 +54,19 @@ pub const fn plan(s: &Spec, stack: &mut Stack) -> RefinePlan {
 
 /// The depth block's lookup: every view's pyramid at the reprojected depth,
 /// fused by the mean over the views in front.
-struct ViewsAtDepth<C: CorrElem> {
+struct ViewsAtDepth {
     pyramids: [Buf<Corr>; MAX_SOURCE_VIEWS],
     coords: [Buf<f32>; MAX_SOURCE_VIEWS],
     front: [Buf<u8>; MAX_SOURCE_VIEWS],
     scales: Scales,
     views: usize,
     shape: Shape,
-    sampler: Sampler<C>,
 }
 
 type Views = [Buf<f32>; MAX_SOURCE_VIEWS];
 type Fronts = [Buf<u8>; MAX_SOURCE_VIEWS];
 
-impl<B: Backend> Lookup<B> for ViewsAtDepth<B::C> {
+impl<B: Backend> Lookup<B> for ViewsAtDepth {
     type Bufs = ([Buf<Corr>; MAX_SOURCE_VIEWS], Views, Fronts);
 
     fn bufs(&self) -> Self::Bufs {
@@ -78,13 +75,15 @@ impl<B: Backend> Lookup<B> for ViewsAtDepth<B::C> {
 
     fn each(
         &self,
+        engine: &Engine<'_>,
+        which: Quant,
         (storage, coords, front): (
             [&mut [B::C]; MAX_SOURCE_VIEWS],
             [&mut [f32]; MAX_SOURCE_VIEWS],
             [&mut [u8]; MAX_SOURCE_VIEWS],
         ),
         _log_depth: &[f32],
-        visit: &mut Visit<'_>,
+        visit: &mut Visit<'_, B::A>,
     ) -> Result<(), Error> {
         let capacity = Error::ViewCount {
             got: self.views,
@@ -97,19 +96,25 @@ impl<B: Backend> Lookup<B> for ViewsAtDepth<B::C> {
             let pyramid = CorrPyramid::from_parts(self.shape, data, scales)?;
             pyramids.push(pyramid).map_err(|_| capacity)?;
         }
-        let mut views: heapless::Vec<ViewLookup<'_, '_, B::C>, MAX_SOURCE_VIEWS> =
-            heapless::Vec::new();
-        for ((pyramid, coords), front) in pyramids.iter().zip(&coords).zip(&front) {
-            let view = ViewLookup {
-                pyramid,
-                coords,
-                front,
-            };
-            views.push(view).map_err(|_| capacity)?;
-        }
-        let mut values = [0.0f32; CHANNELS];
+        let mut values = [B::A::default(); CHANNELS];
         for pixel in 0..self.shape.h * self.shape.w {
-            lookup_pixel_with(self.sampler, &views, Fusion::Mean, pixel, &mut values);
+            let mut probes: heapless::Vec<Probe<'_, '_, B::C>, MAX_SOURCE_VIEWS> =
+                heapless::Vec::new();
+            let views = pyramids.iter().zip(&coords).zip(&front);
+            for ((pyramid, coords), front) in views {
+                let (Some(&(1..)), Some(xy)) =
+                    (front.get(pixel), coords.get(2 * pixel..2 * pixel + 2))
+                else {
+                    continue;
+                };
+                let probe = Probe {
+                    pyramid,
+                    x: xy[0],
+                    y: xy[1],
+                };
+                probes.push(probe).map_err(|_| capacity)?;
+            }
+            B::lookup(engine.kernel, &engine.q, which, &probes, pixel, &mut values);
             visit(pixel, &values)?;
         }
         Ok(())
@@ -129,14 +134,13 @@ pub fn run<B: Backend>(
     let s = &engine.spec;
     let context = engine.plan.encoder.context;
     update::init::<B>(engine, &DEPTH, &plan.block.state, context, mem)?;
-    let lookup = ViewsAtDepth::<B::C> {
+    let lookup = ViewsAtDepth {
         pyramids: engine.plan.pyramid.pyramids,
         coords: plan.coords,
         front: plan.front,
         scales: *scales,
         views: s.views as usize,
         shape: corr_shape(s),
-        sampler: B::sampler(engine.kernel),
     };
     for iter in 0..s.depth_iters as usize {
         reproject_depth::<B>(engine, low, iter, mem, taps)?;

@@ -226,8 +226,8 @@ pub const fn plan_step(widths: Widths, n: usize, stack: &mut Stack) -> StepPlan 
     }
 }
 
-/// Receives each pixel's 196 lookup values: `visit(pixel, values)`.
-pub type Visit<'v> = dyn FnMut(usize, &[f32; CHANNELS]) -> Result<(), Error> + 'v;
+/// Receives each pixel's 196 lookup values as activations: `visit(pixel, values)`.
+pub type Visit<'v, A> = dyn FnMut(usize, &[A; CHANNELS]) -> Result<(), Error> + 'v;
 
 /// Where a block's lookup reads from, and how it samples each pixel.
 pub trait Lookup<B: Backend> {
@@ -236,12 +236,15 @@ pub trait Lookup<B: Backend> {
     /// Its buffers.
     fn bufs(&self) -> Self::Bufs;
     /// Calls `visit(pixel, values)` with the 196 lookup values of every pixel of
-    /// the 1/8 grid, in order, for the state `state`.
+    /// the 1/8 grid, in order, for the state `state`: [`Backend::lookup`] with the
+    /// engine's kernel and `which` lookup's scale.
     fn each(
         &self,
+        engine: &Engine<'_>,
+        which: Quant,
         bufs: <Self::Bufs as BufSet<B>>::Out<'_>,
         state: &[f32],
-        visit: &mut Visit<'_>,
+        visit: &mut Visit<'_, B::A>,
     ) -> Result<(), Error>;
 }
 
@@ -366,44 +369,51 @@ fn encode<B: Backend, L: Lookup<B>>(
     let mut values = [B::A::default(); CHANNELS * LOOKUP_GROUP];
     let (mut start, mut count) = (0usize, 0usize);
     let total = pixels;
-    lookup.each(sources, x, &mut |pixel, lookups| {
-        show(
-            taps,
-            block.lookup_tap,
-            at,
-            [1, 1, CHANNELS],
-            TapData::F32(lookups),
-        );
-        if count == 0 {
-            start = pixel;
-        }
-        let slot: Result<&mut [B::A; CHANNELS], _> =
-            (&mut values[count * CHANNELS..(count + 1) * CHANNELS]).try_into();
-        if pixel != start + count || slot.is_err() {
-            return Err(Error::BadParameter {
-                what: "lookup pixels out of order (internal error)",
-            });
-        }
-        if let Ok(slot) = slot {
-            B::corr_values(q, block.lookup_quant, lookups, slot);
-        }
-        count += 1;
-        if count < LOOKUP_GROUP && pixel + 1 < total {
-            return Ok(());
-        }
-        let out = first_out
-            .get_mut(start * width..(start + count) * width)
-            .ok_or(Error::BadParameter {
-                what: "lookup pixel past the grid (internal error)",
-            })?;
-        let parts = [Part {
-            data: &values[..count * CHANNELS],
-            c: CHANNELS,
-        }];
-        let group = first.shape(1, count);
-        count = 0;
-        B::conv(k, &first, &group, &parts, true, out, col)
-    })?;
+    let lookup_scale = q.scale(block.lookup_quant);
+    lookup.each(
+        engine,
+        block.lookup_quant,
+        sources,
+        x,
+        &mut |pixel, lookups| {
+            show(
+                taps,
+                block.lookup_tap,
+                at,
+                [1, 1, CHANNELS],
+                B::tap_act(lookups, lookup_scale),
+            );
+            if count == 0 {
+                start = pixel;
+            }
+            let slot: Result<&mut [B::A; CHANNELS], _> =
+                (&mut values[count * CHANNELS..(count + 1) * CHANNELS]).try_into();
+            if pixel != start + count || slot.is_err() {
+                return Err(Error::BadParameter {
+                    what: "lookup pixels out of order (internal error)",
+                });
+            }
+            if let Ok(slot) = slot {
+                slot.copy_from_slice(lookups);
+            }
+            count += 1;
+            if count < LOOKUP_GROUP && pixel + 1 < total {
+                return Ok(());
+            }
+            let out = first_out
+                .get_mut(start * width..(start + count) * width)
+                .ok_or(Error::BadParameter {
+                    what: "lookup pixel past the grid (internal error)",
+                })?;
+            let parts = [Part {
+                data: &values[..count * CHANNELS],
+                c: CHANNELS,
+            }];
+            let group = first.shape(1, count);
+            count = 0;
+            B::conv(k, &first, &group, &parts, true, out, col)
+        },
+    )?;
     if count != 0 {
         return Err(Error::BadParameter {
             what: "lookup ended before the last pixel (internal error)",

@@ -6,6 +6,8 @@
 //! [`crate::Kernel`]; tests hold them together (q8 bit-exactly).
 
 pub mod conv;
+#[cfg(target_arch = "arm")]
+pub(crate) mod dsp;
 pub mod ops;
 pub mod quant;
 

@@ -4,6 +4,7 @@
 //! script for `thumbv7em-*`; portable versions of the same arithmetic elsewhere).
 
 use super::{ConvShape, Part, Q8_PIXELS};
+use crate::nn::dsp::{smlad, sxtb16, sxtb16_ror8};
 
 /// 32-bit Arm column layout: the [`Q8_PIXELS`] = 4 pixels' int16 columns are
 /// interleaved by quads of four row values. Quad `q` (row values `4q..4q+4`)
@@ -72,6 +73,13 @@ pub(super) fn gather_slot(
     // With one part, a kernel row inside the input is one run of the input row.
     let x0 = (ox * s.stride) as isize - pw as isize;
     let row_inside = parts.len() == 1 && x0 >= 0 && x0 as usize + s.kw <= s.w;
+    if let ([p], true, true) = (parts, row_inside, packs_field(s)) {
+        let mut field = [0i8; FIELD + 4];
+        if let Some(values) = packed_field(s, p, oy * s.stride, x0 as usize, &mut field) {
+            put_run(words, 0, j, values);
+            return;
+        }
+    }
     for ky in 0..s.kh {
         let iy = (oy * s.stride + ky) as isize - ph as isize;
         if let ([p], true, true) = (parts, row_inside, iy >= 0 && (iy as usize) < s.h) {
@@ -125,6 +133,50 @@ pub(super) fn gather_slot(
             }
         }
     }
+}
+
+/// The longest receptive field [`packed_field`] packs.
+const FIELD: usize = 128;
+
+/// True when a one-part input's kernel rows are not whole quads (the 3-channel
+/// stems: rows of 9 values) and its receptive field fits [`FIELD`]: then
+/// [`packed_field`] packs the field before widening it.
+#[inline(always)]
+fn packs_field(s: &ConvShape) -> bool {
+    !(s.kw * s.cin).is_multiple_of(4) && s.kh * s.kw * s.cin <= FIELD
+}
+
+/// The receptive field of a one-part input whose kernel rows are runs of the
+/// input rows not made of whole quads ([`packs_field`]),
+/// copied one after another into `field` by words (each run's up to 3 bytes past
+/// its end are overwritten by the next run or ignored), so that [`put_run`] widens
+/// it by whole quads. `iy0` is the top kernel row (before the padding offset),
+/// `x0` the first column (the row is inside the input). `None` when a kernel row
+/// lies outside the input or a word would read past it.
+#[inline(always)]
+fn packed_field<'f>(
+    s: &ConvShape,
+    p: &Part<'_, i8>,
+    iy0: usize,
+    x0: usize,
+    field: &'f mut [i8; FIELD + 4],
+) -> Option<&'f [i8]> {
+    let run = s.kw * p.c;
+    let len = s.kh * run;
+    let top = iy0.checked_sub(s.kh / 2)?;
+    if top + s.kh > s.h {
+        return None;
+    }
+    let words = run.div_ceil(4);
+    for ky in 0..s.kh {
+        let start = ((top + ky) * s.w + x0) * p.c;
+        let src = p.data.get(start..start + 4 * words)?;
+        let dst = field.get_mut(ky * run..ky * run + 4 * words)?;
+        for (d, q) in dst.chunks_exact_mut(4).zip(src.chunks_exact(4)) {
+            d.copy_from_slice(q);
+        }
+    }
+    field.get(..len)
 }
 
 /// Writes value `i` of slot `j`'s column (one halfword of the layout above).
@@ -345,72 +397,4 @@ fn load_u32(q: &[i8]) -> u32 {
     // SAFETY: at least 4 readable bytes; `read_unaligned` has no alignment
     // requirement, and any bits are a valid u32.
     unsafe { q.as_ptr().cast::<u32>().read_unaligned() }
-}
-
-/// `SXTB16`: bytes 0 and 2 of `x`, sign-extended into the two halfwords.
-#[cfg(corrdepth_dsp)]
-#[inline(always)]
-fn sxtb16(x: u32) -> u32 {
-    let r: u32;
-    // SAFETY: register-only arithmetic.
-    unsafe {
-        core::arch::asm!("sxtb16 {r}, {x}", x = in(reg) x, r = lateout(reg) r, options(pure, nomem, nostack));
-    }
-    r
-}
-
-/// `SXTB16 ..., ROR #8`: bytes 1 and 3 of `x`, sign-extended.
-#[cfg(corrdepth_dsp)]
-#[inline(always)]
-fn sxtb16_ror8(x: u32) -> u32 {
-    let r: u32;
-    // SAFETY: register-only arithmetic.
-    unsafe {
-        core::arch::asm!("sxtb16 {r}, {x}, ror #8", x = in(reg) x, r = lateout(reg) r, options(pure, nomem, nostack));
-    }
-    r
-}
-
-/// Portable `SXTB16 ..., ROR #8`.
-#[cfg(not(corrdepth_dsp))]
-#[inline(always)]
-fn sxtb16_ror8(x: u32) -> u32 {
-    sxtb16(x.rotate_right(8))
-}
-
-/// `SMLAD`: `acc + lo(a) lo(b) + hi(a) hi(b)` over signed halfwords (may set Q,
-/// which nothing reads; the q8 sums never overflow i32).
-#[cfg(corrdepth_dsp)]
-#[inline(always)]
-fn smlad(a: u32, b: u32, acc: i32) -> i32 {
-    let r: i32;
-    // SAFETY: register-only arithmetic.
-    unsafe {
-        core::arch::asm!(
-            "smlad {r}, {a}, {b}, {c}",
-            a = in(reg) a,
-            b = in(reg) b,
-            c = in(reg) acc,
-            r = lateout(reg) r,
-            options(pure, nomem, nostack),
-        );
-    }
-    r
-}
-
-/// Portable `SXTB16` (Cortex-M0/M3 and other Arm cores without DSP).
-#[cfg(not(corrdepth_dsp))]
-#[inline(always)]
-fn sxtb16(x: u32) -> u32 {
-    let lo = (x as u8 as i8 as i16) as u16 as u32;
-    let hi = ((x >> 16) as u8 as i8 as i16) as u16 as u32;
-    lo | (hi << 16)
-}
-
-/// Portable `SMLAD`.
-#[cfg(not(corrdepth_dsp))]
-#[inline(always)]
-fn smlad(a: u32, b: u32, acc: i32) -> i32 {
-    let p = |x: u32, y: u32| (x as u16 as i16 as i32) * (y as u16 as i16 as i32);
-    acc.wrapping_add(p(a, b)).wrapping_add(p(a >> 16, b >> 16))
 }
