@@ -120,7 +120,6 @@ const MAX_TAPS: usize = 96;
 struct Stages {
     marks: [(&'static str, u32); 12],
     n: usize,
-    flow_started: bool,
     views: u8,
     depth_iters: u8,
     layers: [(&'static str, u64); MAX_TAPS],
@@ -171,9 +170,8 @@ impl Taps for Stages {
         match t.name {
             "flow.ctx" => self.mark("context encoder (cnet)"),
             "fnet.out" if t.view == self.views => self.mark("feature encoder (fnet, 3 images)"),
-            "flow.corr" if !self.flow_started => {
-                self.flow_started = true;
-                self.mark("correlation pyramids (2 views)");
+            "corr.pyramid" if t.view as usize + 1 == self.views as usize => {
+                self.mark("correlation pyramids (2 views)")
             }
             "depth.init" => self.mark("flow init (3 iters x 2 views) + triangulation"),
             "logd" if t.iter + 1 == self.depth_iters => self.mark("depth refinement (4 iters)"),
@@ -321,7 +319,6 @@ fn run() -> Result<(), &'static str> {
     let mut stages = Stages {
         marks: [("", 0); 12],
         n: 0,
-        flow_started: false,
         views: 2,
         depth_iters: 4,
         layers: [("", 0); MAX_TAPS],

@@ -188,7 +188,8 @@ pub struct Collect {
 
 impl Taps for Collect {
     fn tap(&mut self, t: &Tap<'_>) {
-        if !self.only.is_empty() && !self.only.contains(&t.name) {
+        // Markers (`corr.pyramid`) carry no tensor.
+        if t.data.is_empty() || (!self.only.is_empty() && !self.only.contains(&t.name)) {
             return;
         }
         if self.only.is_empty() && (t.name == "flow.corr" || t.name == "depth.corr") {
@@ -216,6 +217,9 @@ pub struct AbsMax {
 
 impl Taps for AbsMax {
     fn tap(&mut self, t: &Tap<'_>) {
+        if t.data.is_empty() {
+            return;
+        }
         if t.name == "corr.scale" {
             // Per level: the float build's `max |C_l| / 127`.
             for l in 0..t.data.len() {

@@ -295,6 +295,10 @@ pub fn macs_per_tap(spec: &corrdepth_core::spec::Spec, taps: &[String]) -> Vec<u
             *m += layer.macs(spec);
         }
     }
+    // The level-0 correlation products of every view's pyramid build.
+    if let Some(i) = taps.iter().position(|t| t == "corr.pyramid") {
+        macs[i] += corrdepth_core::spec::corr_macs(spec);
+    }
     macs
 }
 
@@ -307,7 +311,8 @@ pub fn layers_markdown(run: &FirmwareRun) -> String {
     let mut s = format!(
         "Per tap (layer) on {}, same run (instructions since the previous tap, summed over \
          views and iterations; a tap without MACs is elementwise work: residual adds, \
-         triangulation, exponentials; `flow.corr` and `depth.corr` are the lookups with \
+         triangulation, exponentials; `corr.pyramid` is both views' pyramid builds (the \
+         correlation products as MACs); `flow.corr` and `depth.corr` are the lookups with \
          the 1x1 convolution fused into them, `report::FUSED_WITH_LOOKUP`):\n\n\
          | tap | instructions | share | MACs | instructions / MAC |\n|---|---:|---:|---:|---:|\n",
         run.board
@@ -437,6 +442,13 @@ mod tests {
         let stem = taps.iter().position(|t| t == "fnet.stem").unwrap();
         let layer = corrdepth_core::spec::layer(&spec, "fnet.stem").unwrap();
         assert_eq!(macs[stem], layer.macs(&spec));
+        // With the pyramid marker, the correlation products count there.
+        let mut marked = taps.clone();
+        marked.insert(stem + 1, "corr.pyramid".to_string());
+        let macs = macs_per_tap(&spec, &marked);
+        let corr = corrdepth_core::spec::corr_macs(&spec);
+        assert_eq!(macs[stem + 1], corr);
+        assert_eq!(macs.iter().sum::<u64>(), total + corr);
     }
 
     #[test]

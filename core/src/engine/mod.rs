@@ -44,7 +44,8 @@
 //! [`Taps::tap`] sees every stage's tensor: each convolution output (named by its
 //! layer), residual block outputs (`fnet.b1` ...), per-pixel lookups
 //! (`flow.corr`, `depth.corr`, 1x1x196), `corr.scale` (per view, the 4 level scales
-//! of a float build), `flow` (per view and iteration, 2 channels x, y), `depth.init`
+//! of a float build, only when [`Taps::wants`] data), `corr.pyramid` (per view,
+//! after its pyramid is built: a marker with no data, for profiles), `flow` (per view and iteration, 2 channels x, y), `depth.init`
 //! (metres), `logd.init` and `logd` (per refinement iteration), `up.sN.logd`
 //! (upsampled log-depth entering stage N) and `up.sN.out` (log-depth after stage N).
 

@@ -110,6 +110,15 @@ pub fn run<B: Backend>(
         if taps.wants() {
             show_level_maxima(&pyramid, v, taps);
         }
+        // A marker without data: profiles charge the build to it, not to the
+        // first lookup.
+        show(
+            taps,
+            "corr.pyramid",
+            At::view(v),
+            [0, 0, 0],
+            TapData::F32(&[]),
+        );
     }
     Ok(scales)
 }
