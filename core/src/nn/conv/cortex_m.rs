@@ -393,7 +393,7 @@ pub(super) fn dot_block_i8(
 
 /// The first four int8 of `q` as a little-endian word (one unaligned LDR).
 #[inline(always)]
-fn load_u32(q: &[i8]) -> u32 {
+pub(super) fn load_u32(q: &[i8]) -> u32 {
     if q.len() < 4 {
         return 0;
     }

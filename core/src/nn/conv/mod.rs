@@ -26,6 +26,8 @@
 //!
 //! # Modules
 //! - this module: the shapes, the scratch sizes, the input gathering;
+//! - `direct`: the q8 kernel for one or two output channels (the heads' last
+//!   layers), dot products straight from the input rows, no gather;
 //! - `band`: a multi-part q8 input packed into one part, a kernel's height of
 //!   rows by a tile of columns at a time, so that the gather copies contiguous runs;
 //! - [`float`]: the float kernels (scalar reference and `wide::f32x8`);
@@ -38,6 +40,7 @@
 mod band;
 #[cfg(target_arch = "arm")]
 mod cortex_m;
+mod direct;
 pub mod float;
 pub mod q8;
 #[cfg(not(target_arch = "arm"))]

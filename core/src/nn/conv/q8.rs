@@ -98,8 +98,9 @@ impl QOut<'_> {
         }
     }
 
+    /// Stores output value `i` (channel `co`) from its sum `acc`.
     #[inline(always)]
-    fn store(&mut self, i: usize, co: usize, acc: i32, rq: &[Requant]) {
+    pub(super) fn store(&mut self, i: usize, co: usize, acc: i32, rq: &[Requant]) {
         match self {
             QOut::I8 { out, relu } => out[i] = rq[co].to_i8(acc, if *relu { 0 } else { -127 }),
             QOut::I16 { out } => out[i] = rq[co].to_i16(acc),
@@ -159,6 +160,9 @@ pub fn conv_q8(
                     }
                 }
             }
+        }
+        Kernel::Simd if super::direct::applies(s, parts) => {
+            super::direct::conv_q8_direct(s, &parts[0], weights, bias, requant, &mut out)
         }
         Kernel::Simd => conv_q8_simd(s, parts, weights, bias, requant, &mut out, scratch)?,
     }

@@ -1,0 +1,102 @@
+//! The q8 SIMD kernel for convolutions with at most [`MAX_OUTPUTS`] output
+//! channels and a one-part input (the heads' last layers: log-depth and flow):
+//! each output is dotted straight from the input rows, without the gather into
+//! columns, which costs more than the MACs when one or two channels share it.
+//!
+//! With OHWI weights and an HWC input, a kernel row of output channel `co` inside
+//! the input is one contiguous run of `kw * cin` input values against one
+//! contiguous run of weights, so each row is one dot product ([`dot`]); rows at
+//! the left or right border go tap by tap. Integer sums are exact, so the results
+//! equal the scalar kernel's bit for bit.
+
+use super::q8::{dot_i8_scalar, QOut};
+use super::{ConvShape, Part};
+use crate::nn::quant::Requant;
+
+/// The most output channels the direct kernel takes.
+pub(super) const MAX_OUTPUTS: usize = 2;
+
+/// True when [`conv_q8_direct`] runs this convolution.
+pub(super) fn applies(s: &ConvShape, parts: &[Part<'_, i8>]) -> bool {
+    s.cout <= MAX_OUTPUTS && parts.len() == 1
+}
+
+/// The convolution of `part` (arguments checked by [`super::conv_q8`]).
+pub(super) fn conv_q8_direct(
+    s: &ConvShape,
+    part: &Part<'_, i8>,
+    weights: &[i8],
+    bias: &[i32],
+    requant: &[Requant],
+    out: &mut QOut<'_>,
+) {
+    let (oh, ow) = (s.out_h(), s.out_w());
+    let (ph, pw) = (s.kh / 2, s.kw / 2);
+    let row_len = s.kw * s.cin;
+    for oy in 0..oh {
+        for ox in 0..ow {
+            let x0 = (ox * s.stride) as isize - pw as isize;
+            let inside = x0 >= 0 && x0 as usize + s.kw <= s.w;
+            for co in 0..s.cout {
+                let mut acc = bias.get(co).copied().unwrap_or(0);
+                for ky in 0..s.kh {
+                    let iy = (oy * s.stride + ky) as isize - ph as isize;
+                    if iy < 0 || iy as usize >= s.h {
+                        continue;
+                    }
+                    let w0 = (co * s.kh + ky) * row_len;
+                    let Some(w) = weights.get(w0..w0 + row_len) else {
+                        continue;
+                    };
+                    let row = iy as usize * s.w;
+                    if inside {
+                        let start = (row + x0 as usize) * s.cin;
+                        if let Some(x) = part.data.get(start..start + row_len) {
+                            acc = acc.wrapping_add(dot(x, w));
+                        }
+                        continue;
+                    }
+                    for (kx, wk) in w.chunks_exact(s.cin).enumerate() {
+                        let ix = x0 + kx as isize;
+                        if ix < 0 || ix as usize >= s.w {
+                            continue;
+                        }
+                        let start = (row + ix as usize) * s.cin;
+                        if let Some(x) = part.data.get(start..start + s.cin) {
+                            acc = acc.wrapping_add(dot(x, wk));
+                        }
+                    }
+                }
+                out.store((oy * ow + ox) * s.cout + co, co, acc, requant);
+            }
+        }
+    }
+}
+
+/// `sum a[i] b[i]` over int8: on Cortex-M with the DSP extension four values per
+/// step (one word of each, two `SXTB16` each, two `SMLAD`), the rest one by one.
+#[cfg(corrdepth_dsp)]
+#[inline(always)]
+fn dot(a: &[i8], b: &[i8]) -> i32 {
+    use super::cortex_m::load_u32 as word;
+    use crate::nn::dsp::{smlad, sxtb16, sxtb16_ror8};
+    let mut acc = 0i32;
+    let (qa, qb) = (a.chunks_exact(4), b.chunks_exact(4));
+    let (ra, rb) = (qa.remainder(), qb.remainder());
+    for (x, y) in qa.zip(qb) {
+        let (x, y) = (word(x), word(y));
+        acc = smlad(
+            sxtb16_ror8(x),
+            sxtb16_ror8(y),
+            smlad(sxtb16(x), sxtb16(y), acc),
+        );
+    }
+    acc.wrapping_add(dot_i8_scalar(ra, rb))
+}
+
+/// `sum a[i] b[i]` over int8 (the compiler vectorises it where it can).
+#[cfg(not(corrdepth_dsp))]
+#[inline(always)]
+fn dot(a: &[i8], b: &[i8]) -> i32 {
+    dot_i8_scalar(a, b)
+}
