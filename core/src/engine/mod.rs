@@ -38,7 +38,8 @@
 //!   ([`crate::spec::Output`]).
 //! - Flow, matches, log-depth and depth stay f32 (geometry is f32); they are
 //!   computed with IEEE operations only, so q8 runs are bit-identical across
-//!   targets. The lookup always samples with the scalar kernel for that reason.
+//!   targets. The q8 lookup samples in integers ([`crate::corr::accumulate_scalar`],
+//!   [`crate::corr::LookupRescale`]), the same on every target and kernel.
 //!
 //! # Taps
 //! [`Taps::tap`] sees every stage's tensor: each convolution output (named by its
