@@ -89,23 +89,52 @@ pub fn weights_q14(fx: f32, fy: f32) -> [i32; 4] {
     [q(ax * ay), q(fx * ay), q(ax * fy), q(fx * fy)]
 }
 
-/// The level-`l` centre's integer part and Q14 weights of level-0 position
-/// `(x, y)`, or `None` when the window cannot touch the level (or a coordinate is
-/// not finite).
-#[inline]
-fn level_window(
-    x: f32,
-    y: f32,
-    l: usize,
+/// One level of one view's lookup: the level's values (`hl x wl`, row-major),
+/// the window's top-left sample position `(x0 - R, y0 - R)` and the Q14 weights.
+struct Window<'l> {
+    level: &'l [i8],
     wl: usize,
     hl: usize,
-) -> Option<(isize, isize, [i32; 4])> {
-    let (cx, cy) = (level_centre(x, l), level_centre(y, l));
-    if !(near(cx, wl) && near(cy, hl)) {
-        return None;
+    px0: isize,
+    py0: isize,
+    w: [i32; 4],
+}
+
+/// Calls `visit` with every level of reference pixel `p` whose window around
+/// level-0 source position `(x, y)` can touch the level (finite coordinates),
+/// and that level's 49 sums; pixels past the pyramid visit nothing.
+#[inline(always)]
+fn each_window(
+    pyr: &CorrPyramid<'_, i8>,
+    p: usize,
+    (x, y): (f32, f32),
+    sums: &mut [i32; CHANNELS],
+    mut visit: impl FnMut(&Window<'_>, &mut [i32; WINDOW_LEN]),
+) {
+    let s = pyr.shape();
+    if p >= s.pixels() {
+        return;
     }
-    let (x0, y0) = (libm::floorf(cx), libm::floorf(cy));
-    Some((x0 as isize, y0 as isize, weights_q14(cx - x0, cy - y0)))
+    for (l, o) in sums.chunks_exact_mut(WINDOW_LEN).enumerate() {
+        let (wl, hl) = (s.level_w(l), s.level_h(l));
+        let (cx, cy) = (level_centre(x, l), level_centre(y, l));
+        let Ok(o) = <&mut [i32; WINDOW_LEN]>::try_from(o) else {
+            continue;
+        };
+        if !(near(cx, wl) && near(cy, hl)) {
+            continue;
+        }
+        let (x0, y0) = (libm::floorf(cx), libm::floorf(cy));
+        let window = Window {
+            level: pyr.level(p, l),
+            wl,
+            hl,
+            px0: x0 as isize - RADIUS as isize,
+            py0: y0 as isize - RADIUS as isize,
+            w: weights_q14(cx - x0, cy - y0),
+        };
+        visit(&window, o);
+    }
 }
 
 /// Scalar reference: adds one view's 196 integer samples `S` of reference pixel
@@ -118,36 +147,26 @@ pub fn accumulate_scalar(
     y: f32,
     sums: &mut [i32; CHANNELS],
 ) {
-    let s = pyr.shape();
-    if p >= s.pixels() {
-        return;
-    }
-    for l in 0..LEVELS {
-        let (wl, hl) = (s.level_w(l), s.level_h(l));
-        let Some((x0, y0, w)) = level_window(x, y, l, wl, hl) else {
-            continue;
-        };
-        let level = pyr.level(p, l);
+    each_window(pyr, p, (x, y), sums, |win, o| {
         let read = |xi: isize, yi: isize| -> i32 {
-            if xi < 0 || yi < 0 || xi >= wl as isize || yi >= hl as isize {
+            if xi < 0 || yi < 0 || xi >= win.wl as isize || yi >= win.hl as isize {
                 return 0;
             }
-            level
-                .get(yi as usize * wl + xi as usize)
+            win.level
+                .get(yi as usize * win.wl + xi as usize)
                 .map_or(0, |&q| q as i32)
         };
-        let o = &mut sums[l * WINDOW_LEN..(l + 1) * WINDOW_LEN];
+        let w = win.w;
         for dx in 0..WINDOW {
             for dy in 0..WINDOW {
-                let xi = x0 + dx as isize - RADIUS as isize;
-                let yi = y0 + dy as isize - RADIUS as isize;
+                let (xi, yi) = (win.px0 + dx as isize, win.py0 + dy as isize);
                 o[dx * WINDOW + dy] += w[0] * read(xi, yi)
                     + w[1] * read(xi + 1, yi)
                     + w[2] * read(xi, yi + 1)
                     + w[3] * read(xi + 1, yi + 1);
             }
         }
-    }
+    });
 }
 
 /// Patch side: the window plus the bilinear neighbour.
@@ -162,24 +181,10 @@ pub fn accumulate_patch(
     y: f32,
     sums: &mut [i32; CHANNELS],
 ) {
-    let s = pyr.shape();
-    if p >= s.pixels() {
-        return;
-    }
-    for l in 0..LEVELS {
-        let (wl, hl) = (s.level_w(l), s.level_h(l));
-        let Some((x0, y0, w)) = level_window(x, y, l, wl, hl) else {
-            continue;
-        };
-        let (px0, py0) = (x0 - RADIUS as isize, y0 - RADIUS as isize);
-        let patch = read_patch(pyr.level(p, l), wl, hl, px0, py0);
-        let o: &mut [i32; WINDOW_LEN] =
-            match (&mut sums[l * WINDOW_LEN..(l + 1) * WINDOW_LEN]).try_into() {
-                Ok(o) => o,
-                Err(_) => continue,
-            };
-        sample_level(&patch, w, o);
-    }
+    each_window(pyr, p, (x, y), sums, |win, o| {
+        let patch = read_patch(win.level, win.wl, win.hl, win.px0, win.py0);
+        sample_level(&patch, win.w, o);
+    });
 }
 
 /// The `PATCH x PATCH` values of `level` (`hl x wl`, row-major) from column `px0`,
