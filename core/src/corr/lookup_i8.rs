@@ -206,6 +206,11 @@ fn read_patch(level: &[i8], wl: usize, hl: usize, px0: isize, py0: isize) -> [[i
         let Some(src) = level.get(start + cols_lo as usize..start + cols_hi as usize) else {
             continue;
         };
+        // A whole row inside the level: a fixed-length copy the compiler unrolls.
+        if let Ok(whole) = <&[i8; PATCH]>::try_from(src) {
+            *row = whole.map(i16::from);
+            continue;
+        }
         let dst = &mut row[(cols_lo - px0) as usize..];
         for (d, &q) in dst.iter_mut().zip(src) {
             *d = q as i16;
