@@ -29,6 +29,41 @@ pub struct Requant {
     pub sh: i32,
 }
 
+/// A [`Requant`] with `33 <= sh <= 62`, computed from the high word of the
+/// product alone (one `SMULL`, an add and a shift on 32-bit cores): with
+/// `x m = H 2^32 + L`, `0 <= L < 2^32`,
+/// `floor((x m + 2^(sh-1)) / 2^sh) = floor((H + 2^(sh-33)) / 2^(sh-32))`, since
+/// adding `L / 2^32 < 1` to an integer numerator cannot change the floor of its
+/// quotient by an integer. `|H| <= 2^30` and `2^(sh-33) <= 2^29`, so the add cannot
+/// overflow. The same result as [`Requant::apply`], bit for bit.
+#[derive(Clone, Copy, Debug)]
+pub struct HighWord {
+    m: i32,
+    round: i32,
+    shift: u32,
+}
+
+impl HighWord {
+    /// `round(x * m / 2^sh)`, ties toward +infinity (fits i32).
+    #[inline(always)]
+    pub fn apply(&self, x: i32) -> i32 {
+        let h = (((x as i64) * (self.m as i64)) >> 32) as i32;
+        h.wrapping_add(self.round) >> self.shift
+    }
+
+    /// [`HighWord::apply`] saturated to int8 `[lo, 127]`.
+    #[inline(always)]
+    pub fn to_i8(&self, x: i32, lo: i8) -> i8 {
+        self.apply(x).clamp(lo as i32, 127) as i8
+    }
+
+    /// [`HighWord::apply`] saturated to int16 `[-32767, 32767]`.
+    #[inline(always)]
+    pub fn to_i16(&self, x: i32) -> i16 {
+        self.apply(x).clamp(-32767, 32767) as i16
+    }
+}
+
 impl Requant {
     /// Views int32 pairs `(m, sh)` as rescales (an odd trailing value is ignored).
     pub fn slice(v: &[i32]) -> &[Requant] {
@@ -90,28 +125,31 @@ impl Requant {
     /// `round(x * m / 2^sh)`, ties toward +infinity, unsaturated (i64).
     #[inline(always)]
     pub fn apply(&self, x: i32) -> i64 {
+        if let Some(high) = self.high_word() {
+            return high.apply(x) as i64;
+        }
         let sh = (self.sh as u32).clamp(1, 62);
         let p = (x as i64) * (self.m as i64);
-        if sh >= 33 {
-            // The same value from the high word alone (one SMULL, an add and a shift
-            // on 32-bit cores): with p = H 2^32 + L, 0 <= L < 2^32,
-            // floor((p + 2^(sh-1)) / 2^sh) = floor((H + 2^(sh-33)) / 2^(sh-32)),
-            // since adding L / 2^32 < 1 to an integer numerator cannot change the
-            // floor of its quotient by an integer. |H| <= 2^30 and 2^(sh-33) <= 2^29, so
-            // the add cannot overflow.
-            let h = (p >> 32) as i32;
-            (h.wrapping_add(1 << (sh - 33)) >> (sh - 32)) as i64
-        } else {
-            (p + (1i64 << (sh - 1))) >> sh
-        }
+        (p + (1i64 << (sh - 1))) >> sh
+    }
+
+    /// This rescale in the 32-bit form of [`HighWord`], when `33 <= sh <= 62`
+    /// (every rescale [`Requant::from_scale`] makes for a factor below `2^-2`).
+    #[inline(always)]
+    pub fn high_word(&self) -> Option<HighWord> {
+        (33..=62).contains(&self.sh).then(|| HighWord {
+            m: self.m,
+            round: 1 << (self.sh - 33),
+            shift: (self.sh - 32) as u32,
+        })
     }
 
     /// [`Requant::apply`] saturated to int8 `[lo, 127]` (`lo` = -127, or 0 for ReLU).
     #[inline(always)]
     pub fn to_i8(&self, x: i32, lo: i8) -> i8 {
-        if self.sh >= 33 && self.sh <= 62 {
+        if let Some(high) = self.high_word() {
             // The fast branch of `apply` fits i32: saturate in 32 bits.
-            (self.apply(x) as i32).clamp(lo as i32, 127) as i8
+            high.to_i8(x, lo)
         } else {
             self.apply(x).clamp(lo as i64, 127) as i8
         }
@@ -120,8 +158,8 @@ impl Requant {
     /// [`Requant::apply`] saturated to int16 `[-32767, 32767]`.
     #[inline(always)]
     pub fn to_i16(&self, x: i32) -> i16 {
-        if self.sh >= 33 && self.sh <= 62 {
-            (self.apply(x) as i32).clamp(-32767, 32767) as i16
+        if let Some(high) = self.high_word() {
+            high.to_i16(x)
         } else {
             self.apply(x).clamp(-32767, 32767) as i16
         }

@@ -302,12 +302,12 @@ macro_rules! octet_asm {
 }
 
 /// Sums over whole octets (8 row values: two quads, 16 column words, 2 weight
-/// words): `words.len() == 16 n`, `w.len() == 8 n`. Cortex-M4/M7: an odd octet
-/// first ([`octet`], 26 instructions), then two octets per loop round (52, then
-/// reload the end from the stack, compare and branch): 55 instructions for 64
-/// MACs. (Twelve registers hold the loop; the end pointer lives on the stack
-/// because Rust reserves r6, r7 / r11, sp and pc; a target that also reserves r9
-/// (RWPI) would need the portable version.)
+/// words): `words.len() == 16 n`, `w.len() == 8 n`. Cortex-M4/M7: `n % 4` octets
+/// first, unrolled ([`octet`], 26 instructions each), then four octets per loop
+/// round (104, then reload the end from the stack, compare and branch): 107
+/// instructions for 128 MACs. (Twelve registers hold the loop; the end pointer
+/// lives on the stack because Rust reserves r6, r7 / r11, sp and pc; a target that
+/// also reserves r9 (RWPI) would need the portable version.)
 #[cfg(corrdepth_dsp)]
 #[inline(always)]
 fn dot_octets(words: &[u32], w: &[i8]) -> [i32; 4] {
@@ -326,9 +326,18 @@ fn dot_octets(words: &[u32], w: &[i8]) -> [i32; 4] {
             octet_asm!((c, wp, a0, a1, a2, a3), t = [out(reg) _], readonly, nostack; octet!());
         }
     }
-    if octets >= 2 {
+    if octets % 4 >= 2 {
+        // SAFETY: as above, the next two octets (`octets % 4 >= 2` remain).
+        unsafe {
+            octet_asm!(
+                (c, wp, a0, a1, a2, a3), t = [out(reg) _], readonly, nostack;
+                octet!(), octet!()
+            );
+        }
+    }
+    if octets >= 4 {
         // SAFETY: the loop reads the remaining `words` from `c` and bytes of `w`
-        // from `wp` (an even number `>= 2` of octets), both in bounds; `end` is
+        // from `wp` (a multiple `>= 4` of four octets), both in bounds; `end` is
         // one past the columns and is kept in an 8-byte slot pushed below sp and
         // popped before the block ends. Registers r0-r3 are declared clobbered; no
         // memory is written other than that slot.
@@ -338,6 +347,8 @@ fn dot_octets(words: &[u32], w: &[i8]) -> [i32; 4] {
                 (c, wp, a0, a1, a2, a3), t = [inout(reg) end => _], readonly;
                 "str {t}, [sp, #-8]!",
                 "2:",
+                octet!(),
+                octet!(),
                 octet!(),
                 octet!(),
                 "ldr {t}, [sp]",

@@ -11,7 +11,7 @@ use super::x86_neon::dot_block_i8;
 use super::{conv_q8_band_len, conv_q8_scratch_len, padded, ConvShape, Part, Q8_PIXELS};
 use crate::error::{check_len, Error};
 use crate::kernel::Kernel;
-use crate::nn::quant::Requant;
+use crate::nn::quant::{HighWord, Requant};
 
 /// What a q8 convolution writes.
 pub enum QOut<'a> {
@@ -70,6 +70,14 @@ impl QOut<'_> {
         match self {
             QOut::I8 { out, relu } => {
                 let lo = if *relu { 0 } else { -127 };
+                if let Some(block) = HighBlock::new(b, rq) {
+                    for (px, row) in sums.iter().enumerate() {
+                        if let Some(o) = out.get_mut(base + px * stride..base + px * stride + 4) {
+                            block.store_i8(row, o, lo);
+                        }
+                    }
+                    return;
+                }
                 for (px, row) in sums.iter().enumerate() {
                     let o = &mut out[base + px * stride..base + px * stride + nb];
                     for (((d, &a), &bb), r) in o.iter_mut().zip(row).zip(b).zip(rq) {
@@ -78,6 +86,14 @@ impl QOut<'_> {
                 }
             }
             QOut::I16 { out } => {
+                if let Some(block) = HighBlock::new(b, rq) {
+                    for (px, row) in sums.iter().enumerate() {
+                        if let Some(o) = out.get_mut(base + px * stride..base + px * stride + 4) {
+                            block.store_i16(row, o);
+                        }
+                    }
+                    return;
+                }
                 for (px, row) in sums.iter().enumerate() {
                     let o = &mut out[base + px * stride..base + px * stride + nb];
                     for (((d, &a), &bb), r) in o.iter_mut().zip(row).zip(b).zip(rq) {
@@ -370,4 +386,44 @@ pub(crate) fn dot_i8_scalar(a: &[i8], b: &[i8]) -> i32 {
         acc = acc.wrapping_add(*x as i32 * *y as i32);
     }
     acc
+}
+
+/// Four output channels' biases and rescales in the 32-bit form
+/// ([`HighWord`]), read once per block of pixels.
+struct HighBlock {
+    bias: [i32; 4],
+    rescale: [HighWord; 4],
+}
+
+impl HighBlock {
+    /// `None` unless there are four channels and each rescale has the 32-bit form.
+    #[inline(always)]
+    fn new(bias: &[i32], rq: &[Requant]) -> Option<HighBlock> {
+        let (bias, rq): (&[i32; 4], &[Requant; 4]) = (bias.try_into().ok()?, rq.try_into().ok()?);
+        Some(HighBlock {
+            bias: *bias,
+            rescale: [
+                rq[0].high_word()?,
+                rq[1].high_word()?,
+                rq[2].high_word()?,
+                rq[3].high_word()?,
+            ],
+        })
+    }
+
+    /// One pixel's four int8 outputs from its sums (as [`Requant::to_i8`]).
+    #[inline(always)]
+    fn store_i8(&self, sums: &[i32; 4], out: &mut [i8], lo: i8) {
+        for ((d, &a), (&b, r)) in out.iter_mut().zip(sums).zip(self.bias.iter().zip(&self.rescale)) {
+            *d = r.to_i8(a.wrapping_add(b), lo);
+        }
+    }
+
+    /// One pixel's four int16 outputs from its sums (as [`Requant::to_i16`]).
+    #[inline(always)]
+    fn store_i16(&self, sums: &[i32; 4], out: &mut [i16]) {
+        for ((d, &a), (&b, r)) in out.iter_mut().zip(sums).zip(self.bias.iter().zip(&self.rescale)) {
+            *d = r.to_i16(a.wrapping_add(b));
+        }
+    }
 }
