@@ -236,8 +236,9 @@ fn peak_stack() -> usize {
     top - p
 }
 
-// The q8 3x3 convolution micro-benchmark: 20x16, 24 -> 24 channels (a depth-GRU
-// sized layer), in the arena (free once the inference is done).
+// The q8 3x3 convolution micro-benchmarks, in the arena (free once the
+// inference is done): 20x16, 24 -> 24 channels (a depth-GRU sized layer), with
+// both kernels, and 80x64, 12 -> 12 (`fnet.b1.conv1`), the DSP kernel only.
 const CB: ConvShape = ConvShape {
     h: 16,
     w: 20,
@@ -247,21 +248,30 @@ const CB: ConvShape = ConvShape {
     kw: 3,
     stride: 1,
 };
+const CB_FEW: ConvShape = ConvShape {
+    h: 64,
+    w: 80,
+    cin: 12,
+    cout: 12,
+    kh: 3,
+    kw: 3,
+    stride: 1,
+};
 
-fn conv_bench(k: Kernel, arena: &mut [u8]) -> Option<(u64, u64)> {
-    let nx = CB.h * CB.w * CB.cin;
-    let nw = CB.weight_len();
-    let ns = conv_q8_scratch_len(&CB);
+fn conv_bench(k: Kernel, cb: &ConvShape, arena: &mut [u8]) -> Option<(u64, u64)> {
+    let nx = cb.h * cb.w * cb.cin;
+    let nw = cb.weight_len();
+    let ns = conv_q8_scratch_len(cb);
     let lead = arena.as_ptr().align_offset(16);
     let (x, rest) = arena[lead..].split_at_mut(nx);
     let (w, rest) = rest.split_at_mut(nw);
-    let (out, rest) = rest.split_at_mut(CB.out_h() * CB.out_w() * CB.cout);
+    let (out, rest) = rest.split_at_mut(cb.out_h() * cb.out_w() * cb.cout);
     let off = rest.as_ptr().align_offset(16);
     let scratch = corrdepth_core::arena::cast_mut::<i16>(&mut rest[off..], ns).ok()?;
     // SAFETY-free reinterpretation of bytes as int8 through casts below.
     let x = corrdepth_core::arena::cast_mut::<i8>(x, nx).ok()?;
     let w = corrdepth_core::arena::cast_mut::<i8>(w, nw).ok()?;
-    let out = corrdepth_core::arena::cast_mut::<i8>(out, CB.out_h() * CB.out_w() * CB.cout).ok()?;
+    let out = corrdepth_core::arena::cast_mut::<i8>(out, cb.out_h() * cb.out_w() * cb.cout).ok()?;
     let mut s = 12345u32;
     for v in x.iter_mut().chain(w.iter_mut()) {
         s = s.wrapping_mul(1_664_525).wrapping_add(1_013_904_223);
@@ -269,23 +279,24 @@ fn conv_bench(k: Kernel, arena: &mut [u8]) -> Option<(u64, u64)> {
     }
     let bias = [100i32; 24];
     let rq = [Requant::from_scale(1.0 / 256.0)?; 24];
+    let (bias, rq) = (bias.get(..cb.cout)?, rq.get(..cb.cout)?);
     let t0 = ticks();
     conv_q8(
         k,
-        &CB,
+        cb,
         &[Part {
             data: &x[..],
-            c: 24,
+            c: cb.cin,
         }],
         w,
-        &bias,
-        &rq,
+        bias,
+        rq,
         QOut::I8 { out, relu: true },
         scratch,
     )
     .ok()?;
     let t1 = ticks();
-    let macs = (CB.out_h() * CB.out_w() * CB.cout * CB.row_len()) as u64;
+    let macs = (cb.out_h() * cb.out_w() * cb.cout * cb.row_len()) as u64;
     Some((insns(t0, t1), macs))
 }
 
@@ -306,10 +317,19 @@ fn run() -> Result<(), &'static str> {
     let (cams, imgs) = (&fixture.cameras, &fixture.images[..]);
     // SAFETY: single-threaded firmware; the statics are borrowed once, here.
     let (arena, depth) = unsafe { (&mut *addr_of_mut!(ARENA), &mut *addr_of_mut!(DEPTH)) };
-    for (name, k) in [("dsp", Kernel::Simd), ("scalar", Kernel::Scalar)] {
-        let (i, m) = conv_bench(k, &mut arena[..]).ok_or("conv bench failed")?;
+    let benches = [
+        ("dsp", Kernel::Simd, &CB),
+        ("scalar", Kernel::Scalar, &CB),
+        ("dsp", Kernel::Simd, &CB_FEW),
+    ];
+    for (name, k, cb) in benches {
+        let (i, m) = conv_bench(k, cb, &mut arena[..]).ok_or("conv bench failed")?;
         say!(
-            "conv3x3 q8 {name}: {i} instructions for {m} MACs = {:.3} instructions/MAC",
+            "conv3x3 q8 {name} {}x{}x{}->{}: {i} instructions for {m} MACs = {:.3} instructions/MAC",
+            cb.w,
+            cb.h,
+            cb.cin,
+            cb.cout,
             i as f32 / m as f32
         );
     }

@@ -188,34 +188,39 @@ pub fn instructions_markdown(runs: &[FirmwareRun]) -> String {
             .join("; ");
         s += ".\n\n";
         s += &stream_markdown(runs);
-        if let Some((_, _, macs)) = first.conv.first() {
-            s += &format!(
-                "q8 3x3 convolution, 20x16 pixels, 24 -> 24 channels ({} MACs), in the same run:\n\n| kernel |",
-                thousands(*macs)
-            );
-            for r in runs {
-                s += &format!(" {} instructions / MAC |", r.board);
-            }
-            s += "\n|---|";
-            s += &"---:|".repeat(runs.len());
-            s += "\n";
-            for (i, (k, _, _)) in first.conv.iter().enumerate() {
-                let label = match k.as_str() {
-                    "dsp" => "DSP (`LDM` + `SXTB16` + `SMLAD`, `Kernel::Simd`)",
-                    "scalar" => "portable scalar (`Kernel::Scalar`)",
-                    other => other,
-                };
-                s += &format!("| {label} |");
-                for r in runs {
-                    let v = r
-                        .conv
-                        .get(i)
-                        .map_or(f64::NAN, |c| c.1 as f64 / c.2.max(1) as f64);
-                    s += &format!(" {v:.3} |");
-                }
-                s += "\n";
-            }
+        if !first.conv.is_empty() {
+            s += &conv_markdown(runs);
         }
+    }
+    s
+}
+
+/// The q8 3x3 convolution micro-benchmarks (`conv3x3 q8 KERNEL WxHxCIN->COUT`
+/// lines), a row per kernel and layer, a column per board.
+fn conv_markdown(runs: &[FirmwareRun]) -> String {
+    let mut s = String::from("q8 3x3 convolutions on random data, in the same run:\n\n| kernel | layer (width x height x channels in -> out) | MACs |");
+    for r in runs {
+        s += &format!(" {} instructions / MAC |", r.board);
+    }
+    s += "\n|---|---|---:|";
+    s += &"---:|".repeat(runs.len());
+    s += "\n";
+    for (i, (k, _, macs)) in runs[0].conv.iter().enumerate() {
+        let (kernel, layer) = k.split_once(' ').unwrap_or((k, ""));
+        let label = match kernel {
+            "dsp" => "DSP (`LDM` + `SXTB16` + `SMLAD`, `Kernel::Simd`)",
+            "scalar" => "portable scalar (`Kernel::Scalar`)",
+            other => other,
+        };
+        s += &format!("| {label} | {layer} | {} |", thousands(*macs));
+        for r in runs {
+            let v = r
+                .conv
+                .get(i)
+                .map_or(f64::NAN, |c| c.1 as f64 / c.2.max(1) as f64);
+            s += &format!(" {v:.3} |");
+        }
+        s += "\n";
     }
     s
 }
@@ -387,8 +392,8 @@ mod tests {
     use super::*;
 
     const OUT: &str = "corrdepth firmware on mps2-an386 (Cortex-M4F)\n\
-        conv3x3 q8 dsp: 2310800 instructions for 1658880 MACs = 1.393 instructions/MAC\n\
-        conv3x3 q8 scalar: 19508240 instructions for 1658880 MACs = 11.760 instructions/MAC\n\
+        conv3x3 q8 dsp 20x16x24->24: 2310800 instructions for 1658880 MACs = 1.393 instructions/MAC\n\
+        conv3x3 q8 scalar 20x16x24->24: 19508240 instructions for 1658880 MACs = 11.760 instructions/MAC\n\
         depth digest: ed9841589416886c\n\
         AbsRel vs ground truth: 0.24058\n\
         instructions per inference: 1338445600\n\
@@ -412,7 +417,7 @@ mod tests {
         assert_eq!(r.stages.len(), 2);
         assert_eq!(r.layers[1], ("flow.gru.convq1".into(), 9000));
         assert_eq!(r.stages[0], ("context encoder (cnet)".into(), 84_773_520));
-        assert_eq!(r.conv[0], ("dsp".into(), 2_310_800, 1_658_880));
+        assert_eq!(r.conv[0], ("dsp 20x16x24->24".into(), 2_310_800, 1_658_880));
         assert_eq!((r.weights, r.arena, r.stack), (256_980, 522_895, 45_816));
         let md = instructions_markdown(&[r.clone(), r]);
         assert!(md.contains("| **total** | **1,338,445,600** | **1,338,445,600** |"));
