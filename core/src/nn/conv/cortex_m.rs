@@ -392,11 +392,26 @@ pub(super) fn dot_block_i8(
     let Some(words) = words(cols) else {
         return out;
     };
+    // A row's last octet may run on into the next row's weights: their products
+    // with the columns' zero padding (values `ws..` of every slot stay zero, see
+    // the layout above) add nothing, and the row needs no tail loop.
+    let whole = ws.next_multiple_of(8);
+    let len = if w0 + nb.saturating_sub(1) * ws + whole <= w.len() {
+        whole
+    } else {
+        ws
+    };
+    let octet_words = words.get(..2 * len).filter(|_| len.is_multiple_of(8));
     for j in 0..nb {
-        if let Some(row) = w.get(w0 + j * ws..w0 + (j + 1) * ws) {
-            for (px, a) in dot_slots(words, row).into_iter().enumerate() {
-                out[px][j] = a;
-            }
+        let Some(row) = w.get(w0 + j * ws..w0 + j * ws + len) else {
+            continue;
+        };
+        let sums = match octet_words {
+            Some(words) => dot_octets(words, row),
+            None => dot_slots(words, row),
+        };
+        for (px, a) in sums.into_iter().enumerate() {
+            out[px][j] = a;
         }
     }
     out
