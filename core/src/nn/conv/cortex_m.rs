@@ -111,12 +111,8 @@ pub(super) fn gather_slot(
                         }
                     }
                     (true, true) => {
-                        let src = &p.data[pix * p.c..(pix + 1) * p.c];
-                        let dst = words[i * 2..(i + p.c) * 2].chunks_exact_mut(8);
-                        for (d, q4) in dst.zip(src.chunks_exact(4)) {
-                            let v = load_u32(q4);
-                            d[2 * j] = sxtb16(v);
-                            d[2 * j + 1] = sxtb16_ror8(v);
+                        if let Some(dst) = words.get_mut(i * 2 + 2 * j..(i + p.c) * 2) {
+                            widen_quads(dst, &p.data[pix * p.c..(pix + 1) * p.c]);
                         }
                     }
                     (true, false) if p.c >= 8 => {
@@ -206,14 +202,61 @@ fn put_run(words: &mut [u32], i: usize, j: usize, src: &[i8]) {
     }
     let quads = (src.len() - head) / 4;
     let w0 = (i + head) / 4 * 8;
-    let dst = words[w0..w0 + 8 * quads].chunks_exact_mut(8);
-    for (d, q4) in dst.zip(src[head..head + 4 * quads].chunks_exact(4)) {
-        let v = load_u32(q4);
-        d[2 * j] = sxtb16(v);
-        d[2 * j + 1] = sxtb16_ror8(v);
+    if let Some(dst) = words.get_mut(w0 + 2 * j..w0 + 8 * quads) {
+        widen_quads(dst, &src[head..head + 4 * quads]);
     }
     for (k, &v) in src.iter().enumerate().skip(head + 4 * quads) {
         put_value(words, i + k, j, v as i16);
+    }
+}
+
+/// Widens the int8 quads of `src` into one slot of the interleaved columns:
+/// quad `k` (`src[4k..4k + 4]`) becomes words `dst[8k]` = `(c0, c2)` and
+/// `dst[8k + 1]` = `(c1, c3)`; `dst` starts at the slot's first word
+/// (`dst.len() >= 8 (n - 1) + 2` for `n = src.len() / 4` quads, else nothing is
+/// written). Cortex-M4/M7: `LDR`, two `SXTB16`, `STRD` and the loop's `SUBS`,
+/// `BNE`, 6 instructions per quad.
+#[cfg(corrdepth_dsp)]
+#[inline(always)]
+fn widen_quads(dst: &mut [u32], src: &[i8]) {
+    let quads = src.len() / 4;
+    if quads == 0 || dst.len() < 8 * (quads - 1) + 2 {
+        return;
+    }
+    // SAFETY: reads `4 quads` bytes of `src` (unaligned word loads, allowed by
+    // LDR on ARMv7-M) and writes words `8k, 8k + 1` of `dst` for `k < quads`, all
+    // in bounds (checked above); `dst` is word-aligned (a `u32` slice) as STRD needs.
+    unsafe {
+        core::arch::asm!(
+            "2:",
+            "ldr {v}, [{s}], #4",
+            "sxtb16 r2, {v}",
+            "sxtb16 r3, {v}, ror #8",
+            "strd r2, r3, [{d}], #32",
+            "subs {n}, {n}, #1",
+            "bne 2b",
+            s = inout(reg) src.as_ptr() => _,
+            d = inout(reg) dst.as_mut_ptr() => _,
+            n = inout(reg) quads => _,
+            v = out(reg) _,
+            // An even, consecutive pair: what STRD needs in ARM state (armv7 Linux).
+            out("r2") _,
+            out("r3") _,
+            options(nostack),
+        );
+    }
+}
+
+/// Portable [`widen_quads`] (Arm cores without DSP instructions).
+#[cfg(not(corrdepth_dsp))]
+#[inline(always)]
+fn widen_quads(dst: &mut [u32], src: &[i8]) {
+    for (k, q4) in src.chunks_exact(4).enumerate() {
+        let v = load_u32(q4);
+        if let Some(d) = dst.get_mut(8 * k..8 * k + 2) {
+            d[0] = sxtb16(v);
+            d[1] = sxtb16_ror8(v);
+        }
     }
 }
 
