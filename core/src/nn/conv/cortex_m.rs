@@ -439,19 +439,16 @@ pub(super) fn dot_block_i8(
     // with the columns' zero padding (values `ws..` of every slot stay zero, see
     // the layout above) add nothing, and the row needs no tail loop.
     let whole = ws.next_multiple_of(8);
-    let len = if w0 + nb.saturating_sub(1) * ws + whole <= w.len() {
-        whole
-    } else {
-        ws
-    };
-    let octet_words = words.get(..2 * len).filter(|_| len.is_multiple_of(8));
+    let octet_words = words.get(..2 * whole);
     for j in 0..nb {
-        let Some(row) = w.get(w0 + j * ws..w0 + j * ws + len) else {
-            continue;
-        };
-        let sums = match octet_words {
-            Some(words) => dot_octets(words, row),
-            None => dot_slots(words, row),
+        let start = w0 + j * ws;
+        let sums = match (octet_words, w.get(start..start + whole)) {
+            (Some(words), Some(row)) => dot_octets(words, row),
+            // The weights' last row, when it does not end on an octet.
+            _ => match w.get(start..start + ws) {
+                Some(row) => dot_slots(words, row),
+                None => continue,
+            },
         };
         for (px, a) in sums.into_iter().enumerate() {
             out[px][j] = a;
