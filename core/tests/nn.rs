@@ -132,7 +132,11 @@ proptest! {
         let data: Vec<Vec<i8>> = sizes.iter().map(|&c| (0..h * w * c).map(|_| q()).collect()).collect();
         let wt: Vec<i8> = (0..s.weight_len()).map(|_| q()).collect();
         let b: Vec<i32> = (0..cout).map(|i| (i as i32 - 3) * 1000).collect();
-        let rq: Vec<Requant> = (0..cout).map(|i| Requant::from_scale(1.0 / (50.0 + 37.0 * i as f64)).unwrap()).collect();
+        // Channel 1's factor needs a shift below 33: the rescale's 64-bit branch
+        // (the others take the 32-bit `HighWord` form).
+        let factor = |i: usize| if i == 1 { 0.3 } else { 1.0 / (50.0 + 37.0 * i as f64) };
+        let rq: Vec<Requant> = (0..cout).map(|i| Requant::from_scale(factor(i)).unwrap()).collect();
+        prop_assert_eq!(rq.iter().filter(|r| r.high_word().is_none()).count(), usize::from(cout > 1));
         let sc: Vec<f32> = (0..cout).map(|i| 0.01 * (i + 1) as f32).collect();
         let parts: Vec<Part<i8>> = data.iter().zip(&sizes).map(|(d, &c)| Part { data: d, c }).collect();
         let n = s.out_h() * s.out_w() * cout;
