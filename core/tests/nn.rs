@@ -120,10 +120,11 @@ proptest! {
     /// q8: the SIMD kernel (pmaddwd / NEON here, SMLAD on Cortex-M) equals the
     /// scalar kernel bit for bit, for int8, int16 and f32 outputs. Widths up to
     /// 19 cover inputs of several parts gathered through the row band over one,
-    /// two and three tiles of 8 columns (and a partial last tile).
+    /// two and three tiles of 8 columns (and a partial last tile), and past 64
+    /// channels the part-by-part gather.
     #[test]
     fn q8_conv_simd_is_bit_exact(k in 0usize..5, stride in 1usize..3, h in 1usize..9, w in 1usize..20,
-                                 cin in 1usize..60, cout in 1usize..11, np in 1usize..4, seed: u64, relu: bool) {
+                                 cin in 1usize..90, cout in 1usize..11, np in 1usize..4, seed: u64, relu: bool) {
         let s = shape(k, stride, h, w, cin, cout);
         prop_assume!(h + 2 * (s.kh / 2) >= s.kh && w + 2 * (s.kw / 2) >= s.kw);
         let mut r = lcg(seed);

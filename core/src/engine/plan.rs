@@ -518,33 +518,36 @@ const fn max_row(s: &Spec) -> usize {
     m
 }
 
-/// Longest q8 row band ([`crate::nn::conv::conv_q8_band_len`], int16) of the
-/// convolutions of `spec` whose input has several parts: the motion encoder's
-/// output layer, the GRUs (3x3, or 1x5 and 5x1, bounded by 5x5) and the
-/// upsampling fusions (their input channels as in [`max_row`]; those too wide
-/// for a band count 0). The band spans a tile of columns, so the width of the
-/// map does not enter.
-const fn max_band(s: &Spec) -> usize {
+/// The q8 scratch (int16) of the convolutions of `spec` whose input has several
+/// parts, the largest: their gathered columns ([`crate::nn::conv::Q8_PIXELS`]
+/// zero-padded rows) plus their row band ([`crate::nn::conv::conv_q8_band_len`]):
+/// the motion encoder's output layer, the GRUs (3x3, or 1x5 and 5x1, bounded by
+/// 5x5) and the upsampling fusions (their input channels as in [`max_row`]; those
+/// too wide for a band have none). Taken per layer, not as the longest row plus
+/// the longest band, which belong to different layers. The band spans a tile of
+/// columns, so the width of the map does not enter.
+const fn max_multi_part(s: &Spec) -> usize {
     let [e0, e1] = [s.enc[0] as usize, s.enc[1] as usize];
     let (hd, cd) = (s.hidden as usize, s.context as usize);
     let (fh, fc) = (s.flow_hidden as usize, s.flow_context as usize);
-    let kk = match s.gru {
-        GruKind::Conv => 3,
-        GruKind::SepConv => 5,
+    // (the band's bounding k x k kernel, taps of a weight row, input channels)
+    let (kk, taps) = match s.gru {
+        GruKind::Conv => (3, 9),
+        GruKind::SepConv => (5, 5),
     };
     let [u0, u1] = [s.up[0] as usize, s.up[1] as usize];
     let cands = [
-        (3, s.motion[0] as usize + s.motion[1] as usize),
-        (kk, fh + s.motion[2] as usize + fc),
-        (kk, hd + s.cenc[1] as usize + s.denc[1] as usize + cd),
-        (3, 1 + hd + cd + e1),
-        (3, 1 + u0 + e0),
-        (3, 1 + u1 + 3),
+        (3, 9, s.motion[0] as usize + s.motion[1] as usize),
+        (kk, taps, fh + s.motion[2] as usize + fc),
+        (kk, taps, hd + s.cenc[1] as usize + s.denc[1] as usize + cd),
+        (3, 9, 1 + hd + cd + e1),
+        (3, 9, 1 + u0 + e0),
+        (3, 9, 1 + u1 + 3),
     ];
     let mut m = 0;
     let mut i = 0;
     while i < cands.len() {
-        let (k, cin) = cands[i];
+        let (k, taps, cin) = cands[i];
         let shape = crate::nn::conv::ConvShape {
             h: k,
             w: k,
@@ -554,7 +557,8 @@ const fn max_band(s: &Spec) -> usize {
             kw: k,
             stride: 1,
         };
-        m = max(m, crate::nn::conv::conv_q8_band_len(&shape));
+        let cols = crate::nn::conv::Q8_PIXELS * crate::nn::conv::padded(taps * cin);
+        m = max(m, cols + crate::nn::conv::conv_q8_band_len(&shape));
         i += 1;
     }
     m
@@ -567,7 +571,7 @@ const fn max_band(s: &Spec) -> usize {
 pub const fn conv_scratch_bytes(s: &Spec, precision: Precision) -> usize {
     let row = crate::nn::conv::padded(max_row(s));
     match precision {
-        Precision::Q8 => bytes_for(crate::nn::conv::Q8_PIXELS * row + max_band(s), 2),
+        Precision::Q8 => bytes_for(max(crate::nn::conv::Q8_PIXELS * row, max_multi_part(s)), 2),
         _ => bytes_for((crate::nn::conv::PIXELS + 4) * row, 4),
     }
 }

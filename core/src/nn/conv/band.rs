@@ -12,7 +12,8 @@
 //! rows are contiguous runs. Pixels outside the input are zero pixels in the
 //! band, exactly the zero padding, so the gathered columns and every sum are the
 //! values the per-part gather gives. Stride 1 and up to [`MAX_CHANNELS`] input
-//! channels only (the upsampling fusions); other inputs gather part by part.
+//! channels only (the upsampling fusions, the tiny GRUs); other inputs gather part
+//! by part.
 //!
 //! Layout: band row `ky`, column `b` holds input pixel `(oy + ky - kh / 2,
 //! x0 + b - kw / 2)` for output row `oy` of the tile starting at output column
@@ -27,10 +28,13 @@ use super::{ConvShape, Part};
 /// [`super::Q8_PIXELS`].
 pub const TILE: usize = 8;
 
-/// Widest input (channels) that goes through the band. Wider inputs (the GRUs'
-/// 64-80 channels of parts in whole quads) are already gathered word by word
-/// from their parts, and their bands would take the tiny q8 arena past 512 KiB.
-pub const MAX_CHANNELS: usize = 32;
+/// Widest input (channels) that goes through the band: the upsampling fusions
+/// and the tiny spec's flow GRU (64 channels; banding it took the M4F inference
+/// from 737.3 M to 724.2 M instructions). Wider inputs gather part by part: the
+/// tiny depth GRU (80 channels, in whole quads: banding it too would save 7 M
+/// more, but its band takes the tiny q8 arena past 512 KiB, by 1 KB at a tile
+/// of 8 columns and 47 bytes at 4) and the paper spec's GRUs.
+pub const MAX_CHANNELS: usize = 64;
 
 /// int8 values of the band of shape `s`: `kh * (TILE + kw - 1) * cin`; 0 when
 /// `s` does not go through the band (a stride other than 1, or more than
