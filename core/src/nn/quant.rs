@@ -54,7 +54,9 @@ impl HighWord {
     /// [`HighWord::apply`] saturated to int8 `[lo, 127]`.
     #[inline(always)]
     pub fn to_i8(&self, x: i32, lo: i8) -> i8 {
-        self.apply(x).clamp(lo as i32, 127) as i8
+        // max then min, not `clamp`: `lo` is not a constant, and `clamp` would
+        // check `lo <= 127` on every value.
+        self.apply(x).max(lo as i32).min(127) as i8
     }
 
     /// [`HighWord::apply`] saturated to int16 `[-32767, 32767]`.
@@ -151,7 +153,7 @@ impl Requant {
             // The fast branch of `apply` fits i32: saturate in 32 bits.
             high.to_i8(x, lo)
         } else {
-            self.apply(x).clamp(lo as i64, 127) as i8
+            self.apply(x).max(lo as i64).min(127) as i8
         }
     }
 

@@ -71,9 +71,14 @@ impl QOut<'_> {
             QOut::I8 { out, relu } => {
                 let lo = if *relu { 0 } else { -127 };
                 if let Some(block) = HighBlock::new(b, rq) {
+                    // One loop per saturation range, with constant bounds (`USAT`
+                    // for ReLU on Arm).
                     for (px, row) in sums.iter().enumerate() {
                         if let Some(o) = out.get_mut(base + px * stride..base + px * stride + 4) {
-                            block.store_i8(row, o, lo);
+                            match relu {
+                                true => block.store_i8(row, o, 0),
+                                false => block.store_i8(row, o, -127),
+                            }
                         }
                     }
                     return;
