@@ -67,19 +67,34 @@ pub fn up2_float<T: FloatElem, U: FloatElem>(
 }
 
 /// Bilinear 2x upsampling of an int8 map (same scale in and out).
+///
+/// Separably, with the same integer sum: each output row blends its two input
+/// rows, `v(x) = (4 - fy) top(x) + fy bottom(x)` (quarters), once per input
+/// column and channel; output columns `2k` and `2k + 1` are then
+/// `(v(k - 1) + 3 v(k) + 8) >> 4` and `(3 v(k) + v(k + 1) + 8) >> 4`, with `v`
+/// clamped at the row's ends (the centre rule's weights: `taps`). The weights sum
+/// to 16, so values in `[-127, 127]` stay inside it: no saturation is needed.
 pub fn up2_i8(h: usize, w: usize, c: usize, src: &[i8], dst: &mut [i8]) -> Result<(), Error> {
     check_up(h, w, c, src, dst)?;
-    for oy in 0..2 * h {
+    let row = |y: usize| &src[y * w * c..(y + 1) * w * c];
+    for (oy, out_row) in dst.chunks_exact_mut(2 * w * c).enumerate() {
         let (y0, y1, fy) = taps(oy, h);
-        for ox in 0..2 * w {
-            let (x0, x1, fx) = taps(ox, w);
-            let o = &mut dst[(oy * 2 * w + ox) * c..(oy * 2 * w + ox + 1) * c];
-            let at = |y: usize, x: usize| &src[(y * w + x) * c..(y * w + x + 1) * c];
-            let (a, b, d, e) = (at(y0, x0), at(y0, x1), at(y1, x0), at(y1, x1));
-            for (ch, v) in o.iter_mut().enumerate() {
-                let top = (4 - fx) * a[ch] as i32 + fx * b[ch] as i32;
-                let bot = (4 - fx) * d[ch] as i32 + fx * e[ch] as i32;
-                *v = (((4 - fy) * top + fy * bot + 8) >> 4).clamp(-127, 127) as i8;
+        let (top, bottom) = (row(y0), row(y1));
+        for ch in 0..c {
+            let mut column = top[ch..]
+                .iter()
+                .step_by(c)
+                .zip(bottom[ch..].iter().step_by(c))
+                .map(|(&a, &d)| (4 - fy) * a as i32 + fy * d as i32);
+            let Some(mut here) = column.next() else {
+                continue;
+            };
+            let mut left = here;
+            for pair in out_row.chunks_exact_mut(2 * c) {
+                let right = column.next().unwrap_or(here);
+                pair[ch] = ((left + 3 * here + 8) >> 4) as i8;
+                pair[c + ch] = ((3 * here + right + 8) >> 4) as i8;
+                (left, here) = (here, right);
             }
         }
     }
@@ -194,17 +209,48 @@ mod tests {
         }
     }
 
+    /// The separable q8 upsampling equals the direct four-tap sum of the
+    /// centre rule, `((4 - fy) ((4 - fx) a + fx b) + fy ((4 - fx) d + fx e) + 8) >> 4`,
+    /// on every shape edge (one row, one column) and the whole int8 range.
+    #[test]
+    fn int_upsampling_is_the_direct_sum() {
+        for (h, w, c) in [(1, 1, 1), (1, 4, 3), (4, 1, 2), (3, 5, 2), (2, 3, 5)] {
+            let src: [i8; 64] = core::array::from_fn(|i| ((i as i32 * 73 + 11) % 255 - 127) as i8);
+            let src = &src[..h * w * c];
+            let mut got = [0i8; 256];
+            up2_i8(h, w, c, src, &mut got[..4 * h * w * c]).unwrap();
+            for oy in 0..2 * h {
+                let (y0, y1, fy) = taps(oy, h);
+                for ox in 0..2 * w {
+                    let (x0, x1, fx) = taps(ox, w);
+                    for ch in 0..c {
+                        let v = |y: usize, x: usize| src[(y * w + x) * c + ch] as i32;
+                        let top = (4 - fx) * v(y0, x0) + fx * v(y0, x1);
+                        let bottom = (4 - fx) * v(y1, x0) + fx * v(y1, x1);
+                        let want = ((4 - fy) * top + fy * bottom + 8) >> 4;
+                        let at = (oy * 2 * w + ox) * c + ch;
+                        assert_eq!(got[at] as i32, want, "{h}x{w}x{c} at {oy},{ox},{ch}");
+                    }
+                }
+            }
+        }
+    }
+
     #[test]
     fn int_and_float_upsampling_agree() {
         let (h, w, c) = (3, 5, 2);
-        let src: [i8; 30] = core::array::from_fn(|i| (i as i8 * 37) % 100 - 50);
-        let srcf: [f32; 30] = core::array::from_fn(|i| src[i] as f32);
-        let mut a = [0i8; 120];
-        let mut b = [0f32; 120];
-        up2_i8(h, w, c, &src, &mut a).unwrap();
-        up2_float(h, w, c, &srcf, &mut b).unwrap();
-        for (x, y) in a.iter().zip(&b) {
-            assert!((*x as f32 - y).abs() <= 0.5, "{x} vs {y}");
+        let mixed: [i8; 30] = core::array::from_fn(|i| (i as i8 * 37) % 100 - 50);
+        // The extremes: the int8 sum is not saturated, so it must stay in range.
+        let extremes: [i8; 30] = core::array::from_fn(|i| if (i * 7) % 3 == 0 { 127 } else { -127 });
+        for src in [mixed, extremes] {
+            let srcf: [f32; 30] = core::array::from_fn(|i| src[i] as f32);
+            let mut a = [0i8; 120];
+            let mut b = [0f32; 120];
+            up2_i8(h, w, c, &src, &mut a).unwrap();
+            up2_float(h, w, c, &srcf, &mut b).unwrap();
+            for (x, y) in a.iter().zip(&b) {
+                assert!((*x as f32 - y).abs() <= 0.5 && *x >= -127, "{x} vs {y}");
+            }
         }
     }
 }
