@@ -241,7 +241,8 @@ mod tests {
         let (h, w, c) = (3, 5, 2);
         let mixed: [i8; 30] = core::array::from_fn(|i| (i as i8 * 37) % 100 - 50);
         // The extremes: the int8 sum is not saturated, so it must stay in range.
-        let extremes: [i8; 30] = core::array::from_fn(|i| if (i * 7) % 3 == 0 { 127 } else { -127 });
+        let extremes: [i8; 30] =
+            core::array::from_fn(|i| if (i * 7) % 3 == 0 { 127 } else { -127 });
         for src in [mixed, extremes] {
             let srcf: [f32; 30] = core::array::from_fn(|i| src[i] as f32);
             let mut a = [0i8; 120];

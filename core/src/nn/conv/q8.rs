@@ -419,7 +419,11 @@ impl HighBlock {
     /// One pixel's four int8 outputs from its sums (as [`Requant::to_i8`]).
     #[inline(always)]
     fn store_i8(&self, sums: &[i32; 4], out: &mut [i8], lo: i8) {
-        for ((d, &a), (&b, r)) in out.iter_mut().zip(sums).zip(self.bias.iter().zip(&self.rescale)) {
+        for ((d, &a), (&b, r)) in out
+            .iter_mut()
+            .zip(sums)
+            .zip(self.bias.iter().zip(&self.rescale))
+        {
             *d = r.to_i8(a.wrapping_add(b), lo);
         }
     }
@@ -427,7 +431,11 @@ impl HighBlock {
     /// One pixel's four int16 outputs from its sums (as [`Requant::to_i16`]).
     #[inline(always)]
     fn store_i16(&self, sums: &[i32; 4], out: &mut [i16]) {
-        for ((d, &a), (&b, r)) in out.iter_mut().zip(sums).zip(self.bias.iter().zip(&self.rescale)) {
+        for ((d, &a), (&b, r)) in out
+            .iter_mut()
+            .zip(sums)
+            .zip(self.bias.iter().zip(&self.rescale))
+        {
             *d = r.to_i16(a.wrapping_add(b));
         }
     }
