@@ -80,6 +80,11 @@ pub(super) fn gather_slot(
             return;
         }
     }
+    if let ([p], true) = (parts, row_inside) {
+        if (s.kw * p.c).is_multiple_of(4) && quad_rows(s, p, (oy, x0 as usize), j, words) {
+            return;
+        }
+    }
     for ky in 0..s.kh {
         let iy = (oy * s.stride + ky) as isize - ph as isize;
         if let ([p], true, true) = (parts, row_inside, iy >= 0 && (iy as usize) < s.h) {
@@ -129,6 +134,49 @@ pub(super) fn gather_slot(
             }
         }
     }
+}
+
+/// [`gather_slot`] for a one-part input whose kernel rows are whole quads
+/// (`kw * c` a multiple of 4) and lie inside the input's columns (first column
+/// `x0`): each kernel row is one [`widen_quads`] of its input row, or zeros above
+/// and below the input. False (nothing written) if a slice would not fit.
+#[inline(always)]
+fn quad_rows(
+    s: &ConvShape,
+    p: &Part<'_, i8>,
+    (oy, x0): (usize, usize),
+    j: usize,
+    words: &mut [u32],
+) -> bool {
+    let run = s.kw * p.c;
+    let quads = run / 4;
+    for ky in 0..s.kh {
+        let iy = (oy * s.stride + ky)
+            .checked_sub(s.kh / 2)
+            .filter(|&y| y < s.h);
+        let first = ky * quads * 8 + 2 * j;
+        let Some(dst) = words.get_mut(first..first + 8 * quads - 2 * j) else {
+            return false;
+        };
+        match iy {
+            Some(iy) => {
+                let start = (iy * s.w + x0) * p.c;
+                let Some(src) = p.data.get(start..start + run) else {
+                    return false;
+                };
+                widen_quads(dst, src);
+            }
+            None => {
+                for d in dst.chunks_mut(8) {
+                    d[0] = 0;
+                    if let Some(v) = d.get_mut(1) {
+                        *v = 0;
+                    }
+                }
+            }
+        }
+    }
+    true
 }
 
 /// The longest receptive field [`packed_field`] packs.
