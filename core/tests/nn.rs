@@ -193,6 +193,66 @@ proptest! {
     }
 }
 
+/// One-part inputs whose kernel rows are whole quads (`kw * cin` a multiple of
+/// 4: the encoders' 12- and 20-channel layers, gathered a kernel row at a time on
+/// Cortex-M), at strides 1 and 2, with rows and columns at every border: the SIMD
+/// kernel equals the scalar one bit for bit.
+#[test]
+fn q8_conv_whole_quad_rows_are_bit_exact() {
+    for (cin, cout, stride, h, w) in [
+        (4, 3, 1, 5, 9),
+        (12, 12, 1, 6, 7),
+        (8, 5, 2, 7, 10),
+        (20, 6, 2, 4, 4),
+    ] {
+        let s = shape(1, stride, h, w, cin, cout);
+        let mut r = lcg((cin * 31 + h) as u64);
+        let mut q = move || (r() * 127.0).round() as i8;
+        let x: Vec<i8> = (0..h * w * cin).map(|_| q()).collect();
+        let wt: Vec<i8> = (0..s.weight_len()).map(|_| q()).collect();
+        let b: Vec<i32> = (0..cout).map(|i| i as i32 * 300 - 700).collect();
+        let rq: Vec<Requant> = (0..cout)
+            .map(|i| Requant::from_scale(1.0 / (40.0 + 9.0 * i as f64)).unwrap())
+            .collect();
+        let parts = [Part {
+            data: &x[..],
+            c: cin,
+        }];
+        let n = s.out_h() * s.out_w() * cout;
+        let mut scratch = vec![0i16; conv_q8_scratch_len(&s)];
+        let (mut a, mut bb) = (vec![0i8; n], vec![0i8; n]);
+        conv_q8(
+            Kernel::Scalar,
+            &s,
+            &parts,
+            &wt,
+            &b,
+            &rq,
+            QOut::I8 {
+                out: &mut a,
+                relu: false,
+            },
+            &mut scratch,
+        )
+        .unwrap();
+        conv_q8(
+            Kernel::Simd,
+            &s,
+            &parts,
+            &wt,
+            &b,
+            &rq,
+            QOut::I8 {
+                out: &mut bb,
+                relu: false,
+            },
+            &mut scratch,
+        )
+        .unwrap();
+        assert_eq!(a, bb, "cin {cin} cout {cout} stride {stride} {h}x{w}");
+    }
+}
+
 #[test]
 fn conv_rejects_bad_shapes() {
     let s = ConvShape {
