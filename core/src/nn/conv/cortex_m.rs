@@ -468,20 +468,18 @@ fn dot_octets(words: &[u32], w: &[i8]) -> [i32; 4] {
     acc
 }
 
-/// Cortex-M4/M7: one output channel at a time for all four pixels ([`dot_slots`]).
+/// Cortex-M4/M7: one output channel at a time for all four pixels ([`dot_slots`]),
+/// into `out[pixel][channel]` (channels past `nb` keep what they held).
 #[inline(always)]
 pub(super) fn dot_block_i8(
     cols: &[i16],
-    _rp: usize,
-    _np: usize,
+    _: (usize, usize),
     w: &[i8],
-    w0: usize,
-    ws: usize,
-    nb: usize,
-) -> [[i32; 4]; Q8_PIXELS] {
-    let mut out = [[0i32; 4]; Q8_PIXELS];
+    (w0, ws, nb): (usize, usize, usize),
+    out: &mut [[i32; 4]; Q8_PIXELS],
+) {
     let Some(words) = words(cols) else {
-        return out;
+        return;
     };
     // A row's last octet may run on into the next row's weights: their products
     // with the columns' zero padding (values `ws..` of every slot stay zero, see
@@ -502,7 +500,6 @@ pub(super) fn dot_block_i8(
             out[px][j] = a;
         }
     }
-    out
 }
 
 /// The first four int8 of `q` as a little-endian word (one unaligned LDR).

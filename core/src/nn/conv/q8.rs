@@ -280,6 +280,8 @@ impl Blocks<'_, '_> {
         x1: usize,
     ) {
         let (s, rp, rl) = (self.s, self.rp, self.s.row_len());
+        // One block of sums for the whole row (not zeroed for every block).
+        let mut sums = [[0i32; 4]; Q8_PIXELS];
         let mut ox = x0;
         while ox < x1 {
             let np = (x1 - ox).min(Q8_PIXELS);
@@ -298,7 +300,13 @@ impl Blocks<'_, '_> {
             let mut co = 0;
             while co < s.cout {
                 let nb = (s.cout - co).min(4);
-                let sums = dot_block_i8(self.cols, rp, np, self.weights, co * rl, rl, nb);
+                dot_block_i8(
+                    self.cols,
+                    (rp, np),
+                    self.weights,
+                    (co * rl, rl, nb),
+                    &mut sums,
+                );
                 let base = (oy * s.out_w() + ox) * s.cout + co;
                 let sums = &sums[..np];
                 self.out
@@ -371,9 +379,10 @@ pub(crate) fn dot_rows_i8(
         gather_slot(&s, &parts, 0, p0 + j, j, cols);
     }
     let mut q = 0;
+    let mut sums = [[0i32; 4]; Q8_PIXELS];
     while q < s.cout {
         let nb = (s.cout - q).min(4);
-        let sums = dot_block_i8(cols, rp, np, b, q * d, d, nb);
+        dot_block_i8(cols, (rp, np), b, (q * d, d, nb), &mut sums);
         for (i, row) in sums.iter().enumerate().take(np) {
             for (k, v) in row.iter().enumerate().take(nb) {
                 f(i, q + k, *v);

@@ -45,10 +45,24 @@ fn ld_i16(s: &[i16], i: usize) -> wide::i16x16 {
     wide::i16x16::new(a)
 }
 
-/// The q8 block of [`dot_block`]: `i16x16` multiply-add pairs (`pmaddwd` /
-/// NEON `smlal`), i32 lanes, exact.
+/// The q8 block: the `np <= PIXELS` gathered columns of `cols` (zero padded to
+/// `rp` values each) against the weight rows `w0 + j ws`, `j < nb`, into
+/// `out[pixel][channel]`: `i16x16` multiply-add pairs (`pmaddwd` / NEON
+/// `smlal`), i32 lanes, exact.
 #[inline(always)]
 pub(super) fn dot_block_i8(
+    cols: &[i16],
+    (rp, np): (usize, usize),
+    w: &[i8],
+    (w0, ws, nb): (usize, usize, usize),
+    out: &mut [[i32; 4]; PIXELS],
+) {
+    *out = block_sums(cols, rp, np, w, w0, ws, nb);
+}
+
+/// [`dot_block_i8`]'s sums, returned.
+#[inline(always)]
+fn block_sums(
     cols: &[i16],
     rp: usize,
     np: usize,
