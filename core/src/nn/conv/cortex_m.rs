@@ -52,14 +52,15 @@ fn words_mut(cols: &mut [i16]) -> Option<&mut [u32]> {
 /// input (contiguous in the input row: the 3-channel stems), with their up to
 /// three values before and after them one by one ([`put_run`]), like every value
 /// of a smaller part. `cols` must be 4-byte aligned (checked by [`conv_q8`];
-/// otherwise nothing is written).
+/// otherwise nothing is written). `field` is the packing buffer of
+/// [`packed_field`], the caller's, so that it is not zeroed for every pixel.
 pub(super) fn gather_slot(
     s: &ConvShape,
     parts: &[Part<'_, i8>],
-    oy: usize,
-    ox: usize,
+    (oy, ox): (usize, usize),
     j: usize,
     cols: &mut [i16],
+    field: &mut Field,
 ) {
     let Some(words) = words_mut(cols) else {
         return;
@@ -74,8 +75,7 @@ pub(super) fn gather_slot(
     let x0 = (ox * s.stride) as isize - pw as isize;
     let row_inside = parts.len() == 1 && x0 >= 0 && x0 as usize + s.kw <= s.w;
     if let ([p], true, true) = (parts, row_inside, packs_field(s)) {
-        let mut field = [0i8; FIELD + 4];
-        if let Some(values) = packed_field(s, p, oy * s.stride, x0 as usize, &mut field) {
+        if let Some(values) = packed_field(s, p, oy * s.stride, x0 as usize, &mut field.0) {
             put_run(words, 0, j, values);
             return;
         }
@@ -181,6 +181,17 @@ fn quad_rows(
 
 /// The longest receptive field [`packed_field`] packs.
 const FIELD: usize = 128;
+
+/// The buffer [`packed_field`] packs a receptive field into (3 bytes of slack for
+/// its last word).
+pub(super) struct Field([i8; FIELD + 4]);
+
+impl Field {
+    /// A zeroed buffer (its contents are never read before they are written).
+    pub(super) const fn new() -> Field {
+        Field([0; FIELD + 4])
+    }
+}
 
 /// True when a one-part input's kernel rows are not whole quads (the 3-channel
 /// stems: rows of 9 values) and its receptive field fits [`FIELD`]: then

@@ -5,7 +5,7 @@
 
 use super::band::{Band, TILE};
 #[cfg(target_arch = "arm")]
-use super::cortex_m::{dot_block_i8, gather_slot};
+use super::cortex_m::{dot_block_i8, gather_slot, Field};
 #[cfg(not(target_arch = "arm"))]
 use super::x86_neon::dot_block_i8;
 use super::{conv_q8_band_len, conv_q8_scratch_len, padded, ConvShape, Part, Q8_PIXELS};
@@ -282,6 +282,8 @@ impl Blocks<'_, '_> {
         let (s, rp, rl) = (self.s, self.rp, self.s.row_len());
         // One block of sums for the whole row (not zeroed for every block).
         let mut sums = [[0i32; 4]; Q8_PIXELS];
+        #[cfg(target_arch = "arm")]
+        let mut field = Field::new();
         let mut ox = x0;
         while ox < x1 {
             let np = (x1 - ox).min(Q8_PIXELS);
@@ -295,7 +297,7 @@ impl Blocks<'_, '_> {
                 // Interleaved slots (see `gather_slot`); when `np < 4` the
                 // unused slots keep stale values whose sums are not stored.
                 #[cfg(target_arch = "arm")]
-                gather_slot(shape, inputs, at.0, gx + j, j, self.cols);
+                gather_slot(shape, inputs, (at.0, gx + j), j, self.cols, &mut field);
             }
             let mut co = 0;
             while co < s.cout {
@@ -365,6 +367,8 @@ pub(crate) fn dot_rows_i8(
     let parts = [Part { data: a, c: d }];
     let cols = &mut cols[..Q8_PIXELS * rp];
     cols.fill(0);
+    #[cfg(target_arch = "arm")]
+    let mut field = Field::new();
     for j in 0..np {
         #[cfg(not(target_arch = "arm"))]
         s.gather(
@@ -376,7 +380,7 @@ pub(crate) fn dot_rows_i8(
             |v| v as i16,
         );
         #[cfg(target_arch = "arm")]
-        gather_slot(&s, &parts, 0, p0 + j, j, cols);
+        gather_slot(&s, &parts, (0, p0 + j), j, cols, &mut field);
     }
     let mut q = 0;
     let mut sums = [[0i32; 4]; Q8_PIXELS];
