@@ -366,7 +366,11 @@ pub(crate) fn dot_rows_i8(
     };
     let parts = [Part { data: a, c: d }];
     let cols = &mut cols[..Q8_PIXELS * rp];
-    cols.fill(0);
+    // The gather writes every slot's `d` values; only a padding past them (`d`
+    // not a multiple of 16) must be zero.
+    if rp != d {
+        cols.fill(0);
+    }
     #[cfg(target_arch = "arm")]
     let mut field = Field::new();
     for j in 0..np {
