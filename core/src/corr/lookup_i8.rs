@@ -71,8 +71,17 @@ impl LookupRescale {
             .zip(sums.chunks_exact(WINDOW_LEN))
             .zip(row)
         {
-            for (o, &s) in o.iter_mut().zip(s) {
-                *o = rescale.to_i8(s, -127);
+            match rescale.high_word() {
+                Some(high) => {
+                    for (o, &s) in o.iter_mut().zip(s) {
+                        *o = high.to_i8(s, -127);
+                    }
+                }
+                None => {
+                    for (o, &s) in o.iter_mut().zip(s) {
+                        *o = rescale.to_i8(s, -127);
+                    }
+                }
             }
         }
     }
