@@ -1,7 +1,9 @@
 """Maps per-PC instruction counts ("count pc" lines, from pccount.c) of a qemu-user
 run to source: totals per innermost function, per source line, and the callers of
-the heaviest helpers (addr2line -i). Usage: report.py BINARY COUNTS [LOAD_BASE]"""
+the heaviest helpers (addr2line -i; $ADDR2LINE names another, e.g. a cross
+binutils' for the firmware). Usage: report.py BINARY COUNTS [LOAD_BASE]"""
 import collections
+import os
 import subprocess
 import sys
 
@@ -12,7 +14,7 @@ rows = [(int(r[0]), int(r[1], 16)) for r in rows if len(r) == 2]
 inside = [(c, a - base) for c, a in rows if base <= a < base + 0x8000000]
 print(f"instructions: {sum(c for c, _ in rows):,} in all, {sum(c for c, _ in inside):,} in the binary")
 query = "\n".join(f"{a:x}" for _, a in inside)
-out = subprocess.run(["addr2line", "-a", "-f", "-C", "-i", "-e", binary],
+out = subprocess.run([os.environ.get("ADDR2LINE", "addr2line"), "-a", "-f", "-C", "-i", "-e", binary],
                      input=query, capture_output=True, text=True).stdout.split("\n")
 chains, current, i = {}, None, 0
 while i < len(out):
