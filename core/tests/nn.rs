@@ -220,35 +220,17 @@ fn q8_conv_whole_quad_rows_are_bit_exact() {
         }];
         let n = s.out_h() * s.out_w() * cout;
         let mut scratch = vec![0i16; conv_q8_scratch_len(&s)];
-        let (mut a, mut bb) = (vec![0i8; n], vec![0i8; n]);
-        conv_q8(
-            Kernel::Scalar,
-            &s,
-            &parts,
-            &wt,
-            &b,
-            &rq,
-            QOut::I8 {
-                out: &mut a,
-                relu: false,
-            },
-            &mut scratch,
-        )
-        .unwrap();
-        conv_q8(
-            Kernel::Simd,
-            &s,
-            &parts,
-            &wt,
-            &b,
-            &rq,
-            QOut::I8 {
-                out: &mut bb,
-                relu: false,
-            },
-            &mut scratch,
-        )
-        .unwrap();
+        let mut run = |k: Kernel| {
+            let mut out = vec![0i8; n];
+            let relu = false;
+            let o = QOut::I8 {
+                out: &mut out,
+                relu,
+            };
+            conv_q8(k, &s, &parts, &wt, &b, &rq, o, &mut scratch).unwrap();
+            out
+        };
+        let (a, bb) = (run(Kernel::Scalar), run(Kernel::Simd));
         assert_eq!(a, bb, "cin {cin} cout {cout} stride {stride} {h}x{w}");
     }
 }
