@@ -193,17 +193,20 @@ proptest! {
     }
 }
 
-/// One-part inputs whose kernel rows are whole quads (`kw * cin` a multiple of
-/// 4: the encoders' 12- and 20-channel layers, gathered a kernel row at a time on
-/// Cortex-M), at strides 1 and 2, with rows and columns at every border: the SIMD
-/// kernel equals the scalar one bit for bit.
+/// One-part inputs gathered by kernel rows on Cortex-M: rows of whole quads
+/// (`kw * cin` a multiple of 4: the encoders' 12- and 20-channel layers) and the
+/// 3x3 three-channel stems (their fields assembled word by word), at strides 1 and
+/// 2, with rows and columns at every border: the SIMD kernel equals the scalar one
+/// bit for bit.
 #[test]
-fn q8_conv_whole_quad_rows_are_bit_exact() {
+fn q8_conv_one_part_rows_are_bit_exact() {
     for (cin, cout, stride, h, w) in [
         (4, 3, 1, 5, 9),
         (12, 12, 1, 6, 7),
         (8, 5, 2, 7, 10),
         (20, 6, 2, 4, 4),
+        (3, 12, 2, 9, 12),
+        (3, 5, 1, 6, 7),
     ] {
         let s = shape(1, stride, h, w, cin, cout);
         let mut r = lcg((cin * 31 + h) as u64);

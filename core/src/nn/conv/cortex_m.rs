@@ -75,6 +75,9 @@ pub(super) fn gather_slot(
     let x0 = (ox * s.stride) as isize - pw as isize;
     let row_inside = parts.len() == 1 && x0 >= 0 && x0 as usize + s.kw <= s.w;
     if let ([p], true, true) = (parts, row_inside, packs_field(s)) {
+        if stem_rows(s, p, (oy * s.stride, x0 as usize), j, words) {
+            return;
+        }
         if let Some(values) = packed_field(s, p, oy * s.stride, x0 as usize, &mut field.0) {
             put_run(words, 0, j, values);
             return;
@@ -175,6 +178,54 @@ fn quad_rows(
                 }
             }
         }
+    }
+    true
+}
+
+/// [`gather_slot`] for a 3x3 kernel over 3 channels (the tiny stems) whose
+/// receptive field lies inside the input: the field's 27 values (three kernel
+/// rows of 9 bytes, `iy0` the centre row before the padding offset, `x0` the first
+/// column) assembled word by word from unaligned loads of the three input rows and
+/// widened as 7 quads, the 28th value zero. False (nothing written) where a row's
+/// loads would pass the input's end (they read 12 bytes from each row's start).
+#[inline(always)]
+fn stem_rows(
+    s: &ConvShape,
+    p: &Part<'_, i8>,
+    (iy0, x0): (usize, usize),
+    j: usize,
+    words: &mut [u32],
+) -> bool {
+    if s.kh != 3 || s.kw != 3 || p.c != 3 {
+        return false;
+    }
+    let Some(top) = iy0.checked_sub(1).filter(|&t| t + 3 <= s.h) else {
+        return false;
+    };
+    let row = |ky: usize| {
+        let start = ((top + ky) * s.w + x0) * 3;
+        p.data.get(start..start + 12)
+    };
+    let (Some(a), Some(b), Some(c)) = (row(0), row(1), row(2)) else {
+        return false;
+    };
+    let at = |r: &[i8], k: usize| load_u32(&r[k..]);
+    // Field bytes 4q..4q + 4 of quad q: a[0..9], then b[0..9] from byte 9, then c.
+    let quads = [
+        at(a, 0),
+        at(a, 4),
+        (a[8] as u8 as u32) | (at(b, 0) << 8),
+        at(b, 3),
+        (at(b, 7) & 0xffff) | (at(c, 0) << 16),
+        at(c, 2),
+        at(c, 6) & 0x00ff_ffff,
+    ];
+    let Some(dst) = words.get_mut(2 * j..8 * 6 + 2 * j + 2) else {
+        return false;
+    };
+    for (k, &v) in quads.iter().enumerate() {
+        dst[8 * k] = sxtb16(v);
+        dst[8 * k + 1] = sxtb16_ror8(v);
     }
     true
 }
