@@ -3,7 +3,9 @@
 //! formulas.
 
 use corrdepth_core::corr::{build_q8_scratch_len, CorrPyramid, Shape, LEVELS};
-use corrdepth_core::nn::conv::{conv_q8_band_len, conv_q8_scratch_len, conv_scratch_len};
+use corrdepth_core::nn::conv::{
+    conv_q8_band_len, conv_q8_scratch_len, conv_q8_wide_len, conv_scratch_len,
+};
 use corrdepth_core::nn::quant::Requant;
 use corrdepth_core::nn::{conv_float, conv_q8, ConvShape, Part, QOut};
 use corrdepth_core::{Error, Kernel};
@@ -121,10 +123,13 @@ proptest! {
     /// scalar kernel bit for bit, for int8, int16 and f32 outputs. Widths up to
     /// 19 cover inputs of several parts gathered through the row band over one,
     /// two and three tiles of 8 columns (and a partial last tile), and past 64
-    /// channels the part-by-part gather.
+    /// channels the part-by-part gather. With `wide`, the scratch has room for the
+    /// weights widened once (`conv_q8_wide_len`; the 32-bit Arm kernel's other
+    /// dot product).
     #[test]
     fn q8_conv_simd_is_bit_exact(k in 0usize..5, stride in 1usize..3, h in 1usize..9, w in 1usize..20,
-                                 cin in 1usize..90, cout in 1usize..11, np in 1usize..4, seed: u64, relu: bool) {
+                                 cin in 1usize..90, cout in 1usize..11, np in 1usize..4, seed: u64, relu: bool,
+                                 wide: bool) {
         let s = shape(k, stride, h, w, cin, cout);
         prop_assume!(h + 2 * (s.kh / 2) >= s.kh && w + 2 * (s.kw / 2) >= s.kw);
         let mut r = lcg(seed);
@@ -142,7 +147,8 @@ proptest! {
         let parts: Vec<Part<i8>> = data.iter().zip(&sizes).map(|(d, &c)| Part { data: d, c }).collect();
         let n = s.out_h() * s.out_w() * cout;
         let band = if parts.len() > 1 { conv_q8_band_len(&s) } else { 0 };
-        let mut scratch = vec![0i16; conv_q8_scratch_len(&s) + band];
+        let extra = if wide { band.next_multiple_of(2) + conv_q8_wide_len(&s) } else { band };
+        let mut scratch = vec![0i16; conv_q8_scratch_len(&s) + extra];
         if band > 0 {
             // Without room for the band, several parts are a typed error.
             let short = &mut scratch[..conv_q8_scratch_len(&s)];
@@ -222,8 +228,9 @@ fn q8_conv_one_part_rows_are_bit_exact() {
             c: cin,
         }];
         let n = s.out_h() * s.out_w() * cout;
-        let mut scratch = vec![0i16; conv_q8_scratch_len(&s)];
-        let mut run = |k: Kernel| {
+        let run = |k: Kernel, wide: bool| {
+            let extra = if wide { conv_q8_wide_len(&s) } else { 0 };
+            let mut scratch = vec![0i16; conv_q8_scratch_len(&s) + extra];
             let mut out = vec![0i8; n];
             let relu = false;
             let o = QOut::I8 {
@@ -233,8 +240,14 @@ fn q8_conv_one_part_rows_are_bit_exact() {
             conv_q8(k, &s, &parts, &wt, &b, &rq, o, &mut scratch).unwrap();
             out
         };
-        let (a, bb) = (run(Kernel::Scalar), run(Kernel::Simd));
-        assert_eq!(a, bb, "cin {cin} cout {cout} stride {stride} {h}x{w}");
+        let a = run(Kernel::Scalar, false);
+        for wide in [false, true] {
+            let bb = run(Kernel::Simd, wide);
+            assert_eq!(
+                a, bb,
+                "cin {cin} cout {cout} stride {stride} {h}x{w} wide {wide}"
+            );
+        }
     }
 }
 

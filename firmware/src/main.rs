@@ -31,7 +31,7 @@ use core::ptr::{addr_of, addr_of_mut};
 use corrdepth_core::engine::stream::Stream;
 use corrdepth_core::engine::{Input, NoTaps, Tap, Taps};
 use corrdepth_core::fixture;
-use corrdepth_core::nn::conv::conv_q8_scratch_len;
+use corrdepth_core::nn::conv::{conv_q8_scratch_len, conv_q8_wide_len};
 use corrdepth_core::nn::{conv_q8, ConvShape, Part, QOut, Requant};
 use corrdepth_core::spec::Spec;
 use corrdepth_core::weights::Aligned;
@@ -258,10 +258,13 @@ const CB_FEW: ConvShape = ConvShape {
     stride: 1,
 };
 
-fn conv_bench(k: Kernel, cb: &ConvShape, arena: &mut [u8]) -> Option<(u64, u64)> {
+/// One q8 convolution of shape `cb` on pseudo-random data in `arena`:
+/// (instructions, MACs). With `wide`, the scratch has room for the weights
+/// widened once (`conv_q8_wide_len`), as the engine's has for its smaller layers.
+fn conv_bench(k: Kernel, cb: &ConvShape, wide: bool, arena: &mut [u8]) -> Option<(u64, u64)> {
     let nx = cb.h * cb.w * cb.cin;
     let nw = cb.weight_len();
-    let ns = conv_q8_scratch_len(cb);
+    let ns = conv_q8_scratch_len(cb) + if wide { conv_q8_wide_len(cb) } else { 0 };
     let lead = arena.as_ptr().align_offset(16);
     let (x, rest) = arena[lead..].split_at_mut(nx);
     let (w, rest) = rest.split_at_mut(nw);
@@ -318,12 +321,14 @@ fn run() -> Result<(), &'static str> {
     // SAFETY: single-threaded firmware; the statics are borrowed once, here.
     let (arena, depth) = unsafe { (&mut *addr_of_mut!(ARENA), &mut *addr_of_mut!(DEPTH)) };
     let benches = [
-        ("dsp", Kernel::Simd, &CB),
-        ("scalar", Kernel::Scalar, &CB),
-        ("dsp", Kernel::Simd, &CB_FEW),
+        ("dsp", Kernel::Simd, &CB, false),
+        ("dsp-wide", Kernel::Simd, &CB, true),
+        ("scalar", Kernel::Scalar, &CB, false),
+        ("dsp", Kernel::Simd, &CB_FEW, false),
+        ("dsp-wide", Kernel::Simd, &CB_FEW, true),
     ];
-    for (name, k, cb) in benches {
-        let (i, m) = conv_bench(k, cb, &mut arena[..]).ok_or("conv bench failed")?;
+    for (name, k, cb, wide) in benches {
+        let (i, m) = conv_bench(k, cb, wide, &mut arena[..]).ok_or("conv bench failed")?;
         say!(
             "conv3x3 q8 {name} {}x{}x{}->{}: {i} instructions for {m} MACs = {:.3} instructions/MAC",
             cb.w,

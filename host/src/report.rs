@@ -209,6 +209,9 @@ fn conv_markdown(runs: &[FirmwareRun]) -> String {
         let (kernel, layer) = k.split_once(' ').unwrap_or((k, ""));
         let label = match kernel {
             "dsp" => "DSP (`LDM` + `SXTB16` + `SMLAD`, `Kernel::Simd`)",
+            "dsp-wide" => {
+                "DSP, weights widened once (`LDM` + `SMLAD`; `conv_q8_wide_len` more scratch)"
+            }
             "scalar" => "portable scalar (`Kernel::Scalar`)",
             other => other,
         };

@@ -269,10 +269,27 @@ pub const fn conv_q8_scratch_len(shape: &ConvShape) -> usize {
 }
 
 /// int16 scratch, after [`conv_q8_scratch_len`], that the q8 SIMD kernel needs
-/// for an input of several parts at stride 1 with at most 32 channels: the row
+/// for an input of several parts at stride 1 with at most
+/// 64 channels (`band::MAX_CHANNELS`): the row
 /// band that packs them into one part (`kh` rows of `TILE + kw - 1` = 10 pixels
 /// for 3x3, `cin` int8 values each); 0 for other shapes, which gather part by
 /// part.
 pub const fn conv_q8_band_len(shape: &ConvShape) -> usize {
     band::len(shape).div_ceil(2)
+}
+
+/// int16 scratch, after [`conv_q8_scratch_len`] and the band
+/// ([`conv_q8_band_len`] rounded up to even, for an input of several parts), that
+/// lets the 32-bit Arm q8 kernel widen the weights once per convolution: every
+/// weight row zero-padded to a multiple of 8 values, as int16. Optional: with
+/// less scratch the kernel widens each weight word as it loads it. (Other
+/// targets do not use it.)
+pub const fn conv_q8_wide_len(shape: &ConvShape) -> usize {
+    wide_rows_len(shape.row_len(), shape.cout)
+}
+
+/// int16 values of `cout` weight rows of `rl` values widened, each zero-padded to
+/// a multiple of 8 ([`conv_q8_wide_len`]).
+pub(crate) const fn wide_rows_len(rl: usize, cout: usize) -> usize {
+    rl.next_multiple_of(8) * cout
 }

@@ -5,7 +5,7 @@
 
 use super::band::{Band, TILE};
 #[cfg(target_arch = "arm")]
-use super::cortex_m::{dot_block_i8, gather_slot, Field};
+use super::cortex_m::{dot_block_i8, dot_block_wide, gather_slot, Field, WideRows};
 #[cfg(not(target_arch = "arm"))]
 use super::x86_neon::dot_block_i8;
 use super::{conv_q8_band_len, conv_q8_scratch_len, padded, ConvShape, Part, Q8_PIXELS};
@@ -142,7 +142,10 @@ impl QOut<'_> {
 ///
 /// `scratch` (at least [`conv_q8_scratch_len`] int16, plus
 /// [`conv_q8_band_len`](super::conv_q8_band_len) for an input of several parts)
-/// holds the gathered columns and the row band of the SIMD kernel.
+/// holds the gathered columns and the row band of the SIMD kernel. On 32-bit Arm,
+/// [`conv_q8_wide_len`](super::conv_q8_wide_len) more int16 after those let the
+/// kernel widen the weights once instead of once per block of pixels (the same
+/// sums, fewer instructions); with less, it widens them as it loads them.
 #[allow(clippy::too_many_arguments)]
 pub fn conv_q8(
     kernel: Kernel,
@@ -222,6 +225,9 @@ fn conv_q8_simd(
     let rp = padded(s.row_len());
     let (cols, rest) = scratch.split_at_mut(Q8_PIXELS * rp);
     cols.fill(0);
+    // The band (if any), then what is left: on Arm, room for the widened weights.
+    let band_len = if banded { conv_q8_band_len(s) } else { 0 };
+    let (band, _spare) = rest.split_at_mut(band_len.next_multiple_of(2).min(rest.len()));
     let mut blocks = Blocks {
         s,
         weights,
@@ -230,8 +236,10 @@ fn conv_q8_simd(
         out,
         cols,
         rp,
+        #[cfg(target_arch = "arm")]
+        wide: WideRows::new(weights, s.row_len(), s.cout, _spare),
     };
-    match Band::new(s, as_i8(rest)).filter(|_| banded) {
+    match Band::new(s, as_i8(band)).filter(|_| banded) {
         Some(mut band) => {
             let mut x0 = 0;
             while x0 < ow {
@@ -263,6 +271,9 @@ struct Blocks<'a, 'o> {
     out: &'a mut QOut<'o>,
     cols: &'a mut [i16],
     rp: usize,
+    /// The weights widened once, when the scratch has room (32-bit Arm).
+    #[cfg(target_arch = "arm")]
+    wide: Option<WideRows<'a>>,
 }
 
 impl Blocks<'_, '_> {
@@ -302,6 +313,19 @@ impl Blocks<'_, '_> {
             let mut co = 0;
             while co < s.cout {
                 let nb = (s.cout - co).min(4);
+                #[cfg(target_arch = "arm")]
+                if let Some(wide) = &self.wide {
+                    dot_block_wide(self.cols, wide, (co, nb), &mut sums);
+                } else {
+                    dot_block_i8(
+                        self.cols,
+                        (rp, np),
+                        self.weights,
+                        (co * rl, rl, nb),
+                        &mut sums,
+                    );
+                }
+                #[cfg(not(target_arch = "arm"))]
                 dot_block_i8(
                     self.cols,
                     (rp, np),
