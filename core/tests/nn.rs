@@ -200,7 +200,8 @@ proptest! {
 }
 
 /// One-part inputs gathered by kernel rows on Cortex-M: rows of whole quads
-/// (`kw * cin` a multiple of 4: the encoders' 12- and 20-channel layers) and the
+/// (`kw * cin` a multiple of 4: the encoders' 12- and 20-channel layers; at
+/// stride 1, blocks of four pixels inside the columns are gathered together) and the
 /// 3x3 three-channel stems (their fields assembled word by word), at strides 1 and
 /// 2, with rows and columns at every border: the SIMD kernel equals the scalar one
 /// bit for bit.
@@ -209,6 +210,8 @@ fn q8_conv_one_part_rows_are_bit_exact() {
     for (cin, cout, stride, h, w) in [
         (4, 3, 1, 5, 9),
         (12, 12, 1, 6, 7),
+        (8, 6, 1, 4, 13),
+        (12, 5, 1, 3, 14),
         (8, 5, 2, 7, 10),
         (20, 6, 2, 4, 4),
         (3, 12, 2, 9, 12),

@@ -139,6 +139,77 @@ pub(super) fn gather_slot(
     }
 }
 
+/// All four slots at once, for a one-part input at stride 1 with a 3-wide kernel
+/// and whole quads of channels (`cin` a multiple of 4) whose four pixels' fields
+/// lie inside the input's columns: output pixels `(oy, ox .. ox + 4)` read input
+/// columns `ox - 1 .. ox + 5` of each kernel row, and each of those six pixels'
+/// quads is loaded and widened once and stored into the up to three slots that
+/// use it (6 loads and 12 `SXTB16` per kernel row and channel quad, where
+/// [`gather_slot`] takes 12 and 24). Kernel rows outside the input zero all four
+/// slots. False (nothing written) for other shapes, at the input's left and
+/// right ends, or when a slice would not fit.
+pub(super) fn gather_block(
+    s: &ConvShape,
+    parts: &[Part<'_, i8>],
+    (oy, ox): (usize, usize),
+    cols: &mut [i16],
+) -> bool {
+    let ([p], 3, 1) = (parts, s.kw, s.stride) else {
+        return false;
+    };
+    let c = p.c;
+    let Some(words) = words_mut(cols) else {
+        return false;
+    };
+    let row_quads = 3 * c / 4;
+    let inside = ox >= 1 && ox + 5 <= s.w;
+    if !inside || !c.is_multiple_of(4) || c == 0 || words.len() < 8 * s.kh * row_quads {
+        return false;
+    }
+    for ky in 0..s.kh {
+        let dst = &mut words[8 * ky * row_quads..8 * (ky + 1) * row_quads];
+        let iy = (oy + ky).checked_sub(s.kh / 2).filter(|&y| y < s.h);
+        let src = iy.and_then(|y| p.data.get((y * s.w + ox - 1) * c..(y * s.w + ox + 5) * c));
+        let Some(src) = src else {
+            dst.fill(0);
+            continue;
+        };
+        spread_quads(src, c, dst);
+    }
+    true
+}
+
+/// [`gather_block`]'s kernel row: `src` is six input pixels of `c` int8 (`c` a
+/// multiple of 4), `dst` the row's `3 c / 4` quads of all four slots (`24 c / 4`
+/// words); for each channel quad, pixel `b`'s widened quad goes to slot `j` at
+/// kernel column `kx = b - j` for every `0 <= kx < 3`, `0 <= j < 4`.
+#[inline(always)]
+fn spread_quads(src: &[i8], c: usize, dst: &mut [u32]) {
+    if src.len() != 6 * c || dst.len() != 6 * c {
+        return;
+    }
+    // Kernel column kx's quads start 2c words after kx - 1's.
+    let (d0, rest) = dst.split_at_mut(2 * c);
+    let (d1, d2) = rest.split_at_mut(2 * c);
+    let pixels = [0, 1, 2, 3, 4, 5].map(|b| &src[b * c..(b + 1) * c]);
+    for (cq, ((o0, o1), o2)) in d0
+        .chunks_exact_mut(8)
+        .zip(d1.chunks_exact_mut(8))
+        .zip(d2.chunks_exact_mut(8))
+        .enumerate()
+    {
+        let v = pixels.map(|px| {
+            let w = load_u32(&px[4 * cq..]);
+            [sxtb16(w), sxtb16_ror8(w)]
+        });
+        for j in 0..4 {
+            o0[2 * j..2 * j + 2].copy_from_slice(&v[j]);
+            o1[2 * j..2 * j + 2].copy_from_slice(&v[j + 1]);
+            o2[2 * j..2 * j + 2].copy_from_slice(&v[j + 2]);
+        }
+    }
+}
+
 /// [`gather_slot`] for a one-part input whose kernel rows are whole quads
 /// (`kw * c` a multiple of 4) and lie inside the input's columns (first column
 /// `x0`): each kernel row is one [`widen_quads`] of its input row, or zeros above
@@ -604,6 +675,31 @@ impl<'a> WideRows<'a> {
             row_words,
         })
     }
+}
+
+impl WideRows<'_> {
+    /// Widened words `start .. start + n` of output channel `co`'s row (`None`
+    /// past it).
+    #[inline(always)]
+    pub(super) fn row_part(&self, co: usize, start: usize, n: usize) -> Option<&[u32]> {
+        let row = self
+            .words
+            .get(co * self.row_words..(co + 1) * self.row_words)?;
+        row.get(start..start + n)
+    }
+}
+
+/// `sum x[i] w[i]` over int8 `x` against its widened weights `w`
+/// ([`WideRows`]: two words per quad), whole quads only (`x.len() == 2 w.len()`):
+/// per quad one unaligned `LDR`, two `SXTB16` and two `SMLAD`.
+#[inline(always)]
+pub(super) fn dot_quads_wide(x: &[i8], w: &[u32]) -> i32 {
+    let mut acc = 0i32;
+    for (q, t) in x.chunks_exact(4).zip(w.chunks_exact(2)) {
+        let v = load_u32(q);
+        acc = smlad(sxtb16_ror8(v), t[1], smlad(sxtb16(v), t[0], acc));
+    }
+    acc
 }
 
 /// [`dot_block_i8`] with the weights widened beforehand ([`WideRows`]): output

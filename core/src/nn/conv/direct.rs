@@ -21,7 +21,10 @@ pub(super) fn applies(s: &ConvShape, parts: &[Part<'_, i8>]) -> bool {
     s.cout <= MAX_OUTPUTS && parts.len() == 1
 }
 
-/// The convolution of `part` (arguments checked by [`super::conv_q8`]).
+/// The convolution of `part` (arguments checked by [`super::conv_q8`]). On 32-bit
+/// Arm, when the kernel rows are whole quads and `scratch` has room, the weights
+/// are widened once ([`super::cortex_m::WideRows`]) and the pixels whose field
+/// lies inside the input take [`inside_wide`].
 pub(super) fn conv_q8_direct(
     s: &ConvShape,
     part: &Part<'_, i8>,
@@ -29,14 +32,28 @@ pub(super) fn conv_q8_direct(
     bias: &[i32],
     requant: &[Requant],
     out: &mut QOut<'_>,
+    _scratch: &mut [i16],
 ) {
     let (oh, ow) = (s.out_h(), s.out_w());
     let (ph, pw) = (s.kh / 2, s.kw / 2);
     let row_len = s.kw * s.cin;
+    #[cfg(target_arch = "arm")]
+    let wide = match row_len.is_multiple_of(4) {
+        true => super::cortex_m::WideRows::new(weights, s.kh * row_len, s.cout, _scratch),
+        false => None,
+    };
     for oy in 0..oh {
+        let top = (oy * s.stride).checked_sub(ph).filter(|&t| t + s.kh <= s.h);
         for ox in 0..ow {
             let x0 = (ox * s.stride) as isize - pw as isize;
             let inside = x0 >= 0 && x0 as usize + s.kw <= s.w;
+            #[cfg(target_arch = "arm")]
+            if let (Some(wide), Some(top), true) = (&wide, top, inside) {
+                let field = (top * s.w + x0 as usize) * s.cin;
+                inside_wide(s, part, field, wide, bias, requant, out, oy * ow + ox);
+                continue;
+            }
+            let _ = top;
             for co in 0..s.cout {
                 let mut acc = bias.get(co).copied().unwrap_or(0);
                 for ky in 0..s.kh {
@@ -70,6 +87,36 @@ pub(super) fn conv_q8_direct(
                 out.store((oy * ow + ox) * s.cout + co, co, acc, requant);
             }
         }
+    }
+}
+
+/// Output pixel `i` (every channel) whose receptive field lies inside the input,
+/// its first value at `field`, against the widened weights: each kernel row one
+/// [`dot_quads_wide`](super::cortex_m::dot_quads_wide).
+#[cfg(target_arch = "arm")]
+#[allow(clippy::too_many_arguments)]
+#[inline(always)]
+fn inside_wide(
+    s: &ConvShape,
+    part: &Part<'_, i8>,
+    field: usize,
+    wide: &super::cortex_m::WideRows<'_>,
+    bias: &[i32],
+    requant: &[Requant],
+    out: &mut QOut<'_>,
+    i: usize,
+) {
+    let row_len = s.kw * s.cin;
+    for co in 0..s.cout {
+        let mut acc = bias.get(co).copied().unwrap_or(0);
+        for ky in 0..s.kh {
+            let start = field + ky * s.w * s.cin;
+            let w = wide.row_part(co, ky * row_len / 2, row_len / 2);
+            if let (Some(x), Some(w)) = (part.data.get(start..start + row_len), w) {
+                acc = acc.wrapping_add(super::cortex_m::dot_quads_wide(x, w));
+            }
+        }
+        out.store(i * s.cout + co, co, acc, requant);
     }
 }
 

@@ -5,7 +5,7 @@
 
 use super::band::{Band, TILE};
 #[cfg(target_arch = "arm")]
-use super::cortex_m::{dot_block_i8, dot_block_wide, gather_slot, Field, WideRows};
+use super::cortex_m::{dot_block_i8, dot_block_wide, gather_block, gather_slot, Field, WideRows};
 #[cfg(not(target_arch = "arm"))]
 use super::x86_neon::dot_block_i8;
 use super::{conv_q8_band_len, conv_q8_scratch_len, padded, ConvShape, Part, Q8_PIXELS};
@@ -186,7 +186,7 @@ pub fn conv_q8(
             }
         }
         Kernel::Simd if super::direct::applies(s, parts) => {
-            super::direct::conv_q8_direct(s, &parts[0], weights, bias, requant, &mut out)
+            super::direct::conv_q8_direct(s, &parts[0], weights, bias, requant, &mut out, scratch)
         }
         Kernel::Simd => conv_q8_simd(s, parts, weights, bias, requant, &mut out, scratch)?,
     }
@@ -299,7 +299,12 @@ impl Blocks<'_, '_> {
         while ox < x1 {
             let np = (x1 - ox).min(Q8_PIXELS);
             let gx = at.1 + ox - x0;
-            for j in 0..np {
+            // All four pixels at once where the shape allows (32-bit Arm).
+            #[cfg(target_arch = "arm")]
+            let whole = np == Q8_PIXELS && gather_block(shape, inputs, (at.0, gx), self.cols);
+            #[cfg(not(target_arch = "arm"))]
+            let whole = false;
+            for j in (0..np).filter(|_| !whole) {
                 #[cfg(not(target_arch = "arm"))]
                 {
                     let c = &mut self.cols[j * rp..j * rp + rl];
