@@ -77,42 +77,34 @@ fn block_sums(
     let c1 = if np > 1 { rp } else { 0 };
     let (mut a0, mut a1, mut a2, mut a3) = (i32x8::ZERO, i32x8::ZERO, i32x8::ZERO, i32x8::ZERO);
     let (mut b0, mut b1, mut b2, mut b3) = (i32x8::ZERO, i32x8::ZERO, i32x8::ZERO, i32x8::ZERO);
-    if r3 + rp > w.len() || c1 + rp > cols.len() {
-        // The layer's last rows: loads may pass the end of the weights (padded copies).
-        let mut i = 0;
-        while i < rp {
-            let (x0, x1) = (ld_i16(cols, i), ld_i16(cols, c1 + i));
-            let ws_ = [
-                ld_i8(w, r0 + i),
-                ld_i8(w, r1 + i),
-                ld_i8(w, r2 + i),
-                ld_i8(w, r3 + i),
-            ];
-            a0 += x0.dot(ws_[0]);
-            a1 += x0.dot(ws_[1]);
-            a2 += x0.dot(ws_[2]);
-            a3 += x0.dot(ws_[3]);
-            b0 += x1.dot(ws_[0]);
-            b1 += x1.dot(ws_[1]);
-            b2 += x1.dot(ws_[2]);
-            b3 += x1.dot(ws_[3]);
-            i += 16;
-        }
-        return [
-            [
-                a0.reduce_add(),
-                a1.reduce_add(),
-                a2.reduce_add(),
-                a3.reduce_add(),
-            ],
-            [
-                b0.reduce_add(),
-                b1.reduce_add(),
-                b2.reduce_add(),
-                b3.reduce_add(),
-            ],
-        ];
+    if c1 + rp > cols.len() || r3 > w.len() {
+        return [[0; 4]; PIXELS];
     }
+    // Chunks of 16 inside every row's weights load straight from them (a row's
+    // last chunk may run on into the next row, against the columns' zero
+    // padding); only the layer's last rows, whose chunks would pass the end of
+    // the weights, take zero-padded copies for their last chunks.
+    let whole = (w.len() - r3).min(rp) / 16 * 16;
+    let mut i = whole;
+    while i < rp {
+        let (x0, x1) = (ld_i16(cols, i), ld_i16(cols, c1 + i));
+        let ws_ = [
+            ld_i8(w, r0 + i),
+            ld_i8(w, r1 + i),
+            ld_i8(w, r2 + i),
+            ld_i8(w, r3 + i),
+        ];
+        a0 += x0.dot(ws_[0]);
+        a1 += x0.dot(ws_[1]);
+        a2 += x0.dot(ws_[2]);
+        a3 += x0.dot(ws_[3]);
+        b0 += x1.dot(ws_[0]);
+        b1 += x1.dot(ws_[1]);
+        b2 += x1.dot(ws_[2]);
+        b3 += x1.dot(ws_[3]);
+        i += 16;
+    }
+    let rp = whole;
     let (c0s, c1s) = (&cols[..rp], &cols[c1..c1 + rp]);
     let (w0s, w1s, w2s, w3s) = (
         &w[r0..r0 + rp],
