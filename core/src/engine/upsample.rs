@@ -261,7 +261,7 @@ pub fn run<B: Backend>(
         );
     }
     for v in depth.iter_mut() {
-        *v = libm::expf(*v);
+        *v = crate::nn::math::expf(*v);
     }
     Ok(())
 }
