@@ -379,7 +379,7 @@ impl<E: FloatSel> Backend for Float<E> {
     }
 
     fn tanh_init(_: &QParams, _: usize, x: E) -> (E, E) {
-        let h = E::from_f32(crate::nn::math::tanhf(x.to_f32()));
+        let h = E::from_f32(libm::tanhf(x.to_f32()));
         (h, h)
     }
 

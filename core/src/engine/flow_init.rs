@@ -169,7 +169,7 @@ fn triangulate<B: Backend>(
         TapData::F32(log_depth),
     );
     for v in log_depth.iter_mut() {
-        *v = crate::nn::math::logf(v.max(1e-3));
+        *v = libm::logf(v.max(1e-3));
     }
     Ok(stats)
 }

@@ -182,7 +182,7 @@ fn reproject_depth<B: Backend>(
         );
     }
     for (d, l) in depth.iter_mut().zip(log_depth.iter()) {
-        *d = crate::nn::math::expf(*l);
+        *d = libm::expf(*l);
     }
     let views = coords.into_iter().zip(front).zip(&low.sources);
     for ((xy, in_front), source) in views {

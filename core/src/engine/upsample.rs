@@ -261,7 +261,7 @@ pub fn run<B: Backend>(
         );
     }
     for v in depth.iter_mut() {
-        *v = crate::nn::math::expf(*v);
+        *v = libm::expf(*v);
     }
     Ok(())
 }

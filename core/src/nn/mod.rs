@@ -1,6 +1,5 @@
 //! Network kernels: convolution ([`conv`]), upsampling, residual add and GRU gate
-//! arithmetic ([`ops`]), the integer formats of the q8 path ([`quant`]) and the
-//! transcendental functions ([`math`]).
+//! arithmetic ([`ops`]), and the integer formats of the q8 path ([`quant`]).
 //!
 //! Maps are HWC (channels innermost), row-major. Every kernel comes as a scalar
 //! reference and (where it matters for speed) a SIMD version selected by
@@ -9,7 +8,6 @@
 pub mod conv;
 #[cfg(target_arch = "arm")]
 pub(crate) mod dsp;
-pub mod math;
 pub mod ops;
 pub mod quant;
 

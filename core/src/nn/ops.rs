@@ -124,7 +124,7 @@ pub fn add_relu_q8(x: &[i8], y: &mut [i8], mx: i32, my: i32) -> Result<(), Error
 /// `sigmoid(x) = (1 + tanh(x / 2)) / 2` (the reference's form, no overflow).
 #[inline]
 pub fn sigmoid(x: f32) -> f32 {
-    0.5 * (1.0 + crate::nn::math::tanhf(0.5 * x))
+    0.5 * (1.0 + libm::tanhf(0.5 * x))
 }
 
 /// Float gate arithmetic, step 1: `z = sigmoid(z)`, `r = sigmoid(r)` in place, and
@@ -155,7 +155,7 @@ pub fn gru_update_float<T: FloatElem>(h: &mut [T], z: &[T], q: &[T]) -> Result<(
     check_len("gru q", q, n)?;
     for i in 0..n {
         let hv = h[i].to_f32();
-        let qv = crate::nn::math::tanhf(q[i].to_f32());
+        let qv = libm::tanhf(q[i].to_f32());
         h[i] = T::from_f32(hv + z[i].to_f32() * (qv - hv));
     }
     Ok(())
