@@ -277,6 +277,25 @@ struct Blocks<'a, 'o> {
 }
 
 impl Blocks<'_, '_> {
+    /// The sums of output channels `co .. co + nb` for the `np` pixels whose
+    /// columns are gathered: against the weights widened once where there was
+    /// room for them (32-bit Arm), else widened as they are loaded.
+    #[inline(always)]
+    fn dot(&self, (co, nb): (usize, usize), np: usize, sums: &mut [[i32; 4]; Q8_PIXELS]) {
+        #[cfg(target_arch = "arm")]
+        if let Some(wide) = &self.wide {
+            return dot_block_wide(self.cols, wide, (co, nb), sums);
+        }
+        let rl = self.s.row_len();
+        dot_block_i8(
+            self.cols,
+            (self.rp, np),
+            self.weights,
+            (co * rl, rl, nb),
+            sums,
+        );
+    }
+
     /// Output pixels `(oy, x0 .. x1)`, gathered from `inputs` of `shape` (the
     /// convolution's, or the band's) at its output pixel `at` for `(oy, x0)` and
     /// the next columns for the next pixels.
@@ -290,7 +309,7 @@ impl Blocks<'_, '_> {
         x0: usize,
         x1: usize,
     ) {
-        let (s, rp, rl) = (self.s, self.rp, self.s.row_len());
+        let s = self.s;
         // One block of sums for the whole row (not zeroed for every block).
         let mut sums = [[0i32; 4]; Q8_PIXELS];
         #[cfg(target_arch = "arm")]
@@ -307,6 +326,7 @@ impl Blocks<'_, '_> {
             for j in (0..np).filter(|_| !whole) {
                 #[cfg(not(target_arch = "arm"))]
                 {
+                    let (rp, rl) = (self.rp, s.row_len());
                     let c = &mut self.cols[j * rp..j * rp + rl];
                     shape.gather(inputs, at.0, gx + j, c, 0i16, |v| v as i16);
                 }
@@ -318,26 +338,7 @@ impl Blocks<'_, '_> {
             let mut co = 0;
             while co < s.cout {
                 let nb = (s.cout - co).min(4);
-                #[cfg(target_arch = "arm")]
-                if let Some(wide) = &self.wide {
-                    dot_block_wide(self.cols, wide, (co, nb), &mut sums);
-                } else {
-                    dot_block_i8(
-                        self.cols,
-                        (rp, np),
-                        self.weights,
-                        (co * rl, rl, nb),
-                        &mut sums,
-                    );
-                }
-                #[cfg(not(target_arch = "arm"))]
-                dot_block_i8(
-                    self.cols,
-                    (rp, np),
-                    self.weights,
-                    (co * rl, rl, nb),
-                    &mut sums,
-                );
+                self.dot((co, nb), np, &mut sums);
                 let base = (oy * s.out_w() + ox) * s.cout + co;
                 let sums = &sums[..np];
                 self.out
