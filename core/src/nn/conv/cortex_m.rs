@@ -635,6 +635,12 @@ pub(super) fn dot_block_i8(
     }
 }
 
+/// The fewest output pixels for which [`WideRows`] pays: widening costs about
+/// 2.5 instructions per weight and saves 0.125 per MAC, so a convolution needs
+/// some 20 output pixels to gain (the lookups' fused 1x1 convolution runs on
+/// groups of 4 and keeps its weights as they are).
+pub(super) const WIDE_MIN_PIXELS: usize = 32;
+
 /// A convolution's weight rows widened once, into scratch the columns leave
 /// free, so that the dot products load each weight word's two `SXTB16` halves
 /// instead of computing them again for every block of pixels: row `co` (its
@@ -649,11 +655,20 @@ pub(super) struct WideRows<'a> {
 
 impl<'a> WideRows<'a> {
     /// Widens the `cout` rows of `rl` values of `w` into `buf` (4-byte aligned,
-    /// at least [`wide_rows_len`] values); `None` (nothing written) when `buf`
-    /// is too short or misaligned, or `w` is not `cout * rl` values.
-    pub(super) fn new(w: &[i8], rl: usize, cout: usize, buf: &'a mut [i16]) -> Option<Self> {
+    /// at least [`wide_rows_len`] values) for a convolution of `pixels` output
+    /// pixels; `None` (nothing written) when `buf` is too short or misaligned,
+    /// `w` is not `cout * rl` values, or `pixels` is below [`WIDE_MIN_PIXELS`].
+    pub(super) fn new(
+        w: &[i8],
+        (rl, cout): (usize, usize),
+        pixels: usize,
+        buf: &'a mut [i16],
+    ) -> Option<Self> {
         let row_words = rl.next_multiple_of(8) / 2;
         if rl == 0 || w.len() != rl * cout || buf.len() < wide_rows_len(rl, cout) {
+            return None;
+        }
+        if pixels < WIDE_MIN_PIXELS {
             return None;
         }
         let words = words_mut(buf)?.get_mut(..row_words * cout)?;

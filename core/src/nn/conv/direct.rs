@@ -39,7 +39,9 @@ pub(super) fn conv_q8_direct(
     let row_len = s.kw * s.cin;
     #[cfg(target_arch = "arm")]
     let wide = match row_len.is_multiple_of(4) {
-        true => super::cortex_m::WideRows::new(weights, s.kh * row_len, s.cout, _scratch),
+        true => {
+            super::cortex_m::WideRows::new(weights, (s.kh * row_len, s.cout), oh * ow, _scratch)
+        }
         false => None,
     };
     for oy in 0..oh {

@@ -237,7 +237,7 @@ fn conv_q8_simd(
         cols,
         rp,
         #[cfg(target_arch = "arm")]
-        wide: WideRows::new(weights, s.row_len(), s.cout, _spare),
+        wide: WideRows::new(weights, (s.row_len(), s.cout), oh * ow, _spare),
     };
     match Band::new(s, as_i8(band)).filter(|_| banded) {
         Some(mut band) => {
