@@ -17,7 +17,9 @@
 //! and a SIMD version (`wide`, which picks its instructions at compile time: 256-bit
 //! AVX2/FMA when built for x86-64-v3 as this workspace's `.cargo/config.toml` does,
 //! 2x128-bit SSE2 on a default x86-64 build, NEON on aarch64, and its portable
-//! fallback elsewhere). Tests hold each SIMD kernel to its scalar
+//! fallback elsewhere). The q8 dot products have a third, [`Kernel::SimdDot`]:
+//! aarch64's int8 `SDOT`, which the caller selects after detecting the CPU feature
+//! (the core cannot ask the CPU). Tests hold each SIMD kernel to its scalar
 //! reference. Nothing here panics on bad input: every public function returns
 //! [`Error`].
 #![no_std]
@@ -40,5 +42,5 @@ pub mod weights;
 pub use arena::Arena;
 pub use engine::{Engine, Input, NoTaps, RunStats, Tap, TapData, Taps};
 pub use error::Error;
-pub use kernel::Kernel;
+pub use kernel::{DotProduct, Kernel};
 pub use weights::{Precision, WeightsFile};

@@ -1,8 +1,10 @@
 //! The q8 engine on the committed weights and input: the same output bits for
-//! both kernels and on every target (this test also runs cross-compiled for
+//! every kernel and on every target (this test also runs cross-compiled for
 //! aarch64 under qemu in CI), the arena plan exact, and bad input refused with
 //! typed errors. Fixtures: `fixtures/weights/tiny-q8.cdw`,
 //! `fixtures/golden/scene_000042/{input.bin,q8.digest}` (`./scripts/fixtures`).
+
+mod common;
 
 use corrdepth_core::engine::{Input, NoTaps};
 use corrdepth_core::fixture::{self, digest};
@@ -27,10 +29,10 @@ fn input() -> (Cameras, Vec<&'static [u8]>) {
 struct Block([u8; 16]);
 
 #[test]
-fn q8_output_is_bit_identical_for_both_kernels_and_every_target() {
+fn q8_output_is_bit_identical_for_every_kernel_and_target() {
     let (cams, imgs) = input();
     let want = u64::from_str_radix(DIGEST.trim(), 16).unwrap();
-    for k in [Kernel::Scalar, Kernel::Simd] {
+    for k in [Kernel::Scalar].into_iter().chain(common::simd_kernels()) {
         let mut e = Engine::new(&WEIGHTS.0).unwrap();
         e.set_kernel(k);
         let mut arena = vec![0u8; Engine::arena_len(e.spec(), e.precision())];

@@ -2,6 +2,8 @@
 //! bit-exactly, float to a stated bound), and the scalar references against naive
 //! formulas.
 
+mod common;
+
 use corrdepth_core::corr::{build_q8_scratch_len, CorrPyramid, Shape, LEVELS};
 use corrdepth_core::nn::conv::{
     conv_q8_band_len, conv_q8_scratch_len, conv_q8_wide_len, conv_scratch_len,
@@ -155,18 +157,20 @@ proptest! {
             let e = conv_q8(Kernel::Simd, &s, &parts, &wt, &b, &rq, QOut::I16 { out: &mut vec![0i16; n] }, short);
             prop_assert!(matches!(e, Err(Error::BufferSize { buffer: "conv scratch", .. })), "{e:?}");
         }
-        let (mut a, mut bb) = (vec![0i8; n], vec![0i8; n]);
-        conv_q8(Kernel::Scalar, &s, &parts, &wt, &b, &rq, QOut::I8 { out: &mut a, relu }, &mut scratch).unwrap();
-        conv_q8(Kernel::Simd, &s, &parts, &wt, &b, &rq, QOut::I8 { out: &mut bb, relu }, &mut scratch).unwrap();
-        prop_assert_eq!(&a, &bb);
-        let (mut a, mut bb) = (vec![0i16; n], vec![0i16; n]);
-        conv_q8(Kernel::Scalar, &s, &parts, &wt, &b, &rq, QOut::I16 { out: &mut a }, &mut scratch).unwrap();
-        conv_q8(Kernel::Simd, &s, &parts, &wt, &b, &rq, QOut::I16 { out: &mut bb }, &mut scratch).unwrap();
-        prop_assert_eq!(&a, &bb);
-        let (mut a, mut bb) = (vec![0.5f32; n], vec![0.5f32; n]);
-        conv_q8(Kernel::Scalar, &s, &parts, &wt, &b, &[], QOut::F32 { out: &mut a, scale: &sc, add: true }, &mut scratch).unwrap();
-        conv_q8(Kernel::Simd, &s, &parts, &wt, &b, &[], QOut::F32 { out: &mut bb, scale: &sc, add: true }, &mut scratch).unwrap();
-        prop_assert_eq!(a.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), bb.iter().map(|v| v.to_bits()).collect::<Vec<_>>());
+        for k in common::simd_kernels() {
+            let (mut a, mut bb) = (vec![0i8; n], vec![0i8; n]);
+            conv_q8(Kernel::Scalar, &s, &parts, &wt, &b, &rq, QOut::I8 { out: &mut a, relu }, &mut scratch).unwrap();
+            conv_q8(k, &s, &parts, &wt, &b, &rq, QOut::I8 { out: &mut bb, relu }, &mut scratch).unwrap();
+            prop_assert_eq!(&a, &bb, "{:?}", k);
+            let (mut a, mut bb) = (vec![0i16; n], vec![0i16; n]);
+            conv_q8(Kernel::Scalar, &s, &parts, &wt, &b, &rq, QOut::I16 { out: &mut a }, &mut scratch).unwrap();
+            conv_q8(k, &s, &parts, &wt, &b, &rq, QOut::I16 { out: &mut bb }, &mut scratch).unwrap();
+            prop_assert_eq!(&a, &bb, "{:?}", k);
+            let (mut a, mut bb) = (vec![0.5f32; n], vec![0.5f32; n]);
+            conv_q8(Kernel::Scalar, &s, &parts, &wt, &b, &[], QOut::F32 { out: &mut a, scale: &sc, add: true }, &mut scratch).unwrap();
+            conv_q8(k, &s, &parts, &wt, &b, &[], QOut::F32 { out: &mut bb, scale: &sc, add: true }, &mut scratch).unwrap();
+            prop_assert_eq!(a.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), bb.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), "{:?}", k);
+        }
     }
 
     /// The int8 pyramid: both kernels bit-identical; level 0 is the requantized
@@ -186,9 +190,11 @@ proptest! {
         let (mut da, mut db) = (vec![0i8; len], vec![0i8; len]);
         let mut pa = CorrPyramid::new(shape, &mut da).unwrap();
         pa.build_q8(Kernel::Scalar, &e, &f, &rq, scales, &mut row).unwrap();
-        let mut pb = CorrPyramid::new(shape, &mut db).unwrap();
-        pb.build_q8(Kernel::Simd, &e, &f, &rq, scales, &mut row).unwrap();
-        prop_assert_eq!(pa.data(), pb.data());
+        for k in common::simd_kernels() {
+            let mut pb = CorrPyramid::new(shape, &mut db).unwrap();
+            pb.build_q8(k, &e, &f, &rq, scales, &mut row).unwrap();
+            prop_assert_eq!(pa.data(), pb.data(), "{:?}", k);
+        }
         for p in 0..n {
             for qq in 0..n {
                 let acc: i32 = (0..d).map(|c| e[p * d + c] as i32 * f[qq * d + c] as i32).sum();
@@ -244,11 +250,14 @@ fn q8_conv_one_part_rows_are_bit_exact() {
             out
         };
         let a = run(Kernel::Scalar, false);
-        for wide in [false, true] {
-            let bb = run(Kernel::Simd, wide);
+        for (k, wide) in common::simd_kernels()
+            .into_iter()
+            .flat_map(|k| [(k, false), (k, true)])
+        {
+            let bb = run(k, wide);
             assert_eq!(
                 a, bb,
-                "cin {cin} cout {cout} stride {stride} {h}x{w} wide {wide}"
+                "cin {cin} cout {cout} stride {stride} {h}x{w} {k:?} wide {wide}"
             );
         }
     }

@@ -47,7 +47,22 @@ fn bytes_mut(w: &mut [Block]) -> &mut [u8] {
     unsafe { std::slice::from_raw_parts_mut(w.as_mut_ptr().cast::<u8>(), w.len() * 16) }
 }
 
-/// A core network: its weights file and an arena sized for it.
+/// The fastest kernels of the core on this CPU: [`Kernel::SimdDot`] on an
+/// aarch64 CPU with the int8 dot-product instruction (FEAT_DotProd, detected here
+/// at run time: the `no_std` core cannot ask), else [`Kernel::Simd`]. On x86-64 the
+/// SIMD instruction set is fixed when building (`.cargo/config.toml` builds for
+/// x86-64-v3, AVX2). Every choice gives the same output bits.
+pub fn fastest_kernel() -> Kernel {
+    #[cfg(target_arch = "aarch64")]
+    if std::arch::is_aarch64_feature_detected!("dotprod") {
+        // SAFETY: the CPU running this process implements FEAT_DotProd.
+        return Kernel::SimdDot(unsafe { corrdepth_core::DotProduct::assume_present() });
+    }
+    Kernel::Simd
+}
+
+/// A core network: its weights file and an arena sized for it, on the
+/// [`fastest_kernel`] unless [`CoreNet::set_kernel`] chooses another.
 pub struct CoreNet {
     bytes: AlignedBytes,
     arena: Vec<u8>,
@@ -100,7 +115,7 @@ impl CoreNet {
         Ok(CoreNet {
             bytes,
             arena,
-            kernel: Kernel::Simd,
+            kernel: fastest_kernel(),
         })
     }
 

@@ -109,7 +109,7 @@ impl<'a, T: CorrElem> CorrPyramid<'a, T> {
         let (apack, block) = rest.split_at_mut(rows.div_ceil(MR) * MR * s.d);
         let (apack, _) = apack.as_chunks_mut::<MR>();
         let block = &mut block[..rows * s.row_len()];
-        if kernel == Kernel::Simd {
+        if kernel != Kernel::Scalar {
             pack_panels(s, src_feat, panel);
         }
         let ctx = Ctx {
@@ -196,7 +196,7 @@ impl Ctx<'_> {
                 self.inv_sqrt_d,
                 block,
             ),
-            Kernel::Simd => level0_simd(
+            Kernel::Simd | Kernel::SimdDot(_) => level0_simd(
                 s,
                 &self.ref_feat[p0 * s.d..],
                 self.panel,
@@ -467,7 +467,7 @@ impl CorrPyramid<'_, i8> {
                         }
                     }
                 }
-                Kernel::Simd => {
+                Kernel::Simd | Kernel::SimdDot(_) => {
                     let mut at = p0;
                     while at < p0 + np {
                         let k = (p0 + np - at).min(crate::nn::conv::Q8_PIXELS);
@@ -479,6 +479,7 @@ impl CorrPyramid<'_, i8> {
                             src_feat,
                             d,
                             cols,
+                            kernel.dot_product(),
                             |i, q, v| rows[base + i * rl + q] = v,
                         );
                         at += k;

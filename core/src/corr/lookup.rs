@@ -95,7 +95,7 @@ pub fn lookup_pixel<T: CorrElem>(
 ) -> u32 {
     let f: Sampler<T> = match kernel {
         Kernel::Scalar => sample_scalar,
-        Kernel::Simd => sample_simd,
+        Kernel::Simd | Kernel::SimdDot(_) => sample_simd,
     };
     lookup_pixel_with(f, views, fusion, p, o)
 }

@@ -230,7 +230,7 @@ pub trait Backend {
     ) {
         let sampler: Sampler<Self::C> = match k {
             Kernel::Scalar => sample_scalar,
-            Kernel::Simd => sample_simd,
+            Kernel::Simd | Kernel::SimdDot(_) => sample_simd,
         };
         let mut values = [0.0f32; CHANNELS];
         fuse(sampler, probes, Fusion::Mean, p, &mut values);
@@ -616,7 +616,7 @@ impl Backend for Q8 {
     ) {
         let accumulate = match k {
             Kernel::Scalar => accumulate_scalar,
-            Kernel::Simd => accumulate_patch,
+            Kernel::Simd | Kernel::SimdDot(_) => accumulate_patch,
         };
         let mut sums = [0i32; CHANNELS];
         for probe in probes {

@@ -57,7 +57,7 @@ pub fn reproject(
         let front = &mut out_front[row];
         count += match kernel {
             Kernel::Scalar => row_scalar(y, d, k_ref, view, xy, front),
-            Kernel::Simd => row_simd(y, d, k_ref, view, xy, front),
+            Kernel::Simd | Kernel::SimdDot(_) => row_simd(y, d, k_ref, view, xy, front),
         };
     }
     Ok(count)

@@ -354,7 +354,7 @@ pub fn triangulate_map(
     for y in 0..h {
         let vy = (y as f64 - cy) / fy;
         let mut x = 0;
-        if kernel == Kernel::Simd {
+        if kernel != Kernel::Scalar {
             while x + 4 <= w {
                 let i0 = y * w + x;
                 let sums = sums_simd4(x, vy, fx, cx, vf, matches, i0);

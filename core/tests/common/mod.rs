@@ -214,3 +214,29 @@ impl NaivePyramid {
         out
     }
 }
+
+/// The SIMD kernels to hold to the scalar reference here: `Simd`, and `SimdDot`
+/// (the q8 dot products on aarch64's `SDOT`; on other targets the same code as
+/// `Simd`) unless this is an aarch64 CPU without the instruction. With
+/// `CORRDEPTH_REQUIRE_DOTPROD` set (CI's qemu-aarch64 runs, CPU model `max`), such
+/// a CPU fails the test instead of skipping `SimdDot`.
+pub fn simd_kernels() -> Vec<corrdepth_core::Kernel> {
+    use corrdepth_core::{DotProduct, Kernel};
+    #[cfg(target_arch = "aarch64")]
+    let present = std::arch::is_aarch64_feature_detected!("dotprod");
+    #[cfg(not(target_arch = "aarch64"))]
+    let present = true;
+    if !present {
+        assert!(
+            std::env::var_os("CORRDEPTH_REQUIRE_DOTPROD").is_none(),
+            "CORRDEPTH_REQUIRE_DOTPROD is set but this CPU has no SDOT"
+        );
+        return vec![Kernel::Simd];
+    }
+    // SAFETY: on aarch64 the CPU has FEAT_DotProd (checked above); elsewhere the
+    // token selects nothing.
+    vec![
+        Kernel::Simd,
+        Kernel::SimdDot(unsafe { DotProduct::assume_present() }),
+    ]
+}

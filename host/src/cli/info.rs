@@ -22,6 +22,11 @@ pub fn run(args: &InfoArgs) -> Result<()> {
         "spec `{}`: {}x{} input, {} source views, {} flow + {} depth iterations, {:?} GRU",
         args.spec, spec.width, spec.height, spec.views, spec.flow_iters, spec.depth_iters, spec.gru
     );
+    let kernel = match corrdepth_host::corenet::fastest_kernel() {
+        corrdepth_core::Kernel::SimdDot(_) => "SIMD with the int8 dot-product instruction (SDOT)",
+        _ => "SIMD",
+    };
+    println!("core kernels on this CPU: {kernel}");
     print_stages(&spec, &all);
     print_precisions(&spec);
     if args.layers {

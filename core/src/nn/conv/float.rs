@@ -110,7 +110,7 @@ fn conv_float_impl<T: FloatElem, W: FloatElem>(
                 }
             }
         }
-        Kernel::Simd => {
+        Kernel::Simd | Kernel::SimdDot(_) => {
             if scratch.len() < conv_scratch_len(s) {
                 return Err(Error::BufferSize {
                     buffer: "conv scratch",

@@ -23,6 +23,9 @@
 //!   `cfg(corrdepth_dsp)`, set by the build script for `thumbv7em-*`; a portable
 //!   version elsewhere). Integer sums are exact, so q8 is bit-identical to the
 //!   scalar kernel on every target.
+//! - [`Kernel::SimdDot`]: [`Kernel::Simd`] with the q8 block's dot products on
+//!   aarch64's `SDOT` (16 int8 products per instruction, no widening), for CPUs the
+//!   caller found to have it; elsewhere exactly [`Kernel::Simd`].
 //!
 //! # Modules
 //! - this module: the shapes, the scratch sizes, the input gathering;
@@ -34,6 +37,7 @@
 //! - [`q8`]: the q8 driver, its output stores and the scalar reference;
 //! - `x86_neon` (x86-64, aarch64 and every non-Arm target): the `i16x16`
 //!   multiply-add dot products of the q8 SIMD kernel;
+//! - `dotprod` (aarch64): the same block on `SDOT`, for [`Kernel::SimdDot`];
 //! - `cortex_m` (32-bit Arm): the interleaved four-pixel columns and the
 //!   `SXTB16`/`SMLAD` dot products (portable versions without the DSP extension).
 
@@ -41,6 +45,8 @@ mod band;
 #[cfg(target_arch = "arm")]
 mod cortex_m;
 mod direct;
+#[cfg(target_arch = "aarch64")]
+mod dotprod;
 pub mod float;
 pub mod q8;
 #[cfg(not(target_arch = "arm"))]

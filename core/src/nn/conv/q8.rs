@@ -10,7 +10,7 @@ use super::cortex_m::{dot_block_i8, dot_block_wide, gather_block, gather_slot, F
 use super::x86_neon::dot_block_i8;
 use super::{conv_q8_band_len, conv_q8_scratch_len, padded, ConvShape, Part, Q8_PIXELS};
 use crate::error::{check_len, Error};
-use crate::kernel::Kernel;
+use crate::kernel::{DotProduct, Kernel};
 use crate::nn::quant::{HighWord, Requant};
 
 /// What a q8 convolution writes.
@@ -185,10 +185,13 @@ pub fn conv_q8(
                 }
             }
         }
-        Kernel::Simd if super::direct::applies(s, parts) => {
+        Kernel::Simd | Kernel::SimdDot(_) if super::direct::applies(s, parts) => {
             super::direct::conv_q8_direct(s, &parts[0], weights, bias, requant, &mut out, scratch)
         }
-        Kernel::Simd => conv_q8_simd(s, parts, weights, bias, requant, &mut out, scratch)?,
+        Kernel::Simd | Kernel::SimdDot(_) => {
+            let dot = kernel.dot_product();
+            conv_q8_simd(s, parts, weights, bias, requant, &mut out, scratch, dot)?
+        }
     }
     Ok(())
 }
@@ -197,6 +200,13 @@ pub fn conv_q8(
 /// [`Q8_PIXELS`] pixels by four output channels. An input of several parts with
 /// a row band (`band`: stride 1, few channels) goes through it tile by tile, so
 /// that every gather reads one part.
+///
+/// Never inlined into [`conv_q8`]: as a function of its own the block loops
+/// compile tighter on Cortex-M4 (measured: 634.8 M instructions per tiny q8
+/// inference against 639.3 M inlined, since the third [`Kernel`] changed
+/// `conv_q8`'s inlining).
+#[allow(clippy::too_many_arguments)]
+#[inline(never)]
 fn conv_q8_simd(
     s: &ConvShape,
     parts: &[Part<'_, i8>],
@@ -205,7 +215,10 @@ fn conv_q8_simd(
     requant: &[Requant],
     out: &mut QOut<'_>,
     scratch: &mut [i16],
+    dot: Option<DotProduct>,
 ) -> Result<(), Error> {
+    #[cfg(target_arch = "arm")]
+    let _ = dot;
     let banded = parts.len() > 1 && conv_q8_band_len(s) > 0;
     let need = conv_q8_scratch_len(s) + if banded { conv_q8_band_len(s) } else { 0 };
     if scratch.len() < need {
@@ -236,6 +249,8 @@ fn conv_q8_simd(
         out,
         cols,
         rp,
+        #[cfg(not(target_arch = "arm"))]
+        dot,
         #[cfg(target_arch = "arm")]
         wide: WideRows::new(weights, (s.row_len(), s.cout), oh * ow, _spare),
     };
@@ -271,6 +286,9 @@ struct Blocks<'a, 'o> {
     out: &'a mut QOut<'o>,
     cols: &'a mut [i16],
     rp: usize,
+    /// Dot products on the CPU's int8 dot-product instruction (aarch64 `SDOT`).
+    #[cfg(not(target_arch = "arm"))]
+    dot: Option<DotProduct>,
     /// The weights widened once, when the scratch has room (32-bit Arm).
     #[cfg(target_arch = "arm")]
     wide: Option<WideRows<'a>>,
@@ -293,6 +311,8 @@ impl Blocks<'_, '_> {
             self.weights,
             (co * rl, rl, nb),
             sums,
+            #[cfg(not(target_arch = "arm"))]
+            self.dot,
         );
     }
 
@@ -367,6 +387,8 @@ fn as_i8(v: &mut [i16]) -> &mut [i8] {
 /// columns feed eight `SMLAD` per word of `b`. `cols` needs
 /// `Q8_PIXELS * padded(d)` values, 4-byte aligned on 32-bit Arm; without
 /// them, or with `np` out of range or lengths not whole rows, nothing is called.
+/// `dot`: the dot products on aarch64's `SDOT` ([`crate::Kernel::SimdDot`]).
+#[allow(clippy::too_many_arguments)]
 pub(crate) fn dot_rows_i8(
     a: &[i8],
     p0: usize,
@@ -374,8 +396,11 @@ pub(crate) fn dot_rows_i8(
     b: &[i8],
     d: usize,
     cols: &mut [i16],
+    dot: Option<DotProduct>,
     mut f: impl FnMut(usize, usize, i32),
 ) {
+    #[cfg(target_arch = "arm")]
+    let _ = dot;
     let rp = padded(d);
     let whole = d > 0 && a.len().is_multiple_of(d) && b.len().is_multiple_of(d);
     if !whole || np == 0 || np > Q8_PIXELS || p0 + np > a.len() / d || cols.len() < Q8_PIXELS * rp {
@@ -420,7 +445,15 @@ pub(crate) fn dot_rows_i8(
     let mut sums = [[0i32; 4]; Q8_PIXELS];
     while q < s.cout {
         let nb = (s.cout - q).min(4);
-        dot_block_i8(cols, (rp, np), b, (q * d, d, nb), &mut sums);
+        dot_block_i8(
+            cols,
+            (rp, np),
+            b,
+            (q * d, d, nb),
+            &mut sums,
+            #[cfg(not(target_arch = "arm"))]
+            dot,
+        );
         for (i, row) in sums.iter().enumerate().take(np) {
             for (k, v) in row.iter().enumerate().take(nb) {
                 f(i, q + k, *v);

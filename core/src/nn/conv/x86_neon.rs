@@ -3,6 +3,7 @@
 //! aarch64), four output channels per gathered column.
 
 use super::PIXELS;
+use crate::kernel::DotProduct;
 
 /// 16 int8 from `w[off..]` widened to i16, zero padded past the end of `w`.
 #[inline(always)]
@@ -48,7 +49,8 @@ fn ld_i16(s: &[i16], i: usize) -> wide::i16x16 {
 /// The q8 block: the `np <= PIXELS` gathered columns of `cols` (zero padded to
 /// `rp` values each) against the weight rows `w0 + j ws`, `j < nb`, into
 /// `out[pixel][channel]`: `i16x16` multiply-add pairs (`pmaddwd` / NEON
-/// `smlal`), i32 lanes, exact.
+/// `smlal`), i32 lanes, exact. With `dot` on aarch64: the `SDOT` block
+/// ([`super::dotprod`]) instead, same sums.
 #[inline(always)]
 pub(super) fn dot_block_i8(
     cols: &[i16],
@@ -56,7 +58,17 @@ pub(super) fn dot_block_i8(
     w: &[i8],
     (w0, ws, nb): (usize, usize, usize),
     out: &mut [[i32; 4]; PIXELS],
+    dot: Option<DotProduct>,
 ) {
+    #[cfg(target_arch = "aarch64")]
+    if dot.is_some() {
+        // SAFETY: a `DotProduct` exists only where its maker vouched (through
+        // `DotProduct::assume_present`) that the CPU implements FEAT_DotProd.
+        *out = unsafe { super::dotprod::block_sums(cols, (rp, np), w, (w0, ws, nb)) };
+        return;
+    }
+    #[cfg(not(target_arch = "aarch64"))]
+    let _ = dot;
     *out = block_sums(cols, rp, np, w, w0, ws, nb);
 }
 
