@@ -17,7 +17,7 @@
 //!   a zero-padded column (`kh * kw * cin` values, im2col of one pixel) and dotted
 //!   with four output channels' contiguous weight rows at a time: `wide::f32x8`
 //!   FMAs for float (equal to the scalar kernel up to summation order), and for q8
-//!   `i16x16` multiply-add pairs (`pmaddwd` / NEON) on x86-64 and aarch64, and on
+//!   `i16x16` multiply-add pairs (`pmaddwd`) on x86-64, `SMLAL` on aarch64, and on
 //!   32-bit Arm four pixels' columns interleaved so that two `LDM`s, two `SXTB16`
 //!   and eight `SMLAD` do 16 MACs per weight word (DSP instructions on Cortex-M4/M7,
 //!   `cfg(corrdepth_dsp)`, set by the build script for `thumbv7em-*`; a portable
@@ -35,22 +35,23 @@
 //!   rows by a tile of columns at a time, so that the gather copies contiguous runs;
 //! - [`float`]: the float kernels (scalar reference and `wide::f32x8`);
 //! - [`q8`]: the q8 driver, its output stores and the scalar reference;
-//! - `x86_neon` (x86-64, aarch64 and every non-Arm target): the `i16x16`
-//!   multiply-add dot products of the q8 SIMD kernel;
-//! - `dotprod` (aarch64): the same block on `SDOT`, for [`Kernel::SimdDot`];
+//! - `x86` (x86-64, and every target without a module of its own): the
+//!   `i16x16` multiply-add dot products of the q8 SIMD kernel;
+//! - `aarch64`: the same block on NEON `SMLAL`, and on `SDOT` for
+//!   [`Kernel::SimdDot`];
 //! - `cortex_m` (32-bit Arm): the interleaved four-pixel columns and the
 //!   `SXTB16`/`SMLAD` dot products (portable versions without the DSP extension).
 
+#[cfg(target_arch = "aarch64")]
+mod aarch64;
 mod band;
 #[cfg(target_arch = "arm")]
 mod cortex_m;
 mod direct;
-#[cfg(target_arch = "aarch64")]
-mod dotprod;
 pub mod float;
 pub mod q8;
-#[cfg(not(target_arch = "arm"))]
-mod x86_neon;
+#[cfg(not(any(target_arch = "arm", target_arch = "aarch64")))]
+mod x86;
 
 pub(crate) use float::as_f32;
 pub use float::{conv_float, conv_float_add, FloatElem};

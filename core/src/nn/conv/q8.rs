@@ -1,13 +1,15 @@
 //! The q8 convolution (int8 x int8 -> int32, exact): the driver, the output
 //! stores ([`QOut`]) and the scalar reference. The SIMD dot products are the
-//! instruction set's module (`x86_neon` or `cortex_m`); integer sums are exact,
+//! instruction set's module (`x86`, `aarch64` or `cortex_m`); integer sums are exact,
 //! so every kernel gives the scalar reference's bits.
 
+#[cfg(target_arch = "aarch64")]
+use super::aarch64::dot_block_i8;
 use super::band::{Band, TILE};
 #[cfg(target_arch = "arm")]
 use super::cortex_m::{dot_block_i8, dot_block_wide, gather_block, gather_slot, Field, WideRows};
-#[cfg(not(target_arch = "arm"))]
-use super::x86_neon::dot_block_i8;
+#[cfg(not(any(target_arch = "arm", target_arch = "aarch64")))]
+use super::x86::dot_block_i8;
 use super::{conv_q8_band_len, conv_q8_scratch_len, padded, ConvShape, Part, Q8_PIXELS};
 use crate::error::{check_len, Error};
 use crate::kernel::{DotProduct, Kernel};

@@ -1,6 +1,7 @@
-//! The q8 SIMD dot products of every target but 32-bit Arm: int8 widened to
-//! `wide::i16x16`, multiplied and added in pairs (`pmaddwd` on x86-64, NEON on
-//! aarch64), four output channels per gathered column.
+//! The q8 SIMD dot products of x86-64 (and of every target without a module of
+//! its own, in `wide`'s portable form): int8 widened to `wide::i16x16`,
+//! multiplied and added in pairs (`pmaddwd`), four output channels per gathered
+//! column.
 
 use super::PIXELS;
 use crate::kernel::DotProduct;
@@ -48,9 +49,8 @@ fn ld_i16(s: &[i16], i: usize) -> wide::i16x16 {
 
 /// The q8 block: the `np <= PIXELS` gathered columns of `cols` (zero padded to
 /// `rp` values each) against the weight rows `w0 + j ws`, `j < nb`, into
-/// `out[pixel][channel]`: `i16x16` multiply-add pairs (`pmaddwd` / NEON
-/// `smlal`), i32 lanes, exact. With `dot` on aarch64: the `SDOT` block
-/// ([`super::dotprod`]) instead, same sums.
+/// `out[pixel][channel]`: `i16x16` multiply-add pairs (`pmaddwd`), i32 lanes,
+/// exact. `dot` selects nothing here (there is no int8 dot product to use).
 #[inline(always)]
 pub(super) fn dot_block_i8(
     cols: &[i16],
@@ -58,17 +58,8 @@ pub(super) fn dot_block_i8(
     w: &[i8],
     (w0, ws, nb): (usize, usize, usize),
     out: &mut [[i32; 4]; PIXELS],
-    dot: Option<DotProduct>,
+    _dot: Option<DotProduct>,
 ) {
-    #[cfg(target_arch = "aarch64")]
-    if dot.is_some() {
-        // SAFETY: a `DotProduct` exists only where its maker vouched (through
-        // `DotProduct::assume_present`) that the CPU implements FEAT_DotProd.
-        *out = unsafe { super::dotprod::block_sums(cols, (rp, np), w, (w0, ws, nb)) };
-        return;
-    }
-    #[cfg(not(target_arch = "aarch64"))]
-    let _ = dot;
     *out = block_sums(cols, rp, np, w, w0, ws, nb);
 }
 
