@@ -12,7 +12,7 @@
 //! block narrows them back to int8 (`UZP1`, the low bytes) as it loads them.
 //! `./scripts/aarch64-kernel-loops` counts the instructions of both inner loops.
 
-use super::PIXELS;
+use super::{chunk16, PIXELS};
 use crate::kernel::DotProduct;
 
 // Every helper below calls NEON intrinsics in `unsafe` blocks on this ground: NEON
@@ -44,22 +44,6 @@ pub(super) fn dot_block_i8(
         Some(_) => unsafe { block_sums_sdot(cols, shape, w, rows) },
         None => block_sums_neon(cols, shape, w, rows),
     };
-}
-
-/// 16 int8 of `w` from `off`, zero padded past its end.
-#[inline(always)]
-fn weights16(w: &[i8], off: usize) -> [i8; 16] {
-    match w.get(off..off + 16) {
-        Some(v) => v.try_into().unwrap_or([0; 16]),
-        None => {
-            let mut a = [0i8; 16];
-            if off < w.len() {
-                let n = (w.len() - off).min(16);
-                a[..n].copy_from_slice(&w[off..off + n]);
-            }
-            a
-        }
-    }
 }
 
 /// Four output channels' int32 lanes for each of the [`PIXELS`] columns.
@@ -109,13 +93,8 @@ fn walk(
     }
     let mut i = whole;
     while i + 16 <= rp {
-        let column = |at: usize| -> [i16; 16] {
-            cols.get(at..at + 16)
-                .and_then(|v| v.try_into().ok())
-                .unwrap_or([0; 16])
-        };
-        let (x0, x1) = (column(i), column(c1 + i));
-        let wj = rows.map(|r| weights16(w, r + i));
+        let (x0, x1) = (chunk16(cols, i), chunk16(cols, c1 + i));
+        let wj = rows.map(|r| chunk16(w, r + i));
         step(&mut lanes, [&x0, &x1], [&wj[0], &wj[1], &wj[2], &wj[3]]);
         i += 16;
     }

@@ -252,6 +252,24 @@ pub const fn padded(n: usize) -> usize {
     n.div_ceil(16) * 16
 }
 
+/// The 16 values of `s` from `off`, zero (`T::default()`) past its end: the
+/// SIMD blocks' loads of a chunk that may run past a slice (x86-64, aarch64).
+#[cfg(not(target_arch = "arm"))]
+#[inline(always)]
+fn chunk16<T: Copy + Default>(s: &[T], off: usize) -> [T; 16] {
+    match s.get(off..off + 16) {
+        Some(v) => v.try_into().unwrap_or([T::default(); 16]),
+        None => {
+            let mut a = [T::default(); 16];
+            if off < s.len() {
+                let n = (s.len() - off).min(16);
+                a[..n].copy_from_slice(&s[off..off + n]);
+            }
+            a
+        }
+    }
+}
+
 /// f32 scratch values the float SIMD kernel needs: [`PIXELS`] zero-padded
 /// gathered columns plus, for f16 weights, four widened weight rows:
 /// `(PIXELS + 4) * padded(row_len)`.

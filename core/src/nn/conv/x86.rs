@@ -3,24 +3,13 @@
 //! multiplied and added in pairs (`pmaddwd`), four output channels per gathered
 //! column.
 
-use super::PIXELS;
+use super::{chunk16, PIXELS};
 use crate::kernel::DotProduct;
 
 /// 16 int8 from `w[off..]` widened to i16, zero padded past the end of `w`.
 #[inline(always)]
 fn ld_i8(w: &[i8], off: usize) -> wide::i16x16 {
-    use wide::{i16x16, i8x16};
-    let a: [i8; 16] = if off + 16 <= w.len() {
-        w[off..off + 16].try_into().unwrap_or([0; 16])
-    } else {
-        let mut a = [0i8; 16];
-        if off < w.len() {
-            let n = (w.len() - off).min(16);
-            a[..n].copy_from_slice(&w[off..off + n]);
-        }
-        a
-    };
-    i16x16::from_i8x16(i8x16::new(a))
+    wide::i16x16::from_i8x16(wide::i8x16::new(chunk16(w, off)))
 }
 
 /// 16 int8 at `s[i..]` (in bounds by the caller's check) widened to i16.
@@ -33,18 +22,7 @@ fn ld16(s: &[i8], i: usize) -> wide::i16x16 {
 /// 16 int16 at `s[i..]`, zero padded past the end.
 #[inline(always)]
 fn ld_i16(s: &[i16], i: usize) -> wide::i16x16 {
-    let a: [i16; 16] = match s.get(i..i + 16) {
-        Some(v) => v.try_into().unwrap_or([0; 16]),
-        None => {
-            let mut a = [0i16; 16];
-            if i < s.len() {
-                let n = (s.len() - i).min(16);
-                a[..n].copy_from_slice(&s[i..i + n]);
-            }
-            a
-        }
-    };
-    wide::i16x16::new(a)
+    wide::i16x16::new(chunk16(s, i))
 }
 
 /// The q8 block: the `np <= PIXELS` gathered columns of `cols` (zero padded to
