@@ -61,12 +61,16 @@ pub fn fastest_kernel() -> Kernel {
     Kernel::Simd
 }
 
-/// A core network: its weights file and an arena sized for it, on the
-/// [`fastest_kernel`] unless [`CoreNet::set_kernel`] chooses another.
+/// A core network: its weights file, the engine over it (parsed and checked once,
+/// when the network is made, as a firmware does at start-up: not again for every
+/// inference) and an arena sized for it, on the [`fastest_kernel`] unless
+/// [`CoreNet::set_kernel`] chooses another.
 pub struct CoreNet {
-    bytes: AlignedBytes,
+    /// Borrows `bytes`' heap buffer (see [`CoreNet::new`]); declared first so that
+    /// it is dropped before the buffer.
+    engine: Engine<'static>,
     arena: Vec<u8>,
-    kernel: Kernel,
+    bytes: AlignedBytes,
 }
 
 /// An owned tuple: RGB8 images, intrinsics and camera-to-world poses, reference first.
@@ -107,15 +111,19 @@ impl CoreNet {
     /// Parses and checks a core weights file.
     pub fn new(file: &[u8]) -> Result<Self> {
         let bytes = AlignedBytes::new(file);
-        let len = {
-            let e = Engine::new(bytes.as_slice()).map_err(|e| anyhow!("core weights: {e}"))?;
-            Engine::arena_len(e.spec(), e.precision())
-        };
-        let arena = allocate_arena(len)?;
+        // SAFETY: the slice points into `bytes.words`' heap buffer, which stays at
+        // one address while the `AlignedBytes` moves (into the struct below) and is
+        // never written or freed while the engine lives: `bytes` is private,
+        // never mutated, and dropped after `engine` (field order). The `'static`
+        // never leaves the struct: every method hands out `&self`-bounded borrows.
+        let view: &'static [u8] = unsafe { &*(bytes.as_slice() as *const [u8]) };
+        let mut engine = Engine::new(view).map_err(|e| anyhow!("core weights: {e}"))?;
+        engine.set_kernel(fastest_kernel());
+        let arena = allocate_arena(Engine::arena_len(engine.spec(), engine.precision()))?;
         Ok(CoreNet {
-            bytes,
+            engine,
             arena,
-            kernel: fastest_kernel(),
+            bytes,
         })
     }
 
@@ -123,25 +131,23 @@ impl CoreNet {
     /// thread), with the same kernels.
     pub fn duplicate(&self) -> Result<Self> {
         let mut net = CoreNet::new(self.bytes.as_slice())?;
-        net.kernel = self.kernel;
+        net.set_kernel(self.engine.kernel());
         Ok(net)
     }
 
     /// Selects the kernels.
     pub fn set_kernel(&mut self, k: Kernel) {
-        self.kernel = k;
+        self.engine.set_kernel(k);
     }
 
-    /// The engine over the weights (cheap: parses the table).
-    pub fn engine(&self) -> Result<Engine<'_>> {
-        let mut e = Engine::new(self.bytes.as_slice()).map_err(|e| anyhow!("core weights: {e}"))?;
-        e.set_kernel(self.kernel);
-        Ok(e)
+    /// The engine over the weights.
+    pub fn engine(&self) -> &Engine<'_> {
+        &self.engine
     }
 
     /// The precision.
-    pub fn precision(&self) -> Result<Precision> {
-        Ok(self.engine()?.precision())
+    pub fn precision(&self) -> Precision {
+        self.engine.precision()
     }
 
     /// Runs one inference; returns the depth (metres) and the run's stats.
@@ -150,8 +156,7 @@ impl CoreNet {
         input: &CoreInput<'_>,
         taps: &mut dyn Taps,
     ) -> Result<(Vec<f32>, RunStats)> {
-        let mut e = Engine::new(self.bytes.as_slice()).map_err(|e| anyhow!("core weights: {e}"))?;
-        e.set_kernel(self.kernel);
+        let e = &self.engine;
         let s = *e.spec();
         ensure!(
             input.images.len() == s.views as usize + 1,

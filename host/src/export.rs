@@ -518,7 +518,7 @@ pub fn layer_errors(file: &[u8], reference: &[u8], inputs: &[Views8]) -> Result<
     let mut a = CoreNet::new(file)?;
     let mut b = CoreNet::new(reference)?;
     let scales: BTreeMap<String, f32> = {
-        let e = a.engine()?;
+        let e = a.engine();
         let f = e.file();
         (0..f.len())
             .filter_map(|i| f.entry(i).ok())

@@ -117,7 +117,7 @@ pub fn make(
     if let Some(q8) = core_q8 {
         let mut net = CoreNet::new(q8)?;
         {
-            let e = net.engine()?;
+            let e = net.engine();
             anyhow::ensure!(
                 e.precision() == Precision::Q8 && *e.spec() == w.spec,
                 "--core-weights must be a q8 file of the same spec"
@@ -277,7 +277,7 @@ pub fn bench(w: &Weights, scene: &Path, runs: usize, calib_scenes: usize) -> Res
         }
         let ms = median(times);
         let (ar, d1) = agreement(&depth, &reference);
-        let p = net.precision()?;
+        let p = net.precision();
         println!(
             "{:<18} {:>10.1} {:>8.2} {:>10.5} {:>7.2}% {:>12} {:>12}",
             name,

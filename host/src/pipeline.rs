@@ -126,7 +126,7 @@ impl Net<'_> {
     pub fn spec(&self) -> Result<Spec> {
         Ok(match self {
             Net::Reference(w) => w.spec,
-            Net::Core(c) => *c.engine()?.spec(),
+            Net::Core(c) => *c.engine().spec(),
         })
     }
 }

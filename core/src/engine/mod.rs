@@ -215,6 +215,11 @@ impl<'w> Engine<'w> {
         self.kernel = k;
     }
 
+    /// The kernels selected.
+    pub fn kernel(&self) -> Kernel {
+        self.kernel
+    }
+
     /// The spec.
     pub fn spec(&self) -> &Spec {
         &self.spec

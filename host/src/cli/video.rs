@@ -150,7 +150,7 @@ fn stream_frames(
     policy: &KeyframePolicy,
     args: &VideoArgs,
 ) -> Result<(Vec<FrameResult>, f64)> {
-    let engine = core.engine()?;
+    let engine = core.engine();
     let spec = *engine.spec();
     let views = spec.views as usize;
     if args.keyframes < views || args.keyframes > MAX_KEYFRAMES {
@@ -357,7 +357,7 @@ fn write_frame(
 
 /// manifest.json, metrics.csv and summary.json, written together.
 fn write_sequence(results: &[FrameResult], core: &CoreNet, out: &Path, seconds: f64) -> Result<()> {
-    let spec = *core.engine()?.spec();
+    let spec = *core.engine().spec();
     let position = |index: usize| results.iter().position(|r| r.index == index);
     let tuples = results
         .iter()
