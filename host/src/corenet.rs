@@ -68,7 +68,7 @@ pub fn fastest_kernel() -> Kernel {
 pub struct CoreNet {
     /// Borrows `bytes`' heap buffer (see [`CoreNet::new`]); declared first so that
     /// it is dropped before the buffer.
-    engine: Engine<'static>,
+    engine: Box<Engine<'static>>,
     arena: Vec<u8>,
     bytes: AlignedBytes,
 }
@@ -121,7 +121,7 @@ impl CoreNet {
         engine.set_kernel(fastest_kernel());
         let arena = allocate_arena(Engine::arena_len(engine.spec(), engine.precision()))?;
         Ok(CoreNet {
-            engine,
+            engine: Box::new(engine),
             arena,
             bytes,
         })

@@ -157,7 +157,7 @@ fn stream_frames(
         bail!("--keyframes must be {views} to {MAX_KEYFRAMES} (the spec reads {views} sources)");
     }
     let mut arena = vec![0u8; Stream::arena_len(&spec, engine.precision(), args.keyframes)];
-    let mut ring = Stream::new(&engine, &mut arena, args.keyframes).map_err(core_error)?;
+    let mut ring = Stream::new(engine, &mut arena, args.keyframes).map_err(core_error)?;
     let mut one_shot = if args.no_cache {
         vec![0u8; Engine::arena_len(&spec, engine.precision())]
     } else {
@@ -188,7 +188,7 @@ fn stream_frames(
                     .collect();
                 let keep = keyframe.then_some(id);
                 let run = Run {
-                    engine: &engine,
+                    engine,
                     view: &view,
                     rgb8: &rgb8,
                     sources: &chosen,
