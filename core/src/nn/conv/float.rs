@@ -135,7 +135,11 @@ fn conv_float_impl<T: FloatElem, W: FloatElem>(
                             ox + j,
                             &mut cols[j * rp..j * rp + rl],
                             0.0,
-                            |v| v.to_f32(),
+                            |d: &mut [f32], s: &[T]| {
+                                for (d, s) in d.iter_mut().zip(s) {
+                                    *d = s.to_f32();
+                                }
+                            },
                         );
                     }
                     let mut co = 0;

@@ -194,7 +194,8 @@ impl ConvShape {
     }
 
     /// Gathers the receptive field of output pixel `(oy, ox)` into `col`
-    /// (`row_len` values, OHWI order without the O), zeros outside the input.
+    /// (`row_len` values, OHWI order without the O), zeros outside the input;
+    /// `copy(dst, src)` converts one contiguous run of input values (equal lengths).
     #[inline]
     fn gather<T: Copy, U: Copy>(
         &self,
@@ -203,7 +204,7 @@ impl ConvShape {
         ox: usize,
         col: &mut [U],
         zero: U,
-        conv: impl Fn(T) -> U,
+        copy: impl Fn(&mut [U], &[T]),
     ) {
         let (ph, pw) = (self.kh / 2, self.kw / 2);
         let x0 = (ox * self.stride) as isize - pw as isize;
@@ -217,15 +218,20 @@ impl ConvShape {
                 row.fill(zero);
                 continue;
             }
-            row[..kx0 * self.cin].fill(zero);
-            row[kx1 * self.cin..].fill(zero);
+            // (Not a call to `fill` for the interior pixels, where both are empty.)
+            if kx0 > 0 {
+                row[..kx0 * self.cin].fill(zero);
+            }
+            if kx1 < self.kw {
+                row[kx1 * self.cin..].fill(zero);
+            }
             let pix0 = iy as usize * self.w + (x0 + kx0 as isize) as usize;
             if let [p] = parts {
                 // One part: the valid columns are contiguous in the input row.
-                let src = &p.data[pix0 * p.c..(pix0 + kx1 - kx0) * p.c];
-                for (d, s) in row[kx0 * p.c..kx1 * p.c].iter_mut().zip(src) {
-                    *d = conv(*s);
-                }
+                copy(
+                    &mut row[kx0 * p.c..kx1 * p.c],
+                    &p.data[pix0 * p.c..(pix0 + kx1 - kx0) * p.c],
+                );
                 continue;
             }
             for kx in kx0..kx1 {
@@ -233,10 +239,10 @@ impl ConvShape {
                 let dst = &mut row[kx * self.cin..(kx + 1) * self.cin];
                 let mut off = 0;
                 for p in parts {
-                    let src = &p.data[pix * p.c..(pix + 1) * p.c];
-                    for (d, s) in dst[off..off + p.c].iter_mut().zip(src) {
-                        *d = conv(*s);
-                    }
+                    copy(
+                        &mut dst[off..off + p.c],
+                        &p.data[pix * p.c..(pix + 1) * p.c],
+                    );
                     off += p.c;
                 }
             }
@@ -250,6 +256,22 @@ pub const PIXELS: usize = 2;
 /// `n` rounded up to a multiple of 16 (the padded column length).
 pub const fn padded(n: usize) -> usize {
     n.div_ceil(16) * 16
+}
+
+/// `dst[i] = src[i] as i16` over the shorter of the two, 16 values per step
+/// (the q8 gather's conversion of a run of int8 inputs; x86-64, aarch64).
+#[cfg(not(target_arch = "arm"))]
+#[inline(always)]
+fn widen_i8(dst: &mut [i16], src: &[i8]) {
+    let n = dst.len().min(src.len());
+    let (mut d, mut s) = (dst[..n].chunks_exact_mut(16), src[..n].chunks_exact(16));
+    for (d, s) in (&mut d).zip(&mut s) {
+        let a: [i8; 16] = s.try_into().unwrap_or([0; 16]);
+        d.copy_from_slice(&wide::i16x16::from_i8x16(wide::i8x16::new(a)).to_array());
+    }
+    for (d, &s) in d.into_remainder().iter_mut().zip(s.remainder()) {
+        *d = s as i16;
+    }
 }
 
 /// The 16 values of `s` from `off`, zero (`T::default()`) past its end: the

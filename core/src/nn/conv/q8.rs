@@ -350,7 +350,7 @@ impl Blocks<'_, '_> {
                 {
                     let (rp, rl) = (self.rp, s.row_len());
                     let c = &mut self.cols[j * rp..j * rp + rl];
-                    shape.gather(inputs, at.0, gx + j, c, 0i16, |v| v as i16);
+                    shape.gather(inputs, at.0, gx + j, c, 0i16, super::widen_i8);
                 }
                 // Interleaved slots (see `gather_slot`); when `np < 4` the
                 // unused slots keep stale values whose sums are not stored.
@@ -438,7 +438,7 @@ pub(crate) fn dot_rows_i8(
             p0 + j,
             &mut cols[j * rp..j * rp + d],
             0i16,
-            |v| v as i16,
+            super::widen_i8,
         );
         #[cfg(target_arch = "arm")]
         gather_slot(&s, &parts, (0, p0 + j), j, cols, &mut field);

@@ -111,18 +111,45 @@ fn block_sums(
         b3 += x1.dot(w_3);
         i += 16;
     }
-    [
-        [
-            a0.reduce_add(),
-            a1.reduce_add(),
-            a2.reduce_add(),
-            a3.reduce_add(),
-        ],
-        [
-            b0.reduce_add(),
-            b1.reduce_add(),
-            b2.reduce_add(),
-            b3.reduce_add(),
-        ],
-    ]
+    sums8([a0, a1, a2, a3], [b0, b1, b2, b3])
+}
+
+/// The eight horizontal sums of two pixels' four channel accumulators,
+/// `[pixel][channel]`: on AVX2 a `vphaddd` tree and one cross-lane add (10
+/// instructions instead of eight separate reductions, about 50). Integer
+/// additions in another order: the same wrapping sums, bit for bit.
+#[inline(always)]
+fn sums8(a: [wide::i32x8; 4], b: [wide::i32x8; 4]) -> [[i32; 4]; PIXELS] {
+    #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+    {
+        use core::arch::x86_64::{
+            __m256i, _mm256_add_epi32, _mm256_hadd_epi32, _mm256_permute2x128_si256,
+        };
+        // SAFETY (all three): `i32x8`, `__m256i` and `[[i32; 4]; 2]` are 32 plain
+        // bytes each (every bit pattern valid), and AVX2 is enabled for this build
+        // (the cfg above).
+        let v = |x: wide::i32x8| -> __m256i { unsafe { core::mem::transmute(x) } };
+        let s: __m256i = unsafe {
+            // Per 128-bit lane: [sum a0, sum a1, sum a2, sum a3] of that lane's halves.
+            let pa = _mm256_hadd_epi32(
+                _mm256_hadd_epi32(v(a[0]), v(a[1])),
+                _mm256_hadd_epi32(v(a[2]), v(a[3])),
+            );
+            let pb = _mm256_hadd_epi32(
+                _mm256_hadd_epi32(v(b[0]), v(b[1])),
+                _mm256_hadd_epi32(v(b[2]), v(b[3])),
+            );
+            // [a low lane | b low lane] + [a high lane | b high lane].
+            _mm256_add_epi32(
+                _mm256_permute2x128_si256(pa, pb, 0x20),
+                _mm256_permute2x128_si256(pa, pb, 0x31),
+            )
+        };
+        unsafe { core::mem::transmute::<__m256i, [[i32; 4]; PIXELS]>(s) }
+    }
+    #[cfg(not(all(target_arch = "x86_64", target_feature = "avx2")))]
+    {
+        let r = |x: [wide::i32x8; 4]| x.map(|v| v.reduce_add());
+        [r(a), r(b)]
+    }
 }
