@@ -51,6 +51,13 @@ impl HighWord {
         h.wrapping_add(self.round) >> self.shift
     }
 
+    /// `(m, round, shift)`: `apply(x) = (((x m) >> 32) + round) >> shift` (for
+    /// kernels that apply several rescales at once in SIMD lanes).
+    #[inline(always)]
+    pub fn terms(&self) -> (i32, i32, u32) {
+        (self.m, self.round, self.shift)
+    }
+
     /// [`HighWord::apply`] saturated to int8 `[lo, 127]`.
     #[inline(always)]
     pub fn to_i8(&self, x: i32, lo: i8) -> i8 {

@@ -73,6 +73,13 @@ impl QOut<'_> {
             QOut::I8 { out, relu } => {
                 let lo = if *relu { 0 } else { -127 };
                 if let Some(block) = HighBlock::new(b, rq) {
+                    #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+                    if let ([s0, s1], Some(o)) = (sums, out.get_mut(base..base + stride + 4)) {
+                        let [p0, p1] = block.i8_pair([*s0, *s1], lo);
+                        o[..4].copy_from_slice(&p0);
+                        o[stride..stride + 4].copy_from_slice(&p1);
+                        return;
+                    }
                     // One loop per saturation range, with constant bounds (`USAT`
                     // for ReLU on Arm).
                     for (px, row) in sums.iter().enumerate() {
@@ -94,6 +101,13 @@ impl QOut<'_> {
             }
             QOut::I16 { out } => {
                 if let Some(block) = HighBlock::new(b, rq) {
+                    #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+                    if let ([s0, s1], Some(o)) = (sums, out.get_mut(base..base + stride + 4)) {
+                        let [p0, p1] = block.i16_pair([*s0, *s1]);
+                        o[..4].copy_from_slice(&p0);
+                        o[stride..stride + 4].copy_from_slice(&p1);
+                        return;
+                    }
                     for (px, row) in sums.iter().enumerate() {
                         if let Some(o) = out.get_mut(base + px * stride..base + px * stride + 4) {
                             block.store_i16(row, o);
@@ -507,6 +521,83 @@ impl HighBlock {
             .zip(self.bias.iter().zip(&self.rescale))
         {
             *d = r.to_i8(a.wrapping_add(b), lo);
+        }
+    }
+
+    /// Two pixels' sums rescaled at once in the eight lanes of an AVX2 register
+    /// (bias added, [`HighWord::apply`]: `vpmuldq` on the even and the odd
+    /// lanes for the high words, `vpsravd` for the per-channel shifts) and
+    /// saturated to `[lo, hi]`: the same integers as the scalar form, lane by lane.
+    #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+    #[inline(always)]
+    fn rescale_pair(&self, sums: [[i32; 4]; 2], lo: i32, hi: i32) -> core::arch::x86_64::__m256i {
+        use core::arch::x86_64::*;
+        let t = self.rescale.map(|r| r.terms());
+        let [s0, s1] = sums;
+        let sums = [s0[0], s0[1], s0[2], s0[3], s1[0], s1[1], s1[2], s1[3]];
+        let b = self.bias;
+        let b = [b[0], b[1], b[2], b[3], b[0], b[1], b[2], b[3]];
+        let m = [
+            t[0].0, t[1].0, t[2].0, t[3].0, t[0].0, t[1].0, t[2].0, t[3].0,
+        ];
+        let round = [
+            t[0].1, t[1].1, t[2].1, t[3].1, t[0].1, t[1].1, t[2].1, t[3].1,
+        ];
+        let shift = t.map(|v| v.2 as i32);
+        let shift = [
+            shift[0], shift[1], shift[2], shift[3], shift[0], shift[1], shift[2], shift[3],
+        ];
+        // SAFETY: AVX2 is enabled for this build (the cfg above); the unaligned
+        // loads read eight i32 from eight-element arrays.
+        unsafe {
+            let ld = |v: &[i32; 8]| _mm256_loadu_si256(v.as_ptr().cast());
+            let x = _mm256_add_epi32(ld(&sums), ld(&b));
+            let m = ld(&m);
+            let even = _mm256_mul_epi32(x, m);
+            let odd = _mm256_mul_epi32(_mm256_srli_epi64(x, 32), _mm256_srli_epi64(m, 32));
+            // High words: the even lanes' moved down, the odd lanes' in place.
+            let h = _mm256_blend_epi32(_mm256_srli_epi64(even, 32), odd, 0b1010_1010);
+            let y = _mm256_srav_epi32(_mm256_add_epi32(h, ld(&round)), ld(&shift));
+            _mm256_min_epi32(
+                _mm256_max_epi32(y, _mm256_set1_epi32(lo)),
+                _mm256_set1_epi32(hi),
+            )
+        }
+    }
+
+    /// Two pixels' four int8 outputs (as [`HighBlock::store_i8`]).
+    #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+    #[inline(always)]
+    fn i8_pair(&self, sums: [[i32; 4]; 2], lo: i8) -> [[i8; 4]; 2] {
+        use core::arch::x86_64::*;
+        let y = self.rescale_pair(sums, lo as i32, 127);
+        // SAFETY: AVX2 (above). The values are in [-127, 127]: the saturating
+        // packs keep them; each 128-bit lane's first four bytes are its pixel's.
+        unsafe {
+            let p = _mm256_packs_epi16(_mm256_packs_epi32(y, y), _mm256_setzero_si256());
+            let (a, b) = (_mm256_extract_epi32(p, 0), _mm256_extract_epi32(p, 4));
+            [
+                a.to_le_bytes().map(|v| v as i8),
+                b.to_le_bytes().map(|v| v as i8),
+            ]
+        }
+    }
+
+    /// Two pixels' four int16 outputs (as [`HighBlock::store_i16`]).
+    #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+    #[inline(always)]
+    fn i16_pair(&self, sums: [[i32; 4]; 2]) -> [[i16; 4]; 2] {
+        use core::arch::x86_64::*;
+        let y = self.rescale_pair(sums, -32767, 32767);
+        // SAFETY: AVX2 (above); the values fit i16, so the saturating pack keeps them.
+        unsafe {
+            let p = _mm256_packs_epi32(y, y);
+            let (a, b) = (_mm256_extract_epi64(p, 0), _mm256_extract_epi64(p, 2));
+            let q = |v: i64| {
+                let u = v as u64;
+                [0, 1, 2, 3].map(|k| (u >> (16 * k)) as u16 as i16)
+            };
+            [q(a), q(b)]
         }
     }
 
