@@ -258,19 +258,31 @@ pub const fn padded(n: usize) -> usize {
     n.div_ceil(16) * 16
 }
 
-/// `dst[i] = src[i] as i16` over the shorter of the two, 16 values per step
-/// (the q8 gather's conversion of a run of int8 inputs; x86-64, aarch64).
+/// `dst[i] = src[i] as i16` over the shorter of the two, 16 values per step; a
+/// run of 16 or more ends on one more step over its last 16 values (overlapping
+/// the one before) instead of a value at a time (the q8 gather's conversion of a
+/// run of int8 inputs; x86-64, aarch64).
 #[cfg(not(target_arch = "arm"))]
 #[inline(always)]
 fn widen_i8(dst: &mut [i16], src: &[i8]) {
     let n = dst.len().min(src.len());
-    let (mut d, mut s) = (dst[..n].chunks_exact_mut(16), src[..n].chunks_exact(16));
-    for (d, s) in (&mut d).zip(&mut s) {
-        let a: [i8; 16] = s.try_into().unwrap_or([0; 16]);
-        d.copy_from_slice(&wide::i16x16::from_i8x16(wide::i8x16::new(a)).to_array());
+    let step = |d: &mut [i16], s: &[i8], i: usize| {
+        let a: [i8; 16] = s[i..i + 16].try_into().unwrap_or([0; 16]);
+        d[i..i + 16].copy_from_slice(&wide::i16x16::from_i8x16(wide::i8x16::new(a)).to_array());
+    };
+    if n < 16 {
+        for (d, &s) in dst.iter_mut().zip(src) {
+            *d = s as i16;
+        }
+        return;
     }
-    for (d, &s) in d.into_remainder().iter_mut().zip(s.remainder()) {
-        *d = s as i16;
+    let mut i = 0;
+    while i + 16 <= n {
+        step(dst, src, i);
+        i += 16;
+    }
+    if i < n {
+        step(dst, src, n - 16);
     }
 }
 
