@@ -211,6 +211,20 @@ impl ConvShape {
         // Valid kernel columns: input x = x0 + kx in [0, w).
         let kx0 = (-x0).max(0) as usize;
         let kx1 = ((self.w as isize - x0).max(0) as usize).min(self.kw);
+        let y0 = (oy * self.stride) as isize - ph as isize;
+        let inside = kx0 == 0 && kx1 == self.kw && y0 >= 0 && y0 as usize + self.kh <= self.h;
+        if let ([p], true) = (parts, inside) {
+            // An interior pixel of a one-part input (most of them): kernel row `ky`
+            // is the run of `kw * cin` values at input row `y0 + ky`, column `x0`;
+            // no per-row bounds, fills or offsets to work out.
+            let (run, stride) = (self.kw * self.cin, self.w * self.cin);
+            let src = (y0 as usize * self.w + x0 as usize) * self.cin;
+            for (ky, row) in col[..self.kh * run].chunks_exact_mut(run).enumerate() {
+                let at = src + ky * stride;
+                copy(row, &p.data[at..at + run]);
+            }
+            return;
+        }
         for ky in 0..self.kh {
             let iy = (oy * self.stride + ky) as isize - ph as isize;
             let row = &mut col[ky * self.kw * self.cin..(ky + 1) * self.kw * self.cin];
