@@ -228,8 +228,34 @@ fn read_patch(level: &[i8], wl: usize, hl: usize, px0: isize, py0: isize) -> [[i
     patch
 }
 
+/// The 49 samples of one level from its patch, added to `o` (`dx` major): each
+/// row `dy`'s seven samples at once in the lanes of an `i32x8` (the patch rows
+/// and the same rows shifted by one pixel, against the four weights), then added
+/// to their places in `o` (x86-64, aarch64; the same integers as
+/// [`accumulate_scalar`], tested).
+#[cfg(not(any(corrdepth_dsp, target_arch = "arm")))]
+#[inline]
+fn sample_level(patch: &[[i16; PATCH]; PATCH], w: [i32; 4], o: &mut [i32; WINDOW_LEN]) {
+    use wide::i32x8;
+    let widen = |r: &[i16; PATCH], from: usize| {
+        i32x8::new(core::array::from_fn(|i| {
+            r.get(from + i).map_or(0, |&v| v as i32)
+        }))
+    };
+    let [w0, w1, w2, w3] = w.map(i32x8::splat);
+    let (mut top, mut top1) = (widen(&patch[0], 0), widen(&patch[0], 1));
+    for dy in 0..WINDOW {
+        let (bottom, bottom1) = (widen(&patch[dy + 1], 0), widen(&patch[dy + 1], 1));
+        let r = (w0 * top + w1 * top1 + w2 * bottom + w3 * bottom1).to_array();
+        for (dx, v) in r.iter().enumerate().take(WINDOW) {
+            o[dx * WINDOW + dy] += v;
+        }
+        (top, top1) = (bottom, bottom1);
+    }
+}
+
 /// The 49 samples of one level from its patch, added to `o` (`dx` major).
-#[cfg(not(corrdepth_dsp))]
+#[cfg(all(not(corrdepth_dsp), target_arch = "arm"))]
 #[inline]
 fn sample_level(patch: &[[i16; PATCH]; PATCH], w: [i32; 4], o: &mut [i32; WINDOW_LEN]) {
     for dx in 0..WINDOW {
