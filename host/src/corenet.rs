@@ -116,6 +116,9 @@ impl CoreNet {
         // never written or freed while the engine lives: `bytes` is private,
         // never mutated, and dropped after `engine` (field order). The `'static`
         // never leaves the struct: every method hands out `&self`-bounded borrows.
+        // Keep it so: `words` stays a `Vec` (its buffer does not move with it), no
+        // method may hand out `&mut Engine` or a borrow of the file that outlives
+        // `&self`, and nothing may replace or write `bytes`.
         let view: &'static [u8] = unsafe { &*(bytes.as_slice() as *const [u8]) };
         let mut engine = Engine::new(view).map_err(|e| anyhow!("core weights: {e}"))?;
         engine.set_kernel(fastest_kernel());

@@ -237,6 +237,8 @@ fn read_patch(level: &[i8], wl: usize, hl: usize, px0: isize, py0: isize) -> [[i
 #[inline]
 fn sample_level(patch: &[[i16; PATCH]; PATCH], w: [i32; 4], o: &mut [i32; WINDOW_LEN]) {
     use wide::i32x8;
+    // A row's samples must fit the eight lanes (RADIUS 3: seven).
+    const { assert!(PATCH <= 8) };
     let widen = |r: &[i16; PATCH], from: usize| {
         i32x8::new(core::array::from_fn(|i| {
             r.get(from + i).map_or(0, |&v| v as i32)
