@@ -131,14 +131,17 @@ proptest! {
     #[test]
     fn q8_conv_simd_is_bit_exact(k in 0usize..5, stride in 1usize..3, h in 1usize..9, w in 1usize..20,
                                  cin in 1usize..90, cout in 1usize..11, np in 1usize..4, seed: u64, relu: bool,
-                                 wide: bool) {
+                                 wide: bool, unsigned: bool) {
         let s = shape(k, stride, h, w, cin, cout);
         prop_assume!(h + 2 * (s.kh / 2) >= s.kh && w + 2 * (s.kw / 2) >= s.kw);
         let mut r = lcg(seed);
         let mut q = move || (r() * 127.0).round() as i8;
         let sizes = split(cin, np);
-        let data: Vec<Vec<i8>> = sizes.iter().map(|&c| (0..h * w * c).map(|_| q()).collect()).collect();
-        let wt: Vec<i8> = (0..s.weight_len()).map(|_| q()).collect();
+        // `unsigned`: every input >= 0 (the x86-64 unsigned-by-signed block), with
+        // weights of -128 among them (its int16 pair sums at their widest).
+        let x = |v: i8| if unsigned { v.saturating_abs() } else { v };
+        let data: Vec<Vec<i8>> = sizes.iter().map(|&c| (0..h * w * c).map(|_| x(q())).collect()).collect();
+        let wt: Vec<i8> = (0..s.weight_len()).map(|i| if unsigned && i % 5 == 0 { -128 } else { q() }).collect();
         let b: Vec<i32> = (0..cout).map(|i| (i as i32 - 3) * 1000).collect();
         // Channel 1's factor needs a shift below 33: the rescale's 64-bit branch
         // (the others take the 32-bit `HighWord` form).
@@ -223,10 +226,22 @@ fn q8_conv_one_part_rows_are_bit_exact() {
         (3, 12, 2, 9, 12),
         (3, 5, 1, 6, 7),
     ] {
+        for unsigned in [false, true] {
+            one_part_rows(cin, cout, stride, h, w, unsigned);
+        }
+    }
+}
+
+/// One shape of [`q8_conv_one_part_rows_are_bit_exact`]; `unsigned`: inputs
+/// `>= 0` (the x86-64 unsigned-by-signed block).
+fn one_part_rows(cin: usize, cout: usize, stride: usize, h: usize, w: usize, unsigned: bool) {
+    {
         let s = shape(1, stride, h, w, cin, cout);
         let mut r = lcg((cin * 31 + h) as u64);
         let mut q = move || (r() * 127.0).round() as i8;
-        let x: Vec<i8> = (0..h * w * cin).map(|_| q()).collect();
+        let x: Vec<i8> = (0..h * w * cin)
+            .map(|_| if unsigned { q().saturating_abs() } else { q() })
+            .collect();
         let wt: Vec<i8> = (0..s.weight_len()).map(|_| q()).collect();
         let b: Vec<i32> = (0..cout).map(|i| i as i32 * 300 - 700).collect();
         let rq: Vec<Requant> = (0..cout)
@@ -257,7 +272,7 @@ fn q8_conv_one_part_rows_are_bit_exact() {
             let bb = run(k, wide);
             assert_eq!(
                 a, bb,
-                "cin {cin} cout {cout} stride {stride} {h}x{w} {k:?} wide {wide}"
+                "cin {cin} cout {cout} stride {stride} {h}x{w} {k:?} wide {wide} unsigned {unsigned}"
             );
         }
     }

@@ -74,8 +74,29 @@ pub fn up2_float<T: FloatElem, U: FloatElem>(
 /// `(v(k - 1) + 3 v(k) + 8) >> 4` and `(3 v(k) + v(k + 1) + 8) >> 4`, with `v`
 /// clamped at the row's ends (the centre rule's weights: `taps`). The weights sum
 /// to 16, so values in `[-127, 127]` stay inside it: no saturation is needed.
+///
+/// Two loops for the same integers (tested against the direct four-tap sum):
+/// [`up2_i8_channels`], one channel at a time (32-bit Arm, and maps of more than
+/// [`UP2_LANES`] channels), and [`up2_i8_pixels`], all channels of a pixel at
+/// once in contiguous lanes (elsewhere: the compiler's vectors, 16 int16 lanes
+/// per AVX2 instruction).
 pub fn up2_i8(h: usize, w: usize, c: usize, src: &[i8], dst: &mut [i8]) -> Result<(), Error> {
     check_up(h, w, c, src, dst)?;
+    #[cfg(not(target_arch = "arm"))]
+    if c <= UP2_LANES {
+        up2_i8_pixels(h, w, c, src, dst);
+        return Ok(());
+    }
+    up2_i8_channels(h, w, c, src, dst);
+    Ok(())
+}
+
+/// Most channels [`up2_i8_pixels`] holds per pixel.
+pub const UP2_LANES: usize = 64;
+
+/// [`up2_i8`] one channel at a time, the input columns read at a stride of `c`
+/// (sizes checked by the caller).
+fn up2_i8_channels(h: usize, w: usize, c: usize, src: &[i8], dst: &mut [i8]) {
     let row = |y: usize| &src[y * w * c..(y + 1) * w * c];
     for (oy, out_row) in dst.chunks_exact_mut(2 * w * c).enumerate() {
         let (y0, y1, fy) = taps(oy, h);
@@ -98,7 +119,44 @@ pub fn up2_i8(h: usize, w: usize, c: usize, src: &[i8], dst: &mut [i8]) -> Resul
             }
         }
     }
-    Ok(())
+}
+
+/// [`up2_i8`] a pixel at a time, its `c <= UP2_LANES` channels in contiguous
+/// int16 lanes: the blended columns `v(k - 1), v(k), v(k + 1)` in three rotating
+/// buffers (`|v| <= 4 * 127`, `|v(k - 1) + 3 v(k) + 8| <= 2,040`: int16 holds
+/// every sum, and `>>` on int16 is the same arithmetic shift as on int32).
+#[cfg_attr(target_arch = "arm", allow(dead_code))]
+fn up2_i8_pixels(h: usize, w: usize, c: usize, src: &[i8], dst: &mut [i8]) {
+    let row = |y: usize| &src[y * w * c..(y + 1) * w * c];
+    let mut v = [[0i16; UP2_LANES]; 3];
+    for (oy, out_row) in dst.chunks_exact_mut(2 * w * c).enumerate() {
+        let (y0, y1, fy) = taps(oy, h);
+        let (top, bottom) = (row(y0), row(y1));
+        let (ft, fb) = ((4 - fy) as i16, fy as i16);
+        let blend = |k: usize, v: &mut [i16; UP2_LANES]| {
+            let (t, b) = (&top[k * c..(k + 1) * c], &bottom[k * c..(k + 1) * c]);
+            for ((v, &a), &d) in v.iter_mut().zip(t).zip(b) {
+                *v = ft * a as i16 + fb * d as i16;
+            }
+        };
+        // `v(-1) = v(0)` and `v(w) = v(w - 1)` (clamped), blended again rather
+        // than copied (a copy of the lanes is a call to `memcpy`); the three
+        // buffers rotate by index.
+        blend(0, &mut v[0]);
+        blend(0, &mut v[1]);
+        let (mut left, mut here) = (0, 1);
+        for (k, pair) in out_row.chunks_exact_mut(2 * c).enumerate() {
+            let right = 3 - left - here;
+            blend((k + 1).min(w - 1), &mut v[right]);
+            let (l, m, r) = (&v[left], &v[here], &v[right]);
+            let (even, odd) = pair.split_at_mut(c);
+            for (i, (e, o)) in even.iter_mut().zip(odd.iter_mut()).enumerate() {
+                *e = ((l[i] + 3 * m[i] + 8) >> 4) as i8;
+                *o = ((3 * m[i] + r[i] + 8) >> 4) as i8;
+            }
+            (left, here) = (here, right);
+        }
+    }
 }
 
 /// Residual block output, float: `y = relu(x + y)` in place.
@@ -214,22 +272,32 @@ mod tests {
     /// on every shape edge (one row, one column) and the whole int8 range.
     #[test]
     fn int_upsampling_is_the_direct_sum() {
-        for (h, w, c) in [(1, 1, 1), (1, 4, 3), (4, 1, 2), (3, 5, 2), (2, 3, 5)] {
+        for (h, w, c) in [
+            (1, 1, 1),
+            (1, 4, 3),
+            (4, 1, 2),
+            (3, 5, 2),
+            (2, 3, 5),
+            (2, 2, 16),
+            (1, 3, 20),
+        ] {
             let src: [i8; 64] = core::array::from_fn(|i| ((i as i32 * 73 + 11) % 255 - 127) as i8);
             let src = &src[..h * w * c];
-            let mut got = [0i8; 256];
-            up2_i8(h, w, c, src, &mut got[..4 * h * w * c]).unwrap();
-            for oy in 0..2 * h {
-                let (y0, y1, fy) = taps(oy, h);
-                for ox in 0..2 * w {
-                    let (x0, x1, fx) = taps(ox, w);
-                    for ch in 0..c {
-                        let v = |y: usize, x: usize| src[(y * w + x) * c + ch] as i32;
-                        let top = (4 - fx) * v(y0, x0) + fx * v(y0, x1);
-                        let bottom = (4 - fx) * v(y1, x0) + fx * v(y1, x1);
-                        let want = ((4 - fy) * top + fy * bottom + 8) >> 4;
-                        let at = (oy * 2 * w + ox) * c + ch;
-                        assert_eq!(got[at] as i32, want, "{h}x{w}x{c} at {oy},{ox},{ch}");
+            for kernel in [up2_i8_channels, up2_i8_pixels] {
+                let mut got = [0i8; 256];
+                kernel(h, w, c, src, &mut got[..4 * h * w * c]);
+                for oy in 0..2 * h {
+                    let (y0, y1, fy) = taps(oy, h);
+                    for ox in 0..2 * w {
+                        let (x0, x1, fx) = taps(ox, w);
+                        for ch in 0..c {
+                            let v = |y: usize, x: usize| src[(y * w + x) * c + ch] as i32;
+                            let top = (4 - fx) * v(y0, x0) + fx * v(y0, x1);
+                            let bottom = (4 - fx) * v(y1, x0) + fx * v(y1, x1);
+                            let want = ((4 - fy) * top + fy * bottom + 8) >> 4;
+                            let at = (oy * 2 * w + ox) * c + ch;
+                            assert_eq!(got[at] as i32, want, "{h}x{w}x{c} at {oy},{ox},{ch}");
+                        }
                     }
                 }
             }

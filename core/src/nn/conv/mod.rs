@@ -22,7 +22,11 @@
 //!   and eight `SMLAD` do 16 MACs per weight word (DSP instructions on Cortex-M4/M7,
 //!   `cfg(corrdepth_dsp)`, set by the build script for `thumbv7em-*`; a portable
 //!   version elsewhere). Integer sums are exact, so q8 is bit-identical to the
-//!   scalar kernel on every target.
+//!   scalar kernel on every target. On x86-64 with AVX2, a convolution whose
+//!   inputs are all `>= 0` (every layer after a ReLU) gathers its columns as int8
+//!   instead and multiplies them unsigned-by-signed (`pmaddubsw`, 32 products per
+//!   instruction; exact, since no int16 pair sum can reach 2^15 for inputs in
+//!   `0..=127`): the same sums.
 //! - [`Kernel::SimdDot`]: [`Kernel::Simd`] with the q8 block's dot products on
 //!   aarch64's `SDOT` (16 int8 products per instruction, no widening), for CPUs the
 //!   caller found to have it; elsewhere exactly [`Kernel::Simd`].
@@ -36,7 +40,8 @@
 //! - [`float`]: the float kernels (scalar reference and `wide::f32x8`);
 //! - [`q8`]: the q8 driver, its output stores and the scalar reference;
 //! - `x86` (x86-64, and every target without a module of its own): the
-//!   `i16x16` multiply-add dot products of the q8 SIMD kernel;
+//!   `i16x16` multiply-add dot products of the q8 SIMD kernel, and on AVX2 the
+//!   unsigned-input block;
 //! - `aarch64`: the same block on NEON `SMLAL`, and on `SDOT` for
 //!   [`Kernel::SimdDot`];
 //! - `cortex_m` (32-bit Arm): the interleaved four-pixel columns and the
@@ -297,6 +302,39 @@ fn widen_i8(dst: &mut [i16], src: &[i8]) {
     }
     if i < n {
         step(dst, src, n - 16);
+    }
+}
+
+/// `dst.copy_from_slice(src)` over the shorter of the two: the q8 gather of int8
+/// columns (x86-64 AVX2). A run is a few dozen bytes, where a call to `memcpy`
+/// costs more than the copy, so runs up to 64 bytes are two overlapping moves of
+/// the largest size that fits (no loop: LLVM turns a loop of moves into a
+/// `memcpy` call).
+#[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+#[inline(always)]
+fn copy_i8(dst: &mut [i8], src: &[i8]) {
+    let n = dst.len().min(src.len());
+    let (dst, src) = (&mut dst[..n], &src[..n]);
+    /// The first and the last `K` values (overlapping where `n < 2 K`).
+    #[inline(always)]
+    fn ends<const K: usize>(dst: &mut [i8], src: &[i8]) {
+        let n = dst.len();
+        let head: [i8; K] = src[..K].try_into().unwrap_or([0; K]);
+        let tail: [i8; K] = src[n - K..].try_into().unwrap_or([0; K]);
+        dst[..K].copy_from_slice(&head);
+        dst[n - K..].copy_from_slice(&tail);
+    }
+    match n {
+        32..=64 => ends::<32>(dst, src),
+        16..=31 => ends::<16>(dst, src),
+        8..=15 => ends::<8>(dst, src),
+        4..=7 => ends::<4>(dst, src),
+        0..=3 => {
+            for (d, &s) in dst.iter_mut().zip(src) {
+                *d = s;
+            }
+        }
+        _ => dst.copy_from_slice(src),
     }
 }
 

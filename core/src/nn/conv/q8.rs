@@ -10,6 +10,8 @@ use super::band::{Band, TILE};
 use super::cortex_m::{dot_block_i8, dot_block_wide, gather_block, gather_slot, Field, WideRows};
 #[cfg(not(any(target_arch = "arm", target_arch = "aarch64")))]
 use super::x86::dot_block_i8;
+#[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+use super::x86::{dot_block_u8, non_negative, U8_CHUNK};
 use super::{conv_q8_band_len, conv_q8_scratch_len, padded, ConvShape, Part, Q8_PIXELS};
 use crate::error::{check_len, Error};
 use crate::kernel::{DotProduct, Kernel};
@@ -269,6 +271,8 @@ fn conv_q8_simd(
         dot,
         #[cfg(target_arch = "arm")]
         wide: WideRows::new(weights, (s.row_len(), s.cout), oh * ow, _spare),
+        #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+        unsigned: parts.iter().all(|p| non_negative(p.data)),
     };
     match Band::new(s, as_i8(band)).filter(|_| banded) {
         Some(mut band) => {
@@ -308,6 +312,11 @@ struct Blocks<'a, 'o> {
     /// The weights widened once, when the scratch has room (32-bit Arm).
     #[cfg(target_arch = "arm")]
     wide: Option<WideRows<'a>>,
+    /// Every input value is `>= 0` (after a ReLU): the columns are gathered as
+    /// int8 and dotted by the unsigned-by-signed multiply ([`dot_block_u8`],
+    /// x86-64 AVX2), each zero padded to a multiple of [`U8_CHUNK`] bytes.
+    #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+    unsigned: bool,
 }
 
 impl Blocks<'_, '_> {
@@ -321,6 +330,17 @@ impl Blocks<'_, '_> {
             return dot_block_wide(self.cols, wide, (co, nb), sums);
         }
         let rl = self.s.row_len();
+        #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+        if self.unsigned {
+            let rp = rl.next_multiple_of(U8_CHUNK);
+            return dot_block_u8(
+                bytes(self.cols),
+                (rp, np),
+                self.weights,
+                (co * rl, rl, nb),
+                sums,
+            );
+        }
         dot_block_i8(
             self.cols,
             (self.rp, np),
@@ -330,6 +350,22 @@ impl Blocks<'_, '_> {
             #[cfg(not(target_arch = "arm"))]
             self.dot,
         );
+    }
+
+    /// Gathers the column of `shape`'s output pixel `at` into slot `j`: widened
+    /// to int16, or as int8 for the unsigned block (x86-64, aarch64).
+    #[cfg(not(target_arch = "arm"))]
+    #[inline(always)]
+    fn gather(&mut self, shape: &ConvShape, inputs: &[Part<'_, i8>], at: (usize, usize), j: usize) {
+        let rl = self.s.row_len();
+        #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+        if self.unsigned {
+            let rp = rl.next_multiple_of(U8_CHUNK);
+            let c = &mut as_i8(self.cols)[j * rp..j * rp + rl];
+            return shape.gather(inputs, at.0, at.1, c, 0i8, super::copy_i8);
+        }
+        let c = &mut self.cols[j * self.rp..j * self.rp + rl];
+        shape.gather(inputs, at.0, at.1, c, 0i16, super::widen_i8);
     }
 
     /// Output pixels `(oy, x0 .. x1)`, gathered from `inputs` of `shape` (the
@@ -361,11 +397,7 @@ impl Blocks<'_, '_> {
             let whole = false;
             for j in (0..np).filter(|_| !whole) {
                 #[cfg(not(target_arch = "arm"))]
-                {
-                    let (rp, rl) = (self.rp, s.row_len());
-                    let c = &mut self.cols[j * rp..j * rp + rl];
-                    shape.gather(inputs, at.0, gx + j, c, 0i16, super::widen_i8);
-                }
+                self.gather(shape, inputs, (at.0, gx + j), j);
                 // Interleaved slots (see `gather_slot`); when `np < 4` the
                 // unused slots keep stale values whose sums are not stored.
                 #[cfg(target_arch = "arm")]
@@ -384,6 +416,13 @@ impl Blocks<'_, '_> {
             ox += np;
         }
     }
+}
+
+/// The int16 scratch read as int8 values (twice as many).
+#[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+fn bytes(v: &[i16]) -> &[i8] {
+    // SAFETY: as for `as_i8`, with a shared borrow.
+    unsafe { core::slice::from_raw_parts(v.as_ptr().cast::<i8>(), 2 * v.len()) }
 }
 
 /// The int16 scratch as int8 values (twice as many).
