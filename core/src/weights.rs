@@ -454,13 +454,15 @@ impl<'w> WeightsFile<'w> {
     pub fn find(&self, name: &str) -> Option<TensorInfo<'w>> {
         // Only an entry whose name field holds `name` and its terminator can match,
         // so the byte comparison skips parsing (and UTF-8 checking) the others:
-        // the engine looks its layers up on every call.
+        // the engine looks its layers up on every call. The terminator is checked
+        // first: one byte rules out every name of another length without a
+        // comparison of the bytes.
         let key = name.as_bytes();
         (0..self.count)
             .filter(|&i| {
                 let start = HEADER + i * TABLE_ENTRY;
                 let field = self.bytes.get(start..start + NAME_LEN).unwrap_or(&[]);
-                field.get(..key.len()) == Some(key) && field.get(key.len()) == Some(&0)
+                field.get(key.len()) == Some(&0) && field.get(..key.len()) == Some(key)
             })
             .filter_map(|i| self.entry(i).ok())
             .find(|t| t.name == name)
