@@ -324,14 +324,19 @@ impl Blocks<'_, '_> {
     /// columns are gathered: against the weights widened once where there was
     /// room for them (32-bit Arm), else widened as they are loaded.
     #[inline(always)]
-    fn dot(&self, (co, nb): (usize, usize), np: usize, sums: &mut [[i32; 4]; Q8_PIXELS]) {
+    fn dot<const U: bool>(
+        &self,
+        (co, nb): (usize, usize),
+        np: usize,
+        sums: &mut [[i32; 4]; Q8_PIXELS],
+    ) {
         #[cfg(target_arch = "arm")]
         if let Some(wide) = &self.wide {
             return dot_block_wide(self.cols, wide, (co, nb), sums);
         }
         let rl = self.s.row_len();
         #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
-        if self.unsigned {
+        if U {
             let rp = rl.next_multiple_of(U8_CHUNK);
             return dot_block_u8(
                 bytes(self.cols),
@@ -356,10 +361,16 @@ impl Blocks<'_, '_> {
     /// to int16, or as int8 for the unsigned block (x86-64, aarch64).
     #[cfg(not(target_arch = "arm"))]
     #[inline(always)]
-    fn gather(&mut self, shape: &ConvShape, inputs: &[Part<'_, i8>], at: (usize, usize), j: usize) {
+    fn gather<const U: bool>(
+        &mut self,
+        shape: &ConvShape,
+        inputs: &[Part<'_, i8>],
+        at: (usize, usize),
+        j: usize,
+    ) {
         let rl = self.s.row_len();
         #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
-        if self.unsigned {
+        if U {
             let rp = rl.next_multiple_of(U8_CHUNK);
             let c = &mut as_i8(self.cols)[j * rp..j * rp + rl];
             return shape.gather(inputs, at.0, at.1, c, 0i8, super::copy_i8);
@@ -373,6 +384,27 @@ impl Blocks<'_, '_> {
     /// the next columns for the next pixels.
     #[inline(always)]
     fn row(
+        &mut self,
+        shape: &ConvShape,
+        inputs: &[Part<'_, i8>],
+        at: (usize, usize),
+        oy: usize,
+        x0: usize,
+        x1: usize,
+    ) {
+        #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+        if self.unsigned {
+            return self.row_of::<true>(shape, inputs, at, oy, x0, x1);
+        }
+        self.row_of::<false>(shape, inputs, at, oy, x0, x1)
+    }
+
+    /// [`Blocks::row`] with the column form a constant: `U` for the unsigned int8
+    /// columns ([`Blocks::unsigned`], x86-64 AVX2), else int16. Each form's
+    /// loops compile on their own, without a test of the form per pixel and per
+    /// block (about 2 % of a tiny q8 inference on x86-64; Arm has one form).
+    #[inline(always)]
+    fn row_of<const U: bool>(
         &mut self,
         shape: &ConvShape,
         inputs: &[Part<'_, i8>],
@@ -397,7 +429,7 @@ impl Blocks<'_, '_> {
             let whole = false;
             for j in (0..np).filter(|_| !whole) {
                 #[cfg(not(target_arch = "arm"))]
-                self.gather(shape, inputs, (at.0, gx + j), j);
+                self.gather::<U>(shape, inputs, (at.0, gx + j), j);
                 // Interleaved slots (see `gather_slot`); when `np < 4` the
                 // unused slots keep stale values whose sums are not stored.
                 #[cfg(target_arch = "arm")]
@@ -406,7 +438,7 @@ impl Blocks<'_, '_> {
             let mut co = 0;
             while co < s.cout {
                 let nb = (s.cout - co).min(4);
-                self.dot((co, nb), np, &mut sums);
+                self.dot::<U>((co, nb), np, &mut sums);
                 let base = (oy * s.out_w() + ox) * s.cout + co;
                 let sums = &sums[..np];
                 self.out
