@@ -195,7 +195,8 @@ pub fn make(
     Ok(files)
 }
 
-fn median(mut v: Vec<f64>) -> f64 {
+/// The median of `v` (not empty).
+pub(crate) fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(|a, b| a.total_cmp(b));
     v[v.len() / 2]
 }
@@ -218,8 +219,15 @@ pub fn agreement(a: &[f32], b: &[f32]) -> (f64, f64) {
     (s / n.max(1) as f64, good as f64 / n.max(1) as f64)
 }
 
-/// `corrdepth bench`: times the reference and the core in f32 / f16 / q8.
-pub fn bench(w: &Weights, scene: &Path, runs: usize, calib_scenes: usize) -> Result<()> {
+/// `corrdepth bench`: times the reference and the core in f32 / f16 / q8; with
+/// `layers`, then the q8 core's time per tap ([`crate::profile`]).
+pub fn bench(
+    w: &Weights,
+    scene: &Path,
+    runs: usize,
+    calib_scenes: usize,
+    layers: bool,
+) -> Result<()> {
     let (imgs, k, poses) = scene_input(w, scene)?;
     let threads = std::env::var("RAYON_NUM_THREADS").unwrap_or_else(|_| "all".into());
     println!(
@@ -288,8 +296,35 @@ pub fn bench(w: &Weights, scene: &Path, runs: usize, calib_scenes: usize) -> Res
             Engine::arena_len(&w.spec, p),
             bytes.len()
         );
+        if layers && p == Precision::Q8 {
+            let (rows, total) = crate::profile::layer_times(&mut net, &input, runs)?;
+            print_layer_times(&rows, total);
+        }
     }
     Ok(())
+}
+
+/// The per-tap table of `corrdepth bench --layers`, in inference order.
+fn print_layer_times(rows: &[crate::profile::LayerTime], total: f64) {
+    println!("\ncore q8 per tap (median of the runs; a tap's time runs from the tap before it):");
+    println!("{:<22} {:>6} {:>9} {:>7}", "tap", "calls", "ms", "share");
+    for r in rows {
+        println!(
+            "{:<22} {:>6} {:>9.3} {:>6.1}%",
+            r.name,
+            r.calls,
+            r.ms,
+            100.0 * r.ms / total
+        );
+    }
+    let sum: f64 = rows.iter().map(|r| r.ms).sum();
+    println!(
+        "{:<22} {:>6} {:>9.3} {:>6.1}%  (whole inference, timed around it: {total:.3} ms)",
+        "sum of taps",
+        "",
+        sum,
+        100.0 * sum / total
+    );
 }
 
 /// Loads a golden `.npy` as `(rows, cols, values)`.

@@ -28,6 +28,7 @@ pub mod metrics;
 pub mod parallax;
 pub mod pipeline;
 pub mod plane_sweep;
+pub mod profile;
 pub mod reference;
 pub mod report;
 pub mod rng;

@@ -169,3 +169,59 @@ fn core_f16_and_q8_against_the_reference() {
         }
     }
 }
+
+/// `corrdepth bench --layers` (`corrdepth_host::profile`): one row per tap name in
+/// inference order, with the calls an independent counter sees and the spec
+/// implies (per image, per flow step and view, per depth step), and tap times
+/// that are disjoint parts of the inference (their sum within the time around it).
+#[test]
+fn layer_profile_accounts_for_every_tap() {
+    use corrdepth_core::{Tap, Taps};
+    use corrdepth_host::profile::layer_times;
+    use std::collections::BTreeMap;
+    struct Count(Vec<(&'static str, usize)>);
+    impl Taps for Count {
+        fn tap(&mut self, t: &Tap<'_>) {
+            match self.0.iter_mut().find(|(n, _)| *n == t.name) {
+                Some((_, c)) => *c += 1,
+                None => self.0.push((t.name, 1)),
+            }
+        }
+        fn wants(&self) -> bool {
+            false
+        }
+    }
+    let w = weights();
+    let file = std::fs::read(
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../fixtures/weights/tiny-q8.cdw"),
+    )
+    .unwrap();
+    let mut net = CoreNet::new(&file).unwrap();
+    let (imgs, k, poses) = tuple(0);
+    let input = CoreInput {
+        images: imgs.iter().map(|v| v.as_slice()).collect(),
+        k,
+        poses,
+    };
+    let (rows, total) = layer_times(&mut net, &input, 3).unwrap();
+    let mut count = Count(Vec::new());
+    net.run(&input, &mut count).unwrap();
+    let profiled: Vec<(&str, usize)> = rows.iter().map(|r| (r.name, r.calls)).collect();
+    assert_eq!(profiled, count.0);
+    let calls: BTreeMap<&str, usize> = profiled.into_iter().collect();
+    let (views, flow, depth) = (
+        w.spec.views as usize,
+        w.spec.flow_iters as usize,
+        w.spec.depth_iters as usize,
+    );
+    assert_eq!(calls["fnet.stem"], views + 1);
+    assert_eq!(calls["cnet.stem"], 1);
+    assert_eq!(calls["flow.gru.convq1"], flow * views);
+    assert_eq!(calls["depth.gru.convq1"], depth);
+    assert_eq!(calls["up.s3.out"], 1);
+    let sum: f64 = rows.iter().map(|r| r.ms).sum();
+    assert!(rows.iter().all(|r| r.ms >= 0.0));
+    // Each run's taps split its inference, so each run's sum is at most its total;
+    // the medians per tap need not come from one run, hence the margin.
+    assert!(sum <= 1.5 * total, "taps {sum} ms, inference {total} ms");
+}

@@ -17,6 +17,9 @@ pub struct BenchArgs {
     /// Calibration scenes for the q8 export.
     #[arg(long, default_value_t = corrdepth_host::export::CALIB_SCENES)]
     calib_scenes: usize,
+    /// Also print the q8 core's time per tap (layer), in inference order.
+    #[arg(long)]
+    layers: bool,
 }
 
 pub fn run(args: &BenchArgs) -> Result<()> {
@@ -24,7 +27,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
     anyhow::ensure!(args.runs >= 1, "--runs must be at least 1");
     anyhow::ensure!(args.calib_scenes >= 1, "--calib-scenes must be at least 1");
     let scene = given_or_project(&args.scene, "fixtures/scenes/scene_000042");
-    corrdepth_host::golden::bench(&weights, &scene, args.runs, args.calib_scenes)?;
+    corrdepth_host::golden::bench(&weights, &scene, args.runs, args.calib_scenes, args.layers)?;
     warn_untrained(&weights);
     Ok(())
 }
