@@ -9,7 +9,9 @@
 //! the left or right border go tap by tap. Integer sums are exact, so the results
 //! equal the scalar kernel's bit for bit.
 
-use super::q8::{dot_i8_scalar, QOut};
+#[cfg(not(all(target_arch = "x86_64", target_feature = "avx2")))]
+use super::q8::dot_i8_scalar;
+use super::q8::QOut;
 use super::{ConvShape, Part};
 use crate::nn::quant::Requant;
 
@@ -143,8 +145,16 @@ fn dot(a: &[i8], b: &[i8]) -> i32 {
     acc.wrapping_add(dot_i8_scalar(ra, rb))
 }
 
+/// `sum a[i] b[i]` over int8: 16 values per step with a masked last chunk
+/// (x86-64 AVX2).
+#[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+#[inline(always)]
+fn dot(a: &[i8], b: &[i8]) -> i32 {
+    super::x86::dot_i8(a, b)
+}
+
 /// `sum a[i] b[i]` over int8 (the compiler vectorises it where it can).
-#[cfg(not(corrdepth_dsp))]
+#[cfg(not(any(corrdepth_dsp, all(target_arch = "x86_64", target_feature = "avx2"))))]
 #[inline(always)]
 fn dot(a: &[i8], b: &[i8]) -> i32 {
     dot_i8_scalar(a, b)

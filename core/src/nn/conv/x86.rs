@@ -257,6 +257,44 @@ fn tail32(w: &[i8], off: usize) -> core::arch::x86_64::__m256i {
     }
 }
 
+/// Lane masks: `KEEP_LAST[k..k + 16]` keeps the last `k` of 16 bytes.
+#[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+static KEEP_LAST: [i8; 32] = [
+    0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, -1, -1, -1, -1, -1, -1, -1, -1, -1, -1, -1, -1,
+    -1, -1, -1, -1,
+];
+
+/// `sum a[i] b[i]` over the shorter of two int8 slices, exact (wrapping int32, as
+/// [`super::dot_i8_scalar`]): 16 values per `pmaddwd` step, and a last partial
+/// chunk as the last 16 values of both with the ones already counted masked to
+/// zero in `b` (no scalar tail). The direct kernel's kernel rows (24 values for
+/// the 8-channel heads).
+#[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+#[inline(always)]
+pub(super) fn dot_i8(a: &[i8], b: &[i8]) -> i32 {
+    use wide::{i16x16, i32x8, i8x16};
+    let n = a.len().min(b.len());
+    if n < 16 {
+        return super::dot_i8_scalar(a, b);
+    }
+    let (a, b) = (&a[..n], &b[..n]);
+    let ld =
+        |s: &[i8], at: usize| -> i8x16 { i8x16::new(s[at..at + 16].try_into().unwrap_or([0; 16])) };
+    let mac = |x: i8x16, y: i8x16| i16x16::from_i8x16(x).dot(i16x16::from_i8x16(y));
+    let mut acc = i32x8::ZERO;
+    let mut i = 0;
+    while i + 16 <= n {
+        acc += mac(ld(a, i), ld(b, i));
+        i += 16;
+    }
+    if i < n {
+        let k = n - i;
+        let keep = i8x16::new(KEEP_LAST[k..k + 16].try_into().unwrap_or([0; 16]));
+        acc += mac(ld(a, n - 16), ld(b, n - 16) & keep);
+    }
+    acc.reduce_add()
+}
+
 /// The eight horizontal sums of two pixels' four channel accumulators,
 /// `[pixel][channel]`: on AVX2 a `vphaddd` tree and one cross-lane add (10
 /// instructions instead of eight separate reductions, about 50). Integer
@@ -299,7 +337,36 @@ fn sums8(a: [wide::i32x8; 4], b: [wide::i32x8; 4]) -> [[i32; 4]; PIXELS] {
 
 #[cfg(test)]
 mod tests {
-    use super::{chunk16, tail16};
+    use super::{chunk16, dot_i8, tail16};
+
+    /// The masked tail: every length up to 70 against the scalar sum, with
+    /// extreme values (the int16 pair sums at their widest).
+    #[test]
+    fn dot_i8_is_the_scalar_sum() {
+        let a: [i8; 70] = core::array::from_fn(|i| {
+            if i % 3 == 0 {
+                -128
+            } else {
+                (i as i8 * 53) ^ 77
+            }
+        });
+        let b: [i8; 70] = core::array::from_fn(|i| {
+            if i % 2 == 0 {
+                -128
+            } else {
+                (i as i8 * 29) ^ -3
+            }
+        });
+        for n in 0..=a.len() {
+            let want: i32 = a[..n]
+                .iter()
+                .zip(&b[..n])
+                .map(|(&x, &y)| x as i32 * y as i32)
+                .sum();
+            assert_eq!(dot_i8(&a[..n], &b[..n]), want, "n {n}");
+            assert_eq!(dot_i8(&a[..n], &b), want, "n {n}, longer b");
+        }
+    }
 
     /// The shuffled tail is the zero-padded copy, for every offset of every
     /// length up to 40 (in, at and past the end).
