@@ -127,11 +127,12 @@ proptest! {
     /// two and three tiles of 8 columns (and a partial last tile), and past 64
     /// channels the part-by-part gather. With `wide`, the scratch has room for the
     /// weights widened once (`conv_q8_wide_len`; the 32-bit Arm kernel's other
-    /// dot product).
+    /// dot product) and, for 5-16 output channels, for the x86-64 channel-lane
+    /// kernel's rearranged weights (which also needs `high`).
     #[test]
     fn q8_conv_simd_is_bit_exact(k in 0usize..5, stride in 1usize..3, h in 1usize..9, w in 1usize..20,
-                                 cin in 1usize..90, cout in 1usize..11, np in 1usize..4, seed: u64, relu: bool,
-                                 wide: bool, unsigned: bool) {
+                                 cin in 1usize..90, cout in 1usize..17, np in 1usize..4, seed: u64, relu: bool,
+                                 wide: bool, unsigned: bool, high: bool) {
         let s = shape(k, stride, h, w, cin, cout);
         prop_assume!(h + 2 * (s.kh / 2) >= s.kh && w + 2 * (s.kw / 2) >= s.kw);
         let mut r = lcg(seed);
@@ -143,11 +144,12 @@ proptest! {
         let data: Vec<Vec<i8>> = sizes.iter().map(|&c| (0..h * w * c).map(|_| x(q())).collect()).collect();
         let wt: Vec<i8> = (0..s.weight_len()).map(|i| if unsigned && i % 5 == 0 { -128 } else { q() }).collect();
         let b: Vec<i32> = (0..cout).map(|i| (i as i32 - 3) * 1000).collect();
-        // Channel 1's factor needs a shift below 33: the rescale's 64-bit branch
-        // (the others take the 32-bit `HighWord` form).
-        let factor = |i: usize| if i == 1 { 0.3 } else { 1.0 / (50.0 + 37.0 * i as f64) };
+        // Unless `high`, channel 1's factor needs a shift below 33: the rescale's
+        // 64-bit branch (the others take the 32-bit `HighWord` form, and with
+        // `high` all do: the x86-64 channel-lane kernel takes only those).
+        let factor = |i: usize| if i == 1 && !high { 0.3 } else { 1.0 / (50.0 + 37.0 * i as f64) };
         let rq: Vec<Requant> = (0..cout).map(|i| Requant::from_scale(factor(i)).unwrap()).collect();
-        prop_assert_eq!(rq.iter().filter(|r| r.high_word().is_none()).count(), usize::from(cout > 1));
+        prop_assert_eq!(rq.iter().filter(|r| r.high_word().is_none()).count(), usize::from(cout > 1 && !high));
         let sc: Vec<f32> = (0..cout).map(|i| 0.01 * (i + 1) as f32).collect();
         let parts: Vec<Part<i8>> = data.iter().zip(&sizes).map(|(d, &c)| Part { data: d, c }).collect();
         let n = s.out_h() * s.out_w() * cout;

@@ -35,6 +35,11 @@
 //! - this module: the shapes, the scratch sizes, the input gathering;
 //! - `direct`: the q8 kernel for one or two output channels (the heads' last
 //!   layers), dot products straight from the input rows, no gather;
+//! - `lanes` (x86-64 AVX2): the q8 kernel for 5 to 16 output channels whose
+//!   rescales have the 32-bit form, where the scratch has room for the weights
+//!   rearranged by tap pairs: each SIMD lane accumulates one output channel (a
+//!   column's tap pair broadcast against eight channels' pairs), no horizontal
+//!   sums, the rescale in the same registers;
 //! - `band`: a multi-part q8 input packed into one part, a kernel's height of
 //!   rows by a tile of columns at a time, so that the gather copies contiguous runs;
 //! - [`float`]: the float kernels (scalar reference and `wide::f32x8`);
@@ -54,6 +59,8 @@ mod band;
 mod cortex_m;
 mod direct;
 pub mod float;
+#[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+mod lanes;
 pub mod q8;
 #[cfg(not(any(target_arch = "arm", target_arch = "aarch64")))]
 mod x86;

@@ -206,6 +206,12 @@ pub fn conv_q8(
         Kernel::Simd | Kernel::SimdDot(_) if super::direct::applies(s, parts) => {
             super::direct::conv_q8_direct(s, &parts[0], weights, bias, requant, &mut out, scratch)
         }
+        #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+        Kernel::Simd | Kernel::SimdDot(_)
+            if super::lanes::applies(s, parts, requant, &out, scratch.len()) =>
+        {
+            super::lanes::conv_q8_lanes(s, parts, weights, bias, requant, &mut out, scratch)
+        }
         Kernel::Simd | Kernel::SimdDot(_) => {
             let dot = kernel.dot_product();
             conv_q8_simd(s, parts, weights, bias, requant, &mut out, scratch, dot)?
@@ -458,7 +464,7 @@ fn bytes(v: &[i16]) -> &[i8] {
 }
 
 /// The int16 scratch as int8 values (twice as many).
-fn as_i8(v: &mut [i16]) -> &mut [i8] {
+pub(super) fn as_i8(v: &mut [i16]) -> &mut [i8] {
     // SAFETY: i8 has no alignment requirement, `2 len` i8 cover exactly the same
     // bytes, any bits are valid for both, and the borrow is exclusive.
     unsafe { core::slice::from_raw_parts_mut(v.as_mut_ptr().cast::<i8>(), 2 * v.len()) }

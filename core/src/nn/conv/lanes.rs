@@ -1,0 +1,281 @@
+//! The q8 channel-lane kernel (x86-64 AVX2) for one-part inputs with a few output
+//! channels (the encoders' and the upsampling's small layers): every SIMD lane
+//! accumulates one output channel of one pixel, so a pixel's sums come out in
+//! output order with no horizontal reductions, and are rescaled in the registers
+//! that hold them.
+//!
+//! The weights are rearranged once per convolution into tap pairs by eight
+//! channels ([`pack`]); each gathered int16 column's tap pair is broadcast to the
+//! eight lanes (`vpbroadcastd`) and multiplied by eight channels' pairs
+//! (`vpmaddwd`). Integer sums are exact, so the results are the scalar kernel's
+//! bits. A function of its own, so that its loops do not share the register
+//! allocation of the four-channel block driver.
+
+use super::band::{self, Band};
+use super::q8::QOut;
+use super::{padded, widen_i8, ConvShape, Part, PIXELS};
+use crate::nn::quant::Requant;
+use core::arch::x86_64::{
+    __m128i, __m256i, _mm256_add_epi32, _mm256_blend_epi32, _mm256_cvtepi8_epi16,
+    _mm256_loadu_si256, _mm256_madd_epi16, _mm256_max_epi32, _mm256_min_epi32, _mm256_mul_epi32,
+    _mm256_packs_epi16, _mm256_packs_epi32, _mm256_set1_epi32, _mm256_setzero_si256,
+    _mm256_srav_epi32, _mm256_srli_epi64,
+};
+
+/// Output channels the kernel takes: at least 5 (below, most of the eight lanes
+/// would multiply zeros), at most two registers of eight.
+const CHANNELS: core::ops::RangeInclusive<usize> = 5..=16;
+
+/// int16 scratch the kernel needs for `s` with `parts` input parts: [`PIXELS`]
+/// zero-padded columns, the row band of a multi-part input (rounded up to an even
+/// length), and the rearranged weights (int8, `padded(row_len) / 2` tap pairs by
+/// `ceil(cout / 8)` registers of 16 bytes).
+const fn scratch_len(s: &ConvShape, parts: usize) -> usize {
+    let rp = padded(s.row_len());
+    let band = if parts > 1 {
+        band::len(s).div_ceil(2).next_multiple_of(2)
+    } else {
+        0
+    };
+    PIXELS * rp + band + (weights_len(rp, s.cout)).div_ceil(2)
+}
+
+/// int8 values of the rearranged weights ([`pack`]).
+const fn weights_len(rp: usize, cout: usize) -> usize {
+    rp / 2 * cout.div_ceil(8) * 16
+}
+
+/// True when [`conv_q8_lanes`] runs this convolution: 5-16 output channels, one
+/// input part or several that go through the row band, int8 or int16 outputs
+/// whose rescales all have the 32-bit form, and room in `scratch` for the
+/// columns, the band and the rearranged weights.
+pub(super) fn applies(
+    s: &ConvShape,
+    parts: &[Part<'_, i8>],
+    rq: &[Requant],
+    out: &QOut<'_>,
+    scratch: usize,
+) -> bool {
+    (parts.len() == 1 || band::len(s) > 0)
+        && CHANNELS.contains(&s.cout)
+        && !matches!(out, QOut::F32 { .. })
+        && rq.iter().all(|r| r.high_word().is_some())
+        && scratch >= scratch_len(s, parts.len())
+}
+
+/// Eight output channels' biases and rescale terms in lane order (lanes past the
+/// layer's channels hold zeros and are not stored).
+struct Rescale {
+    bias: [i32; 8],
+    m: [i32; 8],
+    round: [i32; 8],
+    shift: [i32; 8],
+}
+
+impl Rescale {
+    /// Channels `8 g .. 8 g + 8` (those that exist) of `bias` and `rq`.
+    fn new(bias: &[i32], rq: &[Requant], g: usize) -> Rescale {
+        let mut r = Rescale {
+            bias: [0; 8],
+            m: [0; 8],
+            round: [0; 8],
+            shift: [0; 8],
+        };
+        for l in 0..8 {
+            let c = 8 * g + l;
+            if let (Some(&b), Some(h)) = (bias.get(c), rq.get(c).and_then(|q| q.high_word())) {
+                let (m, round, shift) = h.terms();
+                (r.bias[l], r.m[l], r.round[l], r.shift[l]) = (b, m, round, shift as i32);
+            }
+        }
+        r
+    }
+
+    /// The eight sums plus the biases, rescaled ([`crate::nn::quant::HighWord`]:
+    /// the high word of the product, rounded, shifted) and saturated to
+    /// `[lo, hi]`, lane by lane the scalar form's integers.
+    #[inline(always)]
+    fn apply(&self, sums: __m256i, lo: i32, hi: i32) -> __m256i {
+        // SAFETY: AVX2 is enabled for this build (the module's cfg); the
+        // unaligned loads read eight i32 from eight-element arrays.
+        unsafe {
+            let ld = |v: &[i32; 8]| _mm256_loadu_si256(v.as_ptr().cast());
+            let x = _mm256_add_epi32(sums, ld(&self.bias));
+            let m = ld(&self.m);
+            let even = _mm256_mul_epi32(x, m);
+            let odd = _mm256_mul_epi32(_mm256_srli_epi64(x, 32), _mm256_srli_epi64(m, 32));
+            let h = _mm256_blend_epi32(_mm256_srli_epi64(even, 32), odd, 0b1010_1010);
+            let y = _mm256_srav_epi32(_mm256_add_epi32(h, ld(&self.round)), ld(&self.shift));
+            _mm256_min_epi32(
+                _mm256_max_epi32(y, _mm256_set1_epi32(lo)),
+                _mm256_set1_epi32(hi),
+            )
+        }
+    }
+}
+
+/// The rows of `w` (`cout` rows of `rl` values) for [`dot`]: for tap pair `q` and
+/// register `r`, the 16 bytes at `(q * regs + r) * 16` hold channel `8 r + l`'s
+/// taps `2 q`, `2 q + 1` in bytes `2 l`, `2 l + 1`; zero past the channels and
+/// the taps.
+fn pack(w: &[i8], (rl, cout): (usize, usize), dst: &mut [i8]) {
+    let regs = cout.div_ceil(8);
+    for (i, v) in dst.iter_mut().enumerate() {
+        let (q, r, lane, half) = (i / (16 * regs), i / 16 % regs, i % 16 / 2, i % 2);
+        let (c, t) = (8 * r + lane, 2 * q + half);
+        *v = match c < cout && t < rl {
+            true => w.get(c * rl + t).copied().unwrap_or(0),
+            false => 0,
+        };
+    }
+}
+
+/// The sums of all `8 REGS` channels of the two columns at `cols[..rp]` and
+/// `cols[rp..2 rp]` against the packed weights `lw`.
+#[inline(always)]
+fn dot<const REGS: usize>(cols: &[i16], rp: usize, lw: &[i8]) -> [[__m256i; REGS]; 2] {
+    // SAFETY: AVX2 (the module's cfg).
+    let zero = unsafe { _mm256_setzero_si256() };
+    let (mut a, mut b) = ([zero; REGS], [zero; REGS]);
+    let pair = |c: &[i16]| (c[0] as u16 as u32 | (c[1] as u16 as u32) << 16) as i32;
+    let (c0, c1) = (
+        cols.get(..rp).unwrap_or(&[]),
+        cols.get(rp..2 * rp).unwrap_or(&[]),
+    );
+    let x = c0.chunks_exact(2).zip(c1.chunks_exact(2));
+    for ((p0, p1), wq) in x.zip(lw.chunks_exact(16 * REGS)) {
+        // SAFETY: AVX2 (above); `[i8; 16]` and `__m128i` are both 16 plain bytes.
+        unsafe {
+            let (x0, x1) = (_mm256_set1_epi32(pair(p0)), _mm256_set1_epi32(pair(p1)));
+            for r in 0..REGS {
+                let v: [i8; 16] = wq[16 * r..16 * r + 16].try_into().unwrap_or([0; 16]);
+                let v = _mm256_cvtepi8_epi16(core::mem::transmute::<[i8; 16], __m128i>(v));
+                a[r] = _mm256_add_epi32(a[r], _mm256_madd_epi16(x0, v));
+                b[r] = _mm256_add_epi32(b[r], _mm256_madd_epi16(x1, v));
+            }
+        }
+    }
+    [a, b]
+}
+
+/// The convolution (arguments checked by [`super::conv_q8`], and [`applies`]).
+pub(super) fn conv_q8_lanes(
+    s: &ConvShape,
+    parts: &[Part<'_, i8>],
+    weights: &[i8],
+    bias: &[i32],
+    requant: &[Requant],
+    out: &mut QOut<'_>,
+    scratch: &mut [i16],
+) {
+    let rl = s.row_len();
+    let rp = padded(rl);
+    let (cols, rest) = scratch.split_at_mut((PIXELS * rp).min(scratch.len()));
+    cols.fill(0);
+    let band_len = match parts.len() > 1 {
+        true => band::len(s).div_ceil(2).next_multiple_of(2).min(rest.len()),
+        false => 0,
+    };
+    let (band, rest) = rest.split_at_mut(band_len);
+    let lw = super::q8::as_i8(rest);
+    let n = weights_len(rp, s.cout).min(lw.len());
+    let lw = &mut lw[..n];
+    pack(weights, (rl, s.cout), lw);
+    let band = Band::new(s, super::q8::as_i8(band)).filter(|_| parts.len() > 1);
+    let lanes = Lanes {
+        s,
+        lw,
+        rescale: [
+            Rescale::new(bias, requant, 0),
+            Rescale::new(bias, requant, 1),
+        ],
+        out,
+        cols,
+    };
+    match s.cout <= 8 {
+        true => lanes.run::<1>(parts, band),
+        false => lanes.run::<2>(parts, band),
+    }
+}
+
+/// One convolution's fixed arguments, its rearranged weights and columns.
+struct Lanes<'a, 'o> {
+    s: &'a ConvShape,
+    lw: &'a [i8],
+    rescale: [Rescale; 2],
+    out: &'a mut QOut<'o>,
+    cols: &'a mut [i16],
+}
+
+impl Lanes<'_, '_> {
+    /// Every output pixel ([`band::each_row`]), `8 REGS` channels.
+    #[inline(never)]
+    fn run<const REGS: usize>(mut self, parts: &[Part<'_, i8>], band: Option<Band<'_>>) {
+        band::each_row(self.s, parts, band, |shape, inputs, at, oy, x0, x1| {
+            self.row::<REGS>(shape, inputs, at, oy, x0, x1)
+        });
+    }
+
+    /// Output pixels `(oy, x0 .. x1)`, two at a time: gathered from `inputs` of
+    /// `shape` at its pixel `at` and the next columns, dotted, rescaled, stored.
+    #[inline(always)]
+    fn row<const REGS: usize>(
+        &mut self,
+        shape: &ConvShape,
+        inputs: &[Part<'_, i8>],
+        at: (usize, usize),
+        oy: usize,
+        x0: usize,
+        x1: usize,
+    ) {
+        let s = self.s;
+        let (rl, rp) = (s.row_len(), padded(s.row_len()));
+        let mut ox = x0;
+        while ox < x1 {
+            let np = (x1 - ox).min(PIXELS);
+            for j in 0..np {
+                let c = &mut self.cols[j * rp..j * rp + rl];
+                shape.gather(inputs, at.0, at.1 + ox - x0 + j, c, 0i16, widen_i8);
+            }
+            let sums = dot::<REGS>(self.cols, rp, self.lw);
+            for (j, pixel) in sums.iter().enumerate().take(np) {
+                let first = (oy * s.out_w() + ox + j) * s.cout;
+                for (g, (&acc, rs)) in pixel.iter().zip(&self.rescale).enumerate() {
+                    store(self.out, rs, acc, first + 8 * g, (s.cout - 8 * g).min(8));
+                }
+            }
+            ox += np;
+        }
+    }
+}
+
+/// `n <= 8` rescaled outputs from `at` on.
+#[inline(always)]
+fn store(out: &mut QOut<'_>, rs: &Rescale, acc: __m256i, at: usize, n: usize) {
+    match out {
+        QOut::I8 { out, relu } => {
+            let y = rs.apply(acc, if *relu { 0 } else { -127 }, 127);
+            // SAFETY: AVX2 (the module's cfg); the values are in [-127, 127],
+            // which the saturating packs keep; bytes 0..4 and 16..20 hold lanes
+            // 0..4 and 4..8.
+            let b: [i8; 32] = unsafe {
+                let p = _mm256_packs_epi32(y, y);
+                core::mem::transmute(_mm256_packs_epi16(p, p))
+            };
+            let v = [b[0], b[1], b[2], b[3], b[16], b[17], b[18], b[19]];
+            if let (Some(o), Some(v)) = (out.get_mut(at..at + n), v.get(..n)) {
+                o.copy_from_slice(v);
+            }
+        }
+        QOut::I16 { out } => {
+            let y = rs.apply(acc, -32767, 32767);
+            // SAFETY: as above; int16 lanes 0..4 and 8..12 hold lanes 0..4 and 4..8.
+            let b: [i16; 16] = unsafe { core::mem::transmute(_mm256_packs_epi32(y, y)) };
+            let v = [b[0], b[1], b[2], b[3], b[8], b[9], b[10], b[11]];
+            if let (Some(o), Some(v)) = (out.get_mut(at..at + n), v.get(..n)) {
+                o.copy_from_slice(v);
+            }
+        }
+        QOut::F32 { .. } => {}
+    }
+}
