@@ -13,18 +13,18 @@
 
 use super::band::{self, Band};
 use super::q8::QOut;
-use super::{padded, widen_i8, ConvShape, Part, PIXELS};
+use super::{copy_i8, padded, widen_i8, ConvShape, Part, PIXELS};
 use crate::nn::quant::Requant;
 use core::arch::x86_64::{
     __m128i, __m256i, _mm256_add_epi32, _mm256_blend_epi32, _mm256_cvtepi8_epi16,
-    _mm256_loadu_si256, _mm256_madd_epi16, _mm256_max_epi32, _mm256_min_epi32, _mm256_mul_epi32,
-    _mm256_packs_epi16, _mm256_packs_epi32, _mm256_set1_epi32, _mm256_setzero_si256,
-    _mm256_srav_epi32, _mm256_srli_epi64,
+    _mm256_loadu_si256, _mm256_madd_epi16, _mm256_maddubs_epi16, _mm256_max_epi32,
+    _mm256_min_epi32, _mm256_mul_epi32, _mm256_packs_epi16, _mm256_packs_epi32, _mm256_set1_epi16,
+    _mm256_set1_epi32, _mm256_setzero_si256, _mm256_srav_epi32, _mm256_srli_epi64,
 };
 
 /// Output channels the kernel takes: at least 5 (below, most of the eight lanes
-/// would multiply zeros), at most two registers of eight.
-const CHANNELS: core::ops::RangeInclusive<usize> = 5..=16;
+/// would multiply zeros), at most three registers of eight.
+const CHANNELS: core::ops::RangeInclusive<usize> = 5..=24;
 
 /// int16 scratch the kernel needs for `s` with `parts` input parts: [`PIXELS`]
 /// zero-padded columns, the row band of a multi-part input (rounded up to an even
@@ -45,7 +45,7 @@ const fn weights_len(rp: usize, cout: usize) -> usize {
     rp / 2 * cout.div_ceil(8) * 16
 }
 
-/// True when [`conv_q8_lanes`] runs this convolution: 5-16 output channels, one
+/// True when [`conv_q8_lanes`] runs this convolution: 5-24 output channels, one
 /// input part or several that go through the row band, int8 or int16 outputs
 /// whose rescales all have the 32-bit form, and room in `scratch` for the
 /// columns, the band and the rearranged weights.
@@ -114,15 +114,21 @@ impl Rescale {
     }
 }
 
-/// The rows of `w` (`cout` rows of `rl` values) for [`dot`]: for tap pair `q` and
-/// register `r`, the 16 bytes at `(q * regs + r) * 16` hold channel `8 r + l`'s
-/// taps `2 q`, `2 q + 1` in bytes `2 l`, `2 l + 1`; zero past the channels and
-/// the taps.
-fn pack(w: &[i8], (rl, cout): (usize, usize), dst: &mut [i8]) {
+/// The rows of `w` (`cout` rows of `rl` values) for [`dot`]: for tap group `q`
+/// (`TAPS` taps: 2 for int16 columns, 4 for unsigned int8 ones) and register
+/// `r`, the `8 TAPS` bytes at `(q * regs + r) * 8 TAPS` hold channel `8 r + l`'s
+/// taps `TAPS q ..` in bytes `TAPS l ..`; zero past the channels and the taps.
+fn pack<const TAPS: usize>(w: &[i8], (rl, cout): (usize, usize), dst: &mut [i8]) {
     let regs = cout.div_ceil(8);
+    let width = 8 * TAPS;
     for (i, v) in dst.iter_mut().enumerate() {
-        let (q, r, lane, half) = (i / (16 * regs), i / 16 % regs, i % 16 / 2, i % 2);
-        let (c, t) = (8 * r + lane, 2 * q + half);
+        let (q, r, lane, tap) = (
+            i / (width * regs),
+            i / width % regs,
+            i % width / TAPS,
+            i % TAPS,
+        );
+        let (c, t) = (8 * r + lane, TAPS * q + tap);
         *v = match c < cout && t < rl {
             true => w.get(c * rl + t).copied().unwrap_or(0),
             false => 0,
@@ -130,13 +136,46 @@ fn pack(w: &[i8], (rl, cout): (usize, usize), dst: &mut [i8]) {
     }
 }
 
-/// The sums of all `8 REGS` channels of the two columns at `cols[..rp]` and
-/// `cols[rp..2 rp]` against the packed weights `lw`.
+/// The sums of all `8 REGS` channels of the two columns of `rp` values at
+/// `cols[..rp]` and `cols[rp..2 rp]`, int16 taps in pairs (`U` false: each pair
+/// broadcast, `vpmaddwd` against eight channels' pairs widened from the packed
+/// int8) or unsigned int8 taps in quads (`U`: `cols` read as bytes, each quad
+/// broadcast, `vpmaddubsw` against eight channels' quads, then `vpmaddwd` by
+/// ones; exact, since no int16 pair sum of inputs in `0..=127` reaches 2^15).
 #[inline(always)]
-fn dot<const REGS: usize>(cols: &[i16], rp: usize, lw: &[i8]) -> [[__m256i; REGS]; 2] {
+fn dot<const REGS: usize, const U: bool>(
+    cols: &[i16],
+    rp: usize,
+    lw: &[i8],
+) -> [[__m256i; REGS]; 2] {
     // SAFETY: AVX2 (the module's cfg).
     let zero = unsafe { _mm256_setzero_si256() };
     let (mut a, mut b) = ([zero; REGS], [zero; REGS]);
+    if U {
+        let bytes = super::q8::bytes(cols);
+        let quad = |c: &[i8]| i32::from_le_bytes([c[0] as u8, c[1] as u8, c[2] as u8, c[3] as u8]);
+        let (c0, c1) = (
+            bytes.get(..rp).unwrap_or(&[]),
+            bytes.get(rp..2 * rp).unwrap_or(&[]),
+        );
+        let x = c0.chunks_exact(4).zip(c1.chunks_exact(4));
+        // SAFETY: AVX2 (above).
+        let ones = unsafe { _mm256_set1_epi16(1) };
+        for ((p0, p1), wq) in x.zip(lw.chunks_exact(32 * REGS)) {
+            // SAFETY: AVX2 (above); each load reads the 32 bytes of
+            // `wq[32 r..32 r + 32]` (a slice of exactly that length).
+            unsafe {
+                let (x0, x1) = (_mm256_set1_epi32(quad(p0)), _mm256_set1_epi32(quad(p1)));
+                for r in 0..REGS {
+                    let v = _mm256_loadu_si256(wq[32 * r..32 * r + 32].as_ptr().cast());
+                    let (s0, s1) = (_mm256_maddubs_epi16(x0, v), _mm256_maddubs_epi16(x1, v));
+                    a[r] = _mm256_add_epi32(a[r], _mm256_madd_epi16(s0, ones));
+                    b[r] = _mm256_add_epi32(b[r], _mm256_madd_epi16(s1, ones));
+                }
+            }
+        }
+        return [a, b];
+    }
     let pair = |c: &[i16]| (c[0] as u16 as u32 | (c[1] as u16 as u32) << 16) as i32;
     let (c0, c1) = (
         cols.get(..rp).unwrap_or(&[]),
@@ -180,21 +219,27 @@ pub(super) fn conv_q8_lanes(
     let lw = super::q8::as_i8(rest);
     let n = weights_len(rp, s.cout).min(lw.len());
     let lw = &mut lw[..n];
-    pack(weights, (rl, s.cout), lw);
+    // Unsigned int8 columns when every input is >= 0 (after a ReLU).
+    let unsigned = parts.iter().all(|p| super::x86::non_negative(p.data));
+    match unsigned {
+        true => pack::<4>(weights, (rl, s.cout), lw),
+        false => pack::<2>(weights, (rl, s.cout), lw),
+    }
     let band = Band::new(s, super::q8::as_i8(band)).filter(|_| parts.len() > 1);
     let lanes = Lanes {
         s,
         lw,
-        rescale: [
-            Rescale::new(bias, requant, 0),
-            Rescale::new(bias, requant, 1),
-        ],
+        rescale: [0, 1, 2].map(|g| Rescale::new(bias, requant, g)),
         out,
         cols,
     };
-    match s.cout <= 8 {
-        true => lanes.run::<1>(parts, band),
-        false => lanes.run::<2>(parts, band),
+    match (s.cout.div_ceil(8), unsigned) {
+        (1, false) => lanes.run::<1, false>(parts, band),
+        (2, false) => lanes.run::<2, false>(parts, band),
+        (_, false) => lanes.run::<3, false>(parts, band),
+        (1, true) => lanes.run::<1, true>(parts, band),
+        (2, true) => lanes.run::<2, true>(parts, band),
+        (_, true) => lanes.run::<3, true>(parts, band),
     }
 }
 
@@ -202,24 +247,29 @@ pub(super) fn conv_q8_lanes(
 struct Lanes<'a, 'o> {
     s: &'a ConvShape,
     lw: &'a [i8],
-    rescale: [Rescale; 2],
+    rescale: [Rescale; 3],
     out: &'a mut QOut<'o>,
     cols: &'a mut [i16],
 }
 
 impl Lanes<'_, '_> {
-    /// Every output pixel ([`band::each_row`]), `8 REGS` channels.
+    /// Every output pixel ([`band::each_row`]), `8 REGS` channels, unsigned
+    /// int8 columns if `U` (else int16).
     #[inline(never)]
-    fn run<const REGS: usize>(mut self, parts: &[Part<'_, i8>], band: Option<Band<'_>>) {
+    fn run<const REGS: usize, const U: bool>(
+        mut self,
+        parts: &[Part<'_, i8>],
+        band: Option<Band<'_>>,
+    ) {
         band::each_row(self.s, parts, band, |shape, inputs, at, oy, x0, x1| {
-            self.row::<REGS>(shape, inputs, at, oy, x0, x1)
+            self.row::<REGS, U>(shape, inputs, at, oy, x0, x1)
         });
     }
 
     /// Output pixels `(oy, x0 .. x1)`, two at a time: gathered from `inputs` of
     /// `shape` at its pixel `at` and the next columns, dotted, rescaled, stored.
     #[inline(always)]
-    fn row<const REGS: usize>(
+    fn row<const REGS: usize, const U: bool>(
         &mut self,
         shape: &ConvShape,
         inputs: &[Part<'_, i8>],
@@ -234,10 +284,16 @@ impl Lanes<'_, '_> {
         while ox < x1 {
             let np = (x1 - ox).min(PIXELS);
             for j in 0..np {
-                let c = &mut self.cols[j * rp..j * rp + rl];
-                shape.gather(inputs, at.0, at.1 + ox - x0 + j, c, 0i16, widen_i8);
+                let x = at.1 + ox - x0 + j;
+                if U {
+                    let c = &mut super::q8::as_i8(self.cols)[j * rp..j * rp + rl];
+                    shape.gather(inputs, at.0, x, c, 0i8, copy_i8);
+                } else {
+                    let c = &mut self.cols[j * rp..j * rp + rl];
+                    shape.gather(inputs, at.0, x, c, 0i16, widen_i8);
+                }
             }
-            let sums = dot::<REGS>(self.cols, rp, self.lw);
+            let sums = dot::<REGS, U>(self.cols, rp, self.lw);
             for (j, pixel) in sums.iter().enumerate().take(np) {
                 let first = (oy * s.out_w() + ox + j) * s.cout;
                 for (g, (&acc, rs)) in pixel.iter().zip(&self.rescale).enumerate() {

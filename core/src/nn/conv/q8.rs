@@ -458,7 +458,7 @@ impl Blocks<'_, '_> {
 
 /// The int16 scratch read as int8 values (twice as many).
 #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
-fn bytes(v: &[i16]) -> &[i8] {
+pub(super) fn bytes(v: &[i16]) -> &[i8] {
     // SAFETY: as for `as_i8`, with a shared borrow.
     unsafe { core::slice::from_raw_parts(v.as_ptr().cast::<i8>(), 2 * v.len()) }
 }
