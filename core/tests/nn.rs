@@ -127,7 +127,7 @@ proptest! {
     /// two and three tiles of 8 columns (and a partial last tile), and past 64
     /// channels the part-by-part gather. With `wide`, the scratch has room for the
     /// weights widened once (`conv_q8_wide_len`; the 32-bit Arm kernel's other
-    /// dot product) and, for 5-24 output channels, for the x86-64 channel-lane
+    /// dot product) and, for 4-24 output channels, for the x86-64 channel-lane
     /// kernel's rearranged weights (which also needs `high`).
     #[test]
     fn q8_conv_simd_is_bit_exact(k in 0usize..5, stride in 1usize..3, h in 1usize..9, w in 1usize..20,

@@ -22,9 +22,11 @@ use core::arch::x86_64::{
     _mm256_set1_epi32, _mm256_setzero_si256, _mm256_srav_epi32, _mm256_srli_epi64,
 };
 
-/// Output channels the kernel takes: at least 5 (below, most of the eight lanes
-/// would multiply zeros), at most three registers of eight.
-const CHANNELS: core::ops::RangeInclusive<usize> = 5..=24;
+/// Output channels the kernel takes: at least 4 (below, most of the eight lanes
+/// would multiply zeros; at 4 half of them do, and the kernel still beats the
+/// four-channel block: `up.s3.head1` 0.59 -> 0.56 ms), at most three registers of
+/// eight.
+const CHANNELS: core::ops::RangeInclusive<usize> = 4..=24;
 
 /// int16 scratch the kernel needs for `s` with `parts` input parts: [`PIXELS`]
 /// zero-padded columns, the row band of a multi-part input (rounded up to an even
@@ -45,7 +47,7 @@ const fn weights_len(rp: usize, cout: usize) -> usize {
     rp / 2 * cout.div_ceil(8) * 16
 }
 
-/// True when [`conv_q8_lanes`] runs this convolution: 5-24 output channels, one
+/// True when [`conv_q8_lanes`] runs this convolution: 4-24 output channels, one
 /// input part or several that go through the row band, int8 or int16 outputs
 /// whose rescales all have the 32-bit form, and room in `scratch` for the
 /// columns, the band and the rearranged weights.

@@ -35,7 +35,7 @@
 //! - this module: the shapes, the scratch sizes, the input gathering;
 //! - `direct`: the q8 kernel for one or two output channels (the heads' last
 //!   layers), dot products straight from the input rows, no gather;
-//! - `lanes` (x86-64 AVX2): the q8 kernel for 5 to 24 output channels whose
+//! - `lanes` (x86-64 AVX2): the q8 kernel for 4 to 24 output channels whose
 //!   rescales have the 32-bit form, where the scratch has room for the weights
 //!   rearranged by tap pairs: each SIMD lane accumulates one output channel (a
 //!   column's tap pair broadcast against eight channels' pairs), no horizontal
