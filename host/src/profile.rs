@@ -14,28 +14,25 @@ use anyhow::Result;
 use corrdepth_core::{Tap, Taps};
 use std::time::Instant;
 
-/// Seconds per tap name in one inference, in the order the names first come.
+/// Seconds and calls per tap name in one inference, in the order the names first
+/// come.
 struct Timer {
     last: Instant,
-    names: Vec<&'static str>,
-    seconds: Vec<f64>,
-    calls: Vec<usize>,
+    taps: Vec<(&'static str, f64, usize)>,
 }
 
 impl Taps for Timer {
     fn tap(&mut self, t: &Tap<'_>) {
         let now = Instant::now();
-        let i = match self.names.iter().position(|&n| n == t.name) {
+        let i = match self.taps.iter().position(|&(n, ..)| n == t.name) {
             Some(i) => i,
             None => {
-                self.names.push(t.name);
-                self.seconds.push(0.0);
-                self.calls.push(0);
-                self.names.len() - 1
+                self.taps.push((t.name, 0.0, 0));
+                self.taps.len() - 1
             }
         };
-        self.seconds[i] += (now - self.last).as_secs_f64();
-        self.calls[i] += 1;
+        self.taps[i].1 += (now - self.last).as_secs_f64();
+        self.taps[i].2 += 1;
         self.last = Instant::now();
     }
 
@@ -63,40 +60,36 @@ pub fn layer_times(
     runs: usize,
 ) -> Result<(Vec<LayerTime>, f64)> {
     anyhow::ensure!(runs >= 1, "at least one run");
-    let mut per_run: Vec<Timer> = Vec::new();
+    let mut per_run = Vec::new();
     let mut totals = Vec::new();
     for i in 0..=runs {
         let start = Instant::now();
         let mut timer = Timer {
             last: start,
-            names: Vec::new(),
-            seconds: Vec::new(),
-            calls: Vec::new(),
+            taps: Vec::new(),
         };
         net.run(input, &mut timer)?;
         if i > 0 {
             totals.push(start.elapsed().as_secs_f64() * 1e3);
-            per_run.push(timer);
+            per_run.push(timer.taps);
         }
     }
-    let first = &per_run[0];
-    let rows = first
-        .names
+    let rows = per_run[0]
         .iter()
         .enumerate()
-        .map(|(i, &name)| {
+        .map(|(i, &(name, _, calls))| {
+            // The run's time for this tap (0 if its taps came in another order).
             let ms = per_run
                 .iter()
-                .map(|t| {
-                    t.names
-                        .get(i)
-                        .filter(|&&n| n == name)
-                        .map_or(0.0, |_| t.seconds[i] * 1e3)
+                .map(|taps| {
+                    taps.get(i)
+                        .filter(|t| t.0 == name)
+                        .map_or(0.0, |t| t.1 * 1e3)
                 })
                 .collect();
             LayerTime {
                 name,
-                calls: first.calls[i],
+                calls,
                 ms: median(ms),
             }
         })

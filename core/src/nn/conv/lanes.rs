@@ -12,14 +12,13 @@
 //! allocation of the four-channel block driver.
 
 use super::band::{self, Band};
-use super::q8::QOut;
-use super::{copy_i8, padded, widen_i8, ConvShape, Part, PIXELS};
+use super::q8::{rescale_lanes, QOut};
+use super::{conv_q8_band_len, copy_i8, padded, widen_i8, ConvShape, Part, PIXELS};
 use crate::nn::quant::Requant;
 use core::arch::x86_64::{
-    __m128i, __m256i, _mm256_add_epi32, _mm256_blend_epi32, _mm256_cvtepi8_epi16,
-    _mm256_loadu_si256, _mm256_madd_epi16, _mm256_maddubs_epi16, _mm256_max_epi32,
-    _mm256_min_epi32, _mm256_mul_epi32, _mm256_packs_epi16, _mm256_packs_epi32, _mm256_set1_epi16,
-    _mm256_set1_epi32, _mm256_setzero_si256, _mm256_srav_epi32, _mm256_srli_epi64,
+    __m128i, __m256i, _mm256_add_epi32, _mm256_cvtepi8_epi16, _mm256_loadu_si256,
+    _mm256_madd_epi16, _mm256_maddubs_epi16, _mm256_packs_epi16, _mm256_packs_epi32,
+    _mm256_set1_epi16, _mm256_set1_epi32, _mm256_setzero_si256,
 };
 
 /// Output channels the kernel takes: at least 4 (below, most of the eight lanes
@@ -34,12 +33,16 @@ const CHANNELS: core::ops::RangeInclusive<usize> = 4..=24;
 /// `ceil(cout / 8)` registers of 16 bytes).
 const fn scratch_len(s: &ConvShape, parts: usize) -> usize {
     let rp = padded(s.row_len());
-    let band = if parts > 1 {
-        band::len(s).div_ceil(2).next_multiple_of(2)
-    } else {
-        0
-    };
-    PIXELS * rp + band + (weights_len(rp, s.cout)).div_ceil(2)
+    PIXELS * rp + band_room(s, parts) + weights_len(rp, s.cout).div_ceil(2)
+}
+
+/// int16 scratch of the row band for `parts` input parts: the band's
+/// ([`conv_q8_band_len`]) rounded up to an even length, none for one part.
+const fn band_room(s: &ConvShape, parts: usize) -> usize {
+    match parts > 1 {
+        true => conv_q8_band_len(s).next_multiple_of(2),
+        false => 0,
+    }
 }
 
 /// int8 values of the rearranged weights ([`pack`]).
@@ -93,26 +96,15 @@ impl Rescale {
         r
     }
 
-    /// The eight sums plus the biases, rescaled ([`crate::nn::quant::HighWord`]:
-    /// the high word of the product, rounded, shifted) and saturated to
-    /// `[lo, hi]`, lane by lane the scalar form's integers.
+    /// The eight sums plus the biases, rescaled and saturated to `[lo, hi]`
+    /// ([`super::q8::rescale_lanes`]).
     #[inline(always)]
     fn apply(&self, sums: __m256i, lo: i32, hi: i32) -> __m256i {
-        // SAFETY: AVX2 is enabled for this build (the module's cfg); the
-        // unaligned loads read eight i32 from eight-element arrays.
-        unsafe {
-            let ld = |v: &[i32; 8]| _mm256_loadu_si256(v.as_ptr().cast());
-            let x = _mm256_add_epi32(sums, ld(&self.bias));
-            let m = ld(&self.m);
-            let even = _mm256_mul_epi32(x, m);
-            let odd = _mm256_mul_epi32(_mm256_srli_epi64(x, 32), _mm256_srli_epi64(m, 32));
-            let h = _mm256_blend_epi32(_mm256_srli_epi64(even, 32), odd, 0b1010_1010);
-            let y = _mm256_srav_epi32(_mm256_add_epi32(h, ld(&self.round)), ld(&self.shift));
-            _mm256_min_epi32(
-                _mm256_max_epi32(y, _mm256_set1_epi32(lo)),
-                _mm256_set1_epi32(hi),
-            )
-        }
+        rescale_lanes(
+            sums,
+            [&self.bias, &self.m, &self.round, &self.shift],
+            (lo, hi),
+        )
     }
 }
 
@@ -213,11 +205,7 @@ pub(super) fn conv_q8_lanes(
     let rp = padded(rl);
     let (cols, rest) = scratch.split_at_mut((PIXELS * rp).min(scratch.len()));
     cols.fill(0);
-    let band_len = match parts.len() > 1 {
-        true => band::len(s).div_ceil(2).next_multiple_of(2).min(rest.len()),
-        false => 0,
-    };
-    let (band, rest) = rest.split_at_mut(band_len);
+    let (band, rest) = rest.split_at_mut(band_room(s, parts.len()).min(rest.len()));
     let lw = super::q8::as_i8(rest);
     let n = weights_len(rp, s.cout).min(lw.len());
     let lw = &mut lw[..n];
@@ -334,6 +322,7 @@ fn store(out: &mut QOut<'_>, rs: &Rescale, acc: __m256i, at: usize, n: usize) {
                 o.copy_from_slice(v);
             }
         }
+        // Not taken: `applies` leaves float outputs to the four-channel block.
         QOut::F32 { .. } => {}
     }
 }

@@ -456,6 +456,39 @@ impl Blocks<'_, '_> {
     }
 }
 
+/// Eight int32 sums plus their biases, rescaled in the lanes of one AVX2 register
+/// ([`HighWord::apply`]: `vpmuldq` on the even and the odd lanes for the high
+/// words, `vpsravd` for the per-lane shifts) and saturated to `[lo, hi]`: the
+/// scalar form's integers, lane by lane. `terms` are the lanes' biases,
+/// multipliers, roundings and shifts. Shared by the four-channel block's stores
+/// (two pixels' four channels) and the channel-lane kernel (eight channels).
+#[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+#[inline(always)]
+pub(super) fn rescale_lanes(
+    sums: core::arch::x86_64::__m256i,
+    terms: [&[i32; 8]; 4],
+    (lo, hi): (i32, i32),
+) -> core::arch::x86_64::__m256i {
+    use core::arch::x86_64::*;
+    let [bias, m, round, shift] = terms;
+    // SAFETY: AVX2 is enabled for this build (the cfg above); the unaligned
+    // loads read eight i32 from eight-element arrays.
+    unsafe {
+        let ld = |v: &[i32; 8]| _mm256_loadu_si256(v.as_ptr().cast());
+        let x = _mm256_add_epi32(sums, ld(bias));
+        let m = ld(m);
+        let even = _mm256_mul_epi32(x, m);
+        let odd = _mm256_mul_epi32(_mm256_srli_epi64(x, 32), _mm256_srli_epi64(m, 32));
+        // High words: the even lanes' moved down, the odd lanes' in place.
+        let h = _mm256_blend_epi32(_mm256_srli_epi64(even, 32), odd, 0b1010_1010);
+        let y = _mm256_srav_epi32(_mm256_add_epi32(h, ld(round)), ld(shift));
+        _mm256_min_epi32(
+            _mm256_max_epi32(y, _mm256_set1_epi32(lo)),
+            _mm256_set1_epi32(hi),
+        )
+    }
+}
+
 /// The int16 scratch read as int8 values (twice as many).
 #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
 pub(super) fn bytes(v: &[i16]) -> &[i8] {
@@ -625,21 +658,9 @@ impl HighBlock {
             shift[0], shift[1], shift[2], shift[3], shift[0], shift[1], shift[2], shift[3],
         ];
         // SAFETY: AVX2 is enabled for this build (the cfg above); the unaligned
-        // loads read eight i32 from eight-element arrays.
-        unsafe {
-            let ld = |v: &[i32; 8]| _mm256_loadu_si256(v.as_ptr().cast());
-            let x = _mm256_add_epi32(ld(&sums), ld(&b));
-            let m = ld(&m);
-            let even = _mm256_mul_epi32(x, m);
-            let odd = _mm256_mul_epi32(_mm256_srli_epi64(x, 32), _mm256_srli_epi64(m, 32));
-            // High words: the even lanes' moved down, the odd lanes' in place.
-            let h = _mm256_blend_epi32(_mm256_srli_epi64(even, 32), odd, 0b1010_1010);
-            let y = _mm256_srav_epi32(_mm256_add_epi32(h, ld(&round)), ld(&shift));
-            _mm256_min_epi32(
-                _mm256_max_epi32(y, _mm256_set1_epi32(lo)),
-                _mm256_set1_epi32(hi),
-            )
-        }
+        // load reads eight i32 from an eight-element array.
+        let sums = unsafe { _mm256_loadu_si256(sums.as_ptr().cast()) };
+        rescale_lanes(sums, [&b, &m, &round, &shift], (lo, hi))
     }
 
     /// Two pixels' four int8 outputs (as [`HighBlock::store_i8`]).
