@@ -6,7 +6,7 @@ mod common;
 
 use corrdepth_core::corr::{build_q8_scratch_len, CorrPyramid, Shape, LEVELS};
 use corrdepth_core::nn::conv::{
-    conv_q8_band_len, conv_q8_scratch_len, conv_q8_wide_len, conv_scratch_len,
+    conv_q8_band_len, conv_q8_scratch_len, conv_q8_strip_len, conv_q8_wide_len, conv_scratch_len,
 };
 use corrdepth_core::nn::quant::Requant;
 use corrdepth_core::nn::{conv_float, conv_q8, ConvShape, Part, QOut};
@@ -128,11 +128,15 @@ proptest! {
     /// channels the part-by-part gather. With `wide`, the scratch has room for the
     /// weights widened once (`conv_q8_wide_len`; the 32-bit Arm kernel's other
     /// dot product) and, for 4-24 output channels, for the x86-64 channel-lane
-    /// kernel's rearranged weights (which also needs `high`).
+    /// kernel's rearranged weights (which also needs `high`). `room` 2 and 3 add
+    /// the x86-64 strip's scratch (`conv_q8_strip_len`): at 2 exactly (where it is
+    /// more than the columns'), so strips of
+    /// 8 output pixels (several strips per row past 8 columns, a partial last
+    /// one), at 3 with 8,192 more, so one strip of 16 or 32 for the whole row.
     #[test]
     fn q8_conv_simd_is_bit_exact(k in 0usize..5, stride in 1usize..3, h in 1usize..9, w in 1usize..20,
                                  cin in 1usize..90, cout in 1usize..25, np in 1usize..4, seed: u64, relu: bool,
-                                 wide: bool, unsigned: bool, high: bool) {
+                                 room in 0usize..4, unsigned: bool, high: bool) {
         let s = shape(k, stride, h, w, cin, cout);
         prop_assume!(h + 2 * (s.kh / 2) >= s.kh && w + 2 * (s.kw / 2) >= s.kw);
         let mut r = lcg(seed);
@@ -154,7 +158,12 @@ proptest! {
         let parts: Vec<Part<i8>> = data.iter().zip(&sizes).map(|(d, &c)| Part { data: d, c }).collect();
         let n = s.out_h() * s.out_w() * cout;
         let band = if parts.len() > 1 { conv_q8_band_len(&s) } else { 0 };
-        let extra = if wide { band.next_multiple_of(2) + conv_q8_wide_len(&s) } else { band };
+        let extra = match room {
+            1 => band.next_multiple_of(2) + conv_q8_wide_len(&s),
+            2 => band.max(conv_q8_strip_len(&s).saturating_sub(conv_q8_scratch_len(&s))),
+            3 => band.max(conv_q8_strip_len(&s)) + 8192,
+            _ => band,
+        };
         let mut scratch = vec![0i16; conv_q8_scratch_len(&s) + extra];
         if band > 0 {
             // Without room for the band, several parts are a typed error.

@@ -10,6 +10,12 @@
 //! (`vpmaddwd`). Integer sums are exact, so the results are the scalar kernel's
 //! bits. A function of its own, so that its loops do not share the register
 //! allocation of the four-channel block driver.
+//!
+//! Stride-1 convolutions whose weights and strip fit in the scratch take the same
+//! lanes without the gathered columns: their taps are broadcast straight from a
+//! strip of input rows ([`super::strip`]; from 1.30 to 0.80 ms for `up.s3.fuse1`,
+//! 0.71 to 0.44 for `fnet.b1.conv1`). The others (the strided layers, and those
+//! whose strip does not fit) gather a column per output pixel.
 
 use super::band::{self, Band};
 use super::q8::{rescale_lanes, QOut};
@@ -53,7 +59,8 @@ const fn weights_len(rp: usize, cout: usize) -> usize {
 /// True when [`conv_q8_lanes`] runs this convolution: 4-24 output channels, one
 /// input part or several that go through the row band, int8 or int16 outputs
 /// whose rescales all have the 32-bit form, and room in `scratch` for the
-/// columns, the band and the rearranged weights.
+/// columns, the band and the rearranged weights, or for the strip
+/// (`super::strip`, stride 1).
 pub(super) fn applies(
     s: &ConvShape,
     parts: &[Part<'_, i8>],
@@ -61,16 +68,17 @@ pub(super) fn applies(
     out: &QOut<'_>,
     scratch: usize,
 ) -> bool {
-    (parts.len() == 1 || band::len(s) > 0)
+    let strip = super::strip::scratch_len(s);
+    let gathered = (parts.len() == 1 || band::len(s) > 0) && scratch >= scratch_len(s, parts.len());
+    (gathered || (strip > 0 && scratch >= strip))
         && CHANNELS.contains(&s.cout)
         && !matches!(out, QOut::F32 { .. })
         && rq.iter().all(|r| r.high_word().is_some())
-        && scratch >= scratch_len(s, parts.len())
 }
 
 /// Eight output channels' biases and rescale terms in lane order (lanes past the
 /// layer's channels hold zeros and are not stored).
-struct Rescale {
+pub(super) struct Rescale {
     bias: [i32; 8],
     m: [i32; 8],
     round: [i32; 8],
@@ -201,6 +209,12 @@ pub(super) fn conv_q8_lanes(
     out: &mut QOut<'_>,
     scratch: &mut [i16],
 ) {
+    // Unsigned int8 columns when every input is >= 0 (after a ReLU).
+    let unsigned = parts.iter().all(|p| super::x86::non_negative(p.data));
+    let rescale = [0, 1, 2].map(|g| Rescale::new(bias, requant, g));
+    if super::strip::conv_q8_strip(s, parts, weights, &rescale, unsigned, out, scratch) {
+        return;
+    }
     let rl = s.row_len();
     let rp = padded(rl);
     let (cols, rest) = scratch.split_at_mut((PIXELS * rp).min(scratch.len()));
@@ -209,8 +223,6 @@ pub(super) fn conv_q8_lanes(
     let lw = super::q8::as_i8(rest);
     let n = weights_len(rp, s.cout).min(lw.len());
     let lw = &mut lw[..n];
-    // Unsigned int8 columns when every input is >= 0 (after a ReLU).
-    let unsigned = parts.iter().all(|p| super::x86::non_negative(p.data));
     match unsigned {
         true => pack::<4>(weights, (rl, s.cout), lw),
         false => pack::<2>(weights, (rl, s.cout), lw),
@@ -219,7 +231,7 @@ pub(super) fn conv_q8_lanes(
     let lanes = Lanes {
         s,
         lw,
-        rescale: [0, 1, 2].map(|g| Rescale::new(bias, requant, g)),
+        rescale,
         out,
         cols,
     };
@@ -297,7 +309,7 @@ impl Lanes<'_, '_> {
 
 /// `n <= 8` rescaled outputs from `at` on.
 #[inline(always)]
-fn store(out: &mut QOut<'_>, rs: &Rescale, acc: __m256i, at: usize, n: usize) {
+pub(super) fn store(out: &mut QOut<'_>, rs: &Rescale, acc: __m256i, at: usize, n: usize) {
     match out {
         QOut::I8 { out, relu } => {
             let y = rs.apply(acc, if *relu { 0 } else { -127 }, 127);

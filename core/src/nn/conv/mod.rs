@@ -62,6 +62,8 @@ pub mod float;
 #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
 mod lanes;
 pub mod q8;
+#[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+mod strip;
 #[cfg(not(any(target_arch = "arm", target_arch = "aarch64")))]
 mod x86;
 
@@ -404,6 +406,21 @@ pub const fn conv_q8_band_len(shape: &ConvShape) -> usize {
 /// targets do not use it.)
 pub const fn conv_q8_wide_len(shape: &ConvShape) -> usize {
     wide_rows_len(shape.row_len(), shape.cout)
+}
+
+/// int16 scratch with which the x86-64 q8 kernel takes a stride-1 convolution of
+/// 4-24 output channels through its strip of input rows (the channel-lane
+/// kernel's rearranged weights and a strip of 8 output pixels' receptive rows, as
+/// int16; `nn::conv::strip`): 0 for shapes that do not go through it, and on other
+/// targets. More scratch makes wider strips (16, 32 pixels).
+pub const fn conv_q8_strip_len(shape: &ConvShape) -> usize {
+    #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+    return strip::scratch_len(shape);
+    #[cfg(not(all(target_arch = "x86_64", target_feature = "avx2")))]
+    {
+        let _ = shape;
+        0
+    }
 }
 
 /// int16 values of `cout` weight rows of `rl` values widened, each zero-padded to

@@ -1,0 +1,365 @@
+//! The channel-lane kernel's strip feed (x86-64 AVX2): stride-1 convolutions take
+//! their taps straight from a strip of input rows, with no column gathered per
+//! output pixel.
+//!
+//! A strip holds the receptive field of `t` consecutive output pixels of one row:
+//! `kh` input rows of `t + kw - 1` pixels, the parts' channels concatenated and
+//! zero padded to a pixel stride of `stride` channels (a multiple of the tap group,
+//! 2 int16 or 4 bytes), zero pixels outside the map (the convolution's padding).
+//! Signed inputs are held as int16, inputs that are all `>= 0` as bytes. The rows
+//! are a ring of `kh` slots, input row `iy` in slot `iy mod kh`, so moving down an
+//! output row packs one new input row. Output pixel `x0 + j`'s kernel row `ky` is
+//! then the contiguous run of `kw * stride` values from strip pixel `j` of the
+//! slot of input row `oy + ky - kh / 2`; each tap group of it is broadcast to the
+//! eight lanes and multiplied against eight channels' weights, as in
+//! [`super::lanes`], `P` output pixels per weight load. Integer sums are exact, so
+//! the results are the scalar kernel's bits.
+//!
+//! Against the gathered columns this saves the per-pixel gather (a call, border
+//! tests and a copy of every tap), which cost more than the multiply-adds on the
+//! few-channel full-resolution layers.
+
+use super::lanes::{store, Rescale};
+use super::q8::QOut;
+use super::{widen_i8, ConvShape, Part};
+use core::arch::x86_64::{
+    __m128i, __m256i, _mm256_add_epi32, _mm256_cvtepi8_epi16, _mm256_loadu_si256,
+    _mm256_madd_epi16, _mm256_maddubs_epi16, _mm256_set1_epi16, _mm256_set1_epi32,
+    _mm256_setzero_si256,
+};
+
+/// Strip widths (output pixels) tried, widest first: the widest whose strip fits
+/// in the scratch beside the weights.
+const WIDTHS: [usize; 3] = [32, 16, 8];
+
+/// Tallest kernel the ring of slots takes.
+const MAX_KH: usize = 7;
+
+/// The pixel stride of the strip: `cin` rounded up to a whole tap group (2 int16
+/// values, or 4 bytes when `unsigned`), so that a kernel row's run of `kw *
+/// stride` values is a whole number of groups and no group reaches into the next
+/// kernel row's weights.
+pub(super) const fn pixel_stride(cin: usize, unsigned: bool) -> usize {
+    cin.next_multiple_of(if unsigned { 4 } else { 2 })
+}
+
+/// int8 values of the rearranged weights: `kh * kw * stride / taps` tap groups by
+/// `ceil(cout / 8)` registers of `8 taps` bytes (`taps` = 2, or 4 when unsigned).
+pub(super) const fn weights_len(s: &ConvShape, unsigned: bool) -> usize {
+    s.kh * s.kw * pixel_stride(s.cin, unsigned) * s.cout.div_ceil(8) * 8
+}
+
+/// int16 scratch of the rearranged weights and a strip of width `t`, in the
+/// byte form (`unsigned`) or the int16 form.
+const fn room(s: &ConvShape, t: usize, unsigned: bool) -> usize {
+    let per = if unsigned { 1 } else { 2 };
+    let strip = s.kh * (t + s.kw - 1) * pixel_stride(s.cin, unsigned) * per;
+    weights_len(s, unsigned).div_ceil(2) + strip.div_ceil(2)
+}
+
+/// int16 scratch with which the strip feed takes `s` in either form, at its
+/// narrowest width: 0 when it does not take `s` (a stride other than 1, or a
+/// kernel taller than [`MAX_KH`] or of even size).
+pub(super) const fn scratch_len(s: &ConvShape) -> usize {
+    if s.stride != 1 || s.kh > MAX_KH || s.kh.is_multiple_of(2) || s.kw.is_multiple_of(2) {
+        return 0;
+    }
+    let t = WIDTHS[WIDTHS.len() - 1];
+    let (a, b) = (room(s, t, false), room(s, t, true));
+    if a > b {
+        a
+    } else {
+        b
+    }
+}
+
+/// The weights `w` (`cout` rows of `kh * kw * cin`) rearranged for [`dot`]: tap
+/// group `q` of the padded kernel (`kh * kw * stride` taps, `TAPS` per group) and
+/// register `r` at bytes `(q * regs + r) * 8 TAPS ..`, lane `l` (channel `8 r + l`)
+/// at `TAPS l ..` of them; zero for the padding channels and past `cout`.
+fn pack<const TAPS: usize>(w: &[i8], s: &ConvShape, stride: usize, dst: &mut [i8]) {
+    dst.fill(0);
+    let regs = s.cout.div_ceil(8);
+    let rl = s.row_len();
+    for (c, row) in w.chunks_exact(rl).take(s.cout).enumerate() {
+        let (r, lane) = (c / 8, c % 8);
+        for (k, taps) in row.chunks_exact(s.cin).enumerate() {
+            for (ci, &v) in taps.iter().enumerate() {
+                let t = k * stride + ci;
+                let at = ((t / TAPS) * regs + r) * 8 * TAPS + lane * TAPS + t % TAPS;
+                if let Some(d) = dst.get_mut(at) {
+                    *d = v;
+                }
+            }
+        }
+    }
+}
+
+/// The widest strip for `s` whose weights and strip fit in `scratch` int16.
+fn width(s: &ConvShape, unsigned: bool, scratch: usize) -> Option<usize> {
+    WIDTHS
+        .into_iter()
+        .find(|&t| room(s, t, unsigned) <= scratch)
+}
+
+/// The convolution through a strip (arguments checked by [`super::conv_q8`]):
+/// `unsigned` when every input value is `>= 0`, `scratch` at least
+/// [`scratch_len`]. Returns false, having written nothing, when `s` does not go
+/// through the strip or the scratch is too short.
+#[allow(clippy::too_many_arguments)]
+pub(super) fn conv_q8_strip(
+    s: &ConvShape,
+    parts: &[Part<'_, i8>],
+    weights: &[i8],
+    rescale: &[Rescale; 3],
+    unsigned: bool,
+    out: &mut QOut<'_>,
+    scratch: &mut [i16],
+) -> bool {
+    if scratch_len(s) == 0 || !(4..=24).contains(&s.cout) {
+        return false;
+    }
+    let Some(t) = width(s, unsigned, scratch.len()) else {
+        return false;
+    };
+    let (lw, buf) = scratch.split_at_mut(weights_len(s, unsigned).div_ceil(2));
+    let stride = pixel_stride(s.cin, unsigned);
+    let lw = &mut super::q8::as_i8(lw)[..weights_len(s, unsigned)];
+    let strip = Strip { s, t, stride };
+    match unsigned {
+        true => pack::<4>(weights, s, stride, lw),
+        false => pack::<2>(weights, s, stride, lw),
+    }
+    let lw = &*lw;
+    match (s.cout.div_ceil(8), unsigned) {
+        (1, false) => strip.run::<1, 8, false>(parts, lw, rescale, out, buf),
+        (2, false) => strip.run::<2, 4, false>(parts, lw, rescale, out, buf),
+        (_, false) => strip.run::<3, 2, false>(parts, lw, rescale, out, buf),
+        (1, true) => strip.run::<1, 8, true>(parts, lw, rescale, out, buf),
+        (2, true) => strip.run::<2, 4, true>(parts, lw, rescale, out, buf),
+        (_, true) => strip.run::<3, 2, true>(parts, lw, rescale, out, buf),
+    }
+    true
+}
+
+/// One convolution's strip geometry.
+struct Strip<'a> {
+    s: &'a ConvShape,
+    /// Output pixels per strip.
+    t: usize,
+    /// Channels per strip pixel (`cin` padded to a whole tap group).
+    stride: usize,
+}
+
+impl Strip<'_> {
+    /// Values per ring slot (one input row of the strip), bytes or int16.
+    fn slot_len(&self) -> usize {
+        (self.t + self.s.kw - 1) * self.stride
+    }
+
+    /// Every output pixel, strip by strip and row by row: `8 REGS` channels,
+    /// `P` pixels per weight load, byte taps if `U` (else int16).
+    #[inline(never)]
+    fn run<const REGS: usize, const P: usize, const U: bool>(
+        &self,
+        parts: &[Part<'_, i8>],
+        lw: &[i8],
+        rescale: &[Rescale; 3],
+        out: &mut QOut<'_>,
+        buf: &mut [i16],
+    ) {
+        let s = self.s;
+        let (oh, ow) = (s.out_h(), s.out_w());
+        let ph = (s.kh / 2) as isize;
+        let slot = self.slot_len();
+        let mut x0 = 0;
+        while x0 < ow {
+            let np = (ow - x0).min(self.t);
+            let xs = x0 as isize - (s.kw / 2) as isize;
+            // Input rows below `packed` are in the ring.
+            let mut packed = -ph;
+            for oy in 0..oh {
+                let top = oy as isize - ph;
+                while packed < top + s.kh as isize {
+                    let at = packed.rem_euclid(s.kh as isize) as usize * slot;
+                    match U {
+                        true => {
+                            let dst = &mut super::q8::as_i8(buf)[at..at + slot];
+                            self.pack_row(parts, (packed, xs), dst, |d, v| d.copy_from_slice(v));
+                        }
+                        false => {
+                            let dst = &mut buf[at..at + slot];
+                            self.pack_row(parts, (packed, xs), dst, widen_i8);
+                        }
+                    }
+                    packed += 1;
+                }
+                let mut slots = [0usize; MAX_KH];
+                for (ky, o) in slots.iter_mut().enumerate().take(s.kh) {
+                    *o = (top + ky as isize).rem_euclid(s.kh as isize) as usize * slot;
+                }
+                let base = oy * ow + x0;
+                let mut j = 0;
+                while j + P <= np {
+                    let sums = self.dot::<REGS, P, U>(buf, &slots, lw, j);
+                    self.store(out, rescale, &sums, base + j);
+                    j += P;
+                }
+                while j < np {
+                    let sums = self.dot::<REGS, 1, U>(buf, &slots, lw, j);
+                    self.store(out, rescale, &sums, base + j);
+                    j += 1;
+                }
+            }
+            x0 += np;
+        }
+    }
+
+    /// Input row `iy`, pixels `xs ..` (the slot's width), into the slot `dst`
+    /// (`slot_len` values of type `T`, `copy(dst, src)` converting a run of int8):
+    /// each pixel's parts' channels, then zeros to the pixel stride; zero pixels
+    /// outside the map.
+    fn pack_row<T: Copy + Default>(
+        &self,
+        parts: &[Part<'_, i8>],
+        (iy, xs): (isize, isize),
+        dst: &mut [T],
+        copy: impl Fn(&mut [T], &[i8]),
+    ) {
+        let s = self.s;
+        dst.fill(T::default());
+        if iy < 0 || iy as usize >= s.h {
+            return;
+        }
+        let inside = |x: isize| x.clamp(0, s.w as isize) as usize;
+        let (lo, hi) = (inside(xs), inside(xs + (self.t + s.kw - 1) as isize));
+        // Pixels `lo .. hi` of the row are in the map: from strip pixel `first`.
+        let first = (lo as isize - xs) as usize;
+        let row = iy as usize * s.w;
+        let dst = &mut dst[first * self.stride..];
+        match (parts, self.stride == s.cin) {
+            ([p], true) => {
+                let src = &p.data[(row + lo) * p.c..(row + hi) * p.c];
+                copy(&mut dst[..src.len()], src);
+            }
+            _ => self.pixels(parts, row, (lo, hi), dst, copy),
+        }
+    }
+
+    /// Input pixels `lo .. hi` of the row starting at pixel `row`, part by part,
+    /// into consecutive strip pixels of `dst` (`copy(dst, src)` converts a run).
+    fn pixels<T>(
+        &self,
+        parts: &[Part<'_, i8>],
+        row: usize,
+        (lo, hi): (usize, usize),
+        dst: &mut [T],
+        copy: impl Fn(&mut [T], &[i8]),
+    ) {
+        for (x, d) in (lo..hi).zip(dst.chunks_exact_mut(self.stride)) {
+            let mut off = 0;
+            for p in parts {
+                let pix = row + x;
+                copy(&mut d[off..off + p.c], &p.data[pix * p.c..(pix + 1) * p.c]);
+                off += p.c;
+            }
+        }
+    }
+
+    /// The sums of strip pixels `j .. j + P`, `8 REGS` channels each: kernel row
+    /// by kernel row, each tap group broadcast from the ring slot of its row and
+    /// multiplied against the group's weights (`vpmaddwd` on int16 pairs, or
+    /// `vpmaddubsw` on byte quads then `vpmaddwd` by ones: exact, as in
+    /// [`super::lanes`]). A row's runs are checked to lie in `buf` once, before
+    /// its loop.
+    #[inline(always)]
+    fn dot<const REGS: usize, const P: usize, const U: bool>(
+        &self,
+        buf: &[i16],
+        slots: &[usize; MAX_KH],
+        lw: &[i8],
+        j: usize,
+    ) -> [[__m256i; REGS]; P] {
+        let s = self.s;
+        let (taps, size) = if U { (4, 1) } else { (2, 2) };
+        let run = s.kw * self.stride;
+        let groups = run / taps;
+        let group_bytes = 8 * taps * REGS;
+        let bytes = super::q8::bytes(buf);
+        // SAFETY: AVX2 (the module's cfg).
+        let (zero, ones) = unsafe { (_mm256_setzero_si256(), _mm256_set1_epi16(1)) };
+        let mut acc = [[zero; REGS]; P];
+        for (ky, &slot) in slots.iter().enumerate().take(s.kh) {
+            let start = (slot + j * self.stride) * size;
+            let len = ((P - 1) * self.stride + run) * size;
+            let (Some(src), Some(wk)) = (
+                bytes.get(start..start + len),
+                lw.get(ky * groups * group_bytes..(ky + 1) * groups * group_bytes),
+            ) else {
+                continue;
+            };
+            for (g, wg) in wk.chunks_exact(group_bytes).enumerate() {
+                let mut w = [zero; REGS];
+                for (r, w) in w.iter_mut().enumerate() {
+                    // SAFETY: AVX2; `wg` has `REGS * 8 taps` bytes: 32 from `32 r`
+                    // (bytes) or 16 from `16 r` (int16 pairs), in bounds.
+                    *w = unsafe {
+                        match U {
+                            true => _mm256_loadu_si256(wg.as_ptr().add(32 * r).cast()),
+                            false => _mm256_cvtepi8_epi16(core::ptr::read_unaligned(
+                                wg.as_ptr().add(16 * r).cast::<__m128i>(),
+                            )),
+                        }
+                    };
+                }
+                for (p, acc) in acc.iter_mut().enumerate() {
+                    let at = (p * self.stride + g * taps) * size;
+                    // SAFETY: AVX2; `at + 4 <= ((P - 1) stride + run) size = len`,
+                    // since `g * taps + taps <= run`: four bytes of `src`.
+                    let x = unsafe {
+                        _mm256_set1_epi32(core::ptr::read_unaligned(
+                            src.as_ptr().add(at).cast::<i32>(),
+                        ))
+                    };
+                    for (a, &w) in acc.iter_mut().zip(&w) {
+                        // SAFETY: AVX2.
+                        *a = unsafe {
+                            match U {
+                                true => _mm256_add_epi32(
+                                    *a,
+                                    _mm256_madd_epi16(_mm256_maddubs_epi16(x, w), ones),
+                                ),
+                                false => _mm256_add_epi32(*a, _mm256_madd_epi16(x, w)),
+                            }
+                        };
+                    }
+                }
+            }
+        }
+        acc
+    }
+
+    /// Rescales and stores the sums of `P` consecutive output pixels from output
+    /// pixel `first` on.
+    #[inline(always)]
+    fn store<const REGS: usize, const P: usize>(
+        &self,
+        out: &mut QOut<'_>,
+        rescale: &[Rescale; 3],
+        sums: &[[__m256i; REGS]; P],
+        first: usize,
+    ) {
+        let cout = self.s.cout;
+        for (p, pixel) in sums.iter().enumerate() {
+            for (g, (&acc, rs)) in pixel.iter().zip(rescale).enumerate() {
+                store(
+                    out,
+                    rs,
+                    acc,
+                    (first + p) * cout + 8 * g,
+                    (cout - 8 * g).min(8),
+                );
+            }
+        }
+    }
+}
