@@ -165,7 +165,10 @@ proptest! {
             _ => band,
         };
         let mut scratch = vec![0i16; conv_q8_scratch_len(&s) + extra];
-        if band > 0 {
+        // The x86-64 strip needs no band: it may fit where the band does not.
+        let strip = conv_q8_strip_len(&s);
+        let strip_fits = strip > 0 && strip <= conv_q8_scratch_len(&s) && rq.iter().all(|r| r.high_word().is_some());
+        if band > 0 && !strip_fits {
             // Without room for the band, several parts are a typed error.
             let short = &mut scratch[..conv_q8_scratch_len(&s)];
             let e = conv_q8(Kernel::Simd, &s, &parts, &wt, &b, &rq, QOut::I16 { out: &mut vec![0i16; n] }, short);

@@ -11,11 +11,11 @@
 //! bits. A function of its own, so that its loops do not share the register
 //! allocation of the four-channel block driver.
 //!
-//! Stride-1 convolutions whose weights and strip fit in the scratch take the same
-//! lanes without the gathered columns: their taps are broadcast straight from a
-//! strip of input rows ([`super::strip`]; from 1.30 to 0.80 ms for `up.s3.fuse1`,
-//! 0.71 to 0.44 for `fnet.b1.conv1`). The others (the strided layers, and those
-//! whose strip does not fit) gather a column per output pixel.
+//! Convolutions whose weights and strip fit in the scratch take the same lanes
+//! without the gathered columns: their taps are broadcast straight from a strip
+//! of input rows ([`super::strip`]; from 1.30 to 0.80 ms for `up.s3.fuse1`, 0.71
+//! to 0.44 for `fnet.b1.conv1`). The others (those whose strip does not fit)
+//! gather a column per output pixel.
 
 use super::band::{self, Band};
 use super::q8::{rescale_lanes, QOut};
@@ -60,7 +60,7 @@ const fn weights_len(rp: usize, cout: usize) -> usize {
 /// input part or several that go through the row band, int8 or int16 outputs
 /// whose rescales all have the 32-bit form, and room in `scratch` for the
 /// columns, the band and the rearranged weights, or for the strip
-/// (`super::strip`, stride 1).
+/// (`super::strip`).
 pub(super) fn applies(
     s: &ConvShape,
     parts: &[Part<'_, i8>],

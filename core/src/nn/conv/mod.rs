@@ -408,8 +408,8 @@ pub const fn conv_q8_wide_len(shape: &ConvShape) -> usize {
     wide_rows_len(shape.row_len(), shape.cout)
 }
 
-/// int16 scratch with which the x86-64 q8 kernel takes a stride-1 convolution of
-/// 4-24 output channels through its strip of input rows (the channel-lane
+/// int16 scratch with which the x86-64 q8 kernel takes a convolution of 4-24
+/// output channels (odd kernel sizes) through its strip of input rows (the channel-lane
 /// kernel's rearranged weights and a strip of 8 output pixels' receptive rows, as
 /// int16; `nn::conv::strip`): 0 for shapes that do not go through it, and on other
 /// targets. More scratch makes wider strips (16, 32 pixels).

@@ -1,16 +1,17 @@
-//! The channel-lane kernel's strip feed (x86-64 AVX2): stride-1 convolutions take
-//! their taps straight from a strip of input rows, with no column gathered per
-//! output pixel.
+//! The channel-lane kernel's strip feed (x86-64 AVX2): convolutions take their
+//! taps straight from a strip of input rows, with no column gathered per output
+//! pixel.
 //!
 //! A strip holds the receptive field of `t` consecutive output pixels of one row:
-//! `kh` input rows of `t + kw - 1` pixels, the parts' channels concatenated and
-//! zero padded to a pixel stride of `stride` channels (a multiple of the tap group,
-//! 2 int16 or 4 bytes), zero pixels outside the map (the convolution's padding).
-//! Signed inputs are held as int16, inputs that are all `>= 0` as bytes. The rows
-//! are a ring of `kh` slots, input row `iy` in slot `iy mod kh`, so moving down an
-//! output row packs one new input row. Output pixel `x0 + j`'s kernel row `ky` is
-//! then the contiguous run of `kw * stride` values from strip pixel `j` of the
-//! slot of input row `oy + ky - kh / 2`; each tap group of it is broadcast to the
+//! `kh` input rows of `(t - 1) * stride + kw` pixels, the parts' channels
+//! concatenated and zero padded to a pitch of `pitch` channels per pixel (a
+//! multiple of the tap group, 2 int16 or 4 bytes), zero pixels outside the map
+//! (the convolution's padding). Signed inputs are held as int16, inputs that are
+//! all `>= 0` as bytes. The rows are a ring of `kh` slots, input row `iy` in slot
+//! `iy mod kh`, so moving down an output row packs only the rows not yet held.
+//! Output pixel `x0 + j`'s kernel row `ky` is then the contiguous run of `kw *
+//! pitch` values from strip pixel `j * stride` of the slot of input row `oy *
+//! stride + ky - kh / 2`; each tap group of it is broadcast to the
 //! eight lanes and multiplied against eight channels' weights, as in
 //! [`super::lanes`], `P` output pixels per weight load. Integer sums are exact, so
 //! the results are the scalar kernel's bits.
@@ -35,33 +36,39 @@ const WIDTHS: [usize; 3] = [32, 16, 8];
 /// Tallest kernel the ring of slots takes.
 const MAX_KH: usize = 7;
 
-/// The pixel stride of the strip: `cin` rounded up to a whole tap group (2 int16
+/// Channels per strip pixel: `cin` rounded up to a whole tap group (2 int16
 /// values, or 4 bytes when `unsigned`), so that a kernel row's run of `kw *
-/// stride` values is a whole number of groups and no group reaches into the next
+/// pitch` values is a whole number of groups and no group reaches into the next
 /// kernel row's weights.
-pub(super) const fn pixel_stride(cin: usize, unsigned: bool) -> usize {
+pub(super) const fn pitch(cin: usize, unsigned: bool) -> usize {
     cin.next_multiple_of(if unsigned { 4 } else { 2 })
 }
 
-/// int8 values of the rearranged weights: `kh * kw * stride / taps` tap groups by
+/// int8 values of the rearranged weights: `kh * kw * pitch / taps` tap groups by
 /// `ceil(cout / 8)` registers of `8 taps` bytes (`taps` = 2, or 4 when unsigned).
 pub(super) const fn weights_len(s: &ConvShape, unsigned: bool) -> usize {
-    s.kh * s.kw * pixel_stride(s.cin, unsigned) * s.cout.div_ceil(8) * 8
+    s.kh * s.kw * pitch(s.cin, unsigned) * s.cout.div_ceil(8) * 8
 }
 
 /// int16 scratch of the rearranged weights and a strip of width `t`, in the
 /// byte form (`unsigned`) or the int16 form.
 const fn room(s: &ConvShape, t: usize, unsigned: bool) -> usize {
     let per = if unsigned { 1 } else { 2 };
-    let strip = s.kh * (t + s.kw - 1) * pixel_stride(s.cin, unsigned) * per;
+    let strip = s.kh * ((t - 1) * s.stride + s.kw) * pitch(s.cin, unsigned) * per;
     weights_len(s, unsigned).div_ceil(2) + strip.div_ceil(2)
 }
 
 /// int16 scratch with which the strip feed takes `s` in either form, at its
-/// narrowest width: 0 when it does not take `s` (a stride other than 1, or a
-/// kernel taller than [`MAX_KH`] or of even size).
+/// narrowest width: 0 when it does not take `s`: output channels outside
+/// [`super::lanes`]' 4-24, a stride of 0, a kernel taller than [`MAX_KH`] or of
+/// even size, or more int16 taps with the channels padded to the pitch than in
+/// a gathered column (`padded(row_len)`): the stem's 3 channels, padded to 4,
+/// take 36 taps against 32 and ran slower through the strip (`fnet.stem` 0.54 ->
+/// 0.59 ms).
 pub(super) const fn scratch_len(s: &ConvShape) -> usize {
-    if s.stride != 1 || s.kh > MAX_KH || s.kh.is_multiple_of(2) || s.kw.is_multiple_of(2) {
+    let odd = !s.kh.is_multiple_of(2) && !s.kw.is_multiple_of(2);
+    let wasteful = s.kh * s.kw * pitch(s.cin, false) > super::padded(s.row_len());
+    if s.cout < 4 || s.cout > 24 || s.stride == 0 || s.kh > MAX_KH || !odd || wasteful {
         return 0;
     }
     let t = WIDTHS[WIDTHS.len() - 1];
@@ -74,10 +81,10 @@ pub(super) const fn scratch_len(s: &ConvShape) -> usize {
 }
 
 /// The weights `w` (`cout` rows of `kh * kw * cin`) rearranged for [`dot`]: tap
-/// group `q` of the padded kernel (`kh * kw * stride` taps, `TAPS` per group) and
+/// group `q` of the padded kernel (`kh * kw * pitch` taps, `TAPS` per group) and
 /// register `r` at bytes `(q * regs + r) * 8 TAPS ..`, lane `l` (channel `8 r + l`)
 /// at `TAPS l ..` of them; zero for the padding channels and past `cout`.
-fn pack<const TAPS: usize>(w: &[i8], s: &ConvShape, stride: usize, dst: &mut [i8]) {
+fn pack<const TAPS: usize>(w: &[i8], s: &ConvShape, pitch: usize, dst: &mut [i8]) {
     dst.fill(0);
     let regs = s.cout.div_ceil(8);
     let rl = s.row_len();
@@ -85,7 +92,7 @@ fn pack<const TAPS: usize>(w: &[i8], s: &ConvShape, stride: usize, dst: &mut [i8
         let (r, lane) = (c / 8, c % 8);
         for (k, taps) in row.chunks_exact(s.cin).enumerate() {
             for (ci, &v) in taps.iter().enumerate() {
-                let t = k * stride + ci;
+                let t = k * pitch + ci;
                 let at = ((t / TAPS) * regs + r) * 8 * TAPS + lane * TAPS + t % TAPS;
                 if let Some(d) = dst.get_mut(at) {
                     *d = v;
@@ -116,19 +123,19 @@ pub(super) fn conv_q8_strip(
     out: &mut QOut<'_>,
     scratch: &mut [i16],
 ) -> bool {
-    if scratch_len(s) == 0 || !(4..=24).contains(&s.cout) {
+    if scratch_len(s) == 0 {
         return false;
     }
     let Some(t) = width(s, unsigned, scratch.len()) else {
         return false;
     };
     let (lw, buf) = scratch.split_at_mut(weights_len(s, unsigned).div_ceil(2));
-    let stride = pixel_stride(s.cin, unsigned);
+    let pitch = pitch(s.cin, unsigned);
     let lw = &mut super::q8::as_i8(lw)[..weights_len(s, unsigned)];
-    let strip = Strip { s, t, stride };
+    let strip = Strip { s, t, pitch };
     match unsigned {
-        true => pack::<4>(weights, s, stride, lw),
-        false => pack::<2>(weights, s, stride, lw),
+        true => pack::<4>(weights, s, pitch, lw),
+        false => pack::<2>(weights, s, pitch, lw),
     }
     let lw = &*lw;
     match (s.cout.div_ceil(8), unsigned) {
@@ -148,13 +155,18 @@ struct Strip<'a> {
     /// Output pixels per strip.
     t: usize,
     /// Channels per strip pixel (`cin` padded to a whole tap group).
-    stride: usize,
+    pitch: usize,
 }
 
 impl Strip<'_> {
     /// Values per ring slot (one input row of the strip), bytes or int16.
     fn slot_len(&self) -> usize {
-        (self.t + self.s.kw - 1) * self.stride
+        self.pixels_per_row() * self.pitch
+    }
+
+    /// Input pixels per strip row: the receptive field of `t` output pixels.
+    fn pixels_per_row(&self) -> usize {
+        (self.t - 1) * self.s.stride + self.s.kw
     }
 
     /// Every output pixel, strip by strip and row by row: `8 REGS` channels,
@@ -175,11 +187,12 @@ impl Strip<'_> {
         let mut x0 = 0;
         while x0 < ow {
             let np = (ow - x0).min(self.t);
-            let xs = x0 as isize - (s.kw / 2) as isize;
-            // Input rows below `packed` are in the ring.
+            let xs = (x0 * s.stride) as isize - (s.kw / 2) as isize;
+            // The ring holds the input rows from `packed - kh` up to `packed`.
             let mut packed = -ph;
             for oy in 0..oh {
-                let top = oy as isize - ph;
+                let top = (oy * s.stride) as isize - ph;
+                packed = packed.max(top);
                 while packed < top + s.kh as isize {
                     let at = packed.rem_euclid(s.kh as isize) as usize * slot;
                     match U {
@@ -217,7 +230,7 @@ impl Strip<'_> {
 
     /// Input row `iy`, pixels `xs ..` (the slot's width), into the slot `dst`
     /// (`slot_len` values of type `T`, `copy(dst, src)` converting a run of int8):
-    /// each pixel's parts' channels, then zeros to the pixel stride; zero pixels
+    /// each pixel's parts' channels, then zeros to the pitch; zero pixels
     /// outside the map.
     fn pack_row<T: Copy + Default>(
         &self,
@@ -232,12 +245,12 @@ impl Strip<'_> {
             return;
         }
         let inside = |x: isize| x.clamp(0, s.w as isize) as usize;
-        let (lo, hi) = (inside(xs), inside(xs + (self.t + s.kw - 1) as isize));
+        let (lo, hi) = (inside(xs), inside(xs + self.pixels_per_row() as isize));
         // Pixels `lo .. hi` of the row are in the map: from strip pixel `first`.
         let first = (lo as isize - xs) as usize;
         let row = iy as usize * s.w;
-        let dst = &mut dst[first * self.stride..];
-        match (parts, self.stride == s.cin) {
+        let dst = &mut dst[first * self.pitch..];
+        match (parts, self.pitch == s.cin) {
             ([p], true) => {
                 let src = &p.data[(row + lo) * p.c..(row + hi) * p.c];
                 copy(&mut dst[..src.len()], src);
@@ -256,7 +269,7 @@ impl Strip<'_> {
         dst: &mut [T],
         copy: impl Fn(&mut [T], &[i8]),
     ) {
-        for (x, d) in (lo..hi).zip(dst.chunks_exact_mut(self.stride)) {
+        for (x, d) in (lo..hi).zip(dst.chunks_exact_mut(self.pitch)) {
             let mut off = 0;
             for p in parts {
                 let pix = row + x;
@@ -282,7 +295,7 @@ impl Strip<'_> {
     ) -> [[__m256i; REGS]; P] {
         let s = self.s;
         let (taps, size) = if U { (4, 1) } else { (2, 2) };
-        let run = s.kw * self.stride;
+        let (run, step) = (s.kw * self.pitch, s.stride * self.pitch);
         let groups = run / taps;
         let group_bytes = 8 * taps * REGS;
         let bytes = super::q8::bytes(buf);
@@ -290,8 +303,8 @@ impl Strip<'_> {
         let (zero, ones) = unsafe { (_mm256_setzero_si256(), _mm256_set1_epi16(1)) };
         let mut acc = [[zero; REGS]; P];
         for (ky, &slot) in slots.iter().enumerate().take(s.kh) {
-            let start = (slot + j * self.stride) * size;
-            let len = ((P - 1) * self.stride + run) * size;
+            let start = (slot + j * step) * size;
+            let len = ((P - 1) * step + run) * size;
             let (Some(src), Some(wk)) = (
                 bytes.get(start..start + len),
                 lw.get(ky * groups * group_bytes..(ky + 1) * groups * group_bytes),
@@ -313,8 +326,8 @@ impl Strip<'_> {
                     };
                 }
                 for (p, acc) in acc.iter_mut().enumerate() {
-                    let at = (p * self.stride + g * taps) * size;
-                    // SAFETY: AVX2; `at + 4 <= ((P - 1) stride + run) size = len`,
+                    let at = (p * step + g * taps) * size;
+                    // SAFETY: AVX2; `at + 4 <= ((P - 1) step + run) size = len`,
                     // since `g * taps + taps <= run`: four bytes of `src`.
                     let x = unsafe {
                         _mm256_set1_epi32(core::ptr::read_unaligned(
