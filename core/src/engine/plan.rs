@@ -564,14 +564,54 @@ const fn max_multi_part(s: &Spec) -> usize {
     m
 }
 
+/// The x86-64 q8 strip's scratch (int16, [`crate::nn::conv::conv_q8_strip_len`])
+/// for the 3x3 layers of `spec` that take it within the tiny q8 arena's 512 KiB:
+/// the residual blocks at 1/4 (`enc[1]` channels), the update heads' first
+/// layers at 1/8 (the largest: 3,312 int16 for `tiny`, against 2,112 for the
+/// columns and bands), the fusion at 1/2 with its skip connection and the second
+/// fusion at 1/4. Layers of other widths go through the strip where their
+/// strip fits the scratch the rest already need (the full-resolution layers, the
+/// encoders at 1/2); the motion encoder's output (5,520) and the correlation
+/// encoder's 3x3 (4,416) would take the arena past it, and gather their columns.
+/// 0 on other targets (and for layers of more than 24 output channels, which the
+/// strip does not take).
+const fn max_strip(s: &Spec) -> usize {
+    let [e0, e1] = [s.enc[0] as usize, s.enc[1] as usize];
+    let [u0, u1] = [s.up[0] as usize, s.up[1] as usize];
+    let (hd, fh) = (s.hidden as usize, s.flow_hidden as usize);
+    // (input channels, output channels) of the 3x3 stride-1 candidates.
+    let cands = [(e1, e1), (1 + u0 + e0, u1), (hd, hd), (fh, fh), (u0, u0)];
+    let mut m = 0;
+    let mut i = 0;
+    while i < cands.len() {
+        let (cin, cout) = cands[i];
+        let shape = crate::nn::conv::ConvShape {
+            h: 3,
+            w: 3,
+            cin,
+            cout,
+            kh: 3,
+            kw: 3,
+            stride: 1,
+        };
+        m = max(m, crate::nn::conv::conv_q8_strip_len(&shape));
+        i += 1;
+    }
+    m
+}
+
 /// Bytes of the convolution scratch (the gathered, zero-padded columns of
 /// [`crate::nn::conv::Q8_PIXELS`] pixels as int16 and the row band of a
-/// multi-part input in q8, of [`crate::nn::conv::PIXELS`] + 4 pixels as f32 in
-/// float builds).
+/// multi-part input in q8, or the x86-64 strip's weights and rows ([`max_strip`])
+/// where that is more; of [`crate::nn::conv::PIXELS`] + 4 pixels as f32 in float
+/// builds).
 pub const fn conv_scratch_bytes(s: &Spec, precision: Precision) -> usize {
     let row = crate::nn::conv::padded(max_row(s));
     match precision {
-        Precision::Q8 => bytes_for(max(crate::nn::conv::Q8_PIXELS * row, max_multi_part(s)), 2),
+        Precision::Q8 => {
+            let columns = max(crate::nn::conv::Q8_PIXELS * row, max_multi_part(s));
+            bytes_for(max(columns, max_strip(s)), 2)
+        }
         _ => bytes_for((crate::nn::conv::PIXELS + 4) * row, 4),
     }
 }
