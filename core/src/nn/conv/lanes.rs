@@ -20,6 +20,7 @@
 use super::band::{self, Band};
 use super::q8::{rescale_lanes, QOut};
 use super::{conv_q8_band_len, copy_i8, padded, widen_i8, ConvShape, Part, PIXELS};
+use crate::error::Error;
 use crate::nn::quant::Requant;
 use core::arch::x86_64::{
     __m128i, __m256i, _mm256_add_epi32, _mm256_cvtepi8_epi16, _mm256_loadu_si256,
@@ -56,24 +57,37 @@ const fn weights_len(rp: usize, cout: usize) -> usize {
     rp / 2 * cout.div_ceil(8) * 16
 }
 
-/// True when [`conv_q8_lanes`] runs this convolution: 4-24 output channels, one
-/// input part or several that go through the row band, int8 or int16 outputs
-/// whose rescales all have the 32-bit form, and room in `scratch` for the
-/// columns, the band and the rearranged weights, or for the strip
-/// (`super::strip`).
-pub(super) fn applies(
+/// How [`conv_q8_lanes`] feeds the lanes.
+#[derive(Clone, Copy, PartialEq, Eq)]
+pub(super) enum Route {
+    /// Taps broadcast from a strip of input rows ([`super::strip`]).
+    Strip,
+    /// Taps broadcast from a column gathered per output pixel.
+    Gathered,
+}
+
+/// How [`conv_q8_lanes`] runs this convolution, if it does: through the strip
+/// when `s` goes through it ([`super::strip`]: stride and kernel, 1-24 output
+/// channels, few input channels below 4 outputs), `scratch` has room for it and
+/// the outputs are floats or rescales of the 32-bit form; else from gathered
+/// columns for 4-24 output channels, one input part or several that go through
+/// the row band, int8 or int16 outputs whose rescales all have the 32-bit form,
+/// and room in `scratch` for the columns, the band and the rearranged weights.
+pub(super) fn route(
     s: &ConvShape,
     parts: &[Part<'_, i8>],
     rq: &[Requant],
     out: &QOut<'_>,
     scratch: usize,
-) -> bool {
+) -> Option<Route> {
+    let float = matches!(out, QOut::F32 { .. });
+    let high = rq.iter().all(|r| r.high_word().is_some());
     let strip = super::strip::scratch_len(s);
+    if strip > 0 && scratch >= strip && (float || high) {
+        return Some(Route::Strip);
+    }
     let gathered = (parts.len() == 1 || band::len(s) > 0) && scratch >= scratch_len(s, parts.len());
-    (gathered || (strip > 0 && scratch >= strip))
-        && CHANNELS.contains(&s.cout)
-        && !matches!(out, QOut::F32 { .. })
-        && rq.iter().all(|r| r.high_word().is_some())
+    (gathered && CHANNELS.contains(&s.cout) && !float && high).then_some(Route::Gathered)
 }
 
 /// Eight output channels' biases and rescale terms in lane order (lanes past the
@@ -96,9 +110,10 @@ impl Rescale {
         };
         for l in 0..8 {
             let c = 8 * g + l;
-            if let (Some(&b), Some(h)) = (bias.get(c), rq.get(c).and_then(|q| q.high_word())) {
+            r.bias[l] = bias.get(c).copied().unwrap_or(0);
+            if let Some(h) = rq.get(c).and_then(|q| q.high_word()) {
                 let (m, round, shift) = h.terms();
-                (r.bias[l], r.m[l], r.round[l], r.shift[l]) = (b, m, round, shift as i32);
+                (r.m[l], r.round[l], r.shift[l]) = (m, round, shift as i32);
             }
         }
         r
@@ -199,8 +214,11 @@ fn dot<const REGS: usize, const U: bool>(
     [a, b]
 }
 
-/// The convolution (arguments checked by [`super::conv_q8`], and [`applies`]).
+/// The convolution (arguments checked by [`super::conv_q8`]) by `route`
+/// ([`route`]'s answer for it).
+#[allow(clippy::too_many_arguments)]
 pub(super) fn conv_q8_lanes(
+    route: Route,
     s: &ConvShape,
     parts: &[Part<'_, i8>],
     weights: &[i8],
@@ -208,12 +226,22 @@ pub(super) fn conv_q8_lanes(
     requant: &[Requant],
     out: &mut QOut<'_>,
     scratch: &mut [i16],
-) {
+) -> Result<(), Error> {
     // Unsigned int8 columns when every input is >= 0 (after a ReLU).
     let unsigned = parts.iter().all(|p| super::x86::non_negative(p.data));
     let rescale = [0, 1, 2].map(|g| Rescale::new(bias, requant, g));
-    if super::strip::conv_q8_strip(s, parts, weights, &rescale, unsigned, out, scratch) {
-        return;
+    if route == Route::Strip {
+        let got = scratch.len();
+        return match super::strip::conv_q8_strip(
+            s, parts, weights, &rescale, unsigned, out, scratch,
+        ) {
+            true => Ok(()),
+            false => Err(Error::BufferSize {
+                buffer: "conv scratch",
+                expected: super::strip::scratch_len(s),
+                got,
+            }),
+        };
     }
     let rl = s.row_len();
     let rp = padded(rl);
@@ -243,6 +271,7 @@ pub(super) fn conv_q8_lanes(
         (2, true) => lanes.run::<2, true>(parts, band),
         (_, true) => lanes.run::<3, true>(parts, band),
     }
+    Ok(())
 }
 
 /// One convolution's fixed arguments, its rearranged weights and columns.
@@ -299,7 +328,13 @@ impl Lanes<'_, '_> {
             for (j, pixel) in sums.iter().enumerate().take(np) {
                 let first = (oy * s.out_w() + ox + j) * s.cout;
                 for (g, (&acc, rs)) in pixel.iter().zip(&self.rescale).enumerate() {
-                    store(self.out, rs, acc, first + 8 * g, (s.cout - 8 * g).min(8));
+                    store(
+                        self.out,
+                        rs,
+                        acc,
+                        (first + 8 * g, 8 * g),
+                        (s.cout - 8 * g).min(8),
+                    );
                 }
             }
             ox += np;
@@ -307,9 +342,17 @@ impl Lanes<'_, '_> {
     }
 }
 
-/// `n <= 8` rescaled outputs from `at` on.
+/// `n <= 8` outputs from `at` on, channels `c0 ..`: rescaled (int8, int16), or
+/// dequantized (`(acc + bias) as f32 * scale`, added to `out` when asked, as
+/// [`QOut`]'s scalar store does it).
 #[inline(always)]
-pub(super) fn store(out: &mut QOut<'_>, rs: &Rescale, acc: __m256i, at: usize, n: usize) {
+pub(super) fn store(
+    out: &mut QOut<'_>,
+    rs: &Rescale,
+    acc: __m256i,
+    (at, c0): (usize, usize),
+    n: usize,
+) {
     match out {
         QOut::I8 { out, relu } => {
             let y = rs.apply(acc, if *relu { 0 } else { -127 }, 127);
@@ -334,7 +377,16 @@ pub(super) fn store(out: &mut QOut<'_>, rs: &Rescale, acc: __m256i, at: usize, n
                 o.copy_from_slice(v);
             }
         }
-        // Not taken: `applies` leaves float outputs to the four-channel block.
-        QOut::F32 { .. } => {}
+        QOut::F32 { out, scale, add } => {
+            // SAFETY: AVX2; `__m256i` and `[i32; 8]` are both 32 plain bytes.
+            let sums: [i32; 8] = unsafe { core::mem::transmute(acc) };
+            let (Some(o), Some(k)) = (out.get_mut(at..at + n), scale.get(c0..c0 + n)) else {
+                return;
+            };
+            for (((d, &a), &b), &k) in o.iter_mut().zip(&sums).zip(&rs.bias).zip(k) {
+                let v = a.wrapping_add(b) as f32 * k;
+                *d = if *add { *d + v } else { v };
+            }
+        }
     }
 }

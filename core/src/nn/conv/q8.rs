@@ -203,14 +203,17 @@ pub fn conv_q8(
                 }
             }
         }
-        Kernel::Simd | Kernel::SimdDot(_) if super::direct::applies(s, parts) => {
-            super::direct::conv_q8_direct(s, &parts[0], weights, bias, requant, &mut out, scratch)
-        }
         #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
         Kernel::Simd | Kernel::SimdDot(_)
-            if super::lanes::applies(s, parts, requant, &out, scratch.len()) =>
+            if super::lanes::route(s, parts, requant, &out, scratch.len()).is_some() =>
         {
-            super::lanes::conv_q8_lanes(s, parts, weights, bias, requant, &mut out, scratch)
+            let route = super::lanes::route(s, parts, requant, &out, scratch.len());
+            let route = route.unwrap_or(super::lanes::Route::Gathered);
+            let (w, b) = (weights, bias);
+            super::lanes::conv_q8_lanes(route, s, parts, w, b, requant, &mut out, scratch)?
+        }
+        Kernel::Simd | Kernel::SimdDot(_) if super::direct::applies(s, parts) => {
+            super::direct::conv_q8_direct(s, &parts[0], weights, bias, requant, &mut out, scratch)
         }
         Kernel::Simd | Kernel::SimdDot(_) => {
             let dot = kernel.dot_product();

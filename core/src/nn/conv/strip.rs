@@ -59,8 +59,10 @@ const fn room(s: &ConvShape, t: usize, unsigned: bool) -> usize {
 }
 
 /// int16 scratch with which the strip feed takes `s` in either form, at its
-/// narrowest width: 0 when it does not take `s`: output channels outside
-/// [`super::lanes`]' 4-24, a stride of 0, a kernel taller than [`MAX_KH`] or of
+/// narrowest width: 0 when it does not take `s`: more than 24 output channels,
+/// fewer than 4 over more than 8 input channels (the heads' last layers at 1/8,
+/// whose rows [`super::direct`] dots in few long chunks, while the lanes would
+/// idle), a stride of 0, a kernel taller than [`MAX_KH`] or of
 /// even size, or more int16 taps with the channels padded to the pitch than in
 /// a gathered column (`padded(row_len)`): the stem's 3 channels, padded to 4,
 /// take 36 taps against 32 and ran slower through the strip (`fnet.stem` 0.54 ->
@@ -68,7 +70,8 @@ const fn room(s: &ConvShape, t: usize, unsigned: bool) -> usize {
 pub(super) const fn scratch_len(s: &ConvShape) -> usize {
     let odd = !s.kh.is_multiple_of(2) && !s.kw.is_multiple_of(2);
     let wasteful = s.kh * s.kw * pitch(s.cin, false) > super::padded(s.row_len());
-    if s.cout < 4 || s.cout > 24 || s.stride == 0 || s.kh > MAX_KH || !odd || wasteful {
+    let idle = s.cout < 4 && s.cin > 8;
+    if s.cout == 0 || s.cout > 24 || idle || s.stride == 0 || s.kh > MAX_KH || !odd || wasteful {
         return 0;
     }
     let t = WIDTHS[WIDTHS.len() - 1];
@@ -365,13 +368,8 @@ impl Strip<'_> {
         let cout = self.s.cout;
         for (p, pixel) in sums.iter().enumerate() {
             for (g, (&acc, rs)) in pixel.iter().zip(rescale).enumerate() {
-                store(
-                    out,
-                    rs,
-                    acc,
-                    (first + p) * cout + 8 * g,
-                    (cout - 8 * g).min(8),
-                );
+                let at = (first + p) * cout + 8 * g;
+                store(out, rs, acc, (at, 8 * g), (cout - 8 * g).min(8));
             }
         }
     }
