@@ -364,18 +364,14 @@ pub(super) fn store(
                 core::mem::transmute(_mm256_packs_epi16(p, p))
             };
             let v = [b[0], b[1], b[2], b[3], b[16], b[17], b[18], b[19]];
-            if let (Some(o), Some(v)) = (out.get_mut(at..at + n), v.get(..n)) {
-                o.copy_from_slice(v);
-            }
+            put(out, at, &v, n);
         }
         QOut::I16 { out } => {
             let y = rs.apply(acc, -32767, 32767);
             // SAFETY: as above; int16 lanes 0..4 and 8..12 hold lanes 0..4 and 4..8.
             let b: [i16; 16] = unsafe { core::mem::transmute(_mm256_packs_epi32(y, y)) };
             let v = [b[0], b[1], b[2], b[3], b[8], b[9], b[10], b[11]];
-            if let (Some(o), Some(v)) = (out.get_mut(at..at + n), v.get(..n)) {
-                o.copy_from_slice(v);
-            }
+            put(out, at, &v, n);
         }
         QOut::F32 { out, scale, add } => {
             // SAFETY: AVX2; `__m256i` and `[i32; 8]` are both 32 plain bytes.
@@ -388,5 +384,22 @@ pub(super) fn store(
                 *d = if *add { *d + v } else { v };
             }
         }
+    }
+}
+
+/// The first `n <= 8` of `v` into `out[at..]`: eight or four values as one move
+/// of a constant size, others one by one (a copy of a variable length is a call
+/// to `memcpy`, which cost 2 % of a tiny q8 inference here).
+#[inline(always)]
+fn put<T: Copy>(out: &mut [T], at: usize, v: &[T; 8], n: usize) {
+    match (n, out.get_mut(at..at + n)) {
+        (8, Some(o)) => o.copy_from_slice(v),
+        (4, Some(o)) => o.copy_from_slice(&v[..4]),
+        (_, Some(o)) => {
+            for (d, &x) in o.iter_mut().zip(v) {
+                *d = x;
+            }
+        }
+        (_, None) => {}
     }
 }
