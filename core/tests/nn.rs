@@ -125,7 +125,7 @@ proptest! {
     /// scalar kernel bit for bit, for int8, int16 and f32 outputs. Widths up to
     /// 19 cover inputs of several parts gathered through the row band over one,
     /// two and three tiles of 8 columns (and a partial last tile), and past 64
-    /// channels the part-by-part gather. With `wide`, the scratch has room for the
+    /// channels (96 on x86-64) the part-by-part gather. With `wide`, the scratch has room for the
     /// weights widened once (`conv_q8_wide_len`; the 32-bit Arm kernel's other
     /// dot product) and, for 4-24 output channels, for the x86-64 channel-lane
     /// kernel's rearranged weights (which also needs `high`). `room` 2 and 3 add

@@ -33,8 +33,13 @@ pub const TILE: usize = 8;
 /// from 737.3 M to 724.2 M instructions). Wider inputs gather part by part: the
 /// tiny depth GRU (80 channels, in whole quads: banding it too would save 7 M
 /// more, but its band takes the tiny q8 arena past 512 KiB, by 1 KB at a tile
-/// of 8 columns and 47 bytes at 4) and the paper spec's GRUs.
-pub const MAX_CHANNELS: usize = 64;
+/// of 8 columns and 47 bytes at 4) and the paper spec's GRUs. On x86-64 the
+/// scratch is larger anyway (the strip's, `engine::plan::max_strip`), and holds
+/// the depth GRU's band too without growing: there the limit is 96.
+pub const MAX_CHANNELS: usize = match cfg!(all(target_arch = "x86_64", target_feature = "avx2")) {
+    true => 96,
+    false => 64,
+};
 
 /// int8 values of the band of shape `s`: `kh * (TILE + kw - 1) * cin`; 0 when
 /// `s` does not go through the band (a stride other than 1, or more than
