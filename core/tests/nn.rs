@@ -123,19 +123,20 @@ proptest! {
 
     /// q8: the SIMD kernel (pmaddwd / NEON here, SMLAD on Cortex-M) equals the
     /// scalar kernel bit for bit, for int8, int16 and f32 outputs. Widths up to
-    /// 19 cover inputs of several parts gathered through the row band over one,
+    /// 23 cover inputs of several parts gathered through the row band over one,
     /// two and three tiles of 8 columns (and a partial last tile), and past 64
-    /// channels (96 on x86-64) the part-by-part gather. With `wide`, the scratch has room for the
-    /// weights widened once (`conv_q8_wide_len`; the 32-bit Arm kernel's other
-    /// dot product) and, for 4-24 output channels, for the x86-64 channel-lane
-    /// kernel's rearranged weights (which also needs `high`). `room` 2 and 3 add
-    /// the x86-64 strip's scratch (`conv_q8_strip_len`): at 2 exactly (where it is
-    /// more than the columns'), so strips of
-    /// 8 output pixels (several strips per row past 8 columns, a partial last
-    /// one), at 3 with 8,192 more, so one strip of 16 or 32 for the whole row.
+    /// channels (96 on x86-64) the part-by-part gather. `room` 1 gives the scratch
+    /// room for the weights widened once (`conv_q8_wide_len`; the 32-bit Arm
+    /// kernel's other dot product) and, for 4-24 output channels, for the x86-64
+    /// channel-lane kernel's rearranged weights (which also needs `high`). `room`
+    /// 2 and 3 add the x86-64 strip's scratch (`conv_q8_strip_len`, maps of 64
+    /// output pixels or more): at 2 exactly (where it is more than the columns'),
+    /// so strips of 8 output pixels (several strips per row past 8 columns, a
+    /// partial last one), at 3 with 8,192 more, so one strip of 16 or 32 for the
+    /// whole row. Past 24 output channels the strip runs in passes.
     #[test]
-    fn q8_conv_simd_is_bit_exact(k in 0usize..5, stride in 1usize..3, h in 1usize..9, w in 1usize..20,
-                                 cin in 1usize..90, cout in 1usize..25, np in 1usize..4, seed: u64, relu: bool,
+    fn q8_conv_simd_is_bit_exact(k in 0usize..5, stride in 1usize..3, h in 1usize..13, w in 1usize..24,
+                                 cin in 1usize..90, cout in 1usize..50, np in 1usize..4, seed: u64, relu: bool,
                                  room in 0usize..4, unsigned: bool, high: bool) {
         let s = shape(k, stride, h, w, cin, cout);
         prop_assume!(h + 2 * (s.kh / 2) >= s.kh && w + 2 * (s.kw / 2) >= s.kw);

@@ -573,21 +573,28 @@ const fn max_multi_part(s: &Spec) -> usize {
 /// strip fits the scratch the rest already need (the full-resolution layers, the
 /// encoders at 1/2); the motion encoder's output (5,520) and the correlation
 /// encoder's 3x3 (4,416) would take the arena past it, and gather their columns.
-/// 0 on other targets (and for layers of more than 24 output channels, which the
-/// strip does not take).
+/// 0 on other targets.
 const fn max_strip(s: &Spec) -> usize {
     let [e0, e1] = [s.enc[0] as usize, s.enc[1] as usize];
     let [u0, u1] = [s.up[0] as usize, s.up[1] as usize];
     let (hd, fh) = (s.hidden as usize, s.flow_hidden as usize);
-    // (input channels, output channels) of the 3x3 stride-1 candidates.
-    let cands = [(e1, e1), (1 + u0 + e0, u1), (hd, hd), (fh, fh), (u0, u0)];
+    let (h, w) = (s.height as usize, s.width as usize);
+    // (map height, width, input channels, output channels) of the 3x3 stride-1
+    // candidates.
+    let cands = [
+        (h / 4, w / 4, e1, e1),
+        (h / 2, w / 2, 1 + u0 + e0, u1),
+        (h / 8, w / 8, hd, hd),
+        (h / 8, w / 8, fh, fh),
+        (h / 4, w / 4, u0, u0),
+    ];
     let mut m = 0;
     let mut i = 0;
     while i < cands.len() {
-        let (cin, cout) = cands[i];
+        let (h, w, cin, cout) = cands[i];
         let shape = crate::nn::conv::ConvShape {
-            h: 3,
-            w: 3,
+            h,
+            w,
             cin,
             cout,
             kh: 3,

@@ -101,7 +101,7 @@ pub(super) struct Rescale {
 
 impl Rescale {
     /// Channels `8 g .. 8 g + 8` (those that exist) of `bias` and `rq`.
-    fn new(bias: &[i32], rq: &[Requant], g: usize) -> Rescale {
+    pub(super) fn new(bias: &[i32], rq: &[Requant], g: usize) -> Rescale {
         let mut r = Rescale {
             bias: [0; 8],
             m: [0; 8],
@@ -229,11 +229,11 @@ pub(super) fn conv_q8_lanes(
 ) -> Result<(), Error> {
     // Unsigned int8 columns when every input is >= 0 (after a ReLU).
     let unsigned = parts.iter().all(|p| super::x86::non_negative(p.data));
-    let rescale = [0, 1, 2].map(|g| Rescale::new(bias, requant, g));
     if route == Route::Strip {
         let got = scratch.len();
+        let rescales = (bias, requant);
         return match super::strip::conv_q8_strip(
-            s, parts, weights, &rescale, unsigned, out, scratch,
+            s, parts, weights, rescales, unsigned, out, scratch,
         ) {
             true => Ok(()),
             false => Err(Error::BufferSize {
@@ -256,6 +256,7 @@ pub(super) fn conv_q8_lanes(
         false => pack::<2>(weights, (rl, s.cout), lw),
     }
     let band = Band::new(s, super::q8::as_i8(band)).filter(|_| parts.len() > 1);
+    let rescale = [0, 1, 2].map(|g| Rescale::new(bias, requant, g));
     let lanes = Lanes {
         s,
         lw,

@@ -23,6 +23,7 @@
 use super::lanes::{store, Rescale};
 use super::q8::QOut;
 use super::{widen_i8, ConvShape, Part};
+use crate::nn::quant::Requant;
 use core::arch::x86_64::{
     __m128i, __m256i, _mm256_add_epi32, _mm256_cvtepi8_epi16, _mm256_loadu_si256,
     _mm256_madd_epi16, _mm256_maddubs_epi16, _mm256_set1_epi16, _mm256_set1_epi32,
@@ -32,6 +33,9 @@ use core::arch::x86_64::{
 /// Strip widths (output pixels) tried, widest first: the widest whose strip fits
 /// in the scratch beside the weights.
 const WIDTHS: [usize; 3] = [32, 16, 8];
+
+/// Fewest output pixels per call that the strip takes ([`scratch_len`]).
+const MIN_PIXELS: usize = 64;
 
 /// Tallest kernel the ring of slots takes.
 const MAX_KH: usize = 7;
@@ -59,8 +63,9 @@ const fn room(s: &ConvShape, t: usize, unsigned: bool) -> usize {
 }
 
 /// int16 scratch with which the strip feed takes `s` in either form, at its
-/// narrowest width: 0 when it does not take `s`: more than 24 output channels,
-/// fewer than 4 over more than 8 input channels (the heads' last layers at 1/8,
+/// narrowest width, for its passes of at most 24 output channels ([`pass`]): 0
+/// when it does not take `s`: fewer than [`MIN_PIXELS`] output pixels, fewer
+/// than 4 output channels over more than 8 input channels (the heads' last layers at 1/8,
 /// whose rows [`super::direct`] dots in few long chunks, while the lanes would
 /// idle), a stride of 0, a kernel taller than [`MAX_KH`] or of
 /// even size, or more int16 taps with the channels padded to the pitch than in
@@ -71,9 +76,17 @@ pub(super) const fn scratch_len(s: &ConvShape) -> usize {
     let odd = !s.kh.is_multiple_of(2) && !s.kw.is_multiple_of(2);
     let wasteful = s.kh * s.kw * pitch(s.cin, false) > super::padded(s.row_len());
     let idle = s.cout < 4 && s.cin > 8;
-    if s.cout == 0 || s.cout > 24 || idle || s.stride == 0 || s.kh > MAX_KH || !odd || wasteful {
+    // The weights are rearranged on every call: a call of one row of pixels (the
+    // motion and correlation encoders' 1x1, 20 pixels a call) spent more on that
+    // than the strip saves (the lookups 1.3 -> 4.1 ms).
+    let few = s.out_h() * s.out_w() < MIN_PIXELS;
+    if s.cout == 0 || idle || few || s.stride == 0 || s.kh > MAX_KH || !odd || wasteful {
         return 0;
     }
+    let s = &ConvShape {
+        cout: pass(s.cout),
+        ..*s
+    };
     let t = WIDTHS[WIDTHS.len() - 1];
     let (a, b) = (room(s, t, false), room(s, t, true));
     if a > b {
@@ -105,6 +118,22 @@ fn pack<const TAPS: usize>(w: &[i8], s: &ConvShape, pitch: usize, dst: &mut [i8]
     }
 }
 
+/// Output channels per pass over the input: all of them up to 24 (three
+/// registers of eight lanes), else as even a split into passes of at most 24 as
+/// whole registers allow (32: two of 16; 64: 24, 24 and 16). Each pass packs its
+/// own strips and weights.
+const fn pass(cout: usize) -> usize {
+    if cout <= 24 {
+        return cout;
+    }
+    let n = cout.div_ceil(cout.div_ceil(24)).next_multiple_of(8);
+    if n > 24 {
+        24
+    } else {
+        n
+    }
+}
+
 /// The widest strip for `s` whose weights and strip fit in `scratch` int16.
 fn width(s: &ConvShape, unsigned: bool, scratch: usize) -> Option<usize> {
     WIDTHS
@@ -112,30 +141,74 @@ fn width(s: &ConvShape, unsigned: bool, scratch: usize) -> Option<usize> {
         .find(|&t| room(s, t, unsigned) <= scratch)
 }
 
-/// The convolution through a strip (arguments checked by [`super::conv_q8`]):
-/// `unsigned` when every input value is `>= 0`, `scratch` at least
-/// [`scratch_len`]. Returns false, having written nothing, when `s` does not go
-/// through the strip or the scratch is too short.
+/// The convolution through a strip (arguments checked by [`super::conv_q8`]),
+/// in passes of [`pass`] output channels: `unsigned` when every input value is
+/// `>= 0`, `scratch` at least [`scratch_len`]. Returns false, having written
+/// nothing, when `s` does not go through the strip or the scratch is too short.
 #[allow(clippy::too_many_arguments)]
 pub(super) fn conv_q8_strip(
     s: &ConvShape,
     parts: &[Part<'_, i8>],
     weights: &[i8],
-    rescale: &[Rescale; 3],
+    (bias, requant): (&[i32], &[Requant]),
     unsigned: bool,
     out: &mut QOut<'_>,
     scratch: &mut [i16],
 ) -> bool {
-    if scratch_len(s) == 0 {
+    if scratch_len(s) == 0 || scratch.len() < scratch_len(s) {
         return false;
     }
+    let (n, rl) = (pass(s.cout), s.row_len());
+    let mut c0 = 0;
+    while c0 < s.cout {
+        let cout = n.min(s.cout - c0);
+        let shape = ConvShape { cout, ..*s };
+        let w = &weights[c0 * rl..(c0 + cout) * rl];
+        let (b, rq) = (
+            &bias[c0..c0 + cout],
+            requant.get(c0..c0 + cout).unwrap_or(&[]),
+        );
+        let rescale = [0, 1, 2].map(|g| Rescale::new(b, rq, g));
+        let channels = (c0, s.cout);
+        one_pass(
+            &shape,
+            parts,
+            w,
+            (&rescale, channels),
+            unsigned,
+            out,
+            scratch,
+        );
+        c0 += cout;
+    }
+    true
+}
+
+/// One pass of [`conv_q8_strip`]: the `s.cout <= 24` output channels from `c0`
+/// of the convolution's `cout` (`channels`) whose weights are `weights`.
+#[allow(clippy::too_many_arguments)]
+fn one_pass(
+    s: &ConvShape,
+    parts: &[Part<'_, i8>],
+    weights: &[i8],
+    (rescale, (c0, cout)): (&[Rescale; 3], (usize, usize)),
+    unsigned: bool,
+    out: &mut QOut<'_>,
+    scratch: &mut [i16],
+) {
     let Some(t) = width(s, unsigned, scratch.len()) else {
-        return false;
+        return;
     };
     let (lw, buf) = scratch.split_at_mut(weights_len(s, unsigned).div_ceil(2));
     let pitch = pitch(s.cin, unsigned);
     let lw = &mut super::q8::as_i8(lw)[..weights_len(s, unsigned)];
-    let strip = Strip { s, t, pitch };
+    let strip = Strip {
+        s,
+        t,
+        pitch,
+        c0,
+        cout,
+    };
     match unsigned {
         true => pack::<4>(weights, s, pitch, lw),
         false => pack::<2>(weights, s, pitch, lw),
@@ -149,7 +222,6 @@ pub(super) fn conv_q8_strip(
         (2, true) => strip.run::<2, 4, true>(parts, lw, rescale, out, buf),
         (_, true) => strip.run::<3, 2, true>(parts, lw, rescale, out, buf),
     }
-    true
 }
 
 /// One convolution's strip geometry.
@@ -159,6 +231,10 @@ struct Strip<'a> {
     t: usize,
     /// Channels per strip pixel (`cin` padded to a whole tap group).
     pitch: usize,
+    /// The pass's first output channel, of the convolution's `cout` (`s.cout`
+    /// of them in this pass).
+    c0: usize,
+    cout: usize,
 }
 
 impl Strip<'_> {
@@ -365,11 +441,12 @@ impl Strip<'_> {
         sums: &[[__m256i; REGS]; P],
         first: usize,
     ) {
-        let cout = self.s.cout;
+        let n = self.s.cout;
         for (p, pixel) in sums.iter().enumerate() {
             for (g, (&acc, rs)) in pixel.iter().zip(rescale).enumerate() {
-                let at = (first + p) * cout + 8 * g;
-                store(out, rs, acc, (at, 8 * g), (cout - 8 * g).min(8));
+                let c = self.c0 + 8 * g;
+                let at = (first + p) * self.cout + c;
+                store(out, rs, acc, (at, c), (n - 8 * g).min(8));
             }
         }
     }
