@@ -4,14 +4,15 @@
 //!
 //! A strip holds the receptive field of `t` consecutive output pixels of one row:
 //! `kh` input rows of `(t - 1) * stride + kw` pixels, the parts' channels
-//! concatenated and zero padded to a pitch of `pitch` channels per pixel (a
-//! multiple of the tap group, 2 int16 or 4 bytes), zero pixels outside the map
-//! (the convolution's padding). Signed inputs are held as int16, inputs that are
-//! all `>= 0` as bytes. The rows are a ring of `kh` slots, input row `iy` in slot
-//! `iy mod kh`, so moving down an output row packs only the rows not yet held.
-//! Output pixel `x0 + j`'s kernel row `ky` is then the contiguous run of `kw *
-//! pitch` values from strip pixel `j * stride` of the slot of input row `oy *
-//! stride + ky - kh / 2`; each tap group of it is broadcast to the
+//! concatenated, zero pixels outside the map (the convolution's padding), and a
+//! few values more at the end of each row. Signed inputs are held as int16,
+//! inputs that are all `>= 0` as bytes. The rows are a ring of `kh` slots, input
+//! row `iy` in slot `iy mod kh`, so moving down an output row packs only the rows
+//! not yet held. Output pixel `x0 + j`'s kernel row `ky` is then the contiguous
+//! run of `kw * cin` values from strip pixel `j * stride` of the slot of input row
+//! `oy * stride + ky - kh / 2`, read in tap groups (2 int16 or 4 bytes; the last
+//! group of a run reaches past it, into values its weights, zero there, ignore);
+//! each tap group of it is broadcast to the
 //! eight lanes and multiplied against eight channels' weights, as in
 //! [`super::lanes`], `P` output pixels per weight load. Integer sums are exact, so
 //! the results are the scalar kernel's bits.
@@ -40,25 +41,34 @@ const MIN_PIXELS: usize = 64;
 /// Tallest kernel the ring of slots takes.
 const MAX_KH: usize = 7;
 
-/// Channels per strip pixel: `cin` rounded up to a whole tap group (2 int16
-/// values, or 4 bytes when `unsigned`), so that a kernel row's run of `kw *
-/// pitch` values is a whole number of groups and no group reaches into the next
-/// kernel row's weights.
-pub(super) const fn pitch(cin: usize, unsigned: bool) -> usize {
-    cin.next_multiple_of(if unsigned { 4 } else { 2 })
+/// Taps per group: an int16 pair, or a byte quad when `unsigned`.
+const fn taps(unsigned: bool) -> usize {
+    if unsigned {
+        4
+    } else {
+        2
+    }
 }
 
-/// int8 values of the rearranged weights: `kh * kw * pitch / taps` tap groups by
-/// `ceil(cout / 8)` registers of `8 taps` bytes (`taps` = 2, or 4 when unsigned).
+/// Tap groups per kernel row: its `kw * cin` taps, the last group zero padded.
+const fn groups(s: &ConvShape, unsigned: bool) -> usize {
+    (s.kw * s.cin).div_ceil(taps(unsigned))
+}
+
+/// Values a strip row holds past its pixels: room for the last group's reach.
+const TAIL: usize = 4;
+
+/// int8 values of the rearranged weights: `kh * groups` tap groups by `ceil(cout
+/// / 8)` registers of `8 taps` bytes.
 pub(super) const fn weights_len(s: &ConvShape, unsigned: bool) -> usize {
-    s.kh * s.kw * pitch(s.cin, unsigned) * s.cout.div_ceil(8) * 8
+    s.kh * groups(s, unsigned) * s.cout.div_ceil(8) * 8 * taps(unsigned)
 }
 
 /// int16 scratch of the rearranged weights and a strip of width `t`, in the
 /// byte form (`unsigned`) or the int16 form.
 const fn room(s: &ConvShape, t: usize, unsigned: bool) -> usize {
     let per = if unsigned { 1 } else { 2 };
-    let strip = s.kh * ((t - 1) * s.stride + s.kw) * pitch(s.cin, unsigned) * per;
+    let strip = s.kh * (((t - 1) * s.stride + s.kw) * s.cin + TAIL) * per;
     weights_len(s, unsigned).div_ceil(2) + strip.div_ceil(2)
 }
 
@@ -67,20 +77,15 @@ const fn room(s: &ConvShape, t: usize, unsigned: bool) -> usize {
 /// when it does not take `s`: fewer than [`MIN_PIXELS`] output pixels, fewer
 /// than 4 output channels over more than 8 input channels (the heads' last layers at 1/8,
 /// whose rows [`super::direct`] dots in few long chunks, while the lanes would
-/// idle), a stride of 0, a kernel taller than [`MAX_KH`] or of
-/// even size, or more int16 taps with the channels padded to the pitch than in
-/// a gathered column (`padded(row_len)`): the stem's 3 channels, padded to 4,
-/// take 36 taps against 32 and ran slower through the strip (`fnet.stem` 0.54 ->
-/// 0.59 ms).
+/// idle), a stride of 0, or a kernel taller than [`MAX_KH`] or of even size.
 pub(super) const fn scratch_len(s: &ConvShape) -> usize {
     let odd = !s.kh.is_multiple_of(2) && !s.kw.is_multiple_of(2);
-    let wasteful = s.kh * s.kw * pitch(s.cin, false) > super::padded(s.row_len());
     let idle = s.cout < 4 && s.cin > 8;
     // The weights are rearranged on every call: a call of one row of pixels (the
     // motion and correlation encoders' 1x1, 20 pixels a call) spent more on that
     // than the strip saves (the lookups 1.3 -> 4.1 ms).
     let few = s.out_h() * s.out_w() < MIN_PIXELS;
-    if s.cout == 0 || idle || few || s.stride == 0 || s.kh > MAX_KH || !odd || wasteful {
+    if s.cout == 0 || idle || few || s.stride == 0 || s.kh > MAX_KH || !odd {
         return 0;
     }
     let s = &ConvShape {
@@ -96,20 +101,21 @@ pub(super) const fn scratch_len(s: &ConvShape) -> usize {
     }
 }
 
-/// The weights `w` (`cout` rows of `kh * kw * cin`) rearranged for [`dot`]: tap
-/// group `q` of the padded kernel (`kh * kw * pitch` taps, `TAPS` per group) and
-/// register `r` at bytes `(q * regs + r) * 8 TAPS ..`, lane `l` (channel `8 r + l`)
-/// at `TAPS l ..` of them; zero for the padding channels and past `cout`.
-fn pack<const TAPS: usize>(w: &[i8], s: &ConvShape, pitch: usize, dst: &mut [i8]) {
+/// The weights `w` (`cout` rows of `kh` kernel rows of `kw * cin`) rearranged
+/// for [`dot`]: group `g` of kernel row `ky` (`groups` per row, `TAPS` taps each)
+/// is group `q = ky groups + g`, register `r` at bytes `(q * regs + r) * 8 TAPS
+/// ..`, lane `l` (channel `8 r + l`) at `TAPS l ..` of them; zero past each kernel
+/// row's taps and past `cout`.
+fn pack<const TAPS: usize>(w: &[i8], s: &ConvShape, groups: usize, dst: &mut [i8]) {
     dst.fill(0);
     let regs = s.cout.div_ceil(8);
-    let rl = s.row_len();
+    let (rl, run) = (s.row_len(), s.kw * s.cin);
     for (c, row) in w.chunks_exact(rl).take(s.cout).enumerate() {
         let (r, lane) = (c / 8, c % 8);
-        for (k, taps) in row.chunks_exact(s.cin).enumerate() {
-            for (ci, &v) in taps.iter().enumerate() {
-                let t = k * pitch + ci;
-                let at = ((t / TAPS) * regs + r) * 8 * TAPS + lane * TAPS + t % TAPS;
+        for (ky, taps) in row.chunks_exact(run).enumerate() {
+            for (t, &v) in taps.iter().enumerate() {
+                let q = ky * groups + t / TAPS;
+                let at = (q * regs + r) * 8 * TAPS + lane * TAPS + t % TAPS;
                 if let Some(d) = dst.get_mut(at) {
                     *d = v;
                 }
@@ -200,18 +206,18 @@ fn one_pass(
         return;
     };
     let (lw, buf) = scratch.split_at_mut(weights_len(s, unsigned).div_ceil(2));
-    let pitch = pitch(s.cin, unsigned);
+    let groups = groups(s, unsigned);
     let lw = &mut super::q8::as_i8(lw)[..weights_len(s, unsigned)];
     let strip = Strip {
         s,
         t,
-        pitch,
+        groups,
         c0,
         cout,
     };
     match unsigned {
-        true => pack::<4>(weights, s, pitch, lw),
-        false => pack::<2>(weights, s, pitch, lw),
+        true => pack::<4>(weights, s, groups, lw),
+        false => pack::<2>(weights, s, groups, lw),
     }
     let lw = &*lw;
     match (s.cout.div_ceil(8), unsigned) {
@@ -229,8 +235,8 @@ struct Strip<'a> {
     s: &'a ConvShape,
     /// Output pixels per strip.
     t: usize,
-    /// Channels per strip pixel (`cin` padded to a whole tap group).
-    pitch: usize,
+    /// Tap groups per kernel row ([`groups`]).
+    groups: usize,
     /// The pass's first output channel, of the convolution's `cout` (`s.cout`
     /// of them in this pass).
     c0: usize,
@@ -240,7 +246,7 @@ struct Strip<'a> {
 impl Strip<'_> {
     /// Values per ring slot (one input row of the strip), bytes or int16.
     fn slot_len(&self) -> usize {
-        self.pixels_per_row() * self.pitch
+        self.pixels_per_row() * self.s.cin + TAIL
     }
 
     /// Input pixels per strip row: the receptive field of `t` output pixels.
@@ -309,7 +315,7 @@ impl Strip<'_> {
 
     /// Input row `iy`, pixels `xs ..` (the slot's width), into the slot `dst`
     /// (`slot_len` values of type `T`, `copy(dst, src)` converting a run of int8):
-    /// each pixel's parts' channels, then zeros to the pitch; zero pixels
+    /// each pixel's parts' channels, zero pixels
     /// outside the map.
     fn pack_row<T: Copy + Default>(
         &self,
@@ -328,9 +334,9 @@ impl Strip<'_> {
         // Pixels `lo .. hi` of the row are in the map: from strip pixel `first`.
         let first = (lo as isize - xs) as usize;
         let row = iy as usize * s.w;
-        let dst = &mut dst[first * self.pitch..];
-        match (parts, self.pitch == s.cin) {
-            ([p], true) => {
+        let dst = &mut dst[first * s.cin..];
+        match parts {
+            [p] => {
                 let src = &p.data[(row + lo) * p.c..(row + hi) * p.c];
                 copy(&mut dst[..src.len()], src);
             }
@@ -348,7 +354,7 @@ impl Strip<'_> {
         dst: &mut [T],
         copy: impl Fn(&mut [T], &[i8]),
     ) {
-        for (x, d) in (lo..hi).zip(dst.chunks_exact_mut(self.pitch)) {
+        for (x, d) in (lo..hi).zip(dst.chunks_exact_mut(self.s.cin)) {
             let mut off = 0;
             for p in parts {
                 let pix = row + x;
@@ -374,7 +380,7 @@ impl Strip<'_> {
     ) -> [[__m256i; REGS]; P] {
         let s = self.s;
         let (taps, size) = if U { (4, 1) } else { (2, 2) };
-        let (run, step) = (s.kw * self.pitch, s.stride * self.pitch);
+        let (run, step) = (self.groups * taps, s.stride * s.cin);
         let groups = run / taps;
         let group_bytes = 8 * taps * REGS;
         let bytes = super::q8::bytes(buf);
