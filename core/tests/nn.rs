@@ -223,6 +223,29 @@ proptest! {
     }
 }
 
+/// The strip's scratch size is a size, never a panic: 0 for a stride of 0 and for
+/// empty maps (its output size divides by the stride), and for even kernels.
+#[test]
+fn q8_strip_len_of_degenerate_shapes_is_zero() {
+    let base = shape(1, 1, 16, 16, 8, 8);
+    for s in [
+        ConvShape { stride: 0, ..base },
+        ConvShape { h: 0, ..base },
+        ConvShape { w: 0, ..base },
+        ConvShape { cin: 0, ..base },
+        ConvShape {
+            kh: 2,
+            kw: 2,
+            ..base
+        },
+    ] {
+        assert_eq!(conv_q8_strip_len(&s), 0, "{s:?}");
+    }
+    // The same shape with a stride of 1 goes through the strip on x86-64.
+    let expected = cfg!(all(target_arch = "x86_64", target_feature = "avx2"));
+    assert_eq!(conv_q8_strip_len(&base) > 0, expected);
+}
+
 /// One-part inputs gathered by kernel rows on Cortex-M: rows of whole quads
 /// (`kw * cin` a multiple of 4: the encoders' 12- and 20-channel layers; at
 /// stride 1, blocks of four pixels inside the columns are gathered together) and the

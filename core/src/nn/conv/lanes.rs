@@ -67,8 +67,8 @@ pub(super) enum Route {
 }
 
 /// How [`conv_q8_lanes`] runs this convolution, if it does: through the strip
-/// when `s` goes through it ([`super::strip`]: stride and kernel, 1-24 output
-/// channels, few input channels below 4 outputs), `scratch` has room for it and
+/// when `s` goes through it ([`super::strip`]: kernel, map size, passes of up to
+/// 24 output channels, few input channels below 4 outputs), `scratch` has room for it and
 /// the outputs are floats or rescales of the 32-bit form; else from gathered
 /// columns for 4-24 output channels, one input part or several that go through
 /// the row band, int8 or int16 outputs whose rescales all have the 32-bit form,

@@ -35,11 +35,15 @@
 //! - this module: the shapes, the scratch sizes, the input gathering;
 //! - `direct`: the q8 kernel for one or two output channels (the heads' last
 //!   layers), dot products straight from the input rows, no gather;
-//! - `lanes` (x86-64 AVX2): the q8 kernel for 4 to 24 output channels whose
+//! - `lanes` (x86-64 AVX2): the q8 kernel for up to 24 output channels a pass whose
 //!   rescales have the 32-bit form, where the scratch has room for the weights
 //!   rearranged by tap pairs: each SIMD lane accumulates one output channel (a
 //!   column's tap pair broadcast against eight channels' pairs), no horizontal
 //!   sums, the rescale in the same registers;
+//! - `strip` (x86-64 AVX2): the channel-lane kernel's taps broadcast straight
+//!   from a ring of packed input rows (no column gathered per pixel), for most
+//!   layers whose rearranged weights and strip fit the scratch, at any stride, in
+//!   passes of up to 24 output channels;
 //! - `band`: a multi-part q8 input packed into one part, a kernel's height of
 //!   rows by a tile of columns at a time, so that the gather copies contiguous runs;
 //! - [`float`]: the float kernels (scalar reference and `wide::f32x8`);
@@ -408,11 +412,13 @@ pub const fn conv_q8_wide_len(shape: &ConvShape) -> usize {
     wide_rows_len(shape.row_len(), shape.cout)
 }
 
-/// int16 scratch with which the x86-64 q8 kernel takes a convolution of 4-24
-/// output channels (odd kernel sizes) through its strip of input rows (the channel-lane
-/// kernel's rearranged weights and a strip of 8 output pixels' receptive rows, as
-/// int16; `nn::conv::strip`): 0 for shapes that do not go through it, and on other
-/// targets. More scratch makes wider strips (16, 32 pixels).
+/// int16 scratch with which the x86-64 q8 kernel takes a convolution through its
+/// strip of input rows (`nn::conv::strip`: odd kernels, maps of 64 output pixels
+/// or more, passes of up to 24 output channels, 1-3 only over at most 8 input
+/// channels): the channel-lane kernel's rearranged weights for one pass and a
+/// strip of 8 output pixels' receptive rows, the larger of the byte and int16
+/// forms. 0 for shapes that do not go through it, and on other targets. More
+/// scratch makes wider strips (16, 32 pixels).
 pub const fn conv_q8_strip_len(shape: &ConvShape) -> usize {
     #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
     return strip::scratch_len(shape);

@@ -77,15 +77,21 @@ const fn room(s: &ConvShape, t: usize, unsigned: bool) -> usize {
 /// when it does not take `s`: fewer than [`MIN_PIXELS`] output pixels, fewer
 /// than 4 output channels over more than 8 input channels (the heads' last layers at 1/8,
 /// whose rows [`super::direct`] dots in few long chunks, while the lanes would
-/// idle), a stride of 0, or a kernel taller than [`MAX_KH`] or of even size.
+/// idle), an empty map, a stride of 0, or a kernel taller than [`MAX_KH`] or of
+/// even size.
 pub(super) const fn scratch_len(s: &ConvShape) -> usize {
     let odd = !s.kh.is_multiple_of(2) && !s.kw.is_multiple_of(2);
+    let empty = s.h == 0 || s.w == 0 || s.cin == 0 || s.cout == 0;
+    // Checked before the output size, which divides by the stride.
+    if empty || s.stride == 0 || s.kh > MAX_KH || !odd {
+        return 0;
+    }
     let idle = s.cout < 4 && s.cin > 8;
     // The weights are rearranged on every call: a call of one row of pixels (the
     // motion and correlation encoders' 1x1, 20 pixels a call) spent more on that
     // than the strip saves (the lookups 1.3 -> 4.1 ms).
     let few = s.out_h() * s.out_w() < MIN_PIXELS;
-    if s.cout == 0 || idle || few || s.stride == 0 || s.kh > MAX_KH || !odd {
+    if idle || few {
         return 0;
     }
     let s = &ConvShape {
@@ -237,9 +243,9 @@ struct Strip<'a> {
     t: usize,
     /// Tap groups per kernel row ([`groups`]).
     groups: usize,
-    /// The pass's first output channel, of the convolution's `cout` (`s.cout`
-    /// of them in this pass).
+    /// The pass's first output channel (`s.cout` of them in this pass).
     c0: usize,
+    /// The whole convolution's output channels (the output's pixel stride).
     cout: usize,
 }
 
