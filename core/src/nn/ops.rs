@@ -121,40 +121,78 @@ fn up2_i8_channels(h: usize, w: usize, c: usize, src: &[i8], dst: &mut [i8]) {
     }
 }
 
-/// [`up2_i8`] a pixel at a time, its `c <= UP2_LANES` channels in contiguous
-/// int16 lanes: the blended columns `v(k - 1), v(k), v(k + 1)` in three rotating
-/// buffers (`|v| <= 4 * 127`, `|v(k - 1) + 3 v(k) + 8| <= 2,040`: int16 holds
-/// every sum, and `>>` on int16 is the same arithmetic shift as on int32).
+/// [`up2_i8`] a pixel at a time, its `c <= UP2_LANES` channels in chunks of 16
+/// int16 lanes (`wide::i16x16`): the blended columns `v(k - 1), v(k), v(k + 1)` in
+/// three rotating buffers (`|v| <= 4 * 127`, `|v(k - 1) + 3 v(k) + 8| <= 2,040`:
+/// int16 holds every sum, and `>>` on int16 is the same arithmetic shift as on
+/// int32). A chunk always loads and stores 16 values: past a pixel's channels it
+/// reads the next pixel's (or zeros past the map) and writes lanes that the next
+/// chunk's or pixel's stores overwrite, since every output row is written in
+/// address order; only a store that would pass the end of `dst` keeps to its
+/// channels.
 #[cfg_attr(target_arch = "arm", allow(dead_code))]
 fn up2_i8_pixels(h: usize, w: usize, c: usize, src: &[i8], dst: &mut [i8]) {
-    let row = |y: usize| &src[y * w * c..(y + 1) * w * c];
-    let mut v = [[0i16; UP2_LANES]; 3];
-    for (oy, out_row) in dst.chunks_exact_mut(2 * w * c).enumerate() {
+    use wide::{i16x16, i8x16};
+    const CHUNKS: usize = UP2_LANES / 16;
+    let chunks = c.div_ceil(16).min(CHUNKS);
+    let load = |at: usize| {
+        let mut a = [0i8; 16];
+        match src.get(at..at + 16) {
+            Some(v) => a.copy_from_slice(v),
+            None => {
+                let v = src.get(at..).unwrap_or(&[]);
+                a[..v.len()].copy_from_slice(v);
+            }
+        }
+        i16x16::from_i8x16(i8x16::new(a))
+    };
+    let mut v = [[i16x16::ZERO; CHUNKS]; 3];
+    let (three, eight) = (i16x16::splat(3), i16x16::splat(8));
+    let row_len = 2 * w * c;
+    for oy in 0..2 * h {
         let (y0, y1, fy) = taps(oy, h);
-        let (top, bottom) = (row(y0), row(y1));
-        let (ft, fb) = ((4 - fy) as i16, fy as i16);
-        let blend = |k: usize, v: &mut [i16; UP2_LANES]| {
-            let (t, b) = (&top[k * c..(k + 1) * c], &bottom[k * c..(k + 1) * c]);
-            for ((v, &a), &d) in v.iter_mut().zip(t).zip(b) {
-                *v = ft * a as i16 + fb * d as i16;
+        let (ft, fb) = (i16x16::splat((4 - fy) as i16), i16x16::splat(fy as i16));
+        let blend = |k: usize, v: &mut [i16x16; CHUNKS]| {
+            for (j, v) in v.iter_mut().enumerate().take(chunks) {
+                let at = k * c + 16 * j;
+                *v = ft * load(y0 * w * c + at) + fb * load(y1 * w * c + at);
             }
         };
-        // `v(-1) = v(0)` and `v(w) = v(w - 1)` (clamped), blended again rather
-        // than copied (a copy of the lanes is a call to `memcpy`); the three
-        // buffers rotate by index.
+        // `v(-1) = v(0)` and `v(w) = v(w - 1)` (clamped); the buffers rotate by index.
         blend(0, &mut v[0]);
         blend(0, &mut v[1]);
         let (mut left, mut here) = (0, 1);
-        for (k, pair) in out_row.chunks_exact_mut(2 * c).enumerate() {
+        let out_row = oy * row_len;
+        for k in 0..w {
             let right = 3 - left - here;
             blend((k + 1).min(w - 1), &mut v[right]);
-            let (l, m, r) = (&v[left], &v[here], &v[right]);
-            let (even, odd) = pair.split_at_mut(c);
-            for (i, (e, o)) in even.iter_mut().zip(odd.iter_mut()).enumerate() {
-                *e = ((l[i] + 3 * m[i] + 8) >> 4) as i8;
-                *o = ((3 * m[i] + r[i] + 8) >> 4) as i8;
+            // The even output pixel's chunks, then the odd one's (in address order).
+            for j in 0..chunks {
+                let (l, m) = (v[left][j], v[here][j]);
+                let at = out_row + 2 * k * c + 16 * j;
+                store16(dst, at, (l + three * m + eight) >> 4, (c - 16 * j).min(16));
+            }
+            for j in 0..chunks {
+                let (m, r) = (v[here][j], v[right][j]);
+                let at = out_row + (2 * k + 1) * c + 16 * j;
+                store16(dst, at, (three * m + r + eight) >> 4, (c - 16 * j).min(16));
             }
             (left, here) = (here, right);
+        }
+    }
+}
+
+/// The 16 int16 lanes of `v` (each in `[-127, 127]`) as int8 at `dst[at..]`, or
+/// only the first `n` where 16 would pass the end of `dst`.
+#[inline(always)]
+fn store16(dst: &mut [i8], at: usize, v: wide::i16x16, n: usize) {
+    let b = wide::i8x16::from_i16x16_saturate(v).to_array();
+    match dst.get_mut(at..at + 16) {
+        Some(d) => d.copy_from_slice(&b),
+        None => {
+            if let Some(d) = dst.get_mut(at..at + n) {
+                d.copy_from_slice(&b[..n]);
+            }
         }
     }
 }
@@ -269,7 +307,8 @@ mod tests {
 
     /// The separable q8 upsampling equals the direct four-tap sum of the
     /// centre rule, `((4 - fy) ((4 - fx) a + fx b) + fy ((4 - fx) d + fx e) + 8) >> 4`,
-    /// on every shape edge (one row, one column) and the whole int8 range.
+    /// on every shape edge (one row, one column), the whole int8 range, and channel
+    /// counts that fill 16-lane chunks partly (5, 12, 29) and wholly (16, 48, 64).
     #[test]
     fn int_upsampling_is_the_direct_sum() {
         for (h, w, c) in [
@@ -280,11 +319,17 @@ mod tests {
             (2, 3, 5),
             (2, 2, 16),
             (1, 3, 20),
+            (3, 6, 12),
+            (2, 5, 5),
+            (2, 3, 48),
+            (2, 2, 64),
+            (3, 4, 29),
         ] {
-            let src: [i8; 64] = core::array::from_fn(|i| ((i as i32 * 73 + 11) % 255 - 127) as i8);
+            let src: [i8; 1024] =
+                core::array::from_fn(|i| ((i as i32 * 73 + 11) % 255 - 127) as i8);
             let src = &src[..h * w * c];
             for kernel in [up2_i8_channels, up2_i8_pixels] {
-                let mut got = [0i8; 256];
+                let mut got = [0i8; 4096];
                 kernel(h, w, c, src, &mut got[..4 * h * w * c]);
                 for oy in 0..2 * h {
                     let (y0, y1, fy) = taps(oy, h);
