@@ -189,6 +189,9 @@ pub fn conv_q8(
         }
     }
     let (oh, ow) = (s.out_h(), s.out_w());
+    // How the x86-64 channel-lane kernel would run it, if it takes it (decided once).
+    #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
+    let lanes = super::lanes::route(s, parts, requant, &out, scratch.len());
     match kernel {
         Kernel::Scalar => {
             for oy in 0..oh {
@@ -204,13 +207,11 @@ pub fn conv_q8(
             }
         }
         #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
-        Kernel::Simd | Kernel::SimdDot(_)
-            if super::lanes::route(s, parts, requant, &out, scratch.len()).is_some() =>
-        {
-            let route = super::lanes::route(s, parts, requant, &out, scratch.len());
-            let route = route.unwrap_or(super::lanes::Route::Gathered);
-            let (w, b) = (weights, bias);
-            super::lanes::conv_q8_lanes(route, s, parts, w, b, requant, &mut out, scratch)?
+        Kernel::Simd | Kernel::SimdDot(_) if lanes.is_some() => {
+            if let Some(route) = lanes {
+                let (w, b) = (weights, bias);
+                super::lanes::conv_q8_lanes(route, s, parts, w, b, requant, &mut out, scratch)?
+            }
         }
         Kernel::Simd | Kernel::SimdDot(_) if super::direct::applies(s, parts) => {
             super::direct::conv_q8_direct(s, &parts[0], weights, bias, requant, &mut out, scratch)
