@@ -409,12 +409,14 @@ pub fn iteration_chart(rows: &[Row]) -> Picture {
 
 /// Writes `table.md`, `metrics.json` and `iterations.png` into `out` (each file
 /// atomically).
-pub fn write_report(out: &Path, rows: &[Row], note: &str) -> Result<()> {
+pub fn write_report(out: &Path, rows: &[Row], note: &str, input: [usize; 2]) -> Result<()> {
     use crate::io::{png_rgb8, write_atomic};
     std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
     let pic = iteration_chart(rows);
     let png = png_rgb8(pic.width, pic.height, &pic.rgb)?;
-    let json = serde_json::to_string_pretty(&serde_json::json!({ "weights": note, "rows": rows }))?;
+    let json = serde_json::to_string_pretty(
+        &serde_json::json!({ "weights": note, "input": input, "rows": rows }),
+    )?;
     write_atomic(&out.join("table.md"), markdown(rows).as_bytes())?;
     write_atomic(&out.join("metrics.json"), (json + "\n").as_bytes())?;
     write_atomic(&out.join("iterations.png"), &png)?;

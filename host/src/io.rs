@@ -23,7 +23,10 @@
 //! - `pose` is camera-to-world, row-major.
 //! - Optional per frame: `depth_invalid` (a stored value meaning no depth, e.g. 65535
 //!   in 7-Scenes) and `depth_k` (the depth map's own intrinsics when its size differs
-//!   from the image's, as in ScanNet exports).
+//!   from the image's, as in ScanNet exports), `depth_range` (`[near, far]` metres:
+//!   ground truth outside counts as no value, a set's evaluation range).
+//! - Optional `skipped`: the dataset frames `corrdepth import` left out, each with
+//!   its name and the reason.
 //! - Paths may be absolute: `corrdepth import` writes manifests that point at a
 //!   dataset's original files instead of copying them.
 //! - `seed` is present for synthetic scenes only.
@@ -63,6 +66,10 @@ pub struct FrameEntry {
     /// metres, disparity offset); non-finite or non-positive = no value.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub depth_from_disparity: Option<[f64; 2]>,
+    /// The set's evaluation range `[near, far]`, metres: ground truth outside it counts
+    /// as no value (DeMoN's sets; `corrdepth import --format demon` writes it).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub depth_range: Option<[f64; 2]>,
     /// Intrinsics `(fx, fy, cx, cy)`, pixels.
     pub k: [f64; 4],
     /// Camera-to-world, row-major 4x4.
@@ -98,6 +105,19 @@ pub struct Manifest {
     pub frames: Vec<FrameEntry>,
     /// Reference/source tuples.
     pub tuples: Vec<Tuple>,
+    /// Frames of the dataset folder that `corrdepth import` left out, and why.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub skipped: Vec<SkippedFrame>,
+}
+
+/// A frame a loader left out of a manifest (a missing pose or image, a non-finite
+/// pose), and why.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct SkippedFrame {
+    /// The frame's name in its dataset (e.g. `frame-000010`).
+    pub frame: String,
+    /// Why it was left out.
+    pub reason: String,
 }
 
 impl Manifest {
@@ -142,6 +162,11 @@ impl Manifest {
             }
             if f.pose.iter().flatten().any(|v| !v.is_finite()) {
                 bail!("frame {i}: pose has a non-finite entry");
+            }
+            if let Some([near, far]) = f.depth_range {
+                if !(near >= 0.0 && far > near && far.is_finite()) {
+                    bail!("frame {i}: depth_range [{near}, {far}] needs 0 <= near < far, finite");
+                }
             }
             if !(f.depth_scale > 0.0 && f.depth_scale.is_finite()) {
                 bail!(
@@ -615,6 +640,13 @@ pub fn load_view(m: &Manifest, dir: &Path, i: usize) -> Result<View> {
                     } else {
                         0.0
                     };
+                }
+            }
+            if let Some([near, far]) = f.depth_range {
+                for v in &mut d {
+                    if !((near as f32..=far as f32).contains(v)) {
+                        *v = 0.0;
+                    }
                 }
             }
             match f.depth_k {

@@ -9,6 +9,8 @@
 //! - [`viz`]: colour-mapped depth pictures with a scale bar;
 //! - [`accuracy`]: the comparison table of `corrdepth eval --compare` (networks and
 //!   baselines on the same tuples, error per refinement iteration);
+//! - [`demon_table`]: our `eval --compare` rows on DeMoN's test sets beside the
+//!   paper's published table;
 //! - [`report`]: the generated sections of `BENCHMARKS.md` (firmware output, ELF sizes);
 //! - the `corrdepth` command line (`src/main.rs`).
 //!
@@ -19,6 +21,7 @@ pub mod accuracy;
 pub mod checkpoint;
 pub mod corenet;
 pub mod datasets;
+pub mod demon_table;
 pub mod export;
 pub mod firmware;
 pub mod fusion;

@@ -26,6 +26,9 @@ enum Command {
     /// Import a real RGB-D sequence in its native layout: writes OUT/manifest.json
     /// pointing at the original files (no copies), with tuples chosen from the poses.
     Import(cli::import::ImportArgs),
+    /// The DeMoN table: the `eval --compare` runs in DIR/{sun3d,rgbd,scenes11,mvs}
+    /// beside the published rows of the paper's Table II (Markdown on stdout).
+    DemonTable(cli::demon_table::DemonTableArgs),
     /// Parameters and multiply-accumulates per stage of a spec.
     Info(cli::info::InfoArgs),
     /// Estimate the depth of a scene's reference view; writes depth.png (16-bit mm),
@@ -77,6 +80,7 @@ fn run(command: Command) -> Result<()> {
     match command {
         Command::Synth(args) => cli::synth::run(&args),
         Command::Import(args) => cli::import::run(&args),
+        Command::DemonTable(args) => cli::demon_table::run(&args),
         Command::Info(args) => cli::info::run(&args),
         Command::Estimate(args) => cli::estimate::run(&args),
         Command::Train(args) => cli::train::run(&args),

@@ -73,6 +73,7 @@ fn write_into(scene: &Scene, dir: &Path) -> Result<()> {
             depth_invalid: None,
             depth_k: None,
             depth_from_disparity: None,
+            depth_range: None,
             k: f.k,
             pose: f.pose,
         });
@@ -87,6 +88,7 @@ fn write_into(scene: &Scene, dir: &Path) -> Result<()> {
             sources: (1..frames.len()).collect(),
         }],
         frames,
+        skipped: Vec::new(),
     };
     manifest.validate()?;
     fs::write(

@@ -341,6 +341,45 @@ fn errors_are_one_line_and_leave_no_files() {
     ]);
     assert!(!ok && err.contains("no frames found"), "{err}");
     assert!(!out.exists());
+    // A gapped 7-Scenes folder with a frame lacking its pose: imported, the frame
+    // named on stderr; the DeMoN-only flags are refused for other layouts.
+    let seq = tmp.path().join("seq");
+    std::fs::create_dir_all(&seq).unwrap();
+    for n in [935u32, 937, 938, 940] {
+        let stem = seq.join(format!("frame-{n:06}"));
+        image::RgbImage::from_pixel(8, 6, image::Rgb([n as u8, 1, 2]))
+            .save(stem.with_extension("color.png"))
+            .unwrap();
+        image::ImageBuffer::<image::Luma<u16>, Vec<u16>>::from_pixel(8, 6, image::Luma([1500]))
+            .save(stem.with_extension("depth.png"))
+            .unwrap();
+        if n != 938 {
+            let x = f64::from(n - 935) * 0.05;
+            let pose = format!("1 0 0 {x}\n0 1 0 0\n0 0 1 0\n0 0 0 1\n");
+            std::fs::write(stem.with_extension("pose.txt"), pose).unwrap();
+        }
+    }
+    let args = [
+        "import",
+        "--format",
+        "7scenes",
+        p(&seq),
+        "--out",
+        p(&out),
+        "--every",
+        "1",
+        "--back",
+        "1",
+    ];
+    let (ok, stdout, err) = corrdepth(&args);
+    assert!(ok && stdout.contains("3 frames, 2 tuples"), "{stdout}{err}");
+    assert!(
+        err.contains("1 frame(s) skipped") && err.contains("frame-000938: no pose"),
+        "{err}"
+    );
+    let (ok, _, err) = corrdepth(&[&args[..], &["--depth-scale", "0.001"]].concat());
+    assert!(!ok && err.contains("for --format demon"), "{err}");
+    std::fs::remove_dir_all(&out).unwrap();
     if !cfg!(feature = "torch") {
         let run = tmp.path().join("run");
         let (ok, _, err) = corrdepth(&["train", "--out", p(&run), "--backend", "torch"]);

@@ -84,7 +84,7 @@ fn seven_scenes_reads_frames_intrinsics_and_masks_65535() {
     )
     .unwrap();
     assert_eq!(detect(d), Some(Format::SevenScenes));
-    let frames = read_frames(Format::SevenScenes, d).unwrap();
+    let frames = read_frames(Format::SevenScenes, d).unwrap().frames;
     assert_eq!(frames.len(), 3);
     assert_eq!(frames[1].k, [5.0, 6.0, 4.0, 3.0]);
     assert!((frames[2].pose[0][3] - 0.2).abs() < 1e-12);
@@ -133,7 +133,7 @@ fn tum_associates_timestamps_and_converts_quaternions() {
     )
     .unwrap();
     assert_eq!(detect(d), Some(Format::Tum));
-    let frames = read_frames(Format::Tum, d).unwrap();
+    let frames = read_frames(Format::Tum, d).unwrap().frames;
     // Frame 3 has no depth within 0.02 s: skipped.
     assert_eq!(frames.len(), 2);
     let r = frames[0].pose;
@@ -206,7 +206,7 @@ fn scannet_resamples_depth_onto_the_colour_grid_and_skips_lost_poses() {
     )
     .unwrap();
     assert_eq!(detect(d), Some(Format::ScanNet));
-    let frames = read_frames(Format::ScanNet, d).unwrap();
+    let frames = read_frames(Format::ScanNet, d).unwrap().frames;
     assert_eq!(frames.len(), 3, "frame 1's pose is -inf");
     assert!(frames[2].image.ends_with("10.jpg"));
     assert_eq!(frames[0].depth_k, Some([5.0, 5.0, 3.5, 2.5]));
@@ -247,7 +247,7 @@ fn redwood_reads_the_log_and_open3d_intrinsics() {
     )
     .unwrap();
     assert_eq!(detect(d), Some(Format::Redwood));
-    let frames = read_frames(Format::Redwood, d).unwrap();
+    let frames = read_frames(Format::Redwood, d).unwrap().frames;
     assert_eq!(frames.len(), 4);
     assert_eq!(
         frames[0].k,
@@ -270,6 +270,7 @@ fn frame_at(x: f64, yaw_degrees: f64) -> FrameEntry {
         depth_invalid: None,
         depth_k: None,
         depth_from_disparity: None,
+        depth_range: None,
         k: [1.0, 1.0, 0.0, 0.0],
         pose: [
             [c, 0.0, s, x],
@@ -359,7 +360,7 @@ fn open_scene_says_what_a_folder_is_not() {
     let tmp = tempfile::tempdir().unwrap();
     let e = open_scene(tmp.path()).unwrap_err().to_string();
     assert!(
-        e.contains("not a 7scenes, tum, scannet, redwood, slambook or middlebury"),
+        e.contains("not a dataset folder of a known layout (7scenes, tum, scannet, redwood, slambook, middlebury or demon)"),
         "{e}"
     );
     let e = open_scene(&tmp.path().join("missing"))
@@ -445,4 +446,114 @@ fn middlebury_pairs_turn_disparity_into_depth() {
     assert!((depth[1] - 1.0).abs() < 1e-6, "{}", depth[1]);
     let bottom = ((H - 1) * W) as usize;
     assert!((depth[bottom] - 0.5).abs() < 1e-6, "{}", depth[bottom]);
+}
+
+/// Writes 7-Scenes frame `n` with the files `kinds` names ("color", "depth", "pose").
+fn seven_scenes_frame(d: &Path, n: u64, kinds: &[&str]) {
+    let stem = format!("frame-{n:06}");
+    if kinds.contains(&"color") {
+        write_rgb(&d.join(format!("{stem}.color.jpg")), W, H, (n % 200) as u8);
+    }
+    if kinds.contains(&"depth") {
+        write_depth(&d.join(format!("{stem}.depth.png")), W, H, |_, _| {
+            1000 + n as u16
+        });
+    }
+    if kinds.contains(&"pose") {
+        let pose = translation(0.01 * n as f64, 0.0, 0.0);
+        fs::write(d.join(format!("{stem}.pose.txt")), matrix_text(&pose)).unwrap();
+    }
+}
+
+#[test]
+fn seven_scenes_takes_any_numbering_and_reports_incomplete_frames() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path();
+    let all = ["color", "depth", "pose"];
+    // Numbers from 935 in steps of 1 and 2, as SUN3D exports them.
+    for n in [935, 936, 938, 940, 941, 943, 1001] {
+        seven_scenes_frame(d, n, &all);
+    }
+    seven_scenes_frame(d, 937, &["color", "depth"]); // no pose
+    seven_scenes_frame(d, 939, &["depth", "pose"]); // no colour
+    seven_scenes_frame(d, 942, &["color", "pose"]); // no depth: kept
+    fs::write(
+        d.join("frame-000944.pose.txt"),
+        "nan 0 0 0\n0 1 0 0\n0 0 1 0\n0 0 0 1\n",
+    )
+    .unwrap();
+    write_rgb(&d.join("frame-000944.color.jpg"), W, H, 9);
+    assert_eq!(
+        detect(d),
+        Some(Format::SevenScenes),
+        "no frame-000000 needed"
+    );
+    let loaded = read_frames(Format::SevenScenes, d).unwrap();
+    let numbers: Vec<f64> = loaded
+        .frames
+        .iter()
+        .map(|f| (f.pose[0][3] * 100.0).round())
+        .collect();
+    assert_eq!(
+        numbers,
+        [935.0, 936.0, 938.0, 940.0, 941.0, 942.0, 943.0, 1001.0],
+        "in number order, past every gap and every incomplete frame"
+    );
+    assert!(loaded.frames[5].depth.is_none(), "frame 942 has no depth");
+    let skipped: Vec<(&str, &str)> = loaded
+        .skipped
+        .iter()
+        .map(|s| (s.frame.as_str(), s.reason.as_str()))
+        .collect();
+    assert_eq!(skipped.len(), 3, "{skipped:?}");
+    assert_eq!(skipped[0].0, "frame-000937");
+    assert!(skipped[0].1.contains("no pose"));
+    assert_eq!(skipped[1].0, "frame-000939");
+    assert!(skipped[1].1.contains("no colour"));
+    assert_eq!(skipped[2].0, "frame-000944");
+    assert!(skipped[2].1.contains("non-finite"));
+    // The import lists them in the manifest; --back counts positions in number order.
+    let m = import(
+        Format::SevenScenes,
+        d,
+        &Selection {
+            every: 1,
+            back: vec![1],
+            ..Default::default()
+        },
+    )
+    .unwrap();
+    assert_eq!(m.skipped, loaded.skipped);
+    // Eight frames, each but the first a reference, except 942 (no ground truth).
+    assert_eq!(m.tuples.len(), 6);
+    let text = serde_json::to_string(&m).unwrap();
+    assert!(text.contains("frame-000937"), "{text}");
+}
+
+#[test]
+fn seven_scenes_refuses_a_pose_that_is_not_rigid() {
+    let tmp = tempfile::tempdir().unwrap();
+    let d = tmp.path();
+    seven_scenes_frame(d, 3, &["color", "depth", "pose"]);
+    seven_scenes_frame(d, 5, &["color", "depth"]);
+    // A rotation scaled by 1.01: finite, but not a rigid motion.
+    fs::write(
+        d.join("frame-000005.pose.txt"),
+        "1.01 0 0 0\n0 1.01 0 0\n0 0 1.01 0\n0 0 0 1\n",
+    )
+    .unwrap();
+    let e = format!("{:#}", read_frames(Format::SevenScenes, d).unwrap_err());
+    assert!(
+        e.contains("frame-000005.pose.txt") && e.contains("not rigid"),
+        "{e}"
+    );
+    // A skewed K is refused too (the manifest holds fx, fy, cx, cy only).
+    fs::write(
+        d.join("frame-000005.pose.txt"),
+        matrix_text(&translation(0.0, 0.0, 0.0)),
+    )
+    .unwrap();
+    fs::write(d.join("camera-intrinsics.txt"), "5 0.5 4\n0 6 3\n0 0 1\n").unwrap();
+    let e = format!("{:#}", read_frames(Format::SevenScenes, d).unwrap_err());
+    assert!(e.contains("skew"), "{e}");
 }

@@ -99,8 +99,10 @@ pub struct Pose {
     pub t: [f32; 3],
 }
 
-/// Tolerance on `R^T R = I` and `det R = 1` for a pose to be accepted.
-const ROTATION_TOL: f64 = 1e-3;
+/// Tolerance on every entry of `R^T R - I` and on `det R - 1` for a pose to be
+/// accepted. Published poses are printed with 6-7 digits: the TUM RGB-D poses of
+/// DeMoN's test pairs and the 7-Scenes poses are orthonormal only to 5e-4.
+pub const ROTATION_TOL: f64 = 1e-3;
 
 impl Pose {
     /// The identity pose.

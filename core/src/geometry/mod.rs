@@ -17,7 +17,7 @@ mod triangulate;
 
 pub use camera::{
     scale_coord, unscale_coord, Cameras, Intrinsics, Pose, RelativePose, SourceView,
-    MAX_SOURCE_VIEWS,
+    MAX_SOURCE_VIEWS, ROTATION_TOL,
 };
 pub use reproject::{reproject, MIN_Z};
 pub use triangulate::{

@@ -257,7 +257,7 @@ fn compare_backends(
     let rows = compare(dirs, &mut contenders, median, sweep, || progress.inc(1))?;
     progress.finish_and_clear();
     print!("{}", markdown(&rows));
-    write_report(out, &rows, &weights.note)?;
+    write_report(out, &rows, &weights.note, [width, height])?;
     println!(
         "wrote table.md, metrics.json and iterations.png to {}",
         out.display()

@@ -4,6 +4,7 @@
 
 pub mod bench;
 pub mod benchmarks;
+pub mod demon_table;
 pub mod estimate;
 pub mod eval;
 pub mod export;

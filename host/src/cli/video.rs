@@ -349,6 +349,7 @@ fn write_frame(
         depth_invalid: None,
         depth_k: None,
         depth_from_disparity: None,
+        depth_range: None,
         k: view.k,
         pose: view.pose,
     };
@@ -375,6 +376,7 @@ fn write_sequence(results: &[FrameResult], core: &CoreNet, out: &Path, seconds: 
         seed: None,
         frames: results.iter().map(|r| r.entry.clone()).collect(),
         tuples,
+        skipped: Vec::new(),
     };
     let mut csv = String::from("frame,keyframe,sources,abs_rel,abs,rmse,delta1,delta2,delta3\n");
     for r in results {

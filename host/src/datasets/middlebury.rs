@@ -50,6 +50,7 @@ pub fn read(dir: &Path) -> Result<Vec<FrameEntry>> {
         Ok(FrameEntry {
             image: path_string(&dir.join(image))?,
             depth_from_disparity: depth.as_ref().map(|_| [k[0] * baseline, doffs]),
+            depth_range: None,
             depth,
             depth_scale: 1.0,
             depth_invalid: None,

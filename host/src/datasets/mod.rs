@@ -10,12 +10,14 @@
 //! | `redwood` ([`redwood`]) | a `.log` trajectory, an Open3D intrinsics `.json`, `image/` (or `color/`, `rgb/`) and `depth/` | mm |
 //! | `slambook` ([`slambook`]) | `color/N.png`, `depth/N.pgm`, `pose.txt` (`t q` per line) | mm (PGM) |
 //! | `middlebury` ([`middlebury`]) | a rectified pair: `im0.png`, `im1.png`, `disp0.pfm`, `calib.txt` (ETH3D two-view too) | from disparity |
+//! | `demon` ([`demon`]) | DeMoN's two-view test pairs: sample folders with `0000.jpg`, `0001.jpg`, `*.depth.png`, `cam.txt`, world-to-camera `poses.txt` | 16-bit, the set's scale |
 //!
 //! Manifests written by `corrdepth import` point at the original files by absolute
 //! path (no copies). Wherever a command takes `--scene`, a dataset folder can be
 //! given directly ([`open_scene`]): its format is detected and the default tuple
 //! selection ([`tuples::Selection::default`]) applies.
 
+pub mod demon;
 pub mod middlebury;
 pub mod redwood;
 pub mod scannet;
@@ -24,8 +26,8 @@ pub mod slambook;
 pub mod tum;
 pub mod tuples;
 
-use crate::io::{read_rgb8, FrameEntry, Manifest, MANIFEST_VERSION};
-use anyhow::{bail, Context, Result};
+use crate::io::{read_rgb8, FrameEntry, Manifest, SkippedFrame, Tuple, MANIFEST_VERSION};
+use anyhow::{bail, ensure, Context, Result};
 use std::path::{Path, PathBuf};
 use std::str::FromStr;
 
@@ -46,6 +48,8 @@ pub enum Format {
     Slambook,
     /// A rectified stereo pair in the Middlebury / ETH3D layout.
     Middlebury,
+    /// DeMoN's two-view test pairs (one set: `sun3d`, `rgbd`, `scenes11` or `mvs`).
+    Demon,
 }
 
 impl FromStr for Format {
@@ -58,14 +62,18 @@ impl FromStr for Format {
             "redwood" | "icl" => Format::Redwood,
             "slambook" => Format::Slambook,
             "middlebury" | "eth3d" => Format::Middlebury,
-            other => bail!("unknown format `{other}`: use 7scenes, tum, scannet, redwood, slambook or middlebury"),
+            "demon" => Format::Demon,
+            other => bail!("unknown format `{other}`: use {FORMAT_NAMES}"),
         })
     }
 }
 
+/// The format names `corrdepth import --format` takes.
+pub const FORMAT_NAMES: &str = "7scenes, tum, scannet, redwood, slambook, middlebury or demon";
+
 /// The layout of a dataset folder, recognised by its files; `None` if none fits.
 pub fn detect(dir: &Path) -> Option<Format> {
-    if dir.join("frame-000000.pose.txt").is_file() {
+    if seven_scenes::looks_like(dir) {
         Some(Format::SevenScenes)
     } else if dir.join("rgb.txt").is_file() && dir.join("groundtruth.txt").is_file() {
         Some(Format::Tum)
@@ -77,45 +85,129 @@ pub fn detect(dir: &Path) -> Option<Format> {
         Some(Format::Slambook)
     } else if dir.join("calib.txt").is_file() && dir.join("im0.png").is_file() {
         Some(Format::Middlebury)
+    } else if demon::looks_like(dir) {
+        Some(Format::Demon)
     } else {
         None
     }
 }
 
-/// Every frame of a dataset folder, in capture order, with absolute paths.
-pub fn read_frames(format: Format, dir: &Path) -> Result<Vec<FrameEntry>> {
+/// What a loader read from a dataset folder.
+#[derive(Clone, Debug, Default)]
+pub struct Loaded {
+    /// Every usable frame, in capture order, with absolute paths.
+    pub frames: Vec<FrameEntry>,
+    /// The frames left out, and why.
+    pub skipped: Vec<SkippedFrame>,
+}
+
+/// Every frame of a dataset folder, in capture order, with absolute paths, and the
+/// frames the loader skipped. (DeMoN sets: both views of every sample, with the
+/// table's depth scale; their tuples come from [`import_demon`].)
+pub fn read_frames(format: Format, dir: &Path) -> Result<Loaded> {
     let dir = dir
         .canonicalize()
         .with_context(|| format!("cannot open dataset folder {}", dir.display()))?;
-    let frames = match format {
+    let plain = |frames: Result<Vec<FrameEntry>>| {
+        frames.map(|frames| Loaded {
+            frames,
+            ..Loaded::default()
+        })
+    };
+    let loaded = match format {
         Format::SevenScenes => seven_scenes::read(&dir),
-        Format::Tum => tum::read(&dir),
-        Format::ScanNet => scannet::read(&dir),
-        Format::Redwood => redwood::read(&dir),
-        Format::Slambook => slambook::read(&dir),
-        Format::Middlebury => middlebury::read(&dir),
+        Format::Tum => plain(tum::read(&dir)),
+        Format::ScanNet => plain(scannet::read(&dir)),
+        Format::Redwood => plain(redwood::read(&dir)),
+        Format::Slambook => plain(slambook::read(&dir)),
+        Format::Middlebury => plain(middlebury::read(&dir)),
+        Format::Demon => plain(demon::read(&dir, &Default::default()).map(|(f, _)| f)),
     }
     .with_context(|| format!("reading {} as {format:?}", dir.display()))?;
-    if frames.is_empty() {
-        bail!("no frames found in {} ({format:?} layout)", dir.display());
+    if loaded.frames.is_empty() {
+        bail!(
+            "no frames found in {} ({format:?} layout){}",
+            dir.display(),
+            skipped_summary(&loaded.skipped)
+        );
     }
-    Ok(frames)
+    Ok(loaded)
+}
+
+/// ": N skipped (first: why)" for an error message, or "" when none was skipped.
+fn skipped_summary(skipped: &[SkippedFrame]) -> String {
+    match skipped.first() {
+        Some(s) => format!(
+            ": {} frame(s) skipped, e.g. {}: {}",
+            skipped.len(),
+            s.frame,
+            s.reason
+        ),
+        None => String::new(),
+    }
 }
 
 /// Imports a dataset folder: its frames and the tuples chosen by `sel`, as a
 /// manifest whose paths are absolute (written next to nothing; see `corrdepth import`).
-/// The manifest keeps only the frames that some tuple uses.
+/// The manifest keeps only the frames that some tuple uses, and lists the frames
+/// the loader skipped. A DeMoN set takes its pairs as tuples ([`import_demon`]).
 pub fn import(format: Format, dir: &Path, sel: &Selection) -> Result<Manifest> {
-    let frames = read_frames(format, dir)?;
-    let tuples = select_tuples(&frames, sel)?;
+    if format == Format::Demon {
+        return import_demon(dir, &demon::DemonOptions::default(), sel);
+    }
+    let loaded = read_frames(format, dir)?;
+    let tuples = select_tuples(&loaded.frames, sel)?;
     if tuples.is_empty() {
         bail!(
-            "no tuple fits the selection ({}) in {}",
+            "no tuple fits the selection ({}) in {}{}",
             sel.describe(),
-            dir.display()
+            dir.display(),
+            skipped_summary(&loaded.skipped)
         );
     }
-    // Renumber: keep the used frames in their original order.
+    let tuples = tuples
+        .into_iter()
+        .map(|t| Tuple {
+            reference: t.reference,
+            sources: t.sources,
+        })
+        .collect();
+    manifest_of(&loaded.frames, tuples, loaded.skipped)
+}
+
+/// Imports a DeMoN set folder ([`demon`]): one tuple per sample, its one source
+/// repeated to `sel.sources` when `sel.repeat_sources` (the other selection fields
+/// do not apply to fixed pairs).
+pub fn import_demon(
+    dir: &Path,
+    options: &demon::DemonOptions,
+    sel: &Selection,
+) -> Result<Manifest> {
+    let canonical = dir
+        .canonicalize()
+        .with_context(|| format!("cannot open dataset folder {}", dir.display()))?;
+    let (frames, mut tuples) = demon::read(&canonical, options)
+        .with_context(|| format!("reading {} as a DeMoN set", dir.display()))?;
+    if tuples.is_empty() {
+        bail!("no sample folders in {} (DeMoN layout)", dir.display());
+    }
+    if sel.repeat_sources {
+        for t in &mut tuples {
+            while t.sources.len() < sel.sources {
+                t.sources.push(t.sources[t.sources.len() - 1]);
+            }
+        }
+    }
+    manifest_of(&frames, tuples, Vec::new())
+}
+
+/// A manifest of the frames the tuples use (in their original order, renumbered),
+/// sized by the first used frame's image.
+fn manifest_of(
+    frames: &[FrameEntry],
+    tuples: Vec<Tuple>,
+    skipped: Vec<SkippedFrame>,
+) -> Result<Manifest> {
     let mut used: Vec<usize> = tuples
         .iter()
         .flat_map(|t| std::iter::once(t.reference).chain(t.sources.iter().copied()))
@@ -125,7 +217,7 @@ pub fn import(format: Format, dir: &Path, sel: &Selection) -> Result<Manifest> {
     let index = |i: usize| used.binary_search(&i).unwrap_or(0);
     let tuples = tuples
         .into_iter()
-        .map(|t| crate::io::Tuple {
+        .map(|t| Tuple {
             reference: index(t.reference),
             sources: t.sources.into_iter().map(index).collect(),
         })
@@ -139,6 +231,7 @@ pub fn import(format: Format, dir: &Path, sel: &Selection) -> Result<Manifest> {
         seed: None,
         frames: used.iter().map(|&i| frames[i].clone()).collect(),
         tuples,
+        skipped,
     };
     m.validate()?;
     Ok(m)
@@ -154,7 +247,7 @@ pub fn open_scene(path: &Path) -> Result<(Manifest, PathBuf)> {
     match detect(path) {
         Some(f) => Ok((import(f, path, &Selection::default())?, path.to_path_buf())),
         None if path.is_dir() => bail!(
-            "{} has no manifest.json and is not a 7scenes, tum, scannet, redwood, slambook or middlebury dataset folder",
+            "{} has no manifest.json and is not a dataset folder of a known layout ({FORMAT_NAMES})",
             path.display()
         ),
         None => bail!("scene {} does not exist", path.display()),
@@ -171,15 +264,16 @@ pub fn open_sequence(path: &Path) -> Result<(Manifest, PathBuf)> {
     let Some(format) = detect(path) else {
         return open_scene(path);
     };
-    let frames = read_frames(format, path)?;
-    let (w, h, _) = read_rgb8(Path::new(&frames[0].image))?;
+    let loaded = read_frames(format, path)?;
+    let (w, h, _) = read_rgb8(Path::new(&loaded.frames[0].image))?;
     let m = Manifest {
         version: MANIFEST_VERSION,
         width: w,
         height: h,
         seed: None,
-        frames,
+        frames: loaded.frames,
         tuples: Vec::new(),
+        skipped: loaded.skipped,
     };
     m.validate()?;
     Ok((m, path.to_path_buf()))
@@ -205,6 +299,7 @@ pub(crate) fn frame(
         depth_invalid: None,
         depth_k: None,
         depth_from_disparity: None,
+        depth_range: None,
         k,
         pose,
     })
@@ -252,6 +347,54 @@ pub(crate) fn matrix4(v: &[f64]) -> Result<[[f64; 4]; 4]> {
         row.copy_from_slice(&v[4 * i..4 * i + 4]);
     }
     Ok(m)
+}
+
+/// Refuses a pose (4x4) that is not rigid, by the core's own rule
+/// ([`corrdepth_core::geometry::Pose::from_matrix`], tolerance
+/// [`corrdepth_core::geometry::ROTATION_TOL`]), so that an import refuses what
+/// `estimate` would: a non-finite entry, a rotation block that is not orthonormal
+/// (scaled, sheared), a reflection, or a last row other than `0 0 0 1`.
+pub fn check_rigid(m: &[[f64; 4]; 4]) -> Result<()> {
+    let m32 = m.map(|row| row.map(|v| v as f32));
+    match corrdepth_core::geometry::Pose::from_matrix(&m32, 0) {
+        Ok(_) => Ok(()),
+        Err(corrdepth_core::Error::BadPose { what, .. }) => bail!(
+            "the pose is not rigid: {what} (tolerance {})",
+            corrdepth_core::geometry::ROTATION_TOL
+        ),
+        Err(e) => bail!("the pose is refused: {e}"),
+    }
+}
+
+/// Refuses a 3x3 K (row-major, 9 numbers) the manifest's `fx fy cx cy` cannot
+/// represent: fx or fy not finite and > 0, a skew, or a last row other than `0 0 1`.
+pub fn check_intrinsics_matrix(v: &[f64]) -> Result<()> {
+    ensure!(v.len() == 9, "a 3x3 K needs 9 numbers, found {}", v.len());
+    ensure!(
+        v.iter().all(|x| x.is_finite()),
+        "K has a non-finite entry: {v:?}"
+    );
+    ensure!(
+        v[0] > 0.0 && v[4] > 0.0,
+        "K needs fx > 0 and fy > 0, found fx = {} and fy = {}",
+        v[0],
+        v[4]
+    );
+    ensure!(
+        v[1] == 0.0,
+        "K has a skew term ({} at row 1, column 2): only fx, fy, cx, cy are supported",
+        v[1]
+    );
+    ensure!(
+        v[3] == 0.0 && v[6..9] == [0.0, 0.0, 1.0],
+        "K's lower rows are [{}, {}, {}] and {:?}: an upper-triangular K with last row 0 0 1 \
+         is needed",
+        v[3],
+        v[4],
+        v[5],
+        &v[6..9]
+    );
+    Ok(())
 }
 
 /// Camera-to-world from a translation and a unit quaternion `(qx, qy, qz, qw)`

@@ -96,6 +96,7 @@ pub fn read(dir: &Path) -> Result<Vec<FrameEntry>> {
                 depth_invalid: None,
                 depth_k: None,
                 depth_from_disparity: None,
+                depth_range: None,
                 k,
                 pose,
             })

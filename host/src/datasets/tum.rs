@@ -78,6 +78,7 @@ pub fn read(dir: &Path) -> Result<Vec<FrameEntry>> {
             depth_invalid: None,
             depth_k: None,
             depth_from_disparity: None,
+            depth_range: None,
             k,
             pose: pose_from_quaternion([v[0], v[1], v[2]], [v[3], v[4], v[5], v[6]])?,
         });
