@@ -136,9 +136,42 @@ pub fn read_compare(path: &Path) -> Result<(Vec<Measured>, String)> {
     Ok((rows, input))
 }
 
-/// The Markdown table: our rows (the method names of the first set, in its order;
-/// "-" where a set lacks one) and then the published rows, a column pair per set.
-/// `ours[i]` holds the rows of [`SETS`]`[i]`; `resolution` names our input size.
+/// A row's method without its parenthesised detail ("baseline: plane sweep (ZNCC
+/// 5x5, 64 planes 0.5-8 m)" -> "baseline: plane sweep"): rows are matched across
+/// sets by it, as a baseline's detail (the sweep's range) can differ per set.
+fn method(name: &str) -> &str {
+    name.split_once(" (").map_or(name, |(method, _)| method)
+}
+
+/// The row label: the full name when every set has the same one, else the method
+/// with each set's detail ("baseline: plane sweep (SUN3D, RGBD: ...; Scenes11, MVS: ...)").
+fn label(names: &[Option<&str>; 4]) -> String {
+    let first = names.iter().flatten().next().copied().unwrap_or("?");
+    if names.iter().flatten().all(|n| *n == first) {
+        return first.to_string();
+    }
+    let mut groups: Vec<(&str, Vec<&str>)> = Vec::new();
+    for (name, (_, title)) in names.iter().zip(SETS) {
+        let Some(name) = name else { continue };
+        let detail = name
+            .split_once(" (")
+            .map_or("", |(_, d)| d.trim_end_matches(')'));
+        match groups.iter_mut().find(|(d, _)| *d == detail) {
+            Some((_, sets)) => sets.push(title),
+            None => groups.push((detail, vec![title])),
+        }
+    }
+    let details: Vec<String> = groups
+        .iter()
+        .map(|(detail, sets)| format!("{}: {detail}", sets.join(", ")))
+        .collect();
+    format!("{} ({})", method(first), details.join("; "))
+}
+
+/// The Markdown table: our rows (the methods of the first set, in its order,
+/// matched across sets by [`method`]; "-" where a set lacks one) and then the
+/// published rows, a column pair per set. `ours[i]` holds the rows of
+/// [`SETS`]`[i]`; `resolution` names our input size.
 pub fn markdown(ours: &[Vec<Measured>; 4], resolution: &str) -> String {
     let mut s = String::from("| method |");
     for (i, (_, title)) in SETS.iter().enumerate() {
@@ -149,9 +182,14 @@ pub fn markdown(ours: &[Vec<Measured>; 4], resolution: &str) -> String {
     s += &"---:|---:|".repeat(SETS.len());
     s += "\n";
     for row in &ours[0] {
-        s += &format!("| {} ({resolution}) |", row.name);
-        for set in ours {
-            match set.iter().find(|r| r.name == row.name) {
+        let found: Vec<Option<&Measured>> = ours
+            .iter()
+            .map(|set| set.iter().find(|r| method(&r.name) == method(&row.name)))
+            .collect();
+        let names = [0, 1, 2, 3].map(|i| found[i].map(|r| r.name.as_str()));
+        s += &format!("| {} ({resolution}) |", label(&names));
+        for r in &found {
+            match r {
                 Some(r) => s += &format!(" {:.4} | {:.1} % |", r.abs_rel, 100.0 * r.delta1),
                 None => s += " - | - |",
             }
@@ -161,7 +199,7 @@ pub fn markdown(ours: &[Vec<Measured>; 4], resolution: &str) -> String {
     for (name, cells) in PUBLISHED {
         s += &format!("| {name} (published, 640x480) |");
         for (abs_rel, delta1) in cells {
-            s += &format!(" {abs_rel:.4} | {delta1:.1} % |");
+            s += &format!(" {abs_rel:.4} | {delta1:.2} % |");
         }
         s += "\n";
     }
@@ -203,13 +241,18 @@ mod tests {
     fn rows_are_matched_by_name_across_sets() {
         let a = vec![
             row("float reference", 0.2, 0.5),
-            row("plane sweep", 0.3, 0.4),
+            row("plane sweep (0.5-8 m)", 0.3, 0.4),
+            row("constant (2 m)", 0.5, 0.1),
         ];
         let b = vec![
-            row("plane sweep", 0.35, 0.45),
+            row("plane sweep (0.5-8 m)", 0.35, 0.45),
             row("float reference", 0.25, 0.55),
+            row("constant (2 m)", 0.6, 0.2),
         ];
-        let c = vec![row("float reference", 0.1, 0.9)];
+        let c = vec![
+            row("float reference", 0.1, 0.9),
+            row("plane sweep (0.5-32 m)", 0.7, 0.6),
+        ];
         let t = markdown(&[a, b, c.clone(), c], "160x128");
         let line = |name: &str| {
             t.lines()
@@ -222,10 +265,15 @@ mod tests {
         );
         assert_eq!(
             line("plane sweep"),
-            "| plane sweep (160x128) | 0.3000 | 40.0 % | 0.3500 | 45.0 % | - | - | - | - |"
+            "| plane sweep (SUN3D, RGBD: 0.5-8 m; Scenes11, MVS: 0.5-32 m) (160x128) | 0.3000 | 40.0 % | 0.3500 | 45.0 % | 0.7000 | 60.0 % | 0.7000 | 60.0 % |"
         );
-        assert!(line("the paper").contains("| 0.1068 | 87.6 % | 0.0943 | 90.9 % |"));
-        assert_eq!(t.lines().count(), 2 + 2 + PUBLISHED.len());
+        assert_eq!(
+            line("constant"),
+            "| constant (2 m) (160x128) | 0.5000 | 10.0 % | 0.6000 | 20.0 % | - | - | - | - |"
+        );
+        // The paper's own figures, as its Table II prints them (two decimals in %).
+        assert!(line("the paper").contains("| 0.1068 | 87.56 % | 0.0943 | 90.95 % |"));
+        assert_eq!(t.lines().count(), 2 + 3 + PUBLISHED.len());
     }
 
     #[test]
