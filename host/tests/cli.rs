@@ -397,6 +397,32 @@ fn errors_are_one_line_and_leave_no_files() {
     assert!(!ok);
 }
 
+/// Numbers out of range are refused with the flag named, before any work.
+#[test]
+fn out_of_range_numbers_are_named_or_capped() {
+    let tmp = tempfile::tempdir().unwrap();
+    let run = tmp.path().join("run");
+    let (ok, _, err) = corrdepth(&["train", "--out", p(&run), "--lr", "NaN", "--steps", "1"]);
+    assert!(!ok && err.contains("--lr NaN: the learning rate"), "{err}");
+    assert!(!run.exists(), "a refused run left {}", run.display());
+    let scene = repository().join("fixtures/scenes/scene_000042");
+    let mesh = tmp.path().join("mesh.ply");
+    for (flag, value, message) in [
+        ("--voxel", "-1", "TSDF voxel size is -1"),
+        ("--voxel", "NaN", "TSDF voxel size is NaN"),
+        ("--truncation", "-0.5", "TSDF truncation is -0.5"),
+        ("--depth-range", "0..1e30", "TSDF near depth is 0"),
+    ] {
+        let (ok, _, err) =
+            corrdepth(&["fuse", "--scene", p(&scene), "--out", p(&mesh), flag, value]);
+        assert!(!ok && err.contains(message), "{flag} {value}: {err}");
+        assert!(!mesh.exists());
+    }
+    // More threads than cores run (capped: `worker_threads` in cli/eval.rs).
+    let (ok, _, err) = corrdepth(&["eval", "--scenes", p(&scene), "--threads", "4294967295"]);
+    assert!(ok, "{err}");
+}
+
 #[test]
 fn estimate_from_another_folder_uses_the_shipped_weights() {
     // The README's first command, run from a folder outside the repository and with

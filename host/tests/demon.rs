@@ -101,11 +101,7 @@ fn poses_are_world_to_camera() {
     let t = [-0.2, 0.0, 0.05];
     let centre = [-(c * t[0] - s * t[2]), 0.0, -(s * t[0] + c * t[2])];
     for (row, want) in m.frames[1].pose.iter().zip(centre) {
-        assert!(
-            (row[3] - want).abs() < 1e-9,
-            "{:?}",
-            m.frames[1].pose
-        );
+        assert!((row[3] - want).abs() < 1e-9, "{:?}", m.frames[1].pose);
     }
     let back = invert_rigid(&m.frames[1].pose);
     assert!((back[0][2] - s).abs() < 1e-9 && (back[0][3] + 0.2).abs() < 1e-9);

@@ -172,10 +172,11 @@ fn evaluate(weights: &Weights, args: &EvalArgs, dirs: &[PathBuf]) -> Result<Vec<
 }
 
 /// `--threads`, or every core the machine has.
+/// `--threads`, capped by the cores (one more thread per core only adds copies of
+/// the network and its arena: memory, not speed); default all cores.
 fn worker_threads(given: Option<u32>) -> usize {
-    given
-        .map(|n| n as usize)
-        .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get()))
+    let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+    given.map_or(cores, |n| (n as usize).min(cores))
 }
 
 /// --json: the weights, every tuple's metrics and their mean.
@@ -264,4 +265,19 @@ fn compare_backends(
     );
     warn_untrained(weights);
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::worker_threads;
+
+    /// Was one thread per tuple whatever the cores, up to a panic in
+    /// `thread::scope` when the system refused to spawn them.
+    #[test]
+    fn threads_are_capped_by_the_cores() {
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        assert_eq!(worker_threads(Some(u32::MAX)), cores);
+        assert_eq!(worker_threads(None), cores);
+        assert_eq!(worker_threads(Some(1)), 1);
+    }
 }

@@ -27,10 +27,10 @@ pub struct FuseArgs {
     #[arg(long)]
     out: PathBuf,
     /// Voxel side, metres.
-    #[arg(long, default_value_t = 0.02)]
+    #[arg(long, default_value_t = 0.02, allow_negative_numbers = true)]
     voxel: f64,
     /// Truncation distance, metres (at least one voxel).
-    #[arg(long, default_value_t = 0.08)]
+    #[arg(long, default_value_t = 0.08, allow_negative_numbers = true)]
     truncation: f64,
     /// Depth used, metres (A..B).
     #[arg(long, default_value = "0.1..4.0")]

@@ -347,6 +347,9 @@ fn run_identity(args: &TrainArgs) -> Result<String> {
     if batch == 0 {
         bail!("--batch must be at least 1");
     }
+    if !(lr.is_finite() && lr > 0.0) {
+        bail!("--lr {lr}: the learning rate must be finite and > 0");
+    }
     let mut identity = format!("spec={spec} seed={seed} lr={lr} warmup={warmup} steps={steps}");
     if batch != 1 {
         // Only a batched run records it, so single-example checkpoints keep their

@@ -40,17 +40,16 @@ impl TsdfParams {
     /// `voxel_size <= truncation <= MAX_TRUNCATION_VOXELS * voxel_size`.
     pub fn validate(&self) -> Result<()> {
         let values = [
-            self.voxel_size,
-            self.truncation,
-            self.near,
-            self.far,
-            f64::from(self.max_weight),
+            ("voxel size", self.voxel_size),
+            ("truncation", self.truncation),
+            ("near depth", self.near),
+            ("far depth", self.far),
+            ("max weight", f64::from(self.max_weight)),
         ];
-        if values
-            .iter()
-            .any(|value| !value.is_finite() || *value <= 0.0)
-        {
-            bail!("TSDF parameters must be finite and positive: {self:?}");
+        for (name, value) in values {
+            if !value.is_finite() || value <= 0.0 {
+                bail!("TSDF {name} is {value}: it must be finite and > 0");
+            }
         }
         if self.near >= self.far {
             bail!("TSDF near ({}) must be below far ({})", self.near, self.far);
