@@ -17,6 +17,7 @@ use crate::metrics::{compute, Metrics};
 use crate::parallax::{label, parallax_map, Binned, EDGES};
 use crate::pipeline::{estimate_views, load_tuple, Net};
 use crate::plane_sweep::{plane_sweep, SweepConfig};
+use crate::raft::{triangulated_depth, Raft};
 use crate::reference::cameras;
 use crate::supervision::low_res_depth;
 use crate::synth::{generate, SynthConfig};
@@ -128,15 +129,28 @@ pub enum Contender<'a> {
     Core(String, CoreNet),
 }
 
-/// Evaluates every contender and the three baselines on every tuple of every scene in
+/// A "RAFT flow + triangulation" baseline ([`crate::raft::triangulated_depth`]):
+/// its row name, the network, and its update count.
+pub struct RaftBaseline {
+    /// Row name, e.g. "baseline: RAFT-small flow + triangulation (12 updates)".
+    pub name: String,
+    /// The pretrained RAFT.
+    pub raft: Raft,
+    /// Flow updates (RAFT's evaluation uses 12 for small, 24-32 for large).
+    pub iterations: usize,
+}
+
+/// Evaluates every contender and the baselines on every tuple of every scene in
 /// `dirs`; `tick` is called once per tuple. The triangulated-init baseline comes from
 /// the first contender, which must be the reference. Rows: contenders in order, then
-/// the triangulated-init, plane-sweep ([`crate::plane_sweep`]) and constant baselines.
+/// the triangulated-init, plane-sweep ([`crate::plane_sweep`]), RAFT (`rafts`, in
+/// order) and constant baselines.
 pub fn compare(
     dirs: &[PathBuf],
     contenders: &mut [Contender<'_>],
     median: f32,
     sweep: &SweepConfig,
+    rafts: &[RaftBaseline],
     mut tick: impl FnMut(),
 ) -> Result<Vec<Row>> {
     let names: Vec<String> = contenders
@@ -153,9 +167,12 @@ pub fn compare(
     };
     let spec = first.spec;
     let n = contenders.len();
-    // Rows: the contenders, then the baselines (triangulated init, plane sweep, constant).
-    let mut finals: Vec<Vec<Metrics>> = vec![Vec::new(); n + 3];
-    let mut binned: Vec<Binned> = vec![Binned::default(); n + 3];
+    // Rows: the contenders, then the baselines (triangulated init, plane sweep,
+    // the RAFTs, constant).
+    let rows_total = n + 3 + rafts.len();
+    let constant_row = rows_total - 1;
+    let mut finals: Vec<Vec<Metrics>> = vec![Vec::new(); rows_total];
+    let mut binned: Vec<Binned> = vec![Binned::default(); rows_total];
     let mut iters: Vec<Vec<Vec<f64>>> = vec![Vec::new(); n];
     let mut iters_full: Vec<Vec<Vec<f64>>> = vec![Vec::new(); n];
     for d in dirs {
@@ -226,28 +243,41 @@ pub fn compare(
                         finals[n + 1].push(mm);
                     }
                     binned[n + 1].add(&swept, gt, &par);
+                    let images: Vec<&[f32]> = views.iter().map(|v| v.rgb.as_slice()).collect();
+                    for (j, r) in rafts.iter().enumerate() {
+                        let depth = triangulated_depth(&r.raft, &images, w, h, &cams, r.iterations)
+                            .with_context(|| format!("{} on scene {}", r.name, d.display()))?;
+                        if let Some(mm) = compute(&depth, gt) {
+                            finals[n + 2 + j].push(mm);
+                        }
+                        binned[n + 2 + j].add(&depth, gt, &par);
+                    }
                     let constant = vec![median; gt.len()];
                     if let Some(mm) = compute(&constant, gt) {
-                        finals[n + 2].push(mm);
+                        finals[constant_row].push(mm);
                     }
-                    binned[n + 2].add(&constant, gt, &par);
+                    binned[constant_row].add(&constant, gt, &par);
                 }
             }
             tick();
         }
     }
     let mut rows = Vec::new();
-    let all_names = names.iter().cloned().chain([
-        "baseline: triangulated flow init".to_string(),
-        format!(
-            "baseline: plane sweep (ZNCC {w}x{w}, {p} planes {a}-{b} m)",
-            w = sweep.window,
-            p = sweep.planes,
-            a = sweep.near,
-            b = sweep.far
-        ),
-        format!("baseline: median constant ({median:.2} m)"),
-    ]);
+    let all_names = names
+        .iter()
+        .cloned()
+        .chain([
+            "baseline: triangulated flow init".to_string(),
+            format!(
+                "baseline: plane sweep (ZNCC {w}x{w}, {p} planes {a}-{b} m)",
+                w = sweep.window,
+                p = sweep.planes,
+                a = sweep.near,
+                b = sweep.far
+            ),
+        ])
+        .chain(rafts.iter().map(|r| r.name.clone()))
+        .chain([format!("baseline: median constant ({median:.2} m)")]);
     // Per-tuple rows -> the mean of each column.
     let mean_columns = |v: &Vec<Vec<f64>>| -> Vec<f64> {
         let k = v.first().map_or(0, Vec::len);

@@ -9,6 +9,8 @@
 //! - [`viz`]: colour-mapped depth pictures with a scale bar;
 //! - [`accuracy`]: the comparison table of `corrdepth eval --compare` (networks and
 //!   baselines on the same tuples, error per refinement iteration);
+//! - [`raft`]: RAFT's own optical flow (pretrained checkpoints) and the "RAFT flow +
+//!   triangulation" baseline;
 //! - [`demon_table`]: our `eval --compare` rows on DeMoN's test sets beside the
 //!   paper's published table;
 //! - [`report`]: the generated sections of `BENCHMARKS.md` (firmware output, ELF sizes);
@@ -32,6 +34,7 @@ pub mod parallax;
 pub mod pipeline;
 pub mod plane_sweep;
 pub mod profile;
+pub mod raft;
 pub mod reference;
 pub mod report;
 pub mod rng;

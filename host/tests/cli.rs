@@ -418,6 +418,25 @@ fn out_of_range_numbers_are_named_or_capped() {
         assert!(!ok && err.contains(message), "{flag} {value}: {err}");
         assert!(!mesh.exists());
     }
+    // The RAFT baseline: only with --compare, and missing weights say where they come from.
+    let (ok, _, err) = corrdepth(&["eval", "--scenes", p(&scene), "--raft", "x.safetensors"]);
+    assert!(!ok && err.contains("give --compare OUT too"), "{err}");
+    let out = tmp.path().join("compare");
+    let missing = tmp.path().join("raft-small.safetensors");
+    let (ok, _, err) = corrdepth(&[
+        "eval",
+        "--scenes",
+        p(&scene),
+        "--compare",
+        p(&out),
+        "--raft",
+        p(&missing),
+    ]);
+    assert!(
+        !ok && err.contains("./scripts/pretrained writes them"),
+        "{err}"
+    );
+    assert!(!out.exists());
     // More threads than cores run (capped: `worker_threads` in cli/eval.rs).
     let (ok, _, err) = corrdepth(&["eval", "--scenes", p(&scene), "--threads", "4294967295"]);
     assert!(ok, "{err}");

@@ -5,6 +5,7 @@ use super::{bar, export_bytes, folder_name, load_weights, make_core, parse_preci
 use super::{print_header, print_row, scene_dirs, shipped_core, spinner, warn_untrained};
 use super::{BackendArgs, WeightArgs};
 use anyhow::{bail, Context, Result};
+use corrdepth_host::accuracy::RaftBaseline;
 use corrdepth_host::corenet::CoreNet;
 use corrdepth_host::datasets::open_scene;
 use corrdepth_host::export::CALIB_SCENES;
@@ -12,6 +13,7 @@ use corrdepth_host::io::write_atomic;
 use corrdepth_host::metrics::Metrics;
 use corrdepth_host::pipeline::{estimate, Net};
 use corrdepth_host::plane_sweep::SweepConfig;
+use corrdepth_host::raft::{Raft, Variant};
 use corrdepth_host::weights::Weights;
 use std::path::{Path, PathBuf};
 
@@ -40,6 +42,15 @@ pub struct EvalArgs {
     /// With --compare: the plane sweep's prior depth range, metres (A..B).
     #[arg(long, default_value = "0.5..8")]
     sweep_range: String,
+    /// With --compare: add the baseline "RAFT flow + triangulation" with these
+    /// pretrained RAFT weights (repeat for several; ./scripts/pretrained writes
+    /// data/pretrained/raft-small.safetensors and raft-sintel.safetensors).
+    #[arg(long, value_name = "WEIGHTS")]
+    raft: Vec<PathBuf>,
+    /// With --raft: RAFT's flow updates (its own evaluation: 12 for RAFT-small on
+    /// Sintel, 32 for RAFT).
+    #[arg(long, default_value_t = 12)]
+    raft_iterations: usize,
     /// Worker threads, each estimating its own tuples (default: every core). The
     /// core stays single-threaded per inference; the results do not depend on this.
     #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
@@ -58,6 +69,7 @@ struct Row {
 }
 
 pub fn run(args: &EvalArgs) -> Result<()> {
+    let rafts = raft_baselines(args)?;
     let weights = load_weights(&args.net)?;
     let dirs = scene_dirs(&args.scenes)?;
     if let Some(out) = &args.compare {
@@ -69,6 +81,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
             out,
             args.median_scene.as_deref(),
             &sweep,
+            &rafts,
         );
     }
     let rows = evaluate(&weights, args, &dirs)?;
@@ -218,6 +231,39 @@ fn compare_sweep(args: &EvalArgs) -> Result<SweepConfig> {
     })
 }
 
+/// The --raft baselines, loaded, each named after its variant and file.
+fn raft_baselines(args: &EvalArgs) -> Result<Vec<RaftBaseline>> {
+    if !args.raft.is_empty() && args.compare.is_none() {
+        bail!("--raft adds a baseline to --compare: give --compare OUT too");
+    }
+    anyhow::ensure!(
+        (1..=100).contains(&args.raft_iterations),
+        "--raft-iterations {} must be 1 to 100",
+        args.raft_iterations
+    );
+    args.raft
+        .iter()
+        .map(|path| {
+            let raft = Raft::load(path)?;
+            let label = match raft.variant {
+                Variant::Small => "RAFT-small".to_string(),
+                Variant::Large => format!(
+                    "RAFT ({})",
+                    path.file_stem().unwrap_or_default().to_string_lossy()
+                ),
+            };
+            Ok(RaftBaseline {
+                name: format!(
+                    "baseline: {label} flow + triangulation ({} updates)",
+                    args.raft_iterations
+                ),
+                raft,
+                iterations: args.raft_iterations,
+            })
+        })
+        .collect()
+}
+
 /// `corrdepth eval --compare`: see [`corrdepth_host::accuracy`].
 fn compare_backends(
     weights: &Weights,
@@ -226,6 +272,7 @@ fn compare_backends(
     out: &Path,
     median_scene: Option<&Path>,
     sweep: &SweepConfig,
+    rafts: &[RaftBaseline],
 ) -> Result<()> {
     use corrdepth_host::accuracy::{
         compare, markdown, median_scene_depth, median_training_depth, write_report, Contender,
@@ -255,7 +302,9 @@ fn compare_backends(
         total += open_scene(dir)?.0.tuples.len() as u64;
     }
     let progress = bar(total, "comparing");
-    let rows = compare(dirs, &mut contenders, median, sweep, || progress.inc(1))?;
+    let rows = compare(dirs, &mut contenders, median, sweep, rafts, || {
+        progress.inc(1)
+    })?;
     progress.finish_and_clear();
     print!("{}", markdown(&rows));
     write_report(out, &rows, &weights.note, [width, height])?;

@@ -1,0 +1,554 @@
+//! RAFT itself, as published (*RAFT: Recurrent All-Pairs Field Transforms for
+//! Optical Flow*, Teed and Deng), on `candle-core` (CPU, f32): the optical flow of
+//! its pretrained checkpoints, for the "RAFT flow + triangulation" baseline of
+//! `eval --compare` ([`triangulated_depth`]).
+//!
+//! Both variants, read from the converted checkpoints of `./scripts/pretrained`
+//! (RAFT's tensor names without `module.`; which variant is told by the tensors):
+//! - **RAFT-small**: `SmallEncoder`s of bottleneck blocks (`fnet` with instance
+//!   normalisation, 128 channels; `cnet` without, 96 hidden + 64 context), a
+//!   4-level pyramid with radius 3 (196 channels), `SmallUpdateBlock` (ConvGRU 96),
+//!   the flow upsampled bilinearly (`upflow8`);
+//! - **RAFT**: `BasicEncoder`s of residual blocks (`fnet` instance-normalised, 256
+//!   channels; `cnet` batch-normalised with its running statistics, 128 + 128),
+//!   radius 4 (324 channels), `BasicUpdateBlock` (SepConvGRU 128) and the convex
+//!   upsampling of its mask head.
+//!
+//! Conventions are RAFT's, not the project's (they are what the weights learnt):
+//! images enter as `2 rgb - 1`; pixel centres at integers; a level-`l` coordinate
+//! is `c / 2^l`; the lookup samples bilinearly with zeros outside (`grid_sample`,
+//! `align_corners=True`), and its window channel `(2r + 1) i + j` samples the
+//! offset `(x + i - r, y + j - r)` (RAFT's `meshgrid(dy, dx)` puts its first
+//! index on x). Instance normalisation: biased variance, eps 1e-5, no affine.
+
+use anyhow::{bail, ensure, Context, Result};
+use candle_core::{Device, Tensor, D};
+use corrdepth_core::geometry::{triangulate_map, Cameras, TriangulationConfig};
+use corrdepth_core::Kernel;
+use std::collections::HashMap;
+use std::path::Path;
+
+/// Normalisation epsilon of RAFT's instance and batch norms (PyTorch's default).
+const NORM_EPS: f64 = 1e-5;
+
+/// The two published variants.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Variant {
+    /// RAFT-small (990,162 parameters).
+    Small,
+    /// RAFT (5.26 M parameters).
+    Large,
+}
+
+impl Variant {
+    /// (hidden channels, context channels, lookup radius).
+    fn dims(self) -> (usize, usize, i64) {
+        match self {
+            Variant::Small => (96, 64, 3),
+            Variant::Large => (128, 128, 4),
+        }
+    }
+}
+
+/// How an encoder normalises.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum Norm {
+    Instance,
+    Batch,
+    None,
+}
+
+/// A RAFT network with its weights.
+pub struct Raft {
+    /// Small or large.
+    pub variant: Variant,
+    w: HashMap<String, Tensor>,
+}
+
+/// The pyramid levels of one pair: level `l` is `[n, h_l, w_l]` row-major.
+struct Pyramid {
+    levels: Vec<(Vec<f32>, usize, usize)>,
+}
+
+impl Raft {
+    /// Loads a converted checkpoint (`data/pretrained/raft-small.safetensors` or
+    /// `raft-sintel`, `raft-kitti`).
+    pub fn load(path: &Path) -> Result<Raft> {
+        let w = candle_core::safetensors::load(path, &Device::Cpu).with_context(|| {
+            format!(
+                "cannot read RAFT weights {} (./scripts/pretrained writes them)",
+                path.display()
+            )
+        })?;
+        let variant = match w.get("fnet.conv1.weight").map(Tensor::dims) {
+            Some([32, 3, 7, 7]) => Variant::Small,
+            Some([64, 3, 7, 7]) => Variant::Large,
+            _ => bail!(
+                "{} is not a RAFT checkpoint (no fnet.conv1.weight of [32|64, 3, 7, 7])",
+                path.display()
+            ),
+        };
+        Ok(Raft { variant, w })
+    }
+
+    fn get(&self, name: &str) -> Result<&Tensor> {
+        self.w
+            .get(name)
+            .with_context(|| format!("the RAFT checkpoint has no tensor `{name}`"))
+    }
+
+    /// Convolution `name` with "same" padding (k / 2 per side) and `stride`.
+    fn conv(&self, name: &str, x: &Tensor, stride: usize) -> Result<Tensor> {
+        let k = self.get(&format!("{name}.weight"))?;
+        let b = self.get(&format!("{name}.bias"))?;
+        let (_, _, kh, kw) = k.dims4()?;
+        let y = if kh == kw {
+            x.conv2d(k, kh / 2, stride, 1, 1)?
+        } else {
+            x.pad_with_zeros(2, kh / 2, kh / 2)?
+                .pad_with_zeros(3, kw / 2, kw / 2)?
+                .conv2d(k, 0, stride, 1, 1)?
+        };
+        Ok(y.broadcast_add(&b.reshape((1, (), 1, 1))?)?)
+    }
+
+    fn norm(&self, name: &str, x: &Tensor, norm: Norm) -> Result<Tensor> {
+        match norm {
+            Norm::None => Ok(x.clone()),
+            Norm::Instance => instance_norm(x),
+            Norm::Batch => {
+                let p = |s: &str| -> Result<Tensor> {
+                    Ok(self.get(&format!("{name}.{s}"))?.reshape((1, (), 1, 1))?)
+                };
+                let scale = p("weight")?.broadcast_div(&(p("running_var")? + NORM_EPS)?.sqrt()?)?;
+                let y = x
+                    .broadcast_sub(&p("running_mean")?)?
+                    .broadcast_mul(&scale)?;
+                Ok(y.broadcast_add(&p("bias")?)?)
+            }
+        }
+    }
+
+    /// One block of an encoder layer: bottleneck (small) or residual (large).
+    fn block(&self, p: &str, x: &Tensor, stride: usize, norm: Norm) -> Result<Tensor> {
+        let convs: &[(&str, usize)] = match self.variant {
+            Variant::Small => &[("1", 1), ("2", stride), ("3", 1)],
+            Variant::Large => &[("1", stride), ("2", 1)],
+        };
+        let mut y = x.clone();
+        for (i, s) in convs {
+            y = self.conv(&format!("{p}.conv{i}"), &y, *s)?;
+            y = self.norm(&format!("{p}.norm{i}"), &y, norm)?.relu()?;
+        }
+        let skip = if stride == 1 {
+            x.clone()
+        } else {
+            let d = self.conv(&format!("{p}.downsample.0"), x, stride)?;
+            self.norm(&format!("{p}.downsample.1"), &d, norm)?
+        };
+        Ok((skip + y)?.relu()?)
+    }
+
+    /// `fnet` or `cnet` on `[1, 3, H, W]` images in [-1, 1]: `[1, C, H/8, W/8]`.
+    fn encoder(&self, p: &str, x: &Tensor, norm: Norm) -> Result<Tensor> {
+        let x = self.conv(&format!("{p}.conv1"), x, 2)?;
+        let mut x = self.norm(&format!("{p}.norm1"), &x, norm)?.relu()?;
+        for (layer, stride) in [(1, 1), (2, 2), (3, 2)] {
+            x = self.block(&format!("{p}.layer{layer}.0"), &x, stride, norm)?;
+            x = self.block(&format!("{p}.layer{layer}.1"), &x, 1, norm)?;
+        }
+        self.conv(&format!("{p}.conv2"), &x, 1)
+    }
+
+    fn gru_pass(&self, suffix: &str, h: &Tensor, x: &Tensor) -> Result<Tensor> {
+        let p = "update_block.gru";
+        let hx = Tensor::cat(&[h, x], 1)?;
+        let z = sigmoid(&self.conv(&format!("{p}.convz{suffix}"), &hx, 1)?)?;
+        let r = sigmoid(&self.conv(&format!("{p}.convr{suffix}"), &hx, 1)?)?;
+        let rhx = Tensor::cat(&[&(&r * h)?, x], 1)?;
+        let q = self.conv(&format!("{p}.convq{suffix}"), &rhx, 1)?.tanh()?;
+        // (1 - z) h + z q, as RAFT writes it.
+        Ok(((z.affine(-1.0, 1.0)? * h)? + (z * q)?)?)
+    }
+
+    /// One update: motion encoder, GRU, flow head (and the large variant's mask).
+    fn update(
+        &self,
+        hidden: &Tensor,
+        context: &Tensor,
+        corr: &Tensor,
+        flow: &Tensor,
+    ) -> Result<(Tensor, Tensor, Option<Tensor>)> {
+        let e = "update_block.encoder";
+        let mut cor = self.conv(&format!("{e}.convc1"), corr, 1)?.relu()?;
+        if self.variant == Variant::Large {
+            cor = self.conv(&format!("{e}.convc2"), &cor, 1)?.relu()?;
+        }
+        let flo = self.conv(&format!("{e}.convf1"), flow, 1)?.relu()?;
+        let flo = self.conv(&format!("{e}.convf2"), &flo, 1)?.relu()?;
+        let out = self
+            .conv(&format!("{e}.conv"), &Tensor::cat(&[&cor, &flo], 1)?, 1)?
+            .relu()?;
+        let motion = Tensor::cat(&[&out, flow], 1)?;
+        let input = Tensor::cat(&[context, &motion], 1)?;
+        let mut h = self.gru_pass(
+            if self.variant == Variant::Small {
+                ""
+            } else {
+                "1"
+            },
+            hidden,
+            &input,
+        )?;
+        if self.variant == Variant::Large {
+            h = self.gru_pass("2", &h, &input)?;
+        }
+        let f = "update_block.flow_head";
+        let delta = self.conv(&format!("{f}.conv1"), &h, 1)?.relu()?;
+        let delta = self.conv(&format!("{f}.conv2"), &delta, 1)?;
+        let mask = match self.variant {
+            Variant::Small => None,
+            Variant::Large => {
+                let m = self.conv("update_block.mask.0", &h, 1)?.relu()?;
+                Some((self.conv("update_block.mask.2", &m, 1)? * 0.25)?)
+            }
+        };
+        Ok((h, delta, mask))
+    }
+
+    /// The flow from `image1` to `image2` (`width x height` RGB in [0, 1], row-major
+    /// HWC; both sides multiples of 8) after `iterations` updates, as RAFT's
+    /// `forward(test_mode=True)` returns it upsampled: `2 * height * width` values,
+    /// the x plane then the y plane, pixels.
+    pub fn flow(
+        &self,
+        image1: &[f32],
+        image2: &[f32],
+        width: usize,
+        height: usize,
+        iterations: usize,
+    ) -> Result<Vec<f32>> {
+        ensure!(
+            width.is_multiple_of(8) && height.is_multiple_of(8) && width >= 16 && height >= 16,
+            "RAFT needs sides that are multiples of 8 (at least 16), not {width}x{height}"
+        );
+        let (hdim, cdim, radius) = self.variant.dims();
+        let (fnorm, cnorm) = match self.variant {
+            Variant::Small => (Norm::Instance, Norm::None),
+            Variant::Large => (Norm::Instance, Norm::Batch),
+        };
+        let f1 = self.encoder("fnet", &to_tensor(image1, width, height)?, fnorm)?;
+        let f2 = self.encoder("fnet", &to_tensor(image2, width, height)?, fnorm)?;
+        let pyramid = pyramid(&f1, &f2)?;
+        let c = self.encoder("cnet", &to_tensor(image1, width, height)?, cnorm)?;
+        let mut hidden = c.narrow(1, 0, hdim)?.tanh()?;
+        let context = c.narrow(1, hdim, cdim)?.relu()?;
+        let (w8, h8) = (width / 8, height / 8);
+        let n = w8 * h8;
+        let mut flow = vec![0.0f32; 2 * n];
+        let mut mask = None;
+        for _ in 0..iterations {
+            let corr = lookup(&pyramid, &flow, w8, h8, radius)?;
+            let flow_t = Tensor::from_slice(&flow, (1, 2, h8, w8), &Device::Cpu)?;
+            let (h, delta, m) = self.update(&hidden, &context, &corr, &flow_t)?;
+            hidden = h;
+            mask = m;
+            let delta = delta.flatten_all()?.to_vec1::<f32>()?;
+            for (f, d) in flow.iter_mut().zip(&delta) {
+                *f += d;
+            }
+        }
+        match mask {
+            None => Ok(upflow8(&flow, w8, h8)),
+            Some(mask) => convex_upsample(&flow, &mask, w8, h8),
+        }
+    }
+}
+
+fn sigmoid(x: &Tensor) -> Result<Tensor> {
+    // 1 / (1 + exp(-x)), as torch.sigmoid.
+    Ok((x.neg()?.exp()? + 1.0)?.recip()?)
+}
+
+/// `[1, 3, H, W]` in [-1, 1] from HWC RGB in [0, 1].
+fn to_tensor(rgb: &[f32], width: usize, height: usize) -> Result<Tensor> {
+    ensure!(
+        rgb.len() == 3 * width * height,
+        "an image of {} values for {width}x{height} RGB",
+        rgb.len()
+    );
+    let t = Tensor::from_slice(rgb, (height, width, 3), &Device::Cpu)?;
+    Ok(t.permute((2, 0, 1))?
+        .contiguous()?
+        .affine(2.0, -1.0)?
+        .unsqueeze(0)?)
+}
+
+/// Per-channel normalisation over each image's pixels (biased variance).
+fn instance_norm(x: &Tensor) -> Result<Tensor> {
+    let (b, c, h, w) = x.dims4()?;
+    let flat = x.reshape((b, c, h * w))?;
+    let mean = flat.mean_keepdim(D::Minus1)?;
+    let centred = flat.broadcast_sub(&mean)?;
+    let var = centred.sqr()?.mean_keepdim(D::Minus1)?;
+    Ok(centred
+        .broadcast_div(&(var + NORM_EPS)?.sqrt()?)?
+        .reshape((b, c, h, w))?)
+}
+
+/// RAFT's `CorrBlock`: all-pairs `f1^T f2 / sqrt(D)`, then 3 average poolings.
+fn pyramid(f1: &Tensor, f2: &Tensor) -> Result<Pyramid> {
+    let (_, d, h, w) = f1.dims4()?;
+    let n = h * w;
+    let a = f1.reshape((d, n))?.t()?;
+    let b = f2.reshape((d, n))?;
+    let mut level = (a.matmul(&b)? / (d as f64).sqrt())?.reshape((n, 1, h, w))?;
+    let mut levels = Vec::new();
+    for l in 0..4 {
+        let (_, _, hl, wl) = level.dims4()?;
+        levels.push((level.flatten_all()?.to_vec1::<f32>()?, hl, wl));
+        if l < 3 {
+            ensure!(hl >= 2 && wl >= 2, "a pyramid level of {wl}x{hl}");
+            level = level
+                .narrow(2, 0, hl / 2 * 2)?
+                .narrow(3, 0, wl / 2 * 2)?
+                .avg_pool2d(2)?;
+        }
+    }
+    Ok(Pyramid { levels })
+}
+
+/// `grid_sample(align_corners=True)` of one map at `(x, y)`, zeros outside.
+fn sample(map: &[f32], hl: usize, wl: usize, x: f32, y: f32) -> f32 {
+    let (x0, y0) = (x.floor(), y.floor());
+    let (fx, fy) = (x - x0, y - y0);
+    let at = |xi: f32, yi: f32| -> f32 {
+        if xi < 0.0 || yi < 0.0 || xi > (wl - 1) as f32 || yi > (hl - 1) as f32 {
+            0.0
+        } else {
+            map[yi as usize * wl + xi as usize]
+        }
+    };
+    at(x0, y0) * (1.0 - fx) * (1.0 - fy)
+        + at(x0 + 1.0, y0) * fx * (1.0 - fy)
+        + at(x0, y0 + 1.0) * (1.0 - fx) * fy
+        + at(x0 + 1.0, y0 + 1.0) * fx * fy
+}
+
+/// The lookup at `coords0 + flow`: `[1, 4 (2r+1)^2, h, w]` in RAFT's channel order.
+fn lookup(p: &Pyramid, flow: &[f32], w: usize, h: usize, r: i64) -> Result<Tensor> {
+    let n = w * h;
+    let side = (2 * r + 1) as usize;
+    let per = side * side;
+    let channels = p.levels.len() * per;
+    let mut out = vec![0.0f32; channels * n];
+    for pixel in 0..n {
+        let x = (pixel % w) as f32 + flow[pixel];
+        let y = (pixel / w) as f32 + flow[n + pixel];
+        for (l, (map, hl, wl)) in p.levels.iter().enumerate() {
+            let scale = (1u32 << l) as f32;
+            let one = &map[pixel * hl * wl..(pixel + 1) * hl * wl];
+            let (cx, cy) = (x / scale, y / scale);
+            for i in 0..side {
+                for j in 0..side {
+                    let (dx, dy) = ((i as i64 - r) as f32, (j as i64 - r) as f32);
+                    let v = sample(one, *hl, *wl, cx + dx, cy + dy);
+                    out[(l * per + i * side + j) * n + pixel] = v;
+                }
+            }
+        }
+    }
+    Ok(Tensor::from_vec(out, (1, channels, h, w), &Device::Cpu)?)
+}
+
+/// RAFT's `upflow8`: `8 * interpolate(flow, 8x, bilinear, align_corners=True)`.
+fn upflow8(flow: &[f32], w: usize, h: usize) -> Vec<f32> {
+    let (ow, oh) = (8 * w, 8 * h);
+    let coord = |o: usize, out: usize, inp: usize| -> (usize, usize, f32) {
+        let s = if out > 1 {
+            o as f32 * (inp - 1) as f32 / (out - 1) as f32
+        } else {
+            0.0
+        };
+        let i0 = (s.floor() as usize).min(inp - 1);
+        let i1 = (i0 + 1).min(inp - 1);
+        (i0, i1, s - i0 as f32)
+    };
+    let mut up = vec![0.0f32; 2 * ow * oh];
+    for c in 0..2 {
+        let plane = &flow[c * w * h..(c + 1) * w * h];
+        for oy in 0..oh {
+            let (y0, y1, fy) = coord(oy, oh, h);
+            for ox in 0..ow {
+                let (x0, x1, fx) = coord(ox, ow, w);
+                let top = plane[y0 * w + x0] * (1.0 - fx) + plane[y0 * w + x1] * fx;
+                let bottom = plane[y1 * w + x0] * (1.0 - fx) + plane[y1 * w + x1] * fx;
+                up[c * ow * oh + oy * ow + ox] = 8.0 * (top * (1.0 - fy) + bottom * fy);
+            }
+        }
+    }
+    up
+}
+
+/// RAFT's `upsample_flow`: each output pixel a softmax-weighted (over 9) convex
+/// combination of `8 * flow` in the 3x3 neighbourhood (zeros outside).
+fn convex_upsample(flow: &[f32], mask: &Tensor, w: usize, h: usize) -> Result<Vec<f32>> {
+    let mask = mask.flatten_all()?.to_vec1::<f32>()?; // [9, 8, 8, h, w]
+    let n = w * h;
+    let (ow, oh) = (8 * w, 8 * h);
+    let mut up = vec![0.0f32; 2 * ow * oh];
+    for y in 0..h {
+        for x in 0..w {
+            for sy in 0..8 {
+                for sx in 0..8 {
+                    let at = |k: usize| mask[((k * 8 + sy) * 8 + sx) * n + y * w + x];
+                    let peak = (0..9).map(at).fold(f32::NEG_INFINITY, f32::max);
+                    let weights: Vec<f32> = (0..9).map(|k| (at(k) - peak).exp()).collect();
+                    let total: f32 = weights.iter().sum();
+                    for c in 0..2 {
+                        let mut v = 0.0f32;
+                        for (k, wk) in weights.iter().enumerate() {
+                            let (nx, ny) =
+                                (x as i64 + k as i64 % 3 - 1, y as i64 + k as i64 / 3 - 1);
+                            if nx >= 0 && ny >= 0 && (nx as usize) < w && (ny as usize) < h {
+                                v += wk / total * 8.0 * flow[c * n + ny as usize * w + nx as usize];
+                            }
+                        }
+                        up[c * ow * oh + (8 * y + sy) * ow + 8 * x + sx] = v;
+                    }
+                }
+            }
+        }
+    }
+    Ok(up)
+}
+
+/// The "RAFT flow + triangulation" baseline: RAFT's flow from the reference to
+/// every source (`iterations` updates), then per pixel the core's closed-form
+/// least-squares depth of all sources' matches
+/// ([`corrdepth_core::geometry::triangulate_map`], its validity flags and fill
+/// rule). `images[0]` is the reference; `cameras` at the images' resolution.
+pub fn triangulated_depth(
+    raft: &Raft,
+    images: &[&[f32]],
+    width: usize,
+    height: usize,
+    cameras: &Cameras,
+    iterations: usize,
+) -> Result<Vec<f32>> {
+    ensure!(
+        images.len() == cameras.sources.len() + 1,
+        "{} images for {} source cameras",
+        images.len(),
+        cameras.sources.len()
+    );
+    let n = width * height;
+    let mut matches = Vec::new();
+    for source in &images[1..] {
+        let flow = raft.flow(images[0], source, width, height, iterations)?;
+        matches.push(
+            (0..n)
+                .flat_map(|p| {
+                    [
+                        (p % width) as f32 + flow[p],
+                        (p / width) as f32 + flow[n + p],
+                    ]
+                })
+                .collect::<Vec<f32>>(),
+        );
+    }
+    let views: Vec<&[f32]> = matches.iter().map(Vec::as_slice).collect();
+    let mut depth = vec![0.0f32; n];
+    let mut flags = vec![0u8; n];
+    triangulate_map(
+        Kernel::Simd,
+        width,
+        height,
+        &cameras.k_ref,
+        &cameras.sources,
+        &views,
+        &TriangulationConfig::default(),
+        &mut depth,
+        &mut flags,
+    )
+    .map_err(|e| anyhow::anyhow!("triangulation: {e}"))?;
+    Ok(depth)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// `grid_sample(align_corners=True)`: exact at pixel centres, linear between,
+    /// zeros outside (so half a pixel outside keeps half the border value).
+    #[test]
+    fn sampling_is_grid_samples() {
+        let map = [1.0, 2.0, 3.0, 4.0]; // 2x2
+        assert_eq!(sample(&map, 2, 2, 1.0, 0.0), 2.0);
+        assert_eq!(sample(&map, 2, 2, 0.5, 0.5), 2.5);
+        assert_eq!(sample(&map, 2, 2, -0.5, 0.0), 0.5);
+        assert_eq!(sample(&map, 2, 2, 1.5, 1.0), 2.0);
+        assert_eq!(sample(&map, 2, 2, 3.0, 0.0), 0.0);
+    }
+
+    /// Window channel `7 i + j` of level `l` samples `(x / 2^l + i - 3, y / 2^l + j - 3)`.
+    #[test]
+    fn lookup_channel_order_and_level_rule() {
+        let (w, h) = (8usize, 8usize);
+        // Every pixel's level-0 map is the ramp x + 100 y; level 1 is 4x4 of 2x + 1000 y.
+        let ramp = |wl: usize, hl: usize, a: f32, b: f32| -> Vec<f32> {
+            (0..w * h)
+                .flat_map(|_| (0..hl * wl).map(move |q| a * (q % wl) as f32 + b * (q / wl) as f32))
+                .collect()
+        };
+        let p = Pyramid {
+            levels: vec![
+                (ramp(8, 8, 1.0, 100.0), 8, 8),
+                (ramp(4, 4, 2.0, 1000.0), 4, 4),
+                (vec![0.0; w * h * 4], 2, 2),
+                (vec![0.0; w * h], 1, 1),
+            ],
+        };
+        let mut flow = vec![0.0f32; 2 * w * h];
+        let pixel = 3 * w + 3; // (3, 3)
+        flow[pixel] = 0.5; // x = 3.5
+        let corr = lookup(&p, &flow, w, h, 3).unwrap();
+        let v = corr.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        let at = |c: usize| v[c * w * h + pixel];
+        // Level 0, i = 4, j = 5: (3.5 + 1, 3 + 2) -> 4.5 + 500.
+        assert_eq!(at(4 * 7 + 5), 504.5);
+        // Level 1 (c / 2, RAFT's rule): centre (1.75, 1.5); i = 3, j = 4 -> (1.75, 2.5).
+        assert_eq!(at(49 + 3 * 7 + 4), 2.0 * 1.75 + 1000.0 * 2.5);
+    }
+
+    /// `upflow8`: 8x the flow, corners kept (align_corners=True), linear between.
+    #[test]
+    fn upflow8_is_align_corners_bilinear() {
+        let (w, h) = (2usize, 2usize);
+        let flow = [0.0, 1.0, 2.0, 3.0, 5.0, 5.0, 5.0, 5.0];
+        let up = upflow8(&flow, w, h);
+        let (ow, oh) = (16usize, 16usize);
+        assert_eq!(up[0], 0.0);
+        assert_eq!(up[ow - 1], 8.0);
+        assert_eq!(up[(oh - 1) * ow], 16.0);
+        assert_eq!(up[ow * oh - 1], 24.0);
+        let mid = up[5 * ow + 10];
+        let expect = 8.0 * (10.0 / 15.0 + 2.0 * 5.0 / 15.0);
+        assert!((mid - expect).abs() < 1e-5, "{mid} {expect}");
+        assert!(up[ow * oh..].iter().all(|&v| v == 40.0));
+    }
+
+    /// With a zero mask the convex upsampling is 8x the 3x3 mean (zeros outside).
+    #[test]
+    fn convex_upsampling_with_uniform_mask() {
+        let (w, h) = (3usize, 3usize);
+        let flow: Vec<f32> = (0..2 * w * h).map(|i| i as f32).collect();
+        let mask = Tensor::zeros((1, 576, h, w), candle_core::DType::F32, &Device::Cpu).unwrap();
+        let up = convex_upsample(&flow, &mask, w, h).unwrap();
+        let ow = 8 * w;
+        // Centre cell (1, 1) of the x plane: mean of 0..9 = 4.
+        assert!((up[8 * ow + 8] - 8.0 * 4.0).abs() < 1e-4);
+        // Corner cell (0, 0): 4 of its 9 neighbours inside (0, 1, 3, 4) / 9.
+        assert!((up[0] - 8.0 * 8.0 / 9.0).abs() < 1e-4);
+    }
+}
