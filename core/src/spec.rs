@@ -13,22 +13,22 @@
 //!
 //! 1. Feature encoder `fnet` (shared by all views) and context encoder `cnet`
 //!    (reference only), the same shape with separate weights: `stem` 3x3 stride 2
-//!    (7x7 for `paper`) 3 -> e0 [12], residual block `b1` (two 3x3, e0), `down2` 3x3
-//!    stride 2 -> e1 [20], block `b2`, `down3` 3x3 stride 2 -> e2 [32], block `b3`,
-//!    `out` 1x1. `fnet.out`: e2 -> D [64]. `cnet.out`: e2 -> hidden + context
-//!    [24 + 24] = F3; F1 = output of `cnet.b1` (1/2), F2 = output of `cnet.b2` (1/4).
+//!    (7x7 for `paper`) 3 -> e0 \[12\], residual block `b1` (two 3x3, e0), `down2` 3x3
+//!    stride 2 -> e1 \[20\], block `b2`, `down3` 3x3 stride 2 -> e2 \[32\], block `b3`,
+//!    `out` 1x1. `fnet.out`: e2 -> D \[64\]. `cnet.out`: e2 -> hidden + context
+//!    \[24 + 24\] = F3; F1 = output of `cnet.b1` (1/2), F2 = output of `cnet.b2` (1/4).
 //!    A residual block is `x + relu(conv2(relu(conv1(x))))`, then relu.
 //! 2. Correlation pyramid per source view ([`crate::corr`]).
 //! 3. Flow initialisation per source view, RAFT-style at 1/8: `flow.ctx` 1x1 on
-//!    cnet's 1/8 feature -> flow hidden (tanh) [24] + flow context (relu) [16];
-//!    per iteration: motion encoder `flow.menc.corr` 1x1 196 -> [32], `flow.menc.flow`
-//!    7x7 2 -> [8], `flow.menc.out` 3x3 -> motion - 2 [22], concatenated with the
+//!    cnet's 1/8 feature -> flow hidden (tanh) \[24\] + flow context (relu) \[16\];
+//!    per iteration: motion encoder `flow.menc.corr` 1x1 196 -> \[32\], `flow.menc.flow`
+//!    7x7 2 -> \[8\], `flow.menc.out` 3x3 -> motion - 2 \[22\], concatenated with the
 //!    flow (2); GRU `flow.gru` over [motion, flow context]; head `flow.head.conv1`
 //!    3x3 -> hidden, `flow.head.conv2` 3x3 -> 2 (flow residual). Then closed-form
 //!    triangulation over all views ([`crate::geometry::triangulate_map`]).
 //! 4. Depth refinement, per iteration: reproject, look up and fuse; correlation
-//!    encoder `depth.cenc.conv1` 1x1 196 -> [32], `depth.cenc.conv2` 3x3 -> [24];
-//!    depth encoder `depth.denc.conv1` 3x3 1 -> [8], `depth.denc.conv2` 3x3 -> [8];
+//!    encoder `depth.cenc.conv1` 1x1 196 -> \[32\], `depth.cenc.conv2` 3x3 -> \[24\];
+//!    depth encoder `depth.denc.conv1` 3x3 1 -> \[8\], `depth.denc.conv2` 3x3 -> \[8\];
 //!    GRU `depth.gru` over [cenc, denc, context]; head `depth.head.conv1` 3x3 ->
 //!    hidden, `depth.head.conv2` 3x3 -> 1.
 //! 5. Upsampling, three 2x stages `up.s1` (1/8 -> 1/4, fuses F2), `up.s2` (-> 1/2,

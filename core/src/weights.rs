@@ -231,8 +231,8 @@ fn u32_at(b: &[u8], o: usize) -> u32 {
 }
 
 /// Encodes a spec into its 48 header bytes: width, height (u16); views, stem_k
-/// (u8); enc[3], feat, hidden, context, flow_hidden, flow_context, motion[3],
-/// cenc[2], denc[2], up[3] (u16 each); flow_iters, depth_iters, gru (u8); zeros.
+/// (u8); enc\[3\], feat, hidden, context, flow_hidden, flow_context, motion\[3\],
+/// cenc\[2\], denc\[2\], up\[3\] (u16 each); flow_iters, depth_iters, gru (u8); zeros.
 pub fn encode_spec(s: &Spec) -> [u8; SPEC_LEN] {
     let mut b = [0u8; SPEC_LEN];
     let mut o = 0;

@@ -391,7 +391,7 @@ fn pool_row(s: Shape, row: &mut [f32]) {
 /// convolution's pixel block, on every target so that the arena is the same).
 const Q8_ROWS: usize = 4;
 
-/// Scratch i32 elements [`CorrPyramid::build_q8`] needs: [`Q8_ROWS`] rows of the
+/// Scratch i32 elements [`CorrPyramid::build_q8`] needs: `Q8_ROWS` rows of the
 /// volume, then (as int16 pairs) the convolution kernel's gathered columns.
 pub const fn build_q8_scratch_len(shape: Shape) -> usize {
     Q8_ROWS * shape.row_len() + Q8_ROWS * shape.d.div_ceil(16) * 16 / 2

@@ -12,7 +12,7 @@
 //! ([`Precision`]): each stage is written once over [`backend::Backend`].
 //!
 //! # Memory
-//! Each stage declares its buffers once, in a `const fn` plan ([`plan`]); the
+//! Each stage declares its buffers once, in a `const fn` plan ([`plan`](mod@plan)); the
 //! engine's [`Plan`] composes them, and [`Engine::arena_len`]`(spec, precision)`
 //! is a `const fn` of it (firmware declares `static mut ARENA: [u8;
 //! Engine::arena_len(&Spec::TINY, Precision::Q8)]`). [`RunStats::arena_used`]
@@ -171,7 +171,7 @@ pub struct Engine<'w> {
 impl<'w> Engine<'w> {
     /// Parses `bytes` (a weights file, 16-byte aligned) and checks that it holds
     /// every tensor of its spec at its precision. The layers' weight views are
-    /// not kept: [`Engine::layer`] finds them again when a stage runs, which
+    /// not kept: `Engine::layer` finds them again when a stage runs, which
     /// keeps the engine small (about 1.7 KB, on a microcontroller's stack).
     pub fn new(bytes: &'w [u8]) -> Result<Self, Error> {
         let file = WeightsFile::parse(bytes)?;

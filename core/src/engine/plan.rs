@@ -609,7 +609,7 @@ const fn max_strip(s: &Spec) -> usize {
 
 /// Bytes of the convolution scratch (the gathered, zero-padded columns of
 /// [`crate::nn::conv::Q8_PIXELS`] pixels as int16 and the row band of a
-/// multi-part input in q8, or the x86-64 strip's weights and rows ([`max_strip`])
+/// multi-part input in q8, or the x86-64 strip's weights and rows (`max_strip`)
 /// where that is more; of [`crate::nn::conv::PIXELS`] + 4 pixels as f32 in float
 /// builds).
 pub const fn conv_scratch_bytes(s: &Spec, precision: Precision) -> usize {

@@ -1,5 +1,5 @@
 //! Upsampling (the paper's learned 2x steps from 1/8 to full resolution): three
-//! stages, one loop over [`STAGES`]. Stage `i` upsamples the log-depth and the
+//! stages, one loop over `STAGES`. Stage `i` upsamples the log-depth and the
 //! features of the stage before (bilinear 2x), fuses them with a skip input
 //! (`cnet`'s 1/4 and 1/2 block outputs, then the image) and adds a predicted
 //! residual to the log-depth:

@@ -76,8 +76,8 @@ pub fn up2_float<T: FloatElem, U: FloatElem>(
 /// to 16, so values in `[-127, 127]` stay inside it: no saturation is needed.
 ///
 /// Two loops for the same integers (tested against the direct four-tap sum):
-/// [`up2_i8_channels`], one channel at a time (32-bit Arm, and maps of more than
-/// [`UP2_LANES`] channels), and [`up2_i8_pixels`], all channels of a pixel at
+/// `up2_i8_channels`, one channel at a time (32-bit Arm, and maps of more than
+/// [`UP2_LANES`] channels), and `up2_i8_pixels`, all channels of a pixel at
 /// once in contiguous lanes (elsewhere: the compiler's vectors, 16 int16 lanes
 /// per AVX2 instruction).
 pub fn up2_i8(h: usize, w: usize, c: usize, src: &[i8], dst: &mut [i8]) -> Result<(), Error> {
@@ -91,7 +91,7 @@ pub fn up2_i8(h: usize, w: usize, c: usize, src: &[i8], dst: &mut [i8]) -> Resul
     Ok(())
 }
 
-/// Most channels [`up2_i8_pixels`] holds per pixel.
+/// Most channels `up2_i8_pixels` holds per pixel.
 pub const UP2_LANES: usize = 64;
 
 /// [`up2_i8`] one channel at a time, the input columns read at a stride of `c`

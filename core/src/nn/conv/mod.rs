@@ -12,8 +12,8 @@
 //!   rows (the same for columns).
 //!
 //! # Kernels
-//! - [`Kernel::Scalar`]: the obvious nested loops, the reference.
-//! - [`Kernel::Simd`]: per output pixel, the receptive field is gathered once into
+//! - [`Kernel::Scalar`](crate::Kernel::Scalar): the obvious nested loops, the reference.
+//! - [`Kernel::Simd`](crate::Kernel::Simd): per output pixel, the receptive field is gathered once into
 //!   a zero-padded column (`kh * kw * cin` values, im2col of one pixel) and dotted
 //!   with four output channels' contiguous weight rows at a time: `wide::f32x8`
 //!   FMAs for float (equal to the scalar kernel up to summation order), and for q8
@@ -27,9 +27,9 @@
 //!   instead and multiplies them unsigned-by-signed (`pmaddubsw`, 32 products per
 //!   instruction; exact, since no int16 pair sum can reach 2^15 for inputs in
 //!   `0..=127`): the same sums.
-//! - [`Kernel::SimdDot`]: [`Kernel::Simd`] with the q8 block's dot products on
+//! - [`Kernel::SimdDot`](crate::Kernel::SimdDot): [`Kernel::Simd`](crate::Kernel::Simd) with the q8 block's dot products on
 //!   aarch64's `SDOT` (16 int8 products per instruction, no widening), for CPUs the
-//!   caller found to have it; elsewhere exactly [`Kernel::Simd`].
+//!   caller found to have it; elsewhere exactly [`Kernel::Simd`](crate::Kernel::Simd).
 //!
 //! # Modules
 //! - this module: the shapes, the scratch sizes, the input gathering;
@@ -52,7 +52,7 @@
 //!   `i16x16` multiply-add dot products of the q8 SIMD kernel, and on AVX2 the
 //!   unsigned-input block;
 //! - `aarch64`: the same block on NEON `SMLAL`, and on `SDOT` for
-//!   [`Kernel::SimdDot`];
+//!   [`Kernel::SimdDot`](crate::Kernel::SimdDot);
 //! - `cortex_m` (32-bit Arm): the interleaved four-pixel columns and the
 //!   `SXTB16`/`SMLAD` dot products (portable versions without the DSP extension).
 

@@ -159,7 +159,7 @@ impl QOut<'_> {
 /// `out` with `requant[co]` ([`QOut`]). `requant` may be empty for [`QOut::F32`].
 ///
 /// `scratch` (at least [`conv_q8_scratch_len`] int16, plus
-/// [`conv_q8_band_len`](super::conv_q8_band_len) for an input of several parts)
+/// [`conv_q8_band_len`] for an input of several parts)
 /// holds the gathered columns and the row band of the SIMD kernel. On 32-bit Arm,
 /// [`conv_q8_wide_len`](super::conv_q8_wide_len) more int16 after those let the
 /// kernel widen the weights once instead of once per block of pixels (the same
