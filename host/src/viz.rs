@@ -72,12 +72,20 @@ impl Picture {
         out
     }
 
-    /// Draws `text` (digits, letters (lower case drawn as capitals, except 'm'), space and
-    /// `. - / ( ) = : < + %`) in `colour`, `zoom` pixels per font pixel.
+    /// Draws `text` (digits, letters (lower case drawn as capitals, except an 'm'
+    /// right after a digit: the metre unit), space and `. - / ( ) = : < + %`) in
+    /// `colour`, `zoom` pixels per font pixel.
     pub fn text(&mut self, x0: usize, y0: usize, text: &str, zoom: usize, colour: [u8; 3]) {
         let mut x = x0;
+        let mut previous = ' ';
         for ch in text.chars() {
-            let glyph = glyph(ch);
+            let unit = ch == 'm' && previous.is_ascii_digit();
+            previous = ch;
+            let glyph = if unit {
+                METRE
+            } else {
+                glyph(ch.to_ascii_uppercase())
+            };
             for (gy, row) in glyph.iter().enumerate() {
                 for gx in 0..3 {
                     if row & (0b100 >> gx) != 0 {
@@ -94,6 +102,9 @@ impl Picture {
     }
 }
 
+/// The metre unit's small 'm' (after a number: "2.50m").
+const METRE: [u8; 5] = [0b000, 0b000, 0b111, 0b111, 0b101];
+
 /// 3x5 glyphs, one row per entry, bit 2 = left column.
 fn glyph(c: char) -> [u8; 5] {
     match c {
@@ -109,7 +120,6 @@ fn glyph(c: char) -> [u8; 5] {
         '9' => [0b111, 0b101, 0b111, 0b001, 0b111],
         '.' => [0b000, 0b000, 0b000, 0b000, 0b010],
         '-' => [0b000, 0b000, 0b111, 0b000, 0b000],
-        'm' => [0b000, 0b000, 0b111, 0b111, 0b101],
         '/' => [0b001, 0b001, 0b010, 0b100, 0b100],
         '(' => [0b010, 0b100, 0b100, 0b100, 0b010],
         ')' => [0b010, 0b001, 0b001, 0b001, 0b010],
@@ -314,5 +324,19 @@ mod tests {
         assert_eq!(&p.rgb[6..9], &[0, 0, 0]); // no value is black
         assert_eq!(&p.rgb[0..3], &turbo(1.0)); // near
         assert_eq!(depth_range(&[0.0, f32::NAN]), None);
+    }
+
+    /// Lower case is drawn as capitals ("estimate" was drawn "ESTImATE"); only an
+    /// 'm' after a digit is the small metre glyph.
+    #[test]
+    fn text_capitals_and_the_metre_unit() {
+        let draw = |t: &str| {
+            let mut p = Picture::new(4 * t.len(), 5);
+            p.text(0, 0, t, 1, [255, 255, 255]);
+            p.rgb
+        };
+        assert_eq!(draw("estimate"), draw("ESTIMATE"));
+        assert_eq!(draw("am"), draw("AM"));
+        assert_ne!(draw("2m"), draw("2M"));
     }
 }
