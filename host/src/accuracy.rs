@@ -13,18 +13,19 @@
 
 use crate::corenet::CoreNet;
 use crate::datasets::open_scene;
+use crate::io::View;
 use crate::metrics::{compute, Metrics};
 use crate::parallax::{label, parallax_map, Binned, EDGES};
-use crate::pipeline::{estimate_views, load_tuple, Net};
+use crate::pipeline::{estimate_views, load_tuple, Estimate, Net};
 use crate::plane_sweep::{plane_sweep, SweepConfig};
 use crate::raft::{triangulated_depth, Raft};
 use crate::reference::cameras;
-use crate::supervision::low_res_depth;
 use crate::synth::{generate, SynthConfig};
 use crate::train::TRAIN_SEEDS;
 use crate::viz::{line_chart, Picture};
 use crate::weights::Weights;
 use anyhow::{Context, Result};
+use corrdepth_core::geometry::Cameras;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 
@@ -136,7 +137,7 @@ pub struct RaftBaseline {
     pub name: String,
     /// The pretrained RAFT.
     pub raft: Raft,
-    /// Flow updates (RAFT's evaluation uses 12 for small, 24-32 for large).
+    /// Flow updates (12 is RAFT's training unroll; its evaluation uses 24-32).
     pub iterations: usize,
 }
 
@@ -170,7 +171,6 @@ pub fn compare(
     // Rows: the contenders, then the baselines (triangulated init, plane sweep,
     // the RAFTs, constant).
     let rows_total = n + 3 + rafts.len();
-    let constant_row = rows_total - 1;
     let mut finals: Vec<Vec<Metrics>> = vec![Vec::new(); rows_total];
     let mut binned: Vec<Binned> = vec![Binned::default(); rows_total];
     let mut iters: Vec<Vec<Vec<f64>>> = vec![Vec::new(); n];
@@ -203,7 +203,7 @@ pub fn compare(
                 );
                 let e = estimate_views(views.clone(), &mut net)
                     .with_context(|| format!("{} on scene {}", names[ci], d.display()))?;
-                let sm = e.metrics.with_context(|| {
+                let sm = e.metrics.clone().with_context(|| {
                     format!(
                         "scene {} has no ground truth for its reference view",
                         d.display()
@@ -227,36 +227,14 @@ pub fn compare(
                     );
                 }
                 if ci == 0 {
-                    let (w, h) = (e.view.width, e.view.height);
-                    let (lw, lh, _) = low_res_depth(gt, w, h, 8);
-                    anyhow::ensure!(
-                        lw * 8 == w && lh * 8 == h,
-                        "the input size {w}x{h} is not a multiple of 8"
-                    );
-                    let up = upsample_bilinear(&e.low_depths[0], lw, lh, 8);
-                    if let Some(mm) = compute(&up, gt) {
-                        finals[n].push(mm);
-                    }
-                    binned[n].add(&up, gt, &par);
-                    let swept = plane_sweep(&views, sweep);
-                    if let Some(mm) = compute(&swept, gt) {
-                        finals[n + 1].push(mm);
-                    }
-                    binned[n + 1].add(&swept, gt, &par);
-                    let images: Vec<&[f32]> = views.iter().map(|v| v.rgb.as_slice()).collect();
-                    for (j, r) in rafts.iter().enumerate() {
-                        let depth = triangulated_depth(&r.raft, &images, w, h, &cams, r.iterations)
-                            .with_context(|| format!("{} on scene {}", r.name, d.display()))?;
-                        if let Some(mm) = compute(&depth, gt) {
-                            finals[n + 2 + j].push(mm);
+                    let depths = baseline_depths(&e, &views, &cams, median, sweep, rafts)
+                        .with_context(|| format!("baselines on scene {}", d.display()))?;
+                    for (row, depth) in (n..).zip(&depths) {
+                        if let Some(mm) = compute(depth, gt) {
+                            finals[row].push(mm);
                         }
-                        binned[n + 2 + j].add(&depth, gt, &par);
+                        binned[row].add(depth, gt, &par);
                     }
-                    let constant = vec![median; gt.len()];
-                    if let Some(mm) = compute(&constant, gt) {
-                        finals[constant_row].push(mm);
-                    }
-                    binned[constant_row].add(&constant, gt, &par);
                 }
             }
             tick();
@@ -299,6 +277,37 @@ pub fn compare(
         });
     }
     Ok(rows)
+}
+
+/// The baselines' depth maps of one tuple, in row order: the triangulated init of
+/// the float reference's estimate `e` (bilinearly upsampled from 1/8), the plane
+/// sweep, each RAFT flow + triangulation, the constant.
+fn baseline_depths(
+    e: &Estimate,
+    views: &[View],
+    cams: &Cameras,
+    median: f32,
+    sweep: &SweepConfig,
+    rafts: &[RaftBaseline],
+) -> Result<Vec<Vec<f32>>> {
+    let (w, h) = (e.view.width, e.view.height);
+    anyhow::ensure!(
+        w.is_multiple_of(8) && h.is_multiple_of(8),
+        "the input size {w}x{h} is not a multiple of 8"
+    );
+    let mut out = vec![
+        upsample_bilinear(&e.low_depths[0], w / 8, h / 8, 8),
+        plane_sweep(views, sweep),
+    ];
+    let images: Vec<&[f32]> = views.iter().map(|v| v.rgb.as_slice()).collect();
+    for r in rafts {
+        out.push(
+            triangulated_depth(&r.raft, &images, w, h, cams, r.iterations)
+                .with_context(|| r.name.clone())?,
+        );
+    }
+    out.push(vec![median; w * h]);
+    Ok(out)
 }
 
 /// The comparison as a Markdown table (the paper's AbsRel, Abs, SqRel, RMSE, δ<1.25, plus

@@ -31,6 +31,11 @@ use std::path::Path;
 /// Normalisation epsilon of RAFT's instance and batch norms (PyTorch's default).
 const NORM_EPS: f64 = 1e-5;
 
+/// Largest image side [`Raft::flow`] takes: the all-pairs volume holds
+/// `(W H / 64)^2` f32, 1 GiB at 1024x1024 (and about as much again while the
+/// pyramid is built).
+pub const MAX_SIDE: usize = 1024;
+
 /// The two published variants.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum Variant {
@@ -88,6 +93,14 @@ impl Raft {
                 path.display()
             ),
         };
+        for (name, t) in &w {
+            ensure!(
+                t.dtype() == candle_core::DType::F32 || name.ends_with("num_batches_tracked"),
+                "{}: tensor `{name}` is {:?}, RAFT's weights are f32",
+                path.display(),
+                t.dtype()
+            );
+        }
         Ok(Raft { variant, w })
     }
 
@@ -216,10 +229,37 @@ impl Raft {
         Ok((h, delta, mask))
     }
 
+    /// The reference image's share of every flow: its features, the initial hidden
+    /// state and the context (`image` as in [`Raft::flow`]).
+    pub fn encode_reference(
+        &self,
+        image: &[f32],
+        width: usize,
+        height: usize,
+    ) -> Result<Reference> {
+        check_size(width, height)?;
+        let (hdim, cdim, _) = self.variant.dims();
+        let x = to_tensor(image, width, height)?;
+        let features = self.encoder("fnet", &x, Norm::Instance)?;
+        let cnorm = match self.variant {
+            Variant::Small => Norm::None,
+            Variant::Large => Norm::Batch,
+        };
+        let c = self.encoder("cnet", &x, cnorm)?;
+        Ok(Reference {
+            features,
+            hidden: c.narrow(1, 0, hdim)?.tanh()?,
+            context: c.narrow(1, hdim, cdim)?.relu()?,
+            width,
+            height,
+        })
+    }
+
     /// The flow from `image1` to `image2` (`width x height` RGB in [0, 1], row-major
-    /// HWC; both sides multiples of 8) after `iterations` updates, as RAFT's
-    /// `forward(test_mode=True)` returns it upsampled: `2 * height * width` values,
-    /// the x plane then the y plane, pixels.
+    /// HWC; both sides multiples of 8 and at least 128, so that the 4th pyramid
+    /// level is 2 px or more: at 1 px RAFT's sampler divides by zero) after
+    /// `iterations` updates, as RAFT's `forward(test_mode=True)` returns it
+    /// upsampled: `2 * height * width` values, the x plane then the y plane, pixels.
     pub fn flow(
         &self,
         image1: &[f32],
@@ -228,29 +268,33 @@ impl Raft {
         height: usize,
         iterations: usize,
     ) -> Result<Vec<f32>> {
-        ensure!(
-            width.is_multiple_of(8) && height.is_multiple_of(8) && width >= 16 && height >= 16,
-            "RAFT needs sides that are multiples of 8 (at least 16), not {width}x{height}"
-        );
-        let (hdim, cdim, radius) = self.variant.dims();
-        let (fnorm, cnorm) = match self.variant {
-            Variant::Small => (Norm::Instance, Norm::None),
-            Variant::Large => (Norm::Instance, Norm::Batch),
-        };
-        let f1 = self.encoder("fnet", &to_tensor(image1, width, height)?, fnorm)?;
-        let f2 = self.encoder("fnet", &to_tensor(image2, width, height)?, fnorm)?;
-        let pyramid = pyramid(&f1, &f2)?;
-        let c = self.encoder("cnet", &to_tensor(image1, width, height)?, cnorm)?;
-        let mut hidden = c.narrow(1, 0, hdim)?.tanh()?;
-        let context = c.narrow(1, hdim, cdim)?.relu()?;
-        let (w8, h8) = (width / 8, height / 8);
+        let reference = self.encode_reference(image1, width, height)?;
+        self.flow_from(&reference, image2, iterations)
+    }
+
+    /// [`Raft::flow`] from an encoded reference.
+    pub fn flow_from(&self, r: &Reference, image: &[f32], iterations: usize) -> Result<Vec<f32>> {
+        let (_, _, radius) = self.variant.dims();
+        let other = self.encoder(
+            "fnet",
+            &to_tensor(image, r.width, r.height)?,
+            Norm::Instance,
+        )?;
+        let pyramid = pyramid(&r.features, &other)?;
+        let (w8, h8) = (r.width / 8, r.height / 8);
         let n = w8 * h8;
+        let mut hidden = r.hidden.clone();
         let mut flow = vec![0.0f32; 2 * n];
         let mut mask = None;
         for _ in 0..iterations {
             let corr = lookup(&pyramid, &flow, w8, h8, radius)?;
             let flow_t = Tensor::from_slice(&flow, (1, 2, h8, w8), &Device::Cpu)?;
-            let (h, delta, m) = self.update(&hidden, &context, &corr, &flow_t)?;
+            let (h, delta, m) = self.update(&hidden, &r.context, &corr, &flow_t)?;
+            ensure!(
+                delta.dims() == [1, 2, h8, w8],
+                "the RAFT flow head gives {:?}, not [1, 2, {h8}, {w8}]",
+                delta.dims()
+            );
             hidden = h;
             mask = m;
             let delta = delta.flatten_all()?.to_vec1::<f32>()?;
@@ -260,9 +304,42 @@ impl Raft {
         }
         match mask {
             None => Ok(upflow8(&flow, w8, h8)),
-            Some(mask) => convex_upsample(&flow, &mask, w8, h8),
+            Some(mask) => {
+                ensure!(
+                    mask.dims() == [1, 576, h8, w8],
+                    "the RAFT mask head gives {:?}, not [1, 576, {h8}, {w8}]",
+                    mask.dims()
+                );
+                convex_upsample(&flow, &mask, w8, h8)
+            }
         }
     }
+}
+
+/// What [`Raft::encode_reference`] keeps of the reference image.
+pub struct Reference {
+    /// `fnet` features, `[1, D, H/8, W/8]`.
+    features: Tensor,
+    /// The GRU's initial hidden state (`tanh` of `cnet`'s first channels).
+    hidden: Tensor,
+    /// The context (`relu` of `cnet`'s other channels).
+    context: Tensor,
+    width: usize,
+    height: usize,
+}
+
+/// Sides RAFT runs at: multiples of 8, at least 128 (see [`Raft::flow`]), at most
+/// [`MAX_SIDE`].
+fn check_size(width: usize, height: usize) -> Result<()> {
+    ensure!(
+        width.is_multiple_of(8)
+            && height.is_multiple_of(8)
+            && (128..=MAX_SIDE).contains(&width)
+            && (128..=MAX_SIDE).contains(&height),
+        "RAFT runs on sides that are multiples of 8 from 128 to {MAX_SIDE} (its 4th pyramid \
+         level must be 2 px or more), not {width}x{height}"
+    );
+    Ok(())
 }
 
 fn sigmoid(x: &Tensor) -> Result<Tensor> {
@@ -443,9 +520,10 @@ pub fn triangulated_depth(
         cameras.sources.len()
     );
     let n = width * height;
+    let reference = raft.encode_reference(images[0], width, height)?;
     let mut matches = Vec::new();
     for source in &images[1..] {
-        let flow = raft.flow(images[0], source, width, height, iterations)?;
+        let flow = raft.flow_from(&reference, source, iterations)?;
         matches.push(
             (0..n)
                 .flat_map(|p| {
@@ -550,5 +628,29 @@ mod tests {
         assert!((up[8 * ow + 8] - 8.0 * 4.0).abs() < 1e-4);
         // Corner cell (0, 0): 4 of its 9 neighbours inside (0, 1, 3, 4) / 9.
         assert!((up[0] - 8.0 * 8.0 / 9.0).abs() < 1e-4);
+    }
+
+    /// The mask's layout `[9, 8, 8, h, w]` (neighbour k, sub-row, sub-column): a
+    /// one-hot weight on neighbour k of one sub-pixel takes exactly that
+    /// neighbour's flow there.
+    #[test]
+    fn convex_upsampling_mask_layout() {
+        let (w, h) = (3usize, 3usize);
+        let n = w * h;
+        let flow: Vec<f32> = (0..2 * n).map(|i| i as f32).collect();
+        let mut mask = vec![0.0f32; 576 * n];
+        let (k, sy, sx) = (5usize, 2usize, 6usize); // k = 5: the right neighbour
+        mask[((k * 8 + sy) * 8 + sx) * n + w + 1] = 100.0; // cell (1, 1)
+        let mask = Tensor::from_vec(mask, (1, 576, h, w), &Device::Cpu).unwrap();
+        let up = convex_upsample(&flow, &mask, w, h).unwrap();
+        let ow = 8 * w;
+        // Cell (1, 1) sub-pixel (2, 6) = output (10, 14): 8 x flow of cell (1, 2).
+        assert!(
+            (up[10 * ow + 14] - 8.0 * 5.0).abs() < 1e-3,
+            "{}",
+            up[10 * ow + 14]
+        );
+        // The transposed sub-pixel (6, 2) stays the uniform mean, 8 x 4.
+        assert!((up[14 * ow + 10] - 8.0 * 4.0).abs() < 1e-3);
     }
 }

@@ -12,10 +12,13 @@
 //! this input (`e_T = mean |T32 - F64|`). Ours, `R32`, rounds with the same unit
 //! roundoff in another (also blocked) summation order, so its error is of the same
 //! size: the test asserts `mean |R32 - F64| <= 4 e_T + 1e-5 px` (a factor 4 for a
-//! different order of the same sums; 1e-5 px: the f32 spacing of a flow of 16-64
-//! px is 2e-6-8e-6) and every pixel within 1e-3 px (measured: means 2e-6-5e-6,
-//! largest 4e-5). A wrong lookup order, level rule or normalisation moves the
-//! flow by tenths of a pixel or more.
+//! different order of the same sums; 1e-5 px, a few f32 spacings of a flow of
+//! 16-64 px (2e-6-8e-6), which in practice dominates: measured `e_T` is 2e-6-4e-6)
+//! and every pixel within 1e-3 px (measured: means 2e-6-5e-6, largest 4e-5). It
+//! also asserts `e_T > 0`: the f64 run must really differ from f32. A wrong lookup
+//! order, level rule or normalisation moves the flow by tenths of a pixel or more
+//! (a transposed lookup window: 94 px). Two sizes: 160x128 (pyramid 20x16 to 2x2)
+//! and 192x136 (24x17 to 3x2: odd levels, floored).
 
 use corrdepth_host::raft::{Raft, Variant};
 use corrdepth_host::synth::{generate, SynthConfig};
@@ -87,10 +90,16 @@ fn mean_epe(a: &[f32], b: &[f32]) -> (f64, f64) {
 }
 
 fn check(name: &str, variant: Variant) {
+    for (width, height) in [(160, 128), (192, 136)] {
+        check_at(name, variant, width, height);
+    }
+}
+
+fn check_at(name: &str, variant: Variant, width: usize, height: usize) {
     let weights = repository().join(format!("data/pretrained/{name}.safetensors"));
     let raft = Raft::load(&weights).expect("./scripts/pretrained first");
     assert_eq!(raft.variant, variant);
-    let (width, height, iterations) = (160, 128, 12);
+    let iterations = 12;
     let scene = generate(
         &SynthConfig {
             width,
@@ -113,16 +122,22 @@ fn check(name: &str, variant: Variant) {
         .unwrap();
     let t32 = reference(&weights, tmp.path(), width, height, iterations, false);
     let f64_flow = reference(&weights, tmp.path(), width, height, iterations, true);
-    assert_eq!(ours.len(), t32.len());
+    assert_eq!(ours.len(), 2 * width * height);
+    assert_eq!(t32.len(), ours.len());
+    assert_eq!(f64_flow.len(), ours.len());
     let (e_t, _) = mean_epe(&t32, &f64_flow);
     let (e_r, max_r) = mean_epe(&ours, &f64_flow);
     let (e_rt, max_rt) = mean_epe(&ours, &t32);
     let magnitude = mean_epe(&f64_flow, &vec![0.0; f64_flow.len()]).0;
     eprintln!(
-        "{name}: mean flow {magnitude:.3} px; |T32 - F64| {e_t:.2e}, |ours - F64| {e_r:.2e} \
+        "{name} {width}x{height}: mean flow {magnitude:.3} px; |T32 - F64| {e_t:.2e}, |ours - F64| {e_r:.2e} \
          (max {max_r:.2e}), |ours - T32| {e_rt:.2e} (max {max_rt:.2e})"
     );
     assert!(magnitude > 0.5, "a pair without motion tests nothing");
+    assert!(
+        e_t > 0.0,
+        "the f64 run of RAFT's code gave the f32 flow exactly"
+    );
     assert!(
         e_r <= 4.0 * e_t + 1e-5,
         "{name}: ours is {e_r:.2e} px from the f64 flow, RAFT's f32 {e_t:.2e}"

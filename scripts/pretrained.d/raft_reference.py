@@ -56,6 +56,7 @@ def main():
         # RAFT's code casts to f32 in three places (the feature maps, the lookup's
         # output, the coordinate grid): in this process they widen to f64 instead.
         torch.Tensor.float = lambda self, *args, **kwargs: self.double()
+        torch.set_default_dtype(torch.float64)  # the lookup's offsets (linspace) too
     sys.path.insert(0, a.code)
     from core.raft import RAFT  # RAFT's own code, from the wheel
 

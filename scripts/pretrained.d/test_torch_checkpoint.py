@@ -28,21 +28,24 @@ import torch_checkpoint as tc  # noqa: E402
 class _Storage:
     """A storage to pickle: its stand-in torch class, key and element values."""
 
-    def __init__(self, cls, key, values, fmt):
+    def __init__(self, cls, key, values, fmt, claim=None):
         self.cls, self.key, self.values, self.fmt = cls, key, values, fmt
+        self.claim = len(values) if claim is None else claim  # the count its id states
 
     def raw(self):
         return struct.pack(f"<{len(self.values)}{self.fmt}", *self.values)
 
 
 class _Tensor:
-    def __init__(self, storage, offset, size, stride):
+    def __init__(self, storage, offset, size, stride, build=None):
         self.storage, self.offset, self.size, self.stride = storage, offset, size, stride
+        self.build = build  # a state for pickle's BUILD opcode after the rebuild
 
     def __reduce__(self):
         rebuild = sys.modules["torch._utils"]._rebuild_tensor_v2
-        return (rebuild, (self.storage, self.offset, self.size, self.stride, False,
-                          collections.OrderedDict()))
+        args = (self.storage, self.offset, self.size, self.stride, False,
+                collections.OrderedDict())
+        return (rebuild, args) if self.build is None else (rebuild, args, self.build)
 
 
 @contextlib.contextmanager
@@ -78,7 +81,7 @@ class _Pickler(pickle.Pickler):
 
     def persistent_id(self, obj):
         if isinstance(obj, _Storage):
-            pid = ("storage", obj.cls, obj.key, "cpu", len(obj.values))
+            pid = ("storage", obj.cls, obj.key, "cpu", obj.claim)
             return pid + (None,) if self.legacy else pid
         return None
 
@@ -165,7 +168,7 @@ class ReaderTest(unittest.TestCase):
             state, storages, _ = example(torch)
             state["module.evil"] = Evil(marker)
             write_legacy(self.path, state, storages)
-        with self.assertRaisesRegex(tc.LegacyFormatError, r"asks for (posix|os|nt)\.system: refused"):
+        with self.assertRaisesRegex(tc.CheckpointError, r"asks for (posix|os|nt)\.system: refused"):
             tc.read(self.path)
         self.assertFalse(os.path.exists(marker))
 
@@ -179,13 +182,13 @@ class ReaderTest(unittest.TestCase):
             with self.subTest(message), fake_torch() as torch:
                 state, storages, _ = example(torch)
                 write_legacy(self.path, state, storages, **damage)
-                with self.assertRaisesRegex(tc.LegacyFormatError, message):
+                with self.assertRaisesRegex(tc.CheckpointError, message):
                     tc.read(self.path)
         with open(self.path, "rb") as f:
             data = f.read()
         with open(self.path, "wb") as f:
             f.write(data[:-4])  # the tail byte and 3 of the last storage's 8
-        with self.assertRaisesRegex(tc.LegacyFormatError, "ends inside storage"):
+        with self.assertRaisesRegex(tc.CheckpointError, "ends inside storage"):
             tc.read(self.path)
 
     def test_views_past_the_storage_or_strided_are_refused(self):
@@ -195,8 +198,39 @@ class ReaderTest(unittest.TestCase):
                 state, storages, _ = example(torch)
                 state["module.conv.weight"] = _Tensor(storages[0], 0, size, stride)
                 write_legacy(self.path, state, storages)
-                with self.assertRaisesRegex(tc.LegacyFormatError, message):
+                with self.assertRaisesRegex(tc.CheckpointError, message):
                     tc.read(self.path)
+
+    def test_checked_objects_cannot_be_changed_afterwards(self):
+        # BUILD after the rebuild: a dict state (into __dict__) and a slot state
+        # (setattr), each trying to move the checked view past its storage.
+        for build in ({"offset": 100}, (None, {"offset": 100})):
+            with self.subTest(build=build), fake_torch() as torch:
+                state, storages, _ = example(torch)
+                state["module.conv.bias"] = _Tensor(storages[0], 4, (3,), (1,), build=build)
+                write_legacy(self.path, state, storages)
+                with self.assertRaisesRegex(tc.CheckpointError, "unreadable pickle"):
+                    tc.read(self.path)
+
+    def test_sizes_are_checked_before_reading(self):
+        with fake_torch() as torch:
+            state, storages, _ = example(torch)
+            storages[0].claim = 1 << 62
+            write_legacy(self.path, state, storages, counts=[1 << 62, 1])
+        with self.assertRaisesRegex(tc.CheckpointError, "a storage id with key '7', count"):
+            tc.read(self.path)
+        with fake_torch() as torch:
+            state, storages, _ = example(torch)
+            storages[0].claim = 1 << 30  # within the cap, but not in the file
+            write_legacy(self.path, state, storages, counts=[1 << 30, 1])
+        with self.assertRaisesRegex(tc.CheckpointError, "ends inside storage 7"):
+            tc.read(self.path)
+        with fake_torch() as torch:
+            state, storages, _ = example(torch)
+            storages[0].claim = 1 << 30
+            write_zip(self.path, state, storages)
+        with self.assertRaisesRegex(tc.CheckpointError, "storage 7 holds 28 bytes"):
+            tc.read(self.path)
 
     def test_safetensors_layout(self):
         with fake_torch() as torch:
@@ -216,7 +250,7 @@ class ReaderTest(unittest.TestCase):
             entry = header[name[len("module."):]]
             begin, end = entry["data_offsets"]
             self.assertEqual((entry["dtype"], entry["shape"], body[begin:end]), (dtype, shape, raw))
-        with self.assertRaisesRegex(tc.LegacyFormatError, "lack the prefix"):
+        with self.assertRaisesRegex(tc.CheckpointError, "lack the prefix"):
             tc.strip_prefix(expected, "cnet.")
 
     def test_command_line_fails_with_one_message(self):

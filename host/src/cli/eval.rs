@@ -47,8 +47,8 @@ pub struct EvalArgs {
     /// data/pretrained/raft-small.safetensors and raft-sintel.safetensors).
     #[arg(long, value_name = "WEIGHTS")]
     raft: Vec<PathBuf>,
-    /// With --raft: RAFT's flow updates (its own evaluation: 12 for RAFT-small on
-    /// Sintel, 32 for RAFT).
+    /// With --raft: RAFT's flow updates, for every --raft (12: RAFT's training
+    /// unroll; its Sintel evaluation uses 32, Chairs and KITTI 24).
     #[arg(long, default_value_t = 12)]
     raft_iterations: usize,
     /// Worker threads, each estimating its own tuples (default: every core). The
@@ -245,12 +245,11 @@ fn raft_baselines(args: &EvalArgs) -> Result<Vec<RaftBaseline>> {
         .iter()
         .map(|path| {
             let raft = Raft::load(path)?;
+            let stem = path.file_stem().unwrap_or_default().to_string_lossy();
             let label = match raft.variant {
-                Variant::Small => "RAFT-small".to_string(),
-                Variant::Large => format!(
-                    "RAFT ({})",
-                    path.file_stem().unwrap_or_default().to_string_lossy()
-                ),
+                Variant::Small if stem == "raft-small" => "RAFT-small".to_string(),
+                Variant::Small => format!("RAFT-small ({stem})"),
+                Variant::Large => format!("RAFT ({stem})"),
             };
             Ok(RaftBaseline {
                 name: format!(
