@@ -138,6 +138,25 @@ impl Manifest {
         Ok((m, dir))
     }
 
+    /// The manifest with every absolute image and depth path made relative to the
+    /// folder `dir` (created if missing), so the manifest folder and the data can
+    /// move together; a path on another root stays absolute.
+    pub fn relative_to(mut self, dir: &Path) -> Result<Manifest> {
+        fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))?;
+        let base = dir
+            .canonicalize()
+            .with_context(|| format!("cannot resolve {}", dir.display()))?;
+        let relative = |p: &str| -> String {
+            relative_path(Path::new(p), &base)
+                .map_or(p.to_string(), |r| r.to_string_lossy().into_owned())
+        };
+        for f in &mut self.frames {
+            f.image = relative(&f.image);
+            f.depth = f.depth.as_deref().map(relative);
+        }
+        Ok(self)
+    }
+
     /// Checks the version, indices, intrinsics and poses.
     pub fn validate(&self) -> Result<()> {
         if self.version != MANIFEST_VERSION {
@@ -201,6 +220,29 @@ pub const MAX_IMAGE_SIDE: usize = 16384;
 pub fn is_truncated_jpeg(bytes: &[u8]) -> bool {
     let tail = &bytes[bytes.len().saturating_sub(64)..];
     bytes.starts_with(&[0xFF, 0xD8]) && !tail.windows(2).any(|w| w == [0xFF, 0xD9])
+}
+
+/// `path` as seen from the folder `base` (both absolute; `..` where needed), or
+/// `None` when `path` is relative or the two share no root.
+pub fn relative_path(path: &Path, base: &Path) -> Option<PathBuf> {
+    use std::path::Component;
+    if !path.is_absolute() || !base.is_absolute() {
+        return None;
+    }
+    let (a, b): (Vec<Component>, Vec<Component>) =
+        (path.components().collect(), base.components().collect());
+    let common = a.iter().zip(&b).take_while(|(x, y)| x == y).count();
+    if common == 0 || !matches!(a.first(), Some(Component::RootDir | Component::Prefix(_))) {
+        return None;
+    }
+    let mut out = PathBuf::new();
+    for _ in common..b.len() {
+        out.push("..");
+    }
+    for c in &a[common..] {
+        out.push(c);
+    }
+    Some(out)
 }
 
 /// Writes `bytes` to `path` atomically: a temporary file in the same folder, then

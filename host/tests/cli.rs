@@ -379,6 +379,25 @@ fn errors_are_one_line_and_leave_no_files() {
     );
     let (ok, _, err) = corrdepth(&[&args[..], &["--depth-scale", "0.001"]].concat());
     assert!(!ok && err.contains("for --format demon"), "{err}");
+    // The manifest's paths are relative to it: data and manifest move together.
+    let text = std::fs::read_to_string(out.join("manifest.json")).unwrap();
+    assert!(
+        text.contains(r#""image": "../seq/frame-000935.color.png""#),
+        "{text}"
+    );
+    assert!(
+        text.contains(r#""depth": "../seq/frame-000935.depth.png""#),
+        "{text}"
+    );
+    let moved = tmp.path().join("moved");
+    std::fs::create_dir_all(&moved).unwrap();
+    std::fs::rename(&seq, moved.join("seq")).unwrap();
+    std::fs::rename(&out, moved.join("out")).unwrap();
+    let mesh = tmp.path().join("moved.ply");
+    let (ok, _, err) = corrdepth(&["fuse", "--scene", p(&moved.join("out")), "--out", p(&mesh)]);
+    assert!(ok && mesh.exists(), "the moved scene: {err}");
+    std::fs::rename(moved.join("seq"), &seq).unwrap();
+    std::fs::rename(moved.join("out"), &out).unwrap();
     std::fs::remove_dir_all(&out).unwrap();
     if !cfg!(feature = "torch") {
         let run = tmp.path().join("run");

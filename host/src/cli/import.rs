@@ -94,6 +94,8 @@ pub fn run(args: &ImportArgs) -> Result<()> {
         }
         import(format, &args.src, &selection)?
     };
+    // Paths relative to the manifest: the folders can move (or be shared) together.
+    let manifest = manifest.relative_to(&args.out)?;
     let text = serde_json::to_string_pretty(&manifest)? + "\n";
     let path = args.out.join("manifest.json");
     write_atomic(&path, text.as_bytes())?;
