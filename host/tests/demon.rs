@@ -127,6 +127,29 @@ fn a_folder_of_another_name_needs_its_scale() {
     assert!((v.depth.unwrap()[0] - 7.0).abs() < 1e-6);
 }
 
+/// DPSNet's own files: f32 metres in `NNNN.npy` instead of the 16-bit PNGs.
+#[test]
+fn dpsnet_npy_depth_is_read_in_metres() {
+    let tmp = tempfile::tempdir().unwrap();
+    let dir = tmp.path().join("mvs");
+    let sample = dir.join("00000");
+    write_sample(&sample, 1000, K, &good_poses());
+    let metres: Vec<f32> = (0..W * H).map(|i| 2.0 + i as f32 * 0.25).collect();
+    for i in 0..2 {
+        fs::remove_file(sample.join(format!("{i:04}.depth.png"))).unwrap();
+        let npy = corrdepth_host::io::npy_f32(H as usize, W as usize, &metres);
+        fs::write(sample.join(format!("{i:04}.npy")), npy).unwrap();
+    }
+    let m = import_demon(&dir, &DemonOptions::default(), &selection(false)).unwrap();
+    assert_eq!(m.frames[0].depth_scale, 1.0);
+    let depth = load_view(&m, Path::new("/"), 0).unwrap().depth.unwrap();
+    // Inside mvs's 0.5-32 m range, each value as written.
+    assert_eq!(depth, metres);
+    fs::remove_file(sample.join("0001.npy")).unwrap();
+    let e = import_demon(&dir, &DemonOptions::default(), &selection(false)).unwrap_err();
+    assert!(format!("{e:#}").contains("missing depth"), "{e:#}");
+}
+
 /// The error of importing a sun3d set whose one sample is written by `damage`.
 fn error_of(damage: impl Fn(&Path)) -> String {
     let tmp = tempfile::tempdir().unwrap();

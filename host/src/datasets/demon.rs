@@ -3,7 +3,8 @@
 //!
 //! - `0000.jpg` (reference) and `0001.jpg` (source), RGB;
 //! - `0000.depth.png`, `0001.depth.png`: 16-bit, 0 = no value, depth = value x the
-//!   set's scale ([`SETS`], or `--depth-scale`);
+//!   set's scale ([`SETS`], or `--depth-scale`); or, as DPSNet ships them,
+//!   `0000.npy`, `0001.npy`: f32 metres;
 //! - `cam.txt`: the 3x3 K of both images;
 //! - `poses.txt`: one line per image, a 3x4 row-major **world-to-camera** matrix
 //!   (inverted here to the manifest's camera-to-world).
@@ -134,8 +135,14 @@ fn read_sample(dir: &Path, scale: f64, range: Option<[f64; 2]>) -> Result<[Frame
     let view = |i: usize| -> Result<FrameEntry> {
         let image = dir.join(format!("{i:04}.jpg"));
         ensure!(image.is_file(), "missing image {}", image.display());
-        let depth = dir.join(format!("{i:04}.depth.png"));
-        ensure!(depth.is_file(), "missing depth {}", depth.display());
+        // The 16-bit conversion, else DPSNet's own f32 metres.
+        let png = dir.join(format!("{i:04}.depth.png"));
+        let npy = dir.join(format!("{i:04}.npy"));
+        let (depth, scale) = match (png.is_file(), npy.is_file()) {
+            (true, _) => (png, scale),
+            (false, true) => (npy, 1.0),
+            (false, false) => bail!("missing depth {} (or {})", png.display(), npy.display()),
+        };
         let mut f = frame(&image, &depth, scale, k, poses[i])?;
         f.depth_range = range;
         Ok(f)
