@@ -136,9 +136,69 @@ pub fn read(dir: &Path) -> Result<(Weights, AdamW, Option<String>)> {
         dir.join("weights.safetensors"),
         dir.join("optim.safetensors"),
     );
+    if !wpath.exists() {
+        bail!(
+            "{} has no checkpoint yet ({FILE}): a run writes its first at step --val-every; \
+             start it without --resume",
+            dir.display()
+        );
+    }
     let w = Weights::load(&wpath)?;
     let o = AdamW::load(&opath, &w)?;
     Ok((w, o, AdamW::stored_run(&opath)?))
+}
+
+/// The lock file of a run folder, held by the one `train` writing it.
+pub const LOCK: &str = ".train.lock";
+
+/// One training process per run folder: `dir/.train.lock` holds the owner's
+/// process id while the guard lives (removed on drop). A lock whose process is
+/// gone (a killed run, [`crate::io::writer_gone`]) is taken over.
+pub struct RunLock {
+    path: PathBuf,
+}
+
+impl RunLock {
+    /// Takes the lock of the existing folder `dir`, or says which process holds it.
+    pub fn acquire(dir: &Path) -> Result<RunLock> {
+        let path = dir.join(LOCK);
+        for _ in 0..2 {
+            match std::fs::OpenOptions::new()
+                .write(true)
+                .create_new(true)
+                .open(&path)
+            {
+                Ok(mut f) => {
+                    write!(f, "{}", std::process::id())
+                        .with_context(|| format!("cannot write {}", path.display()))?;
+                    return Ok(RunLock { path });
+                }
+                Err(e) if e.kind() == std::io::ErrorKind::AlreadyExists => {
+                    let text = std::fs::read_to_string(&path).unwrap_or_default();
+                    let pid: Option<u32> = text.trim().parse().ok();
+                    match pid {
+                        Some(pid) if !crate::io::writer_gone(pid, &path) => bail!(
+                            "another corrdepth train (process {pid}) is writing {}: wait for it, \
+                             or choose another --out",
+                            dir.display()
+                        ),
+                        _ => std::fs::remove_file(&path)
+                            .with_context(|| format!("cannot remove stale {}", path.display()))?,
+                    }
+                }
+                Err(e) => {
+                    return Err(e).with_context(|| format!("cannot create {}", path.display()))
+                }
+            }
+        }
+        bail!("cannot take the lock {}", path.display())
+    }
+}
+
+impl Drop for RunLock {
+    fn drop(&mut self) {
+        let _ = std::fs::remove_file(&self.path);
+    }
 }
 
 /// Removes temporary files that a killed writer left in `dir` (`.NAME.tmpPID`).
@@ -161,6 +221,23 @@ pub fn remove_orphans(dir: &Path) -> Result<Vec<PathBuf>> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// One holder at a time; released on drop; a dead holder's lock is taken over.
+    #[test]
+    fn run_lock_excludes_a_second_writer() {
+        let dir = tempfile::tempdir().unwrap();
+        let lock = RunLock::acquire(dir.path()).unwrap();
+        let e = RunLock::acquire(dir.path()).err().unwrap().to_string();
+        assert!(e.contains("another corrdepth train"), "{e}");
+        drop(lock);
+        assert!(!dir.path().join(LOCK).exists());
+        // A process id no system hands out (above Linux's largest pid_max).
+        std::fs::write(dir.path().join(LOCK), "4294967295").unwrap();
+        let taken = RunLock::acquire(dir.path()).unwrap();
+        let held = std::fs::read_to_string(dir.path().join(LOCK)).unwrap();
+        assert_eq!(held, std::process::id().to_string());
+        drop(taken);
+    }
 
     #[test]
     fn containers_round_trip_and_torn_ones_are_errors() {

@@ -394,7 +394,7 @@ fn clean_orphans(dir: &Path, name: &str) -> Result<()> {
 
 /// Whether the process `pid` that wrote `file` is gone: not this process, and no
 /// `/proc/PID` (Linux); where there is no `/proc`, when the file is a day old.
-fn writer_gone(pid: u32, file: &Path) -> bool {
+pub fn writer_gone(pid: u32, file: &Path) -> bool {
     if pid == std::process::id() {
         return false;
     }

@@ -437,6 +437,22 @@ fn out_of_range_numbers_are_named_or_capped() {
         assert!(!ok && err.contains(message), "{flag} {value}: {err}");
         assert!(!mesh.exists());
     }
+    // --resume before the first checkpoint says so (was: weights.safetensors missing).
+    let early = tmp.path().join("early");
+    std::fs::create_dir_all(&early).unwrap();
+    let (ok, _, err) = corrdepth(&["train", "--out", p(&early), "--resume"]);
+    assert!(!ok && err.contains("has no checkpoint yet"), "{err}");
+    // A fresh run over a folder with only checkpoint.bin names that file.
+    std::fs::write(early.join("checkpoint.bin"), b"x").unwrap();
+    let (ok, _, err) = corrdepth(&["train", "--out", p(&early)]);
+    assert!(!ok && err.contains("checkpoint.bin exists"), "{err}");
+    // Two runs on one folder: the second stops at the first one's lock.
+    let busy = tmp.path().join("busy");
+    std::fs::create_dir_all(&busy).unwrap();
+    std::fs::write(busy.join(".train.lock"), std::process::id().to_string()).unwrap();
+    let (ok, _, err) = corrdepth(&["train", "--out", p(&busy), "--steps", "1"]);
+    let holder = format!("(process {})", std::process::id());
+    assert!(!ok && err.contains(&holder), "{err}");
     // The RAFT baseline: only with --compare, and missing weights say where they come from.
     let (ok, _, err) = corrdepth(&["eval", "--scenes", p(&scene), "--raft", "x.safetensors"]);
     assert!(!ok && err.contains("give --compare OUT too"), "{err}");

@@ -310,6 +310,7 @@ fn train(args: &TrainArgs) -> Result<()> {
     };
     let out = &args.out;
     corrdepth_host::io::create_folder(out)?;
+    let _lock = checkpoint::RunLock::acquire(out)?;
     let start = optimiser.t;
     if start >= args.steps {
         println!("the run is already at step {start} of {}", args.steps);
@@ -400,11 +401,14 @@ fn resume(args: &TrainArgs, spec: &Spec, identity: &str) -> Result<(Weights, Ada
 /// overwrite a run in OUT.
 fn start_fresh(args: &TrainArgs, spec: &Spec) -> Result<(Weights, AdamW)> {
     let weights_path = args.out.join("weights.safetensors");
-    if weights_path.exists() || args.out.join(checkpoint::FILE).exists() {
-        bail!(
-            "{} exists: pass --resume to continue that run, or choose another --out",
-            weights_path.display()
-        );
+    let checkpoint = args.out.join(checkpoint::FILE);
+    for existing in [&checkpoint, &weights_path] {
+        if existing.exists() {
+            bail!(
+                "{} exists: pass --resume to continue that run, or choose another --out",
+                existing.display()
+            );
+        }
     }
     let weights = match &args.mix.init {
         Some(path) => Weights::load(path)?,
