@@ -24,6 +24,14 @@ impl Mesh {
                 self.vertices.len()
             );
         }
+        if let Some((i, v)) = self
+            .vertices
+            .iter()
+            .enumerate()
+            .find(|(_, v)| !v.iter().all(|c| c.is_finite()))
+        {
+            bail!("mesh vertex {i} is not finite: {v:?}");
+        }
         let count = self.vertices.len() as u64;
         if let Some(bad) = self
             .triangles
@@ -458,6 +466,12 @@ mod tests {
                          property float z\nelement face 1\nproperty list uchar int vertex_indices\n\
                          end_header\n0 0 0\n3 0 0 5\n";
         assert!(read_ply(bad_index.as_bytes()).is_err());
+        // A NaN vertex is refused on load (render-mesh drew it, compare-mesh found
+        // it only after its search).
+        let nan = "ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\n\
+                   property float z\nend_header\n0 0 0\n1 nan 0\n";
+        let message = read_ply(nan.as_bytes()).unwrap_err().to_string();
+        assert!(message.contains("vertex 1 is not finite"), "{message}");
     }
 
     #[test]
