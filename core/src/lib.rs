@@ -1,7 +1,8 @@
 //! # corrdepth-core
 //!
 //! `#![no_std]`, heap-free multi-view depth estimation from all-pairs correlations
-//! (the method of `paper/all-pairs-correlation-mvs.tex`; conventions in DESIGN.md).
+//! (the method of *Exploiting Correspondences with All-pairs Correlations for
+//! Multi-view Depth Estimation*; the conventions are in the repository's README).
 //!
 //! - [`geometry`]: intrinsics, camera-to-world poses, relative poses, the one
 //!   resolution-scaling rule, reprojection of a depth map, closed-form multi-view
@@ -27,6 +28,11 @@
 #![warn(missing_docs)]
 // Index loops are the clearest form for the scalar reference kernels.
 #![allow(clippy::needless_range_loop)]
+
+// The crate README's examples, compiled and run as doctests.
+#[cfg(doctest)]
+#[doc = include_str!("../README.md")]
+struct ReadmeDoctests;
 
 pub mod arena;
 pub mod corr;

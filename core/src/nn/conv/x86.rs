@@ -337,12 +337,16 @@ fn sums8(a: [wide::i32x8; 4], b: [wide::i32x8; 4]) -> [[i32; 4]; PIXELS] {
 
 #[cfg(test)]
 mod tests {
-    use super::{chunk16, dot_i8, tail16};
+    use super::{chunk16, tail16};
 
     /// The masked tail: every length up to 70 against the scalar sum, with
-    /// extreme values (the int16 pair sums at their widest).
+    /// extreme values (the int16 pair sums at their widest). `dot_i8` exists in
+    /// AVX2 builds (this workspace's x86-64-v3; a default x86-64 build, such as the
+    /// published crate's own, has only the scalar sum).
+    #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
     #[test]
     fn dot_i8_is_the_scalar_sum() {
+        use super::dot_i8;
         let a: [i8; 70] = core::array::from_fn(|i| {
             if i % 3 == 0 {
                 -128
