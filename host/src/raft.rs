@@ -114,15 +114,7 @@ impl Raft {
     fn conv(&self, name: &str, x: &Tensor, stride: usize) -> Result<Tensor> {
         let k = self.get(&format!("{name}.weight"))?;
         let b = self.get(&format!("{name}.bias"))?;
-        let (_, _, kh, kw) = k.dims4()?;
-        let y = if kh == kw {
-            x.conv2d(k, kh / 2, stride, 1, 1)?
-        } else {
-            x.pad_with_zeros(2, kh / 2, kh / 2)?
-                .pad_with_zeros(3, kw / 2, kw / 2)?
-                .conv2d(k, 0, stride, 1, 1)?
-        };
-        Ok(y.broadcast_add(&b.reshape((1, (), 1, 1))?)?)
+        crate::reference::conv_same(x, k, b, stride)
     }
 
     fn norm(&self, name: &str, x: &Tensor, norm: Norm) -> Result<Tensor> {

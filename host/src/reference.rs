@@ -272,6 +272,21 @@ fn triangulate(low: &LowGrid, matches: &[Vec<f32>]) -> Result<InitialDepth> {
     })
 }
 
+/// Convolution of `[N, C, H, W]` `x` with kernel `k` (`[O, C, kh, kw]`) and bias `b`
+/// (`[O]`), "same" zero padding (`k / 2` per side, also for 1x5 / 5x1 kernels) and
+/// `stride`: the one convolution of the reference and of [`crate::raft`].
+pub fn conv_same(x: &Tensor, k: &Tensor, b: &Tensor, stride: usize) -> Result<Tensor> {
+    let (_, _, kh, kw) = k.dims4()?;
+    let y = if kh == kw {
+        x.conv2d(k, kh / 2, stride, 1, 1)?
+    } else {
+        x.pad_with_zeros(2, kh / 2, kh / 2)?
+            .pad_with_zeros(3, kw / 2, kw / 2)?
+            .conv2d(k, 0, stride, 1, 1)?
+    };
+    Ok(y.broadcast_add(&b.reshape((1, (), 1, 1))?)?)
+}
+
 /// `sigmoid(x) = (1 + tanh(x / 2)) / 2`: no overflow of `exp` for large |x|, so the
 /// gradient stays finite.
 fn sigmoid(x: &Tensor) -> Result<Tensor> {
@@ -350,16 +365,7 @@ impl<'w> Reference<'w> {
         } else {
             (k.detach(), b.detach())
         };
-        let (_, _, kh, kw) = k.dims4()?;
-        let y = if kh == kw {
-            x.conv2d(&k, kh / 2, stride, 1, 1)?
-        } else {
-            let xp = x
-                .pad_with_zeros(2, kh / 2, kh / 2)?
-                .pad_with_zeros(3, kw / 2, kw / 2)?;
-            xp.conv2d(&k, 0, stride, 1, 1)?
-        };
-        Ok(y.broadcast_add(&b.reshape((1, (), 1, 1))?)?)
+        conv_same(x, &k, &b, stride)
     }
 
     fn relu_conv(&self, name: &str, x: &Tensor, stride: usize) -> Result<Tensor> {
