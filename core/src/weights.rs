@@ -36,7 +36,7 @@
 //! `include_bytes!`); only little-endian targets are supported.
 
 use crate::error::Error;
-use crate::spec::{GruKind, Spec};
+use crate::spec::{Arch, GruKind, Spec};
 use half::f16;
 
 /// File magic.
@@ -232,7 +232,9 @@ fn u32_at(b: &[u8], o: usize) -> u32 {
 
 /// Encodes a spec into its 48 header bytes: width, height (u16); views, stem_k
 /// (u8); enc\[3\], feat, hidden, context, flow_hidden, flow_context, motion\[3\],
-/// cenc\[2\], denc\[2\], up\[3\] (u16 each); flow_iters, depth_iters, gru (u8); zeros.
+/// cenc\[2\], denc\[2\], up\[3\] (u16 each); flow_iters, depth_iters, gru, arch
+/// (u8); zeros. (`arch` came later in a byte that was zero: files of
+/// [`Arch::Plain`] specs are unchanged.)
 pub fn encode_spec(s: &Spec) -> [u8; SPEC_LEN] {
     let mut b = [0u8; SPEC_LEN];
     let mut o = 0;
@@ -271,6 +273,7 @@ pub fn encode_spec(s: &Spec) -> [u8; SPEC_LEN] {
     b[o] = s.flow_iters;
     b[o + 1] = s.depth_iters;
     b[o + 2] = s.gru as u8;
+    b[o + 3] = s.arch as u8;
     b
 }
 
@@ -285,6 +288,11 @@ pub fn decode_spec(b: &[u8]) -> Result<Spec, Error> {
         0 => GruKind::Conv,
         1 => GruKind::SepConv,
         _ => return Err(bad("", "unknown GRU kind in the spec")),
+    };
+    let arch = match b[o + 3] {
+        0 => Arch::Plain,
+        1 => Arch::RaftSmall,
+        _ => return Err(bad("", "unknown architecture in the spec")),
     };
     let s = Spec {
         width: u16_at(b, 0),
@@ -304,6 +312,7 @@ pub fn decode_spec(b: &[u8]) -> Result<Spec, Error> {
         flow_iters: b[o],
         depth_iters: b[o + 1],
         gru,
+        arch,
     };
     s.validate()
         .map_err(|_| bad("", "the spec in the file is invalid"))?;

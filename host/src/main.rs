@@ -29,6 +29,9 @@ enum Command {
     /// The DeMoN table: the `eval --compare` runs in DIR/{sun3d,rgbd,scenes11,mvs}
     /// beside the published rows of the paper's Table II (Markdown on stdout).
     DemonTable(cli::demon_table::DemonTableArgs),
+    /// The starting weights of spec `small`: fnet, cnet and the flow stage from
+    /// RAFT-small's pretrained checkpoint, the depth stage and upsampler seeded.
+    FromRaft(cli::from_raft::FromRaftArgs),
     /// Parameters and multiply-accumulates per stage of a spec.
     Info(cli::info::InfoArgs),
     /// Estimate the depth of a scene's reference view; writes depth.png (16-bit mm),
@@ -86,6 +89,7 @@ fn run(command: Command) -> Result<()> {
         Command::Train(args) => cli::train::run(&args),
         Command::Eval(args) => cli::eval::run(&args),
         Command::Export(args) => cli::export::run(&args),
+        Command::FromRaft(args) => cli::from_raft::run(&args),
         Command::Golden(args) => cli::golden::run(&args),
         Command::Benchmarks(args) => cli::benchmarks::run(&args),
         Command::Firmware(args) => cli::firmware::run(&args),

@@ -21,9 +21,11 @@
 //! offset `(x + i - r, y + j - r)` (RAFT's `meshgrid(dy, dx)` puts its first
 //! index on x). Instance normalisation: biased variance, eps 1e-5, no affine.
 
+use crate::weights::Weights;
 use anyhow::{bail, ensure, Context, Result};
 use candle_core::{Device, Tensor, D};
 use corrdepth_core::geometry::{triangulate_map, Cameras, TriangulationConfig};
+use corrdepth_core::spec::{Spec, RAFT_SMALL_NAMES};
 use corrdepth_core::Kernel;
 use std::collections::HashMap;
 use std::path::Path;
@@ -266,6 +268,43 @@ impl Raft {
 
     /// [`Raft::flow`] from an encoded reference.
     pub fn flow_from(&self, r: &Reference, image: &[f32], iterations: usize) -> Result<Vec<f32>> {
+        let (flow, mask) = self.low_flow_and_mask(r, image, iterations)?;
+        let (w8, h8) = (r.width / 8, r.height / 8);
+        match mask {
+            None => Ok(upflow8(&flow, w8, h8)),
+            Some(mask) => {
+                ensure!(
+                    mask.dims() == [1, 576, h8, w8],
+                    "the RAFT mask head gives {:?}, not [1, 576, {h8}, {w8}]",
+                    mask.dims()
+                );
+                convex_upsample(&flow, &mask, w8, h8)
+            }
+        }
+    }
+
+    /// The flow at 1/8 resolution before RAFT upsamples it (1/8-resolution
+    /// pixels, `2 * (height / 8) * (width / 8)` values, the x plane then the y
+    /// plane), as [`Raft::flow`] takes its inputs.
+    pub fn low_flow(
+        &self,
+        image1: &[f32],
+        image2: &[f32],
+        width: usize,
+        height: usize,
+        iterations: usize,
+    ) -> Result<Vec<f32>> {
+        let reference = self.encode_reference(image1, width, height)?;
+        Ok(self.low_flow_and_mask(&reference, image2, iterations)?.0)
+    }
+
+    /// The updates of [`Raft::flow_from`]: the 1/8 flow and the last mask.
+    fn low_flow_and_mask(
+        &self,
+        r: &Reference,
+        image: &[f32],
+        iterations: usize,
+    ) -> Result<(Vec<f32>, Option<Tensor>)> {
         let (_, _, radius) = self.variant.dims();
         let other = self.encoder(
             "fnet",
@@ -294,18 +333,67 @@ impl Raft {
                 *f += d;
             }
         }
-        match mask {
-            None => Ok(upflow8(&flow, w8, h8)),
-            Some(mask) => {
-                ensure!(
-                    mask.dims() == [1, 576, h8, w8],
-                    "the RAFT mask head gives {:?}, not [1, 576, {h8}, {w8}]",
-                    mask.dims()
-                );
-                convex_upsample(&flow, &mask, w8, h8)
-            }
-        }
+        Ok((flow, mask))
     }
+}
+
+/// Weights of spec `small` whose `fnet`, `cnet` and flow stage are RAFT-small's
+/// converted checkpoint at `path` (`./scripts/pretrained`), tensor for tensor
+/// ([`RAFT_SMALL_NAMES`] maps the flow stage's names; the encoders keep RAFT's),
+/// and whose depth stage and upsampler are seeded from `seed` as
+/// [`Weights::init`] does. Every tensor of the checkpoint must be used and every
+/// encoder and flow tensor of the spec set, with the same shape.
+pub fn small_weights(path: &Path, seed: u64) -> Result<Weights> {
+    let raft = Raft::load(path)?;
+    ensure!(
+        raft.variant == Variant::Small,
+        "{} is RAFT (large); spec `small` takes RAFT-small's weights (raft-small.safetensors)",
+        path.display()
+    );
+    let weights = Weights::init(&Spec::SMALL, seed)?;
+    let ours = |theirs: &str| -> Option<String> {
+        if theirs.starts_with("fnet.") || theirs.starts_with("cnet.") {
+            return Some(theirs.to_string());
+        }
+        RAFT_SMALL_NAMES.iter().find_map(|(raft, ours)| {
+            let rest = theirs.strip_prefix(raft)?;
+            Some(format!("{ours}{rest}"))
+        })
+    };
+    let mut set = std::collections::BTreeSet::new();
+    for (name, tensor) in &raft.w {
+        let target = ours(name)
+            .filter(|n| weights.vars.contains_key(n))
+            .with_context(|| format!("RAFT-small tensor `{name}` has no place in spec `small`"))?;
+        let var = &weights.vars[&target];
+        ensure!(
+            var.dims() == tensor.dims(),
+            "RAFT-small tensor `{name}` is {:?}, spec `small`'s `{target}` {:?}",
+            tensor.dims(),
+            var.dims()
+        );
+        var.set(tensor)?;
+        set.insert(target);
+    }
+    let pretrained =
+        |n: &str| n.starts_with("fnet.") || n.starts_with("cnet.") || n.starts_with("flow.");
+    if let Some(missing) = weights
+        .vars
+        .keys()
+        .find(|n| pretrained(n) && !set.contains(*n))
+    {
+        bail!(
+            "{} has no tensor for spec `small`'s `{missing}`",
+            path.display()
+        );
+    }
+    Ok(Weights {
+        note: format!(
+            "fnet, cnet and flow stage: RAFT-small's pretrained weights ({}); depth stage and upsampler: random initialisation, seed {seed}",
+            path.file_name().map(|f| f.to_string_lossy()).unwrap_or_default()
+        ),
+        ..weights
+    })
 }
 
 /// What [`Raft::encode_reference`] keeps of the reference image.
@@ -353,8 +441,9 @@ fn to_tensor(rgb: &[f32], width: usize, height: usize) -> Result<Tensor> {
         .unsqueeze(0)?)
 }
 
-/// Per-channel normalisation over each image's pixels (biased variance).
-fn instance_norm(x: &Tensor) -> Result<Tensor> {
+/// Per-channel normalisation over each image's pixels (biased variance, epsilon
+/// 1e-5, no affine): PyTorch's `InstanceNorm2d` default, as RAFT's `fnet` uses it.
+pub(crate) fn instance_norm(x: &Tensor) -> Result<Tensor> {
     let (b, c, h, w) = x.dims4()?;
     let flat = x.reshape((b, c, h * w))?;
     let mean = flat.mean_keepdim(D::Minus1)?;

@@ -42,7 +42,7 @@ use corrdepth_core::geometry::{
     reproject, scale_coord, triangulate_map, Cameras, Intrinsics, Pose, TriangulationConfig,
     TriangulationStats,
 };
-use corrdepth_core::spec::{GruKind, Spec};
+use corrdepth_core::spec::{graph, wiring, Arch, GruKind, LevelRule, Norm, Spec};
 use corrdepth_core::Kernel;
 
 /// One inference's input, at the spec's resolution.
@@ -111,8 +111,15 @@ pub struct Reference<'w> {
 /// level-0 positions `coords` (`2 n`): per pixel, window position (x offset major)
 /// and corner, the flattened cell index (`hl * wl` = the zero column for samples
 /// outside the map or non-finite positions) and its weight; `n * 49 * 4` each.
-/// Shared by the candle reference and the libtorch backend.
-pub fn lookup_taps(coords: &[f32], l: usize, hl: usize, wl: usize) -> (Vec<u32>, Vec<f32>) {
+/// Level coordinates follow `rule` (the spec's). Shared by the candle reference
+/// and the libtorch backend.
+pub fn lookup_taps(
+    coords: &[f32],
+    l: usize,
+    hl: usize,
+    wl: usize,
+    rule: LevelRule,
+) -> (Vec<u32>, Vec<f32>) {
     let n = coords.len() / 2;
     let cells = hl * wl;
     let mut idx = vec![cells as u32; n * WINDOW_LEN * 4];
@@ -123,7 +130,7 @@ pub fn lookup_taps(coords: &[f32], l: usize, hl: usize, wl: usize) -> (Vec<u32>,
         if !(x.is_finite() && y.is_finite()) {
             continue;
         }
-        let (cx, cy) = (scale_coord(x, s), scale_coord(y, s));
+        let (cx, cy) = (rule.scale(x, s), rule.scale(y, s));
         if cx.abs() > 1e6 || cy.abs() > 1e6 {
             continue;
         }
@@ -185,11 +192,35 @@ struct Encoded {
     features: Tensor,
     /// The reference image as the network sees it, `[1, 3, H, W]` in [-1, 1].
     image: Tensor,
-    /// `cnet`'s F1 (1/2), F2 (1/4) and F3 (1/8, its output = [hidden | context]).
+    /// `cnet`'s F1 (1/2), F2 (1/4) and F3 (1/8, the depth stage's [hidden |
+    /// context]: `cnet.out`, or `depth.ctx` on [`Arch::RaftSmall`]).
     context: [Tensor; 3],
-    /// `cnet`'s last residual block at 1/8 (before `cnet.out`), the input of
-    /// `flow.ctx`.
+    /// Where the flow stage's [hidden | context] comes from: `cnet`'s last
+    /// residual block at 1/8, the input of `flow.ctx` (plain), or `cnet`'s output
+    /// itself (RAFT-small).
     flow_features: Tensor,
+}
+
+/// Named values of the graph (see [`corrdepth_core::spec::Wiring`]).
+type Values = std::collections::HashMap<&'static str, Tensor>;
+
+/// The value `name` of `values`.
+fn value<'v>(values: &'v Values, name: &str) -> Result<&'v Tensor> {
+    values
+        .get(name)
+        .with_context(|| format!("the graph has no value `{name}` yet"))
+}
+
+/// `names`' values concatenated along channels (one name: the value itself).
+fn concat(values: &Values, names: &[&str]) -> Result<Tensor> {
+    let parts = names
+        .iter()
+        .map(|n| value(values, n))
+        .collect::<Result<Vec<_>>>()?;
+    Ok(match parts.as_slice() {
+        [one] => (*one).clone(),
+        many => Tensor::cat(many, 1)?,
+    })
 }
 
 /// The flow network's context, shared by every source view (`[1, C, h, w]`).
@@ -355,7 +386,7 @@ impl<'w> Reference<'w> {
     }
 
     /// Convolution `name` of the layer table with "same" padding and `stride`.
-    fn conv(&self, name: &str, x: &Tensor, stride: usize) -> Result<Tensor> {
+    pub(crate) fn conv(&self, name: &str, x: &Tensor, stride: usize) -> Result<Tensor> {
         let (k, b) = (
             self.w.get(&format!("{name}.weight"))?,
             self.w.get(&format!("{name}.bias"))?,
@@ -372,23 +403,42 @@ impl<'w> Reference<'w> {
         Ok(self.conv(name, x, stride)?.relu()?)
     }
 
-    /// `relu(x + relu(conv2(relu(conv1(x)))))`.
-    fn res(&self, p: &str, x: &Tensor) -> Result<Tensor> {
-        let y = self.relu_conv(&format!("{p}.conv1"), x, 1)?;
-        let y = self.relu_conv(&format!("{p}.conv2"), &y, 1)?;
-        Ok((x + y)?.relu()?)
+    /// Encoder `p` (`fnet` or `cnet`) interpreted from the layer table
+    /// ([`corrdepth_core::spec::graph`]: inputs, normalisation, relu, residual
+    /// sums) on `image` `[b, 3, H, W]`: every value it makes, by name.
+    fn encoder(&self, p: &str, image: &Tensor) -> Result<Values> {
+        let mut values = Values::from([("image", image.clone())]);
+        self.run_layers(p, &mut values)?;
+        Ok(values)
     }
 
-    /// Encoder `p`: returns (1/2 feature, 1/4 feature, 1/8 feature, out).
-    fn encoder(&self, p: &str, x: &Tensor) -> Result<[Tensor; 4]> {
-        let x = self.relu_conv(&format!("{p}.stem"), x, 2)?;
-        let f1 = self.res(&format!("{p}.b1"), &x)?;
-        let x = self.relu_conv(&format!("{p}.down2"), &f1, 2)?;
-        let f2 = self.res(&format!("{p}.b2"), &x)?;
-        let x = self.relu_conv(&format!("{p}.down3"), &f2, 2)?;
-        let f3 = self.res(&format!("{p}.b3"), &x)?;
-        let out = self.conv(&format!("{p}.out"), &f3, 1)?;
-        Ok([f1, f2, f3, out])
+    /// Runs, in table order, every layer whose name starts with `prefix` and a
+    /// dot, reading its inputs from `values` and adding its outputs (and its
+    /// block's, for a residual block's last convolution) to them.
+    fn run_layers(&self, prefix: &str, values: &mut Values) -> Result<()> {
+        for (l, w) in graph(&self.spec).iter() {
+            let inside = l
+                .name
+                .strip_prefix(prefix)
+                .is_some_and(|r| r.starts_with('.'));
+            if !inside {
+                continue;
+            }
+            let x = concat(values, w.inputs)?;
+            let mut y = self.conv(l.name, &x, l.stride)?;
+            if w.norm == Norm::Instance {
+                y = crate::raft::instance_norm(&y)?;
+            }
+            if w.relu {
+                y = y.relu()?;
+            }
+            if let Some((skip, block)) = w.skip {
+                let sum = (value(values, skip)? + &y)?.relu()?;
+                values.insert(block, sum);
+            }
+            values.insert(l.name, y);
+        }
+        Ok(())
     }
 
     fn gru_pass(&self, p: &str, suffix: &str, h: &Tensor, x: &Tensor) -> Result<Tensor> {
@@ -471,7 +521,7 @@ impl<'w> Reference<'w> {
         let mut outs = Vec::with_capacity(LEVELS);
         for (l, (lv, flat)) in pyr.levels.iter().zip(&pyr.flat).enumerate() {
             let (_, _, hl, wl) = lv.dims4()?;
-            let (idx, wts) = lookup_taps(coords, l, hl, wl);
+            let (idx, wts) = lookup_taps(coords, l, hl, wl, self.spec.level_rule());
             let idx = Tensor::from_vec(idx, (n, WINDOW_LEN * 4), &self.dev)?;
             let wts = Tensor::from_vec(wts, (n, WINDOW_LEN, 4), &self.dev)?;
             let g = flat
@@ -559,13 +609,21 @@ impl<'w> Reference<'w> {
             })
             .collect::<candle_core::Result<_>>()?;
         let batch = Tensor::stack(&images, 0)?;
-        let [_, _, _, features] = self.encoder("fnet", &batch)?;
+        let s = &self.spec;
+        let features = value(&self.encoder("fnet", &batch)?, s.feature_output())?.clone();
         let image = batch.narrow(0, 0, 1)?;
-        let [f1, f2, flow_features, f3] = self.encoder("cnet", &image)?;
+        let cnet = self.encoder("cnet", &image)?;
+        let [f1, f2, c8, out] = s.context_taps().map(|n| value(&cnet, n).cloned());
+        let (f3, flow_features) = match s.arch {
+            Arch::Plain => (out?, c8?),
+            // The depth stage's own state from cnet's 1/8 feature; the flow's is
+            // cnet's output, split.
+            Arch::RaftSmall => (self.conv("depth.ctx", &c8?, 1)?, out?),
+        };
         Ok(Encoded {
             features,
             image,
-            context: [f1, f2, f3],
+            context: [f1?, f2?, f3],
             flow_features,
         })
     }
@@ -599,7 +657,10 @@ impl<'w> Reference<'w> {
             self.spec.flow_hidden as usize,
             self.spec.flow_context as usize,
         );
-        let fctx = self.conv("flow.ctx", flow_features, 1)?;
+        let fctx = match self.spec.arch {
+            Arch::Plain => self.conv("flow.ctx", flow_features, 1)?,
+            Arch::RaftSmall => flow_features.clone(),
+        };
         let context = FlowContext {
             hidden: fctx.narrow(1, 0, fh)?.tanh()?,
             input: fctx.narrow(1, fh, fc)?.relu()?,
@@ -666,11 +727,12 @@ impl<'w> Reference<'w> {
         hidden: &Tensor,
         input: &Tensor,
     ) -> Result<(Tensor, Tensor)> {
-        let m = self.relu_conv("flow.menc.corr", corr, 1)?;
-        let f = self.relu_conv("flow.menc.flow", flow, 1)?;
-        let mo = self.relu_conv("flow.menc.out", &Tensor::cat(&[&m, &f], 1)?, 1)?;
-        let motion = Tensor::cat(&[&mo, flow], 1)?;
-        let hidden = self.gru("flow.gru", hidden, &Tensor::cat(&[&motion, input], 1)?)?;
+        let mut values = Values::from([("flow.corr", corr.clone()), ("flow", flow.clone())]);
+        self.run_layers("flow.menc", &mut values)?;
+        values.insert("flow.context", input.clone());
+        let gates = wiring(&self.spec, "flow.gru.convz1").context("no flow GRU")?;
+        let x = concat(&values, &gates.inputs[1..])?;
+        let hidden = self.gru("flow.gru", hidden, &x)?;
         let delta = self.conv(
             "flow.head.conv2",
             &self.relu_conv("flow.head.conv1", &hidden, 1)?,

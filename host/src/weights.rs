@@ -24,7 +24,7 @@ use crate::io::write_atomic;
 use crate::rng::Rng;
 use anyhow::{bail, Context, Result};
 use candle_core::{DType, Device, Tensor, Var};
-use corrdepth_core::spec::{layers, GruKind, Spec};
+use corrdepth_core::spec::{layers, Arch, GruKind, Spec};
 use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
 
@@ -45,14 +45,18 @@ pub struct Weights {
 
 /// The spec as JSON, e.g. `{"width":160,"height":128,"views":2,...}`.
 pub fn spec_to_json(s: &Spec) -> String {
-    serde_json::json!({
+    let mut v = serde_json::json!({
         "width": s.width, "height": s.height, "views": s.views, "stem_k": s.stem_k,
         "enc": s.enc, "feat": s.feat, "hidden": s.hidden, "context": s.context,
         "flow_hidden": s.flow_hidden, "flow_context": s.flow_context, "motion": s.motion,
         "cenc": s.cenc, "denc": s.denc, "up": s.up, "flow_iters": s.flow_iters,
         "depth_iters": s.depth_iters, "gru": match s.gru { GruKind::Conv => "conv", GruKind::SepConv => "sepconv" },
-    })
-    .to_string()
+    });
+    // Written only when not plain, so that the files of plain specs are unchanged.
+    if s.arch == Arch::RaftSmall {
+        v["arch"] = "raft-small".into();
+    }
+    v.to_string()
 }
 
 /// Parses [`spec_to_json`]'s output and validates it.
@@ -103,6 +107,11 @@ pub fn spec_from_json(text: &str) -> Result<Spec> {
         Some("sepconv") => GruKind::SepConv,
         other => bail!("spec field `gru` is {other:?}, expected \"conv\" or \"sepconv\""),
     };
+    let arch = match v.get("arch").map(|x| x.as_str()) {
+        None => Arch::Plain,
+        Some(Some("raft-small")) => Arch::RaftSmall,
+        Some(other) => bail!("spec field `arch` is {other:?}, expected \"raft-small\" or absent"),
+    };
     let s = Spec {
         width: u16_field("width")?,
         height: u16_field("height")?,
@@ -121,17 +130,19 @@ pub fn spec_from_json(text: &str) -> Result<Spec> {
         flow_iters: u8_field("flow_iters")?,
         depth_iters: u8_field("depth_iters")?,
         gru,
+        arch,
     };
     s.validate().map_err(|e| anyhow::anyhow!("{e}"))?;
     Ok(s)
 }
 
-/// Named spec (`tiny` or `paper`).
+/// Named spec (`tiny`, `small` or `paper`).
 pub fn spec_by_name(name: &str) -> Result<Spec> {
     match name {
         "tiny" => Ok(Spec::TINY),
+        "small" => Ok(Spec::SMALL),
         "paper" => Ok(Spec::PAPER),
-        other => bail!("unknown spec `{other}` (tiny or paper)"),
+        other => bail!("unknown spec `{other}` (tiny, small or paper)"),
     }
 }
 
@@ -406,7 +417,7 @@ mod tests {
 
     #[test]
     fn spec_json_round_trip() {
-        for s in [Spec::TINY, Spec::PAPER] {
+        for s in [Spec::TINY, Spec::PAPER, Spec::SMALL] {
             assert_eq!(spec_from_json(&spec_to_json(&s)).unwrap(), s);
         }
     }

@@ -156,3 +156,62 @@ fn raft_small_matches_rafts_own_code() {
 fn raft_sintel_matches_rafts_own_code() {
     check("raft-sintel", Variant::Large);
 }
+
+/// Spec `small`'s flow stage, loaded by `corrdepth_host::raft::small_weights`
+/// and run by the table-driven float reference, is RAFT-small: its 1/8 flow after
+/// the spec's 8 updates matches the project's RAFT (itself held to RAFT's code
+/// above) on both views of a rendered triple. Same bound as above (every pixel
+/// within 1e-3 px, the mean within 1e-4 px: f32 rounding in two summation
+/// orders); a wrong level rule, name mapping or GRU input order moves the flow by
+/// tenths of a pixel.
+#[test]
+#[ignore = "needs ./scripts/pretrained; ./scripts/test runs it"]
+fn small_flow_stage_is_raft_small() {
+    use corrdepth_core::spec::Spec;
+    use corrdepth_host::reference::{Inject, Input, Reference};
+    let path = repository().join("data/pretrained/raft-small.safetensors");
+    let raft = Raft::load(&path).expect("./scripts/pretrained first");
+    let weights = corrdepth_host::raft::small_weights(&path, 0).unwrap();
+    let s = Spec::SMALL;
+    let (width, height) = (s.width as usize, s.height as usize);
+    let scene = generate(
+        &SynthConfig {
+            width,
+            height,
+            sources: 2,
+            supersample: 1,
+        },
+        30_000_011,
+    );
+    let ex = corrdepth_host::train::eval_example(&scene, 2);
+    let input = Input {
+        images: ex.images.iter().map(Vec::as_slice).collect(),
+        k: ex.k.clone(),
+        poses: ex.poses.clone(),
+    };
+    let out = Reference::new(&weights)
+        .forward(&input, &Inject::default())
+        .unwrap();
+    for view in 0..2 {
+        let ours = out.flows[view]
+            .last()
+            .unwrap()
+            .flatten_all()
+            .unwrap()
+            .to_vec1::<f32>()
+            .unwrap();
+        let theirs = raft
+            .low_flow(&ex.images[0], &ex.images[view + 1], width, height, 8)
+            .unwrap();
+        let (mean, max) = mean_epe(&ours, &theirs);
+        let magnitude = mean_epe(&theirs, &vec![0.0; theirs.len()]).0;
+        eprintln!(
+            "small view {view}: mean flow {magnitude:.3}, |ours - RAFT| {mean:.2e} (max {max:.2e})"
+        );
+        assert!(magnitude > 0.1, "a view without motion tests nothing");
+        assert!(
+            mean <= 1e-4 && max <= 1e-3,
+            "view {view}: {mean:.2e} / {max:.2e} px"
+        );
+    }
+}

@@ -1185,6 +1185,7 @@ pub const SMALL: Spec = Spec {
     flow_iters: 1,
     depth_iters: 1,
     gru: corrdepth_core::spec::GruKind::Conv,
+    arch: corrdepth_core::spec::Arch::Plain,
 };
 
 /// A second small spec over the other code paths: 24x16, two sources, the 7x7

@@ -177,13 +177,23 @@ impl<'w> Engine<'w> {
         let file = WeightsFile::parse(bytes)?;
         let spec = file.spec();
         let precision = file.precision();
-        for l in spec::layers(&spec).iter() {
-            match precision {
-                Precision::F32 => Float::<f32>::load(&file, l)?,
-                Precision::F16 => Float::<f16>::load(&file, l)?,
-                Precision::Q8 => Q8::load(&file, l)?,
-            };
+        if spec.arch != spec::Arch::Plain {
+            return Err(Error::BadWeights {
+                tensor: "",
+                what: "arch raft-small (spec `small`) runs on the host only: the engine has no instance normalisation or bottleneck encoder yet",
+            });
         }
+        let mut loaded = Ok(());
+        spec::for_each_layer(&spec, &mut |l| {
+            if loaded.is_ok() {
+                loaded = match precision {
+                    Precision::F32 => Float::<f32>::load(&file, &l).map(drop),
+                    Precision::F16 => Float::<f16>::load(&file, &l).map(drop),
+                    Precision::Q8 => Q8::load(&file, &l).map(drop),
+                };
+            }
+        });
+        loaded?;
         let q = match precision {
             Precision::Q8 => backend::read_qparams(&file)?,
             _ => QParams::default(),

@@ -9,6 +9,7 @@ pub mod estimate;
 pub mod eval;
 pub mod export;
 pub mod firmware;
+pub mod from_raft;
 pub mod fuse;
 pub mod golden;
 pub mod import;

@@ -238,14 +238,19 @@ enum Stepper {
 }
 
 impl Stepper {
-    fn new(backend: &TrainBackendArgs, weights: &Weights, optimiser: &AdamW) -> Result<Stepper> {
+    fn new(
+        backend: &TrainBackendArgs,
+        weights: &Weights,
+        optimiser: &AdamW,
+        frozen: &[String],
+    ) -> Result<Stepper> {
         match backend.backend.as_str() {
             "candle" => {
                 anyhow::ensure!(
                     !backend.bf16 && backend.device == "cpu",
                     "--bf16 and --device need --backend torch"
                 );
-                let _ = (weights, optimiser);
+                let _ = (weights, optimiser, frozen);
                 Ok(Stepper::Candle)
             }
             #[cfg(feature = "torch")]
@@ -257,7 +262,7 @@ impl Stepper {
                     Precision::F32
                 };
                 let device = parse_device(&backend.device)?;
-                let trainer = TorchTrainer::new(weights, optimiser, device, precision)?;
+                let trainer = TorchTrainer::new(weights, optimiser, device, precision, frozen)?;
                 Ok(Stepper::Torch(Box::new(trainer)))
             }
             #[cfg(not(feature = "torch"))]
@@ -589,7 +594,7 @@ impl<'a> Session<'a> {
                 .progress_chars("=> "),
         );
         progress.set_position(start);
-        let stepper = Stepper::new(&args.mix.backend, &weights, &optimiser)?;
+        let stepper = Stepper::new(&args.mix.backend, &weights, &optimiser, &args.mix.freeze)?;
         let started = Instant::now();
         let log = std::fs::OpenOptions::new()
             .append(true)

@@ -7,7 +7,7 @@ use crate::weights::Weights;
 use anyhow::{ensure, Context, Result};
 use corrdepth_core::corr::{CHANNELS, LEVELS, WINDOW_LEN};
 use corrdepth_core::geometry::{reproject, triangulate_map, TriangulationConfig};
-use corrdepth_core::spec::{GruKind, Spec};
+use corrdepth_core::spec::{graph, wiring, Arch, GruKind, Norm, Spec};
 use corrdepth_core::Kernel;
 use std::collections::BTreeMap;
 use tch::{Device, Kind, Tensor};
@@ -49,6 +49,37 @@ pub fn values(t: &Tensor) -> Result<Vec<f32>> {
         .f_to_device(Device::Cpu)?
         .f_flatten(0, -1)?;
     Ok(Vec::<f32>::try_from(&flat)?)
+}
+
+/// Named values of the graph (see [`corrdepth_core::spec::Wiring`]).
+type Values = std::collections::HashMap<&'static str, Tensor>;
+
+fn value<'v>(values: &'v Values, name: &str) -> Result<&'v Tensor> {
+    values
+        .get(name)
+        .with_context(|| format!("the graph has no value `{name}` yet"))
+}
+
+/// `names`' values concatenated along channels.
+fn concat(values: &Values, names: &[&str]) -> Result<Tensor> {
+    let parts = names
+        .iter()
+        .map(|n| value(values, n))
+        .collect::<Result<Vec<_>>>()?;
+    Ok(match parts.as_slice() {
+        [one] => one.shallow_clone(),
+        many => Tensor::f_cat(many, 1)?,
+    })
+}
+
+/// Instance normalisation of `[b, c, h, w]` per sample and channel (biased
+/// variance, epsilon 1e-5, no affine), as [`crate::raft`]'s.
+fn instance_norm(x: &Tensor) -> Result<Tensor> {
+    let dims = [2i64, 3].as_slice();
+    let mean = x.f_mean_dim(dims, true, Kind::Float)?;
+    let centred = x - mean;
+    let var = centred.f_square()?.f_mean_dim(dims, true, Kind::Float)?;
+    Ok(centred / (var + 1e-5).f_sqrt()?)
 }
 
 /// `sigmoid(x) = (1 + tanh(x / 2)) / 2`, as in the reference.
@@ -162,23 +193,39 @@ impl TorchNet {
         Ok(self.conv(name, x, stride)?.f_relu()?)
     }
 
-    /// `relu(x + relu(conv2(relu(conv1(x)))))`.
-    fn residual(&self, prefix: &str, x: &Tensor) -> Result<Tensor> {
-        let y = self.relu_conv(&format!("{prefix}.conv1"), x, 1)?;
-        let y = self.relu_conv(&format!("{prefix}.conv2"), &y, 1)?;
-        Ok((x + y).f_relu()?)
+    /// Encoder `prefix` interpreted from the layer table, as
+    /// [`crate::reference::Reference`] does: every value it makes, by name.
+    fn encoder(&self, prefix: &str, image: &Tensor) -> Result<Values> {
+        let mut values = Values::from([("image", image.shallow_clone())]);
+        self.run_layers(prefix, &mut values)?;
+        Ok(values)
     }
 
-    /// Encoder `prefix`: (1/2 feature, 1/4 feature, 1/8 feature, out).
-    fn encoder(&self, prefix: &str, x: &Tensor) -> Result<[Tensor; 4]> {
-        let x = self.relu_conv(&format!("{prefix}.stem"), x, 2)?;
-        let f1 = self.residual(&format!("{prefix}.b1"), &x)?;
-        let x = self.relu_conv(&format!("{prefix}.down2"), &f1, 2)?;
-        let f2 = self.residual(&format!("{prefix}.b2"), &x)?;
-        let x = self.relu_conv(&format!("{prefix}.down3"), &f2, 2)?;
-        let f3 = self.residual(&format!("{prefix}.b3"), &x)?;
-        let out = self.conv(&format!("{prefix}.out"), &f3, 1)?;
-        Ok([f1, f2, f3, out])
+    /// Runs, in table order, every layer whose name starts with `prefix` and a dot.
+    fn run_layers(&self, prefix: &str, values: &mut Values) -> Result<()> {
+        for (l, w) in graph(&self.spec).iter() {
+            let inside = l
+                .name
+                .strip_prefix(prefix)
+                .is_some_and(|r| r.starts_with('.'));
+            if !inside {
+                continue;
+            }
+            let x = concat(values, w.inputs)?;
+            let mut y = self.conv(l.name, &x, l.stride as i64)?;
+            if w.norm == Norm::Instance {
+                y = instance_norm(&y)?;
+            }
+            if w.relu {
+                y = y.f_relu()?;
+            }
+            if let Some((skip, block)) = w.skip {
+                let sum = (value(values, skip)? + &y).f_relu()?;
+                values.insert(block, sum);
+            }
+            values.insert(l.name, y);
+        }
+        Ok(())
     }
 
     fn gru_pass(&self, prefix: &str, suffix: &str, h: &Tensor, x: &Tensor) -> Result<Tensor> {
@@ -243,7 +290,13 @@ impl TorchNet {
         let mut outs = Vec::with_capacity(LEVELS);
         for (l, (lv, fl)) in levels.iter().zip(flat).enumerate() {
             let s = lv.size();
-            let (idx, wts) = lookup_taps(coords, l, s[2] as usize, s[3] as usize);
+            let (idx, wts) = lookup_taps(
+                coords,
+                l,
+                s[2] as usize,
+                s[3] as usize,
+                self.spec.level_rule(),
+            );
             let idx: Vec<i64> = idx.into_iter().map(i64::from).collect();
             let idx = Tensor::f_from_slice(&idx)?
                 .f_reshape([n, (WINDOW_LEN * 4) as i64])?
@@ -312,9 +365,19 @@ impl TorchNet {
             })
             .collect::<Result<Vec<_>>>()?;
         let batch = Tensor::f_stack(&imgs, 0)?;
-        let [_, _, _, features] = self.encoder("fnet", &batch)?;
+        let features = value(&self.encoder("fnet", &batch)?, s.feature_output())?.shallow_clone();
         let ref_img = batch.f_narrow(0, 0, 1)?;
-        let [f1, f2, c8, f3] = self.encoder("cnet", &ref_img)?;
+        let cnet = self.encoder("cnet", &ref_img)?;
+        let [f1, f2, c8, out] = s
+            .context_taps()
+            .map(|n| value(&cnet, n).map(Tensor::shallow_clone));
+        let (f1, f2) = (f1?, f2?);
+        // The depth stage's [hidden | context] and the flow stage's source (see
+        // the reference's `Encoded`).
+        let (f3, c8) = match s.arch {
+            Arch::Plain => (out?, c8?),
+            Arch::RaftSmall => (self.conv("depth.ctx", &c8?, 1)?, out?),
+        };
 
         // 2. Pyramids.
         let e = features.f_get(0)?;
@@ -377,7 +440,11 @@ impl TorchNet {
                 .collect()
         };
         let (fh, fc) = (s.flow_hidden as i64, s.flow_context as i64);
-        let fctx = self.conv("flow.ctx", c8, 1)?;
+        let fctx = match s.arch {
+            Arch::Plain => self.conv("flow.ctx", c8, 1)?,
+            Arch::RaftSmall => c8.shallow_clone(),
+        };
+        let gates = wiring(&s, "flow.gru.convz1").context("no flow GRU")?;
         let hidden0 = fctx.f_narrow(1, 0, fh)?.f_tanh()?;
         let context = fctx.f_narrow(1, fh, fc)?.f_relu()?;
         let mut flows = Vec::new();
@@ -390,16 +457,14 @@ impl TorchNet {
                 flow = flow.f_detach()?;
                 let coords = to_matches(&values(&flow)?);
                 let corr = self.lookup(levels, flat, &coords, h, w)?;
-                let m = self.relu_conv("flow.menc.corr", &corr, 1)?;
-                let f = self.relu_conv("flow.menc.flow", &flow, 1)?;
-                let motion_out =
-                    self.relu_conv("flow.menc.out", &Tensor::f_cat(&[&m, &f], 1)?, 1)?;
-                let motion = Tensor::f_cat(&[&motion_out, &flow], 1)?;
-                hidden = self.gru(
-                    "flow.gru",
-                    &hidden,
-                    &Tensor::f_cat(&[&motion, &context], 1)?,
-                )?;
+                let mut values = Values::from([
+                    ("flow.corr", corr),
+                    ("flow", flow.shallow_clone()),
+                    ("flow.context", context.shallow_clone()),
+                ]);
+                self.run_layers("flow.menc", &mut values)?;
+                let x = concat(&values, &gates.inputs[1..])?;
+                hidden = self.gru("flow.gru", &hidden, &x)?;
                 let delta = self.conv(
                     "flow.head.conv2",
                     &self.relu_conv("flow.head.conv1", &hidden, 1)?,

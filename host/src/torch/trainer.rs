@@ -73,8 +73,10 @@ pub fn example_gradients(net: &TorchNet, ex: &Example) -> Result<(f32, f32, Opti
     if !(fl + dl).is_finite() {
         return Ok((fl, dl, None));
     }
-    let names: Vec<&String> = net.params.keys().collect();
-    let leaves: Vec<&Tensor> = net.params.values().collect();
+    // Frozen parameters (no gradient required) are not leaves: backward stops
+    // where only they feed in.
+    let (names, leaves): (Vec<&String>, Vec<&Tensor>) =
+        net.params.iter().filter(|(_, t)| t.requires_grad()).unzip();
     let grads = Tensor::f_run_backward(&[&l], &leaves, false, false)?;
     let map = names
         .into_iter()
@@ -100,11 +102,23 @@ pub struct TorchTrainer {
 }
 
 impl TorchTrainer {
-    /// The state of a candle run (`w`, `opt`) moved to libtorch. Sets libtorch to one
+    /// The state of a candle run (`w`, `opt`) moved to libtorch; the parameters
+    /// whose names start with one of `frozen` get no gradient. Sets libtorch to one
     /// intra-op thread: parallelism comes from the workers.
-    pub fn new(w: &Weights, opt: &AdamW, device: Device, precision: Precision) -> Result<Self> {
+    pub fn new(
+        w: &Weights,
+        opt: &AdamW,
+        device: Device,
+        precision: Precision,
+        frozen: &[String],
+    ) -> Result<Self> {
         tch::set_num_threads(1);
-        let net = TorchNet::from_weights(w, device, precision, true)?;
+        let mut net = TorchNet::from_weights(w, device, precision, true)?;
+        for (name, t) in net.params.iter_mut() {
+            if frozen.iter().any(|p| name.starts_with(p.as_str())) {
+                *t = t.set_requires_grad(false);
+            }
+        }
         let (m0, v0) = opt.moments();
         let to_torch =
             |map: &BTreeMap<String, candle_core::Tensor>| -> Result<BTreeMap<String, Tensor>> {

@@ -1,15 +1,21 @@
 //! The network specification: plain data that travels in the weights file, and the
 //! one description of the architecture built from it.
 //!
-//! There is one spec type (here) and one table of layers ([`layers`]); the host's
-//! float reference, the parameter and multiply-accumulate counts, the safetensors
-//! tensor names and the core's weights file all derive from it, so the network is
-//! described once.
+//! There is one spec type (here) and one table of layers ([`graph`]: each
+//! convolution with its [`Wiring`], the values it concatenates as input, its
+//! normalisation, relu and residual sum); the host's float reference and torch
+//! backend interpret the encoders and the flow stage's motion encoder from it, and
+//! the parameter and multiply-accumulate counts, the safetensors tensor names and
+//! the core's weights file all derive from it, so the network is described once.
 //!
-//! # Architecture (DESIGN.md "The network", per spec)
+//! # Architecture (the design's "The network", per spec)
 //! Channels in brackets are `tiny`'s. All convolutions have a bias and "same" zero
-//! padding (`k / 2`); normalisation is folded into the convolutions at export, so the
-//! architecture has none.
+//! padding (`k / 2`). [`Arch::Plain`] specs (`tiny`, `paper`) have no
+//! normalisation (folded into the convolutions at export). [`Arch::RaftSmall`]
+//! (`small`) replaces steps 1 and 3 by RAFT-small's layers (see [`Arch`] and
+//! `table.rs`), with instance normalisation in `fnet`: a deliberate departure
+//! from "normalisation folded at export", since instance statistics depend on the
+//! image; the core engine does not run that arch yet (it returns an error).
 //!
 //! 1. Feature encoder `fnet` (shared by all views) and context encoder `cnet`
 //!    (reference only), the same shape with separate weights: `stem` 3x3 stride 2
@@ -58,6 +64,46 @@ pub enum GruKind {
     SepConv = 1,
 }
 
+/// The family a spec's encoders and flow stage belong to.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+#[cfg_attr(feature = "defmt", derive(defmt::Format))]
+#[repr(u8)]
+pub enum Arch {
+    /// The project's own (`tiny`, `paper`): encoders of plain residual blocks, the
+    /// flow stage learnt here, pyramid levels by the pixel-centre rule
+    /// `(c + 0.5) / 2^l - 0.5`.
+    Plain = 0,
+    /// RAFT-small's encoders and flow stage, layer for layer, so its published
+    /// weights load unchanged ([`RAFT_SMALL_NAMES`]): bottleneck blocks, instance
+    /// normalisation in `fnet`, a second flow convolution `flow.menc.flow2`, the GRU
+    /// input `[context, motion, flow]`, a 128-channel flow head, and RAFT's level
+    /// rule `c / 2^l` (what the weights learnt; a deliberate departure from the
+    /// project's convention, on this arch only). The depth stage reads its own
+    /// hidden state and context from `depth.ctx`, a 1x1 on `cnet`'s 1/8 feature.
+    RaftSmall = 1,
+}
+
+/// How a pyramid level's coordinates follow from level-0 coordinates.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum LevelRule {
+    /// `(c + 0.5) / 2^l - 0.5`: pixel centres of the finer level average into the
+    /// coarser one's (the project's convention).
+    PixelCentre,
+    /// `c / 2^l`: RAFT's (`corr.py`), which its pretrained weights expect.
+    Raft,
+}
+
+impl LevelRule {
+    /// The level-`l` coordinate of level-0 coordinate `c` (`scale` = 2^l).
+    #[inline]
+    pub fn scale(self, c: f32, scale: f32) -> f32 {
+        match self {
+            LevelRule::PixelCentre => crate::geometry::scale_coord(c, scale),
+            LevelRule::Raft => c / scale,
+        }
+    }
+}
+
 /// A network specification. All sizes are channels unless stated.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 #[cfg_attr(feature = "defmt", derive(defmt::Format))]
@@ -96,6 +142,8 @@ pub struct Spec {
     pub depth_iters: u8,
     /// GRU cell.
     pub gru: GruKind,
+    /// Encoder and flow-stage family.
+    pub arch: Arch,
 }
 
 impl Spec {
@@ -119,6 +167,7 @@ impl Spec {
         flow_iters: 3,
         depth_iters: 4,
         gru: GruKind::Conv,
+        arch: Arch::Plain,
     };
 
     /// The paper's size: 640x480, 4 source views, RAFT-basic widths, 12 + 12 iterations.
@@ -140,7 +189,64 @@ impl Spec {
         flow_iters: 12,
         depth_iters: 12,
         gru: GruKind::SepConv,
+        arch: Arch::Plain,
     };
+
+    /// RAFT-small's encoders and flow stage ([`Arch::RaftSmall`], loaded from its
+    /// published weights) with the paper's depth refinement and upsampling on top,
+    /// at 160x128 with 2 source views. 8 flow iterations keep it within the 6.5 G
+    /// multiply-accumulates of 15 frames/s on a 2-core host (RAFT-small's update
+    /// costs about 280 M per iteration and source at a 20x16 grid).
+    pub const SMALL: Spec = Spec {
+        width: 160,
+        height: 128,
+        views: 2,
+        stem_k: 7,
+        enc: RAFT_SMALL_ENC,
+        feat: 128,
+        hidden: 64,
+        context: 32,
+        flow_hidden: 96,
+        flow_context: 64,
+        motion: RAFT_SMALL_MOTION,
+        cenc: [64, 48],
+        denc: [16, 16],
+        up: [32, 24, 16],
+        flow_iters: 8,
+        depth_iters: 4,
+        gru: GruKind::Conv,
+        arch: Arch::RaftSmall,
+    };
+
+    /// How the pyramid levels are addressed.
+    pub const fn level_rule(&self) -> LevelRule {
+        match self.arch {
+            Arch::Plain => LevelRule::PixelCentre,
+            Arch::RaftSmall => LevelRule::Raft,
+        }
+    }
+
+    /// The names of `cnet`'s features at 1/2, 1/4 and 1/8 (F1, F2 and the input of
+    /// the GRUs' context convolutions) and of its output.
+    pub const fn context_taps(&self) -> [&'static str; 4] {
+        match self.arch {
+            Arch::Plain => ["cnet.b1", "cnet.b2", "cnet.b3", "cnet.out"],
+            Arch::RaftSmall => [
+                "cnet.layer1.1",
+                "cnet.layer2.1",
+                "cnet.layer3.1",
+                "cnet.conv2",
+            ],
+        }
+    }
+
+    /// The name of `fnet`'s output (the correlation features).
+    pub const fn feature_output(&self) -> &'static str {
+        match self.arch {
+            Arch::Plain => "fnet.out",
+            Arch::RaftSmall => "fnet.conv2",
+        }
+    }
 
     /// Width at 1/8 resolution.
     pub const fn low_w(&self) -> usize {
@@ -196,6 +302,17 @@ impl Spec {
             return bad(
                 "spec channel counts must be positive (motion output >= 3, upsampler >= 2)",
             );
+        }
+        if self.arch == Arch::RaftSmall
+            && (self.stem_k != 7
+                || self.enc != RAFT_SMALL_ENC
+                || self.feat != 128
+                || self.flow_hidden != 96
+                || self.flow_context != 64
+                || self.motion != RAFT_SMALL_MOTION
+                || self.gru != GruKind::Conv)
+        {
+            return bad("spec of arch raft-small must keep RAFT-small's widths (stem 7, enc 32 64 96, feat 128, flow 96 + 64, motion 96 64 82, conv GRU)");
         }
         if self.flow_iters == 0 || self.depth_iters == 0 {
             return bad("spec iteration counts must be positive");
@@ -323,210 +440,38 @@ impl Layer {
     }
 }
 
-/// Upper bound on the number of layers of any spec.
-pub const MAX_LAYERS: usize = 64;
+mod table;
+use table::each_layer;
+pub use table::{
+    for_each_layer, graph, layer, layers, wiring, Norm, Wiring, MAX_LAYERS, RAFT_SMALL_ENC,
+    RAFT_SMALL_MOTION, RAFT_SMALL_NAMES,
+};
 
-/// The encoders' layers: the stem, then per level its entry convolution
-/// (`down2`, `down3`; the stem for level 1) and its residual block's two.
-const FEATURE_ENCODER: [&str; 10] = [
-    "fnet.stem",
-    "fnet.b1.conv1",
-    "fnet.b1.conv2",
-    "fnet.down2",
-    "fnet.b2.conv1",
-    "fnet.b2.conv2",
-    "fnet.down3",
-    "fnet.b3.conv1",
-    "fnet.b3.conv2",
-    "fnet.out",
-];
-
-/// See [`FEATURE_ENCODER`].
-const CONTEXT_ENCODER: [&str; 10] = [
-    "cnet.stem",
-    "cnet.b1.conv1",
-    "cnet.b1.conv2",
-    "cnet.down2",
-    "cnet.b2.conv1",
-    "cnet.b2.conv2",
-    "cnet.down3",
-    "cnet.b3.conv1",
-    "cnet.b3.conv2",
-    "cnet.out",
-];
-
-/// Every convolution of `spec`, in execution order.
-pub fn layers(spec: &Spec) -> heapless::Vec<Layer, MAX_LAYERS> {
-    let mut v = heapless::Vec::new();
-    // Cannot overflow: a spec has fewer than MAX_LAYERS convolutions (a test
-    // checks both specs).
-    each_layer(spec, &mut |l| {
-        let _ = v.push(l);
-    });
-    v
-}
-
-/// The layer of `spec` called `name`, without building the whole table (the
-/// engine looks layers up while it runs, on a small stack).
-pub fn layer(spec: &Spec, name: &str) -> Option<Layer> {
+/// Channels of value `name` in `spec` (a layer's output, a residual block's, or
+/// one of the pipeline values listed at [`Wiring`]); `None` for an unknown name.
+pub fn value_channels(spec: &Spec, name: &str) -> Option<usize> {
+    let fixed = match name {
+        "image" => Some(3),
+        "flow.corr" | "depth.corr" => Some(crate::corr::CHANNELS),
+        "flow" => Some(2),
+        "logd" | "up.s1.logd" | "up.s2.logd" | "up.s3.logd" => Some(1),
+        "flow.hidden" => Some(spec.flow_hidden as usize),
+        "flow.context" => Some(spec.flow_context as usize),
+        "depth.hidden" => Some(spec.hidden as usize),
+        "depth.context" => Some(spec.context as usize),
+        _ => None,
+    };
+    if fixed.is_some() {
+        return fixed;
+    }
     let mut found = None;
-    each_layer(spec, &mut |l| {
-        if l.name == name {
-            found = Some(l);
+    each_layer(spec, &mut |l, w| {
+        let block = w.skip.map(|(_, b)| b);
+        if l.name == name || block == Some(name) {
+            found = Some(l.cout);
         }
     });
     found
-}
-
-/// Calls `sink` with every convolution of `spec`, in execution order.
-fn each_layer(spec: &Spec, sink: &mut dyn FnMut(Layer)) {
-    use Output::{Activation, Head, Residual};
-    let s = spec;
-    let [e0, e1, e2] = s.enc.map(|c| c as usize);
-    let mut push = |name, cin: usize, cout: usize, kh, kw, stride, out_div, runs, output| {
-        sink(Layer {
-            name,
-            cin,
-            cout,
-            kh,
-            kw,
-            stride,
-            out_div,
-            runs,
-            output,
-        });
-    };
-    let stem = s.stem_k as usize;
-    let widths = [e0, e1, e2];
-    let encoders = [
-        (&FEATURE_ENCODER, Runs::PerImage, s.feat as usize),
-        (
-            &CONTEXT_ENCODER,
-            Runs::Once,
-            s.hidden as usize + s.context as usize,
-        ),
-    ];
-    for (names, runs, out) in encoders {
-        push(names[0], 3, e0, stem, stem, 2, 2, runs, Activation);
-        for level in 0..3 {
-            let (c, div) = (widths[level], 2 << level);
-            if level > 0 {
-                let cin = widths[level - 1];
-                push(names[3 * level], cin, c, 3, 3, 2, div, runs, Activation);
-            }
-            push(names[3 * level + 1], c, c, 3, 3, 1, div, runs, Activation);
-            push(names[3 * level + 2], c, c, 3, 3, 1, div, runs, Residual);
-        }
-        push(names[9], e2, out, 1, 1, 1, 8, runs, Activation);
-    }
-
-    let (flow, depth) = (Runs::PerFlowStep, Runs::PerDepthStep);
-    let (fh, fc) = (s.flow_hidden as usize, s.flow_context as usize);
-    let [m0, m1, m2] = s.motion.map(|c| c as usize);
-    let motion_out = m2.saturating_sub(2);
-    push("flow.ctx", e2, fh + fc, 1, 1, 1, 8, Runs::Once, Activation);
-    push("flow.menc.corr", 196, m0, 1, 1, 1, 8, flow, Activation);
-    push("flow.menc.flow", 2, m1, 7, 7, 1, 8, flow, Activation);
-    push(
-        "flow.menc.out",
-        m0 + m1,
-        motion_out,
-        3,
-        3,
-        1,
-        8,
-        flow,
-        Activation,
-    );
-    gru(&mut push, s.gru, "flow.gru", fh, m2 + fc, flow);
-    push("flow.head.conv1", fh, fh, 3, 3, 1, 8, flow, Activation);
-    push("flow.head.conv2", fh, 2, 3, 3, 1, 8, flow, Head);
-
-    let (h, c) = (s.hidden as usize, s.context as usize);
-    let [c0, c1] = s.cenc.map(|c| c as usize);
-    let [d0, d1] = s.denc.map(|c| c as usize);
-    push("depth.cenc.conv1", 196, c0, 1, 1, 1, 8, depth, Activation);
-    push("depth.cenc.conv2", c0, c1, 3, 3, 1, 8, depth, Activation);
-    push("depth.denc.conv1", 1, d0, 3, 3, 1, 8, depth, Activation);
-    push("depth.denc.conv2", d0, d1, 3, 3, 1, 8, depth, Activation);
-    gru(&mut push, s.gru, "depth.gru", h, c1 + d1 + c, depth);
-    push("depth.head.conv1", h, h, 3, 3, 1, 8, depth, Activation);
-    push("depth.head.conv2", h, 1, 3, 3, 1, 8, depth, Head);
-
-    let [u0, u1, u2] = s.up.map(|c| c as usize);
-    let stages: [(&'static str, usize, usize, usize, usize); 3] = [
-        ("up.s1", h + c, e1, u0, 4),
-        ("up.s2", u0, e0, u1, 2),
-        ("up.s3", u1, 3, u2, 1),
-    ];
-    const NAMES: [[&str; 4]; 3] = [
-        ["up.s1.fuse1", "up.s1.fuse2", "up.s1.head1", "up.s1.head2"],
-        ["up.s2.fuse1", "up.s2.fuse2", "up.s2.head1", "up.s2.head2"],
-        ["up.s3.fuse1", "up.s3.fuse2", "up.s3.head1", "up.s3.head2"],
-    ];
-    for (i, (_, up_in, skip, u, div)) in stages.into_iter().enumerate() {
-        let n = NAMES[i];
-        push(
-            n[0],
-            1 + up_in + skip,
-            u,
-            3,
-            3,
-            1,
-            div,
-            Runs::Once,
-            Activation,
-        );
-        push(n[1], u, u, 3, 3, 1, div, Runs::Once, Activation);
-        push(n[2], u, u / 2, 3, 3, 1, div, Runs::Once, Activation);
-        push(n[3], u / 2, 1, 3, 3, 1, div, Runs::Once, Head);
-    }
-}
-
-#[allow(clippy::type_complexity)]
-fn gru(
-    push: &mut impl FnMut(&'static str, usize, usize, usize, usize, usize, usize, Runs, Output),
-    kind: GruKind,
-    prefix: &'static str,
-    hidden: usize,
-    input: usize,
-    runs: Runs,
-) {
-    let n = hidden + input;
-    let names: [&'static str; 6] = if prefix == "flow.gru" {
-        [
-            "flow.gru.convz1",
-            "flow.gru.convr1",
-            "flow.gru.convq1",
-            "flow.gru.convz2",
-            "flow.gru.convr2",
-            "flow.gru.convq2",
-        ]
-    } else {
-        [
-            "depth.gru.convz1",
-            "depth.gru.convr1",
-            "depth.gru.convq1",
-            "depth.gru.convz2",
-            "depth.gru.convr2",
-            "depth.gru.convq2",
-        ]
-    };
-    match kind {
-        GruKind::Conv => {
-            for name in &names[..3] {
-                push(name, n, hidden, 3, 3, 1, 8, runs, Output::Gate);
-            }
-        }
-        GruKind::SepConv => {
-            for name in &names[..3] {
-                push(name, n, hidden, 1, 5, 1, 8, runs, Output::Gate);
-            }
-            for name in &names[3..] {
-                push(name, n, hidden, 5, 1, 1, 8, runs, Output::Gate);
-            }
-        }
-    }
 }
 
 /// Total parameters of `spec`.
@@ -550,9 +495,61 @@ pub const fn corr_macs(spec: &Spec) -> u64 {
 mod tests {
     use super::*;
 
+    const ALL: [Spec; 3] = [Spec::TINY, Spec::PAPER, Spec::SMALL];
+
+    /// Every layer's inputs exist, and their channels add up to its `cin`; every
+    /// layer consumed before it is made is a pipeline value, not a layer.
+    #[test]
+    fn wiring_adds_up() {
+        for s in ALL {
+            let g = graph(&s);
+            for (i, (l, w)) in g.iter().enumerate() {
+                let sum: usize = w
+                    .inputs
+                    .iter()
+                    .map(|v| value_channels(&s, v).unwrap_or_else(|| panic!("{}: no {v}", l.name)))
+                    .sum();
+                assert_eq!(sum, l.cin, "{:?} {}: inputs {:?}", s.arch, l.name, w.inputs);
+                if let Some((skip, _)) = w.skip {
+                    assert_eq!(value_channels(&s, skip), Some(l.cout), "{} skip", l.name);
+                }
+                for v in w.inputs {
+                    let later = g.iter().skip(i).any(|(m, _)| m.name == *v);
+                    let gru = l.output == Output::Gate;
+                    assert!(!later || gru, "{} reads {v} before it is made", l.name);
+                }
+            }
+        }
+    }
+
+    /// The RAFT-small part of `small` has exactly the published checkpoint's
+    /// 990,162 parameters (its norms have none), and the flow-stage names of
+    /// [`RAFT_SMALL_NAMES`] are layers of it.
+    #[test]
+    fn small_holds_raft_small() {
+        let s = Spec::SMALL;
+        let raft: u64 = layers(&s)
+            .iter()
+            .filter(|l| {
+                l.name.starts_with("fnet.") || l.name.starts_with("cnet.") || l.stage() == "flow"
+            })
+            .map(|l| l.params())
+            .sum();
+        assert_eq!(raft, 990_162);
+        for (_, ours) in RAFT_SMALL_NAMES {
+            assert!(layer(&s, ours).is_some(), "{ours}");
+        }
+        let flow = layers(&s).iter().filter(|l| l.stage() == "flow").count();
+        assert_eq!(flow, RAFT_SMALL_NAMES.len());
+        let wrong = Spec { feat: 64, ..s };
+        assert!(wrong.validate().is_err());
+        let macs = conv_macs(&s) + corr_macs(&s);
+        assert!(macs <= 6_500_000_000, "small needs {macs} MACs");
+    }
+
     #[test]
     fn budgets() {
-        for s in [Spec::TINY, Spec::PAPER] {
+        for s in ALL {
             s.validate().unwrap();
         }
         let tiny_params = param_count(&Spec::TINY);
@@ -635,7 +632,7 @@ mod tests {
 
     #[test]
     fn layer_finds_each_table_entry() {
-        for s in [Spec::TINY, Spec::PAPER] {
+        for s in ALL {
             let all = layers(&s);
             assert!(all.len() < MAX_LAYERS);
             for l in all.iter() {
@@ -647,7 +644,7 @@ mod tests {
 
     #[test]
     fn names_are_unique() {
-        for s in [Spec::TINY, Spec::PAPER] {
+        for s in ALL {
             let l = layers(&s);
             for (i, a) in l.iter().enumerate() {
                 assert!(
