@@ -28,7 +28,11 @@ pub fn run(args: &InfoArgs) -> Result<()> {
     };
     println!("core kernels on this CPU: {kernel}");
     print_stages(&spec, &all);
-    print_precisions(&spec);
+    if spec.arch == corrdepth_core::spec::Arch::Plain {
+        print_precisions(&spec);
+    } else {
+        println!("core engine: not yet for this spec (host reference and torch backend only)");
+    }
     if args.layers {
         println!();
         for layer in all.iter() {
