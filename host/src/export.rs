@@ -260,109 +260,37 @@ struct PartQ {
 const IMAGE: (f32, f32) = (1.0 / 127.5, 0.5 / 127.5);
 const HIDDEN: f32 = 1.0 / 128.0;
 
-/// The input parts of every layer, with their scales (mirrors the engine).
+/// The input parts of layer `l`, with their scales: its inputs as the layer
+/// table wires them ([`corrdepth_core::spec::wiring`]), each quantised as the
+/// engine holds it: the image and the GRU states at their fixed scales, a
+/// context split at the scale of the convolution it was split from, every other
+/// value at its own calibrated scale.
 fn input_parts(s: &Spec, l: &Layer, sc: &dyn Fn(&str) -> Result<f32>) -> Result<Vec<PartQ>> {
-    let p = |c: usize, name: &str| -> Result<PartQ> {
-        Ok(PartQ {
-            c,
-            scale: sc(name)?,
-            offset: 0.0,
-        })
-    };
-    let fixed = |c: usize, scale: f32, offset: f32| PartQ { c, scale, offset };
-    let [e0, e1, e2] = s.enc.map(|c| c as usize);
-    let (hd, cd) = (s.hidden as usize, s.context as usize);
-    let (fh, fc) = (s.flow_hidden as usize, s.flow_context as usize);
-    let [m0, m1, m2] = s.motion.map(|c| c as usize);
-    let [c0, c1] = s.cenc.map(|c| c as usize);
-    let [d0, d1] = s.denc.map(|c| c as usize);
-    let [u0, u1, u2] = s.up.map(|c| c as usize);
-    let name = l.name;
-    let enc = |pre: &str, rest: &str| -> Result<Vec<PartQ>> {
-        Ok(match rest {
-            "stem" => vec![fixed(3, IMAGE.0, IMAGE.1)],
-            "b1.conv1" => vec![p(e0, &format!("{pre}.stem"))?],
-            "b1.conv2" => vec![p(e0, &format!("{pre}.b1.conv1"))?],
-            "down2" => vec![p(e0, &format!("{pre}.b1"))?],
-            "b2.conv1" => vec![p(e1, &format!("{pre}.down2"))?],
-            "b2.conv2" => vec![p(e1, &format!("{pre}.b2.conv1"))?],
-            "down3" => vec![p(e1, &format!("{pre}.b2"))?],
-            "b3.conv1" => vec![p(e2, &format!("{pre}.down3"))?],
-            "b3.conv2" => vec![p(e2, &format!("{pre}.b3.conv1"))?],
-            "out" => vec![p(e2, &format!("{pre}.b3"))?],
-            _ => bail!("unknown encoder layer {pre}.{rest}"),
-        })
-    };
-    if let Some(rest) = name.strip_prefix("fnet.") {
-        return enc("fnet", rest);
-    }
-    if let Some(rest) = name.strip_prefix("cnet.") {
-        return enc("cnet", rest);
-    }
-    let flow_x = || -> Result<Vec<PartQ>> {
-        Ok(vec![
-            p(m2 - 2, "flow.menc.out")?,
-            p(2, "flow")?,
-            p(fc, "flow.ctx")?,
-        ])
-    };
-    let depth_x = || -> Result<Vec<PartQ>> {
-        Ok(vec![
-            p(c1, "depth.cenc.conv2")?,
-            p(d1, "depth.denc.conv2")?,
-            p(cd, "cnet.out")?,
-        ])
-    };
-    Ok(match name {
-        "flow.ctx" => vec![p(e2, "cnet.b3")?],
-        "flow.menc.corr" => vec![p(196, "flow.corr")?],
-        "flow.menc.flow" => vec![p(2, "flow")?],
-        "flow.menc.out" => vec![p(m0, "flow.menc.corr")?, p(m1, "flow.menc.flow")?],
-        n if n.starts_with("flow.gru.") => {
-            let mut v = vec![fixed(fh, HIDDEN, 0.0)];
-            v.extend(flow_x()?);
-            v
-        }
-        "flow.head.conv1" => vec![fixed(fh, HIDDEN, 0.0)],
-        "flow.head.conv2" => vec![p(fh, "flow.head.conv1")?],
-        "depth.cenc.conv1" => vec![p(196, "depth.corr")?],
-        "depth.cenc.conv2" => vec![p(c0, "depth.cenc.conv1")?],
-        "depth.denc.conv1" => vec![p(1, "logd")?],
-        "depth.denc.conv2" => vec![p(d0, "depth.denc.conv1")?],
-        n if n.starts_with("depth.gru.") => {
-            let mut v = vec![fixed(hd, HIDDEN, 0.0)];
-            v.extend(depth_x()?);
-            v
-        }
-        "depth.head.conv1" => vec![fixed(hd, HIDDEN, 0.0)],
-        "depth.head.conv2" => vec![p(hd, "depth.head.conv1")?],
-        "up.s1.fuse1" => vec![
-            p(1, "up.s1.logd")?,
-            p(hd + cd, "cnet.out")?,
-            p(e1, "cnet.b2")?,
-        ],
-        "up.s2.fuse1" => vec![
-            p(1, "up.s2.logd")?,
-            p(u0, "up.s1.fuse2")?,
-            p(e0, "cnet.b1")?,
-        ],
-        "up.s3.fuse1" => vec![
-            p(1, "up.s3.logd")?,
-            p(u1, "up.s2.fuse2")?,
-            fixed(3, IMAGE.0, IMAGE.1),
-        ],
-        n if n.starts_with("up.s") => {
-            let (stage, rest) = n[3..].split_at(2);
-            let u = [u0, u1, u2][(stage.as_bytes()[1] - b'1') as usize];
-            match rest {
-                ".fuse2" => vec![p(u, &format!("up.{stage}.fuse1"))?],
-                ".head1" => vec![p(u, &format!("up.{stage}.fuse2"))?],
-                ".head2" => vec![p(u / 2, &format!("up.{stage}.head1"))?],
-                _ => bail!("unknown upsampling layer {n}"),
+    let wiring = corrdepth_core::spec::wiring(s, l.name)
+        .with_context(|| format!("layer {} is not in the table", l.name))?;
+    wiring
+        .inputs
+        .iter()
+        .map(|&name| {
+            let c = corrdepth_core::spec::value_channels(s, name)
+                .with_context(|| format!("layer {}: unknown input value {name}", l.name))?;
+            let fixed = |scale: f32, offset: f32| Ok(PartQ { c, scale, offset });
+            let scaled = |of: &str| {
+                Ok(PartQ {
+                    c,
+                    scale: sc(of)?,
+                    offset: 0.0,
+                })
+            };
+            match name {
+                "image" => fixed(IMAGE.0, IMAGE.1),
+                "flow.hidden" | "depth.hidden" => fixed(HIDDEN, 0.0),
+                "flow.context" => scaled("flow.ctx"),
+                "depth.context" => scaled("cnet.out"),
+                other => scaled(other),
             }
-        }
-        _ => bail!("no input description for layer {name}"),
-    })
+        })
+        .collect()
 }
 
 /// Refuses specs the core engine cannot run (so no file is written that

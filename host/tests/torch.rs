@@ -16,6 +16,14 @@
 //! - upsampled depth: + 3 x 4 layers -> L = 76, K = 720;
 //! - gradients: the backward pass retraces the forward chain, L = 2 x 76, K = 720.
 //!
+//!
+//! Spec `small` (RAFT-small's weights, [`small_forward_matches_the_candle_reference`]):
+//! - fnet / cnet: 20 convolutions and instance norms on the longest path, widest
+//!   K = 24 x 9 = 216;
+//! - flow after 8 iterations: fnet + 8 x 7 layers (lookup, convc1, convf1, convf2,
+//!   conv, gru, 2 head) -> L = 76, K = 242 x 9 = 2178 (the GRU);
+//! - depth: the flow chain + 4 x 9 layers -> L = 112; upsampled: + 12 -> L = 124.
+//!
 //! The triangulated initial depth divides by the parallax, which amplifies match
 //! differences where the parallax is small; it is compared on pixels whose
 //! triangulation is well conditioned (flag `VALID` with a positive depth on both sides).
@@ -143,6 +151,73 @@ fn forward_matches_the_candle_reference_stage_by_stage() {
         "initial depth (valid pixels)".into(),
         rel(&pick(&t.init_depth), &pick(&c.init_depth)),
         bound(28, 576),
+    ));
+    let mut failed = Vec::new();
+    for (name, r, b) in &checks {
+        println!("{name:<32} rel {r:.2e}  bound {b:.2e}");
+        if r.is_nan() || *r > *b {
+            failed.push(name.clone());
+        }
+    }
+    assert!(failed.is_empty(), "beyond their bounds: {failed:?}");
+}
+
+/// Spec `small` with RAFT-small's pretrained encoders and flow stage (bounds in
+/// the module docs): the table-driven interpreters of both backends agree.
+#[test]
+#[ignore = "needs ./scripts/pretrained; ./scripts/test runs it"]
+fn small_forward_matches_the_candle_reference() {
+    tch::set_num_threads(1);
+    let path =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../data/pretrained/raft-small.safetensors");
+    let w = corrdepth_host::raft::small_weights(&path, 3).expect("./scripts/pretrained first");
+    let ex = example();
+    let input = Input {
+        images: ex.images.iter().map(Vec::as_slice).collect(),
+        k: ex.k.clone(),
+        poses: ex.poses.clone(),
+    };
+    let c = Reference::new(&w)
+        .forward(&input, &Inject::default())
+        .unwrap();
+    let t = TorchNet::from_weights(&w, Device::Cpu, Precision::F32, false)
+        .unwrap()
+        .forward(&input)
+        .unwrap();
+    let mut checks: Vec<(String, f64, f64)> = vec![(
+        "features".into(),
+        rel(&values(&t.features).unwrap(), &candle_values(&c.features)),
+        bound(20, 216),
+    )];
+    for i in 0..3 {
+        checks.push((
+            format!("context F{}", i + 1),
+            rel(
+                &values(&t.context[i]).unwrap(),
+                &candle_values(&c.context[i]),
+            ),
+            bound(21, 216),
+        ));
+    }
+    for (v, (tf, cf)) in t.flows.iter().zip(&c.flows).enumerate() {
+        let (a, b) = (tf.last().unwrap(), cf.last().unwrap());
+        checks.push((
+            format!("flow view {v} after 8 iterations"),
+            rel(&values(a).unwrap(), &candle_values(b)),
+            bound(76, 2178),
+        ));
+    }
+    let (a, b) = (t.depths.last().unwrap(), c.depths.last().unwrap());
+    checks.push((
+        "1/8 depth after 4 iterations".into(),
+        rel(&values(a).unwrap(), &candle_values(b)),
+        bound(112, 2178),
+    ));
+    let (a, b) = (t.up_depths.last().unwrap(), c.up_depths.last().unwrap());
+    checks.push((
+        "full-resolution depth".into(),
+        rel(&values(a).unwrap(), &candle_values(b)),
+        bound(124, 2178),
     ));
     let mut failed = Vec::new();
     for (name, r, b) in &checks {
