@@ -1,5 +1,6 @@
 //! Network kernels: convolution ([`conv`]), upsampling, residual add and GRU gate
-//! arithmetic ([`ops`]), and the integer formats of the q8 path ([`quant`]).
+//! arithmetic ([`ops`]), instance normalisation ([`norm`]), and the integer
+//! formats of the q8 path ([`quant`]).
 //!
 //! Maps are HWC (channels innermost), row-major. Every kernel comes as a scalar
 //! reference and (where it matters for speed) a SIMD version selected by
@@ -8,6 +9,7 @@
 pub mod conv;
 #[cfg(target_arch = "arm")]
 pub(crate) mod dsp;
+pub mod norm;
 pub mod ops;
 pub mod quant;
 
