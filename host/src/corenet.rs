@@ -91,6 +91,21 @@ pub struct CoreInput<'a> {
 /// needs about 46 GB at f32).
 pub const MAX_ARENA: usize = 16 << 30;
 
+/// An error when `spec`'s core arena at `precision` is past [`MAX_ARENA`] (the
+/// check [`CoreNet::new`] makes, for callers that would work before it).
+pub fn check_arena(
+    spec: &corrdepth_core::spec::Spec,
+    precision: corrdepth_core::Precision,
+) -> Result<()> {
+    let len = corrdepth_core::Engine::arena_len(spec, precision);
+    anyhow::ensure!(
+        len <= MAX_ARENA,
+        "the spec needs an arena of {len} bytes, above the host's limit of {MAX_ARENA} \
+         (16 GiB): use a smaller spec or a lower precision"
+    );
+    Ok(())
+}
+
 /// A zeroed arena of `len` bytes, or an error (past [`MAX_ARENA`], or when the
 /// memory is not there) instead of an allocation abort.
 fn allocate_arena(len: usize) -> Result<Vec<u8>> {
@@ -285,5 +300,13 @@ mod tests {
             .expect("a 46 GB arena was accepted");
         assert!(err.to_string().contains("above the host's limit"), "{err}");
         assert!(allocate_arena(1 << 20).is_ok());
+        // The same check without a weights file (q8 export runs it before
+        // rendering its calibration scenes).
+        assert!(check_arena(&spec, corrdepth_core::Precision::F32).is_err());
+        assert!(check_arena(
+            &corrdepth_core::spec::Spec::TINY,
+            corrdepth_core::Precision::F32
+        )
+        .is_ok());
     }
 }

@@ -97,6 +97,40 @@ impl Output {
     }
 }
 
+/// The default of [`set_memory_limit`]: 8 GiB.
+pub const DEFAULT_MEMORY_LIMIT: u64 = 8 << 30;
+
+static MEMORY_LIMIT: std::sync::atomic::AtomicU64 =
+    std::sync::atomic::AtomicU64::new(DEFAULT_MEMORY_LIMIT);
+
+/// Sets the most memory a forward pass of the reference may need, bytes (the
+/// CLI's `--memory-limit`); [`Reference::forward`] refuses a spec whose
+/// [`memory_estimate`] is above it before allocating anything.
+pub fn set_memory_limit(bytes: u64) {
+    MEMORY_LIMIT.store(bytes, std::sync::atomic::Ordering::Relaxed);
+}
+
+/// Bytes a forward pass of `spec` holds at its peak, from above: per source
+/// view the correlation pyramid twice (its levels and their flattened copies,
+/// `n (n + n/3 + 4)` f32 for `n` cells at 1/8) plus the `n x n` product it is
+/// made from, and the encoders' largest activations (every image at 1/2 with
+/// up to 64 channels, three copies).
+pub fn memory_estimate(spec: &Spec) -> u64 {
+    let n = (spec.width as u64 / 8) * (spec.height as u64 / 8);
+    let pyramid = n.saturating_mul(n + n / 3 + 4).saturating_mul(2);
+    let correlation = pyramid.saturating_add(n.saturating_mul(n));
+    let half = (spec.width as u64 / 2) * (spec.height as u64 / 2);
+    let images = spec.views as u64 + 1;
+    let encoders = half
+        .saturating_mul(64)
+        .saturating_mul(images)
+        .saturating_mul(3);
+    correlation
+        .saturating_mul(spec.views as u64)
+        .saturating_add(encoders)
+        .saturating_mul(4)
+}
+
 /// The reference network: weights plus the forward pass.
 pub struct Reference<'w> {
     w: &'w Weights,
@@ -572,6 +606,18 @@ impl<'w> Reference<'w> {
     /// one intrinsics and one pose per image.
     fn check_input(&self, input: &Input<'_>) -> Result<()> {
         let s = self.spec;
+        let (need, limit) = (
+            memory_estimate(&s),
+            MEMORY_LIMIT.load(std::sync::atomic::Ordering::Relaxed),
+        );
+        ensure!(
+            need <= limit,
+            "the {}x{} spec needs about {:.1} GiB in the reference backend, above the limit of {:.1} GiB (--memory-limit raises it)",
+            s.width,
+            s.height,
+            need as f64 / (1u64 << 30) as f64,
+            limit as f64 / (1u64 << 30) as f64
+        );
         let (wd, ht) = (s.width as usize, s.height as usize);
         let nv = s.views as usize;
         ensure!(
@@ -926,4 +972,40 @@ pub fn cameras(k: &[[f64; 4]], poses: &[[[f64; 4]; 4]]) -> Result<Cameras> {
         .map(|i| Ok((intr(i)?, pose(i)?)))
         .collect::<Result<_>>()?;
     Cameras::new(intr(0)?, &pose(0)?, &sources).map_err(|e| anyhow::anyhow!("{e}"))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// A spec past the limit is refused before any allocation (the 2048x2048
+    /// one needs about 46 GiB), and `tiny` is far below it.
+    #[test]
+    fn huge_specs_are_refused_before_allocating() {
+        let huge = Spec {
+            width: 2048,
+            height: 2048,
+            ..Spec::TINY
+        };
+        assert!(memory_estimate(&huge) > 40 << 30);
+        assert!(memory_estimate(&Spec::TINY) < 64 << 20);
+        let w = Weights::init(&huge, 0).unwrap();
+        let image = vec![0.5f32; 2048 * 2048 * 3];
+        let identity = [
+            [1.0, 0.0, 0.0, 0.0],
+            [0.0, 1.0, 0.0, 0.0],
+            [0.0, 0.0, 1.0, 0.0],
+            [0.0, 0.0, 0.0, 1.0],
+        ];
+        let input = Input {
+            images: vec![&image[..]; 3],
+            k: vec![[500.0, 500.0, 1024.0, 1024.0]; 3],
+            poses: vec![identity; 3],
+        };
+        let err = Reference::new(&w)
+            .forward(&input, &Inject::default())
+            .err()
+            .expect("a 46 GiB forward pass was attempted");
+        assert!(err.to_string().contains("--memory-limit"), "{err}");
+    }
 }

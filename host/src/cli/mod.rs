@@ -74,6 +74,10 @@ pub struct BackendArgs {
     /// A core weights file from `corrdepth export` (its precision is used).
     #[arg(long)]
     pub core_weights: Option<PathBuf>,
+    /// The most memory the reference backend may use, GiB (a spec that needs
+    /// more is refused before anything is allocated).
+    #[arg(long, default_value_t = 8.0)]
+    pub memory_limit: f64,
 }
 
 /// Which weights a command runs with.
@@ -192,6 +196,9 @@ pub fn export_bytes(
     match precision {
         Precision::F32 | Precision::F16 => export_float(weights, precision),
         Precision::Q8 => {
+            // The calibration runs the f32 core: refuse a spec it cannot hold
+            // before rendering any calibration scene.
+            corrdepth_host::corenet::check_arena(&weights.spec, Precision::F32)?;
             let float_bytes = export_float(weights, Precision::F32)?;
             let progress = bar(calib_scenes as u64, "calibrating q8");
             let inputs = calibration_inputs(&weights.spec, calib_scenes, CALIB_SEED);
@@ -208,6 +215,14 @@ pub fn make_core(
     net: &WeightArgs,
     backend: &BackendArgs,
 ) -> Result<Option<CoreNet>> {
+    anyhow::ensure!(
+        backend.memory_limit.is_finite() && backend.memory_limit > 0.0,
+        "--memory-limit {}: give a positive number of GiB",
+        backend.memory_limit
+    );
+    corrdepth_host::reference::set_memory_limit(
+        (backend.memory_limit * (1u64 << 30) as f64) as u64,
+    );
     match backend.backend.as_str() {
         "reference" => Ok(None),
         "core" => {
