@@ -17,6 +17,7 @@
 //! given directly ([`open_scene`]): its format is detected and the default tuple
 //! selection ([`tuples::Selection::default`]) applies.
 
+pub mod centres;
 pub mod demon;
 pub mod middlebury;
 pub mod redwood;
