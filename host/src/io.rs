@@ -348,6 +348,125 @@ pub fn create_folder(dir: &Path) -> Result<()> {
     fs::create_dir_all(dir).with_context(|| format!("cannot create {}", dir.display()))
 }
 
+/// A folder written as one unit: everything goes into a fresh staging folder
+/// `.NAME.tmpPID` beside the target, and [`StagedDir::commit`] puts it in the
+/// target's place (the previous folder set aside as `.NAME.oldPID`, then removed).
+/// Until the commit the previous output is untouched; a run killed before it
+/// leaves only its staging folder, which the next [`StagedDir::begin`] of the
+/// same target removes (and a set-aside folder whose target is missing is moved
+/// back), so a folder never mixes two runs.
+pub struct StagedDir {
+    target: PathBuf,
+    staging: PathBuf,
+    committed: bool,
+}
+
+impl StagedDir {
+    /// Starts writing `target`: an error when `target` exists and is not a
+    /// folder this command wrote before (`marker` in it) and not empty, so that
+    /// a wrong `--out` never replaces someone's folder.
+    pub fn begin(target: &Path, marker: &str) -> Result<StagedDir> {
+        let (dir, name) = split_target(target);
+        create_folder(&dir)?;
+        clean_orphan_folders(&dir, &name)?;
+        if target.exists() {
+            let empty = fs::read_dir(target).map(|mut d| d.next().is_none());
+            if !target.is_dir() || !(target.join(marker).is_file() || empty.unwrap_or(false)) {
+                bail!(
+                    "{} exists and is not an earlier output of this command (no {marker}): choose another --out",
+                    target.display()
+                );
+            }
+        }
+        let staging = dir.join(format!(".{name}.tmp{}", std::process::id()));
+        if staging.exists() {
+            fs::remove_dir_all(&staging)
+                .with_context(|| format!("cannot clear {}", staging.display()))?;
+        }
+        create_folder(&staging)?;
+        Ok(StagedDir {
+            target: target.to_path_buf(),
+            staging,
+            committed: false,
+        })
+    }
+
+    /// Where to write until the commit.
+    pub fn path(&self) -> &Path {
+        &self.staging
+    }
+
+    /// Puts the staging folder in the target's place (two renames; a kill
+    /// between them is repaired by the next `begin`), then removes the old one.
+    pub fn commit(mut self) -> Result<()> {
+        let (dir, name) = split_target(&self.target);
+        let aside = dir.join(format!(".{name}.old{}", std::process::id()));
+        let had_old = self.target.exists();
+        if had_old {
+            fs::rename(&self.target, &aside)
+                .with_context(|| format!("cannot set {} aside", self.target.display()))?;
+        }
+        kill_point("video-between-renames");
+        if let Err(e) = fs::rename(&self.staging, &self.target) {
+            if had_old {
+                let _ = fs::rename(&aside, &self.target);
+            }
+            return Err(e).with_context(|| format!("cannot write {}", self.target.display()));
+        }
+        self.committed = true;
+        if had_old {
+            fs::remove_dir_all(&aside)
+                .with_context(|| format!("cannot remove the old {}", aside.display()))?;
+        }
+        Ok(())
+    }
+}
+
+impl Drop for StagedDir {
+    /// An uncommitted run (an error) removes its staging folder.
+    fn drop(&mut self) {
+        if !self.committed {
+            let _ = fs::remove_dir_all(&self.staging);
+        }
+    }
+}
+
+/// Aborts the process when `CORRDEPTH_KILL_AT` names this point (the kill tests).
+pub fn kill_point(name: &str) {
+    if std::env::var("CORRDEPTH_KILL_AT").is_ok_and(|v| v == name) {
+        std::process::abort();
+    }
+}
+
+/// [`clean_orphans`] for the folders of [`StagedDir`].
+fn clean_orphan_folders(dir: &Path, name: &str) -> Result<()> {
+    let Ok(entries) = fs::read_dir(dir) else {
+        return Ok(());
+    };
+    let target = dir.join(name);
+    for entry in entries.flatten() {
+        let file = entry.file_name().to_string_lossy().into_owned();
+        let Some(rest) = file.strip_prefix(&format!(".{name}.")) else {
+            continue;
+        };
+        let (kind, pid) = rest.split_at(rest.len().min(3));
+        let Ok(pid) = pid.parse::<u32>() else {
+            continue;
+        };
+        let path = entry.path();
+        if !matches!(kind, "tmp" | "old") || !path.is_dir() || !writer_gone(pid, &path) {
+            continue;
+        }
+        if kind == "old" && !target.exists() {
+            fs::rename(&path, &target)
+        } else {
+            fs::remove_dir_all(&path)
+        }
+        .with_context(|| format!("cannot clean up {}", path.display()))?;
+    }
+    Ok(())
+}
+
 /// The folder (`.` for a bare name) and file name of a target path.
 fn split_target(path: &Path) -> (PathBuf, String) {
     let dir = path

@@ -178,3 +178,107 @@ fn fuse_compare_and_render(scene: &Path, video: &Path, dir: &Path) {
     ]);
     assert!(std::fs::read(&both).unwrap().starts_with(b"\x89PNG"));
 }
+
+/// Files under `dir`, relative, sorted (the folder's whole content).
+fn listing(dir: &Path) -> Vec<String> {
+    let mut out = Vec::new();
+    let mut stack = vec![dir.to_path_buf()];
+    while let Some(d) = stack.pop() {
+        for e in std::fs::read_dir(&d).unwrap().flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                stack.push(p);
+            } else {
+                out.push(p.strip_prefix(dir).unwrap().display().to_string());
+            }
+        }
+    }
+    out.sort();
+    out
+}
+
+/// A run killed mid-sequence (after its second frame), or between the two
+/// renames of its commit, leaves the previous output exactly as it was, and the
+/// next run replaces it whole: a shorter run leaves no stale frame behind. A
+/// folder that is not an earlier video output is never replaced.
+#[test]
+fn a_killed_video_run_leaves_the_previous_output_whole() {
+    let dir = tempfile::tempdir().unwrap();
+    let scenes = dir.path().join("scenes");
+    corrdepth(&[
+        "synth",
+        "--out",
+        path(&scenes),
+        "--seed",
+        "6",
+        "--sources",
+        "4",
+        "--supersample",
+        "1",
+    ]);
+    let scene = scenes.join("scene_000006");
+    let out = dir.path().join("video");
+    let flags = [
+        "--keyframe-baseline",
+        "0",
+        "--min-source-baseline",
+        "0",
+        "--keyframes",
+        "3",
+    ];
+    let run = |extra: &[&str], kill: Option<&str>| {
+        let mut c = Command::new(env!("CARGO_BIN_EXE_corrdepth"));
+        c.args(["video", "--scene", path(&scene), "--out", path(&out)])
+            .args(flags)
+            .args(extra)
+            .env_remove("CORRDEPTH_ROOT");
+        match kill {
+            Some(k) => c.env("CORRDEPTH_KILL_AT", k),
+            None => c.env_remove("CORRDEPTH_KILL_AT"),
+        };
+        c.output().unwrap().status.success()
+    };
+    assert!(run(&[], None));
+    let before = listing(&out);
+    let manifest = std::fs::read(out.join("manifest.json")).unwrap();
+    assert!(before.iter().filter(|f| f.starts_with("frames/")).count() >= 5);
+    for kill in ["video-frame-2", "video-between-renames"] {
+        assert!(!run(&[], Some(kill)), "the kill point {kill} did not fire");
+        if kill == "video-between-renames" {
+            // The target is set aside; the next run puts it back first.
+            assert!(!out.exists());
+            assert!(!run(&["--frames", "0..2"], Some("video-frame-1")));
+        }
+        assert_eq!(listing(&out), before, "after the kill at {kill}");
+        assert_eq!(std::fs::read(out.join("manifest.json")).unwrap(), manifest);
+    }
+    // A shorter run replaces the folder whole.
+    assert!(run(&["--frames", "0..2"], None));
+    let frames = listing(&out)
+        .iter()
+        .filter(|f| f.starts_with("frames/"))
+        .count();
+    let listed = std::fs::read_to_string(out.join("manifest.json")).unwrap();
+    assert_eq!(listed.matches("\"image\"").count(), 3);
+    assert!(frames < before.iter().filter(|f| f.starts_with("frames/")).count());
+    let leftovers: Vec<_> = std::fs::read_dir(dir.path())
+        .unwrap()
+        .flatten()
+        .filter(|e| e.file_name().to_string_lossy().starts_with(".video."))
+        .collect();
+    assert!(leftovers.is_empty(), "staging folders left behind");
+    // Not an earlier output: refused, untouched.
+    let other = dir.path().join("other");
+    std::fs::create_dir_all(&other).unwrap();
+    std::fs::write(other.join("notes.txt"), "mine").unwrap();
+    let refused = Command::new(env!("CARGO_BIN_EXE_corrdepth"))
+        .args(["video", "--scene", path(&scene), "--out", path(&other)])
+        .args(flags)
+        .output()
+        .unwrap();
+    assert!(!refused.status.success());
+    assert_eq!(
+        std::fs::read_to_string(other.join("notes.txt")).unwrap(),
+        "mine"
+    );
+}

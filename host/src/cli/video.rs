@@ -22,8 +22,8 @@ use corrdepth_host::corenet::{to_rgb8, CoreNet};
 use corrdepth_host::datasets::open_sequence;
 use corrdepth_host::datasets::tuples::parse_range;
 use corrdepth_host::io::{
-    load_view, png_gray16, png_rgb8, write_all_atomic, FrameEntry, Manifest, Tuple, View,
-    MANIFEST_VERSION,
+    load_view, png_gray16, png_rgb8, write_all_atomic, FrameEntry, Manifest, StagedDir, Tuple,
+    View, MANIFEST_VERSION,
 };
 use corrdepth_host::metrics::{compute, Metrics};
 use corrdepth_host::pipeline::{check_depth, millimetres};
@@ -92,8 +92,20 @@ pub fn run(args: &VideoArgs) -> Result<()> {
         min_source_baseline: args.min_source_baseline,
     };
     let started = Instant::now();
-    let (results, seconds) = stream_frames(&core, &manifest, &dir, &indices, &policy, args)?;
-    write_sequence(&results, &core, &args.out, seconds)?;
+    // The whole output commits at once (io::StagedDir): a killed run leaves the
+    // previous one intact, never a mix.
+    let staged = StagedDir::begin(&args.out, "summary.json")?;
+    let (results, seconds) = stream_frames(
+        &core,
+        &manifest,
+        &dir,
+        &indices,
+        &policy,
+        args,
+        staged.path(),
+    )?;
+    write_sequence(&results, &core, staged.path(), seconds)?;
+    staged.commit()?;
     let estimated = results.iter().filter(|r| !r.sources.is_empty()).count();
     println!(
         "{estimated} of {} frames estimated ({} keyframes) in {:.1} s of network time, {:.2} frames/s ({}); total {:.1} s; wrote {}",
@@ -149,6 +161,7 @@ fn stream_frames(
     indices: &[usize],
     policy: &KeyframePolicy,
     args: &VideoArgs,
+    out: &Path,
 ) -> Result<(Vec<FrameResult>, f64)> {
     let engine = core.engine();
     let spec = *engine.spec();
@@ -203,7 +216,8 @@ fn stream_frames(
             }
         };
         seconds += timer.elapsed().as_secs_f64();
-        let (entry, metrics) = write_frame(&view, depth.as_deref(), index, &args.out)?;
+        let (entry, metrics) = write_frame(&view, depth.as_deref(), index, out)?;
+        corrdepth_host::io::kill_point(&format!("video-frame-{}", results.len()));
         if keyframe {
             cached.push(Cached {
                 id,
