@@ -7,7 +7,7 @@ use anyhow::{bail, Context, Result};
 use corrdepth_host::corenet::to_rgb8;
 use corrdepth_host::datasets::open_sequence;
 use corrdepth_host::datasets::tuples::{parse_float_range, parse_range};
-use corrdepth_host::fusion::compare::compare;
+use corrdepth_host::fusion::compare::{compare, CAP_THRESHOLDS};
 use corrdepth_host::fusion::mesh::{read_ply, sample_points, write_ply, Mesh};
 use corrdepth_host::fusion::render::{auto_camera, render};
 use corrdepth_host::fusion::surface::extract_surface;
@@ -168,6 +168,11 @@ pub struct CompareMeshArgs {
     /// fifth of the threshold).
     #[arg(long)]
     spacing: Option<f64>,
+    /// Nearest distances past this count as it in the mean distances, metres
+    /// (default five thresholds): bounds the time of a comparison with far
+    /// outliers, which are unmatched whatever their distance.
+    #[arg(long)]
+    distance_cap: Option<f64>,
     /// Also write the figures as JSON here.
     #[arg(long)]
     json: Option<PathBuf>,
@@ -179,7 +184,10 @@ pub fn compare_mesh(args: &CompareMeshArgs) -> Result<()> {
     let spacing = args.spacing.unwrap_or(args.threshold / 5.0);
     let a = sample_points(&read_mesh(&args.reconstruction)?, spacing)?;
     let b = sample_points(&read_mesh(&args.reference)?, spacing)?;
-    let c = compare(&a, &b, args.threshold)?;
+    let cap = args.distance_cap.unwrap_or(CAP_THRESHOLDS * args.threshold);
+    let progress = super::bar((a.len() + b.len()) as u64, "comparing points");
+    let c = compare(&a, &b, args.threshold, cap, |n| progress.inc(n as u64))?;
+    progress.finish_and_clear();
     println!(
         "accuracy {:.4} m, completeness {:.4} m, precision {:.1} %, recall {:.1} %, F-score {:.3} at {} cm ({} and {} points)",
         c.accuracy,
@@ -194,7 +202,7 @@ pub fn compare_mesh(args: &CompareMeshArgs) -> Result<()> {
     if let Some(path) = &args.json {
         let json = serde_json::json!({
             "reconstruction": args.reconstruction, "reference": args.reference,
-            "threshold_m": args.threshold, "spacing_m": spacing,
+            "threshold_m": args.threshold, "spacing_m": spacing, "distance_cap_m": cap,
             "accuracy_m": c.accuracy, "completeness_m": c.completeness,
             "precision": c.precision, "recall": c.recall, "f_score": c.f_score,
             "points_reconstruction": c.points_a, "points_reference": c.points_b,

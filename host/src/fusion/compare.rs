@@ -50,9 +50,16 @@ impl KdTree {
 
     /// Euclidean distance from `query` to the nearest stored point.
     pub fn nearest_distance(&self, query: [f64; 3]) -> f64 {
-        let mut best = f64::INFINITY;
+        self.nearest_within(query, f64::INFINITY)
+    }
+
+    /// [`KdTree::nearest_distance`], or `cap` when nothing is nearer: the search
+    /// starts from `cap` as its best, so it skips every subtree farther than
+    /// that (a query far from the whole set costs one root-to-leaf walk).
+    pub fn nearest_within(&self, query: [f64; 3], cap: f64) -> f64 {
+        let mut best = cap * cap;
         self.search(0, self.points.len(), query, [0.0; 3], &mut best);
-        best.sqrt()
+        best.sqrt().min(cap)
     }
 
     /// Searches nodes `low..high`, keeping the best squared distance in `best`.
@@ -111,26 +118,49 @@ fn build(points: &mut [[f64; 3]], axes: &mut [u8]) {
     build(&mut rest[1..], &mut rest_axes[1..]);
 }
 
-/// Mean nearest distance from `from` to `to` and the fraction closer than `threshold`.
-fn one_way(from: &[[f32; 3]], to: &KdTree, threshold: f64) -> (f64, f64) {
+/// Mean nearest distance from `from` to `to` (each capped at `cap`) and the
+/// fraction closer than `threshold`; `progress` is called every 65,536 points.
+fn one_way(
+    from: &[[f32; 3]],
+    to: &KdTree,
+    threshold: f64,
+    cap: f64,
+    progress: &mut dyn FnMut(usize),
+) -> (f64, f64) {
     let (mut total, mut within) = (0.0, 0usize);
-    for point in from {
-        let distance = to.nearest_distance(point.map(f64::from));
+    for (i, point) in from.iter().enumerate() {
+        let distance = to.nearest_within(point.map(f64::from), cap);
         total += distance;
         within += usize::from(distance < threshold);
+        if i % 65_536 == 65_535 {
+            progress(65_536);
+        }
     }
+    progress(from.len() % 65_536);
     (total / from.len() as f64, within as f64 / from.len() as f64)
 }
 
-/// Compares reconstruction `a_points` with reference `b_points` at `threshold_m` metres.
-/// Errors for empty or non-finite inputs and a non-positive or non-finite threshold.
+/// The default distance cap: five thresholds. Past it a point is unmatched
+/// whatever its distance, and counts as the cap in the mean distances.
+pub const CAP_THRESHOLDS: f64 = 5.0;
+
+/// Compares reconstruction `a_points` with reference `b_points` at `threshold_m`
+/// metres, nearest distances capped at `cap_m` (at least the threshold; see
+/// [`CAP_THRESHOLDS`]), calling `progress` with the points done as it goes.
+/// Errors for empty or non-finite inputs and a non-positive or non-finite
+/// threshold or cap.
 pub fn compare(
     a_points: &[[f32; 3]],
     b_points: &[[f32; 3]],
     threshold_m: f64,
+    cap_m: f64,
+    mut progress: impl FnMut(usize),
 ) -> Result<Comparison> {
     if !(threshold_m.is_finite() && threshold_m > 0.0) {
         bail!("comparison threshold must be positive and finite, got {threshold_m}");
+    }
+    if !(cap_m.is_finite() && cap_m >= threshold_m) {
+        bail!("the distance cap must be finite and at least the threshold ({threshold_m} m), got {cap_m}");
     }
     if a_points.is_empty() || b_points.is_empty() {
         bail!(
@@ -139,8 +169,20 @@ pub fn compare(
             b_points.len()
         );
     }
-    let (accuracy, precision) = one_way(a_points, &KdTree::new(b_points)?, threshold_m);
-    let (completeness, recall) = one_way(b_points, &KdTree::new(a_points)?, threshold_m);
+    let (accuracy, precision) = one_way(
+        a_points,
+        &KdTree::new(b_points)?,
+        threshold_m,
+        cap_m,
+        &mut progress,
+    );
+    let (completeness, recall) = one_way(
+        b_points,
+        &KdTree::new(a_points)?,
+        threshold_m,
+        cap_m,
+        &mut progress,
+    );
     let f_score = if precision + recall > 0.0 {
         2.0 * precision * recall / (precision + recall)
     } else {
@@ -181,7 +223,7 @@ mod tests {
     #[test]
     fn identical_sets_score_perfectly() {
         let points = random_points(1000, 7);
-        let result = compare(&points, &points, 0.01).unwrap();
+        let result = compare(&points, &points, 0.01, 0.05, |_| ()).unwrap();
         assert_eq!(
             (result.accuracy, result.completeness, result.f_score),
             (0.0, 0.0, 1.0)
@@ -193,7 +235,7 @@ mod tests {
     fn shift_of_twice_the_threshold_scores_zero() {
         // A planar grid moved 2 cm along its normal: every nearest distance is exactly 0.02 m
         // (up to f32 rounding of z), twice the 1 cm threshold.
-        let result = compare(&grid(0.02), &grid(0.0), 0.01).unwrap();
+        let result = compare(&grid(0.02), &grid(0.0), 0.01, 0.05, |_| ()).unwrap();
         assert_eq!(
             (result.precision, result.recall, result.f_score),
             (0.0, 0.0, 0.0)
@@ -223,7 +265,10 @@ mod tests {
         let threshold = 0.08;
         let fraction =
             |d: &[f64]| d.iter().filter(|&&x| x < threshold).count() as f64 / d.len() as f64;
-        let result = compare(&a, &b, threshold).unwrap();
+        // A cap past every distance in the unit cube (sqrt 3) changes nothing.
+        let mut done = 0;
+        let result = compare(&a, &b, threshold, 10.0, |n| done += n).unwrap();
+        assert_eq!(done, 500);
         // Both sides sum the same f64 distances in the same order, so 1e-6 is generous.
         assert!((result.accuracy - a_to_b.iter().sum::<f64>() / 300.0).abs() < 1e-6);
         assert!((result.completeness - b_to_a.iter().sum::<f64>() / 200.0).abs() < 1e-6);
@@ -240,9 +285,42 @@ mod tests {
     #[test]
     fn bad_inputs_are_errors() {
         let points = random_points(10, 3);
-        assert!(compare(&[], &points, 0.01).is_err());
-        assert!(compare(&points, &[], 0.01).is_err());
-        assert!(compare(&points, &points, 0.0).is_err());
-        assert!(compare(&[[f32::NAN, 0.0, 0.0]], &points, 0.01).is_err());
+        let none = |_| ();
+        assert!(compare(&[], &points, 0.01, 0.05, none).is_err());
+        assert!(compare(&points, &[], 0.01, 0.05, none).is_err());
+        assert!(compare(&points, &points, 0.0, 0.05, none).is_err());
+        assert!(compare(&points, &points, 0.01, 0.005, none).is_err());
+        assert!(compare(&points, &points, 0.01, f64::INFINITY, none).is_err());
+        assert!(compare(&[[f32::NAN, 0.0, 0.0]], &points, 0.01, 0.05, none).is_err());
+    }
+
+    /// Distances past the cap count as the cap: against brute force with
+    /// `min(d, cap)`, and a cloud 1 km away scores exactly the cap both ways.
+    #[test]
+    fn distances_are_capped() {
+        let (a, b) = (random_points(300, 21), random_points(200, 22));
+        let cap = 0.1;
+        let result = compare(&a, &b, 0.05, cap, |_| ()).unwrap();
+        let capped: f64 = a
+            .iter()
+            .map(|p| {
+                b.iter()
+                    .map(|q| {
+                        (0..3)
+                            .map(|i| f64::from(p[i] - q[i]).powi(2))
+                            .sum::<f64>()
+                            .sqrt()
+                    })
+                    .fold(f64::INFINITY, f64::min)
+                    .min(cap)
+            })
+            .sum::<f64>()
+            / 300.0;
+        assert!((result.accuracy - capped).abs() < 1e-9);
+        let far: Vec<[f32; 3]> = b.iter().map(|p| [p[0] + 1000.0, p[1], p[2]]).collect();
+        let result = compare(&a, &far, 0.05, cap, |_| ()).unwrap();
+        // (a mean of 300 and of 200 equal terms: f64 rounding only)
+        assert!((result.accuracy - cap).abs() < 1e-12 && (result.completeness - cap).abs() < 1e-12);
+        assert_eq!((result.precision, result.recall), (0.0, 0.0));
     }
 }
