@@ -42,7 +42,10 @@ unsafe impl Element for half::f16 {}
 /// Arena bytes taken by a buffer of `n` elements of `elem_size` bytes:
 /// `n * elem_size` rounded up to a multiple of [`ALIGN`].
 pub const fn bytes_for(n: usize, elem_size: usize) -> usize {
-    let b = n * elem_size;
+    let b = n.saturating_mul(elem_size);
+    if b > usize::MAX - ALIGN {
+        return usize::MAX; // saturated: no such buffer exists
+    }
     b.div_ceil(ALIGN) * ALIGN
 }
 

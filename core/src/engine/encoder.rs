@@ -11,7 +11,7 @@
 //!   are the upsampling stages' skip features.
 
 use super::backend::Backend;
-use super::plan::{Act, Buf, Memory, Stack};
+use super::plan::{mul, Act, Buf, Memory, Stack};
 use super::taps::{show, At, Taps};
 use super::Engine;
 use crate::error::Error;
@@ -75,17 +75,17 @@ pub const fn plan(s: &Spec, stack: &mut Stack) -> EncoderPlan {
     let (w, h) = (s.width as usize, s.height as usize);
     let n = s.low_w() * s.low_h();
     let sizes = [
-        (w / 2) * (h / 2) * s.enc[0] as usize,
-        (w / 4) * (h / 4) * s.enc[1] as usize,
-        n * s.enc[2] as usize,
+        mul((w / 2) * (h / 2), s.enc[0] as usize),
+        mul((w / 4) * (h / 4), s.enc[1] as usize),
+        mul(n, s.enc[2] as usize),
     ];
     let skip_half = stack.hi::<Act>(sizes[0]);
-    let skip_quarter = stack.hi::<Act>((w / 4) * (h / 4) * s.enc[1] as usize);
-    let context = stack.hi::<Act>(n * (s.hidden as usize + s.context as usize));
-    let flow_context = stack.lo::<Act>(n * (s.flow_hidden as usize + s.flow_context as usize));
-    let features = stack.lo::<Act>((s.views as usize + 1) * n * s.feat as usize);
+    let skip_quarter = stack.hi::<Act>(mul(mul(w / 4, h / 4), s.enc[1] as usize));
+    let context = stack.hi::<Act>(mul(n, s.hidden as usize + s.context as usize));
+    let flow_context = stack.lo::<Act>(mul(n, s.flow_hidden as usize + s.flow_context as usize));
+    let features = stack.lo::<Act>(mul(mul(s.views as usize + 1, n), s.feat as usize));
     let outputs = stack.mark();
-    let image = stack.hi::<Act>(w * h * 3);
+    let image = stack.hi::<Act>(mul(mul(w, h), 3));
     let mut levels = [[Buf::EMPTY; 3]; 3];
     // Level 2's input before level 1's scratch; level 3's input before level 2's rest.
     levels[1][0] = stack.lo::<Act>(sizes[1]);
@@ -183,10 +183,10 @@ const RING_SLOT: Error = Error::BadParameter {
 /// Bytes of one image's `fnet` features at `precision` (1/8 resolution, `feat`
 /// channels, HWC).
 pub const fn image_feature_bytes(s: &Spec, precision: crate::weights::Precision) -> usize {
-    s.low_w()
-        * s.low_h()
-        * s.feat as usize
-        * super::plan::elem_size(super::plan::Kind::Act, precision)
+    super::plan::mul(
+        super::plan::mul(s.low_w() * s.low_h(), s.feat as usize),
+        super::plan::elem_size(super::plan::Kind::Act, precision),
+    )
 }
 
 /// Copies the sources' cached features behind the reference's, then the

@@ -4,7 +4,7 @@
 //! triangulated in closed form into the initial depth ([`crate::geometry`]).
 
 use super::backend::{Backend, Quant};
-use super::plan::{Buf, Corr, Memory, Stack};
+use super::plan::{mul, Buf, Corr, Memory, Stack};
 use super::pyramid::{corr_shape, Scales};
 use super::taps::{show, At, TapData, Taps};
 use super::update::{self, BlockPlan, Lookup, Visit, Widths, FLOW};
@@ -34,11 +34,11 @@ pub const fn plan(s: &Spec, stack: &mut Stack) -> FlowPlan {
     let mut matches = [Buf::EMPTY; MAX_SOURCE_VIEWS];
     let mut v = 0;
     while v < s.views as usize {
-        matches[v] = stack.lo::<f32>(2 * n);
+        matches[v] = stack.lo::<f32>(mul(2, n));
         v += 1;
     }
     let view = stack.mark();
-    let flow = stack.lo::<f32>(2 * n);
+    let flow = stack.lo::<f32>(mul(2, n));
     let state = update::plan_state(Widths::flow(s), n, stack);
     let step = update::plan_step(Widths::flow(s), n, stack);
     stack.release_lo(view);

@@ -249,14 +249,15 @@ impl<'w> Engine<'w> {
     /// alignment: the plan plus `ALIGN - 1` bytes of lead-in.
     ///
     /// A spec too large for the target's address space
-    /// ([`Spec::fits_address_space`]; e.g. 2048x2048 on 32-bit) gives `usize::MAX`,
-    /// never a wrapped size: a `static` of that length fails to compile, and a
+    /// ([`Spec::fits_address_space`]; e.g. 2048x2048 on 32-bit), or whose plan
+    /// passes `usize` anywhere (every size is saturating, [`plan::mul`]), gives
+    /// `usize::MAX`, never a wrapped size: a `static` of that length fails to compile, and a
     /// run-time arena can never be that large, so [`Engine::run`] refuses it.
     pub const fn arena_len(spec: &Spec, precision: Precision) -> usize {
         if !spec.fits_address_space() {
             return usize::MAX;
         }
-        plan(spec, precision).total + ALIGN - 1
+        plan(spec, precision).total.saturating_add(ALIGN - 1)
     }
 
     /// The plan's size without the lead-in.

@@ -152,7 +152,7 @@ impl<K: Slot> Buf<K> {
     pub const fn as_bytes(&self, precision: Precision) -> Buf<u8> {
         Buf {
             region: self.region,
-            elems: self.elems * elem_size(K::KIND, precision),
+            elems: mul(self.elems, elem_size(K::KIND, precision)),
             marker: PhantomData,
         }
     }
@@ -163,6 +163,16 @@ impl<K: Slot> Buf<K> {
 pub struct Mark {
     lo: usize,
     hi: usize,
+}
+
+/// `a b`, saturated at `usize::MAX`: every size of a plan is made with it and
+/// the stacks add with saturation, so a plan too large for the target's
+/// `usize` comes out as `usize::MAX` bytes (refused), never as a wrapped small
+/// number. (Pixel counts alone stay below 2^23 for sides up to
+/// [`crate::spec::MAX_SIDE`]; their products with channel counts are what can
+/// pass 2^32.)
+pub const fn mul(a: usize, b: usize) -> usize {
+    a.saturating_mul(b)
 }
 
 /// The two stacks while a plan is being made.
@@ -196,8 +206,9 @@ impl Stack {
     }
 
     const fn bump(&mut self) {
-        if self.lo + self.hi > self.peak {
-            self.peak = self.lo + self.hi;
+        let both = self.lo.saturating_add(self.hi);
+        if both > self.peak {
+            self.peak = both;
         }
     }
 
@@ -213,7 +224,7 @@ impl Stack {
             bytes,
             high: false,
         };
-        self.lo += bytes;
+        self.lo = self.lo.saturating_add(bytes);
         self.bump();
         Buf {
             region,
@@ -224,7 +235,7 @@ impl Stack {
 
     /// Pushes `elems` elements of `K` on the high stack.
     pub const fn hi<K: Slot>(&mut self, elems: usize) -> Buf<K> {
-        self.hi += self.region_bytes::<K>(elems);
+        self.hi = self.hi.saturating_add(self.region_bytes::<K>(elems));
         self.bump();
         Buf {
             region: Region {
@@ -266,14 +277,14 @@ impl Stack {
         if buf.region.high {
             self.hi = buf.region.offset;
         } else {
-            self.lo = buf.region.offset + buf.region.bytes;
+            self.lo = buf.region.offset.saturating_add(buf.region.bytes);
         }
     }
 
     /// Pops `buf` and everything pushed after it on its stack.
     pub const fn pop_from<K>(&mut self, buf: &Buf<K>) {
         if buf.region.high {
-            self.hi = buf.region.offset - buf.region.bytes;
+            self.hi = buf.region.offset.saturating_sub(buf.region.bytes);
         } else {
             self.lo = buf.region.offset;
         }

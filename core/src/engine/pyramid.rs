@@ -3,7 +3,7 @@
 //! [`crate::corr::LEVELS`] levels ([`crate::corr`] holds the kernels).
 
 use super::backend::Backend;
-use super::plan::{Buf, Corr, Memory, Stack};
+use super::plan::{mul, Buf, Corr, Memory, Stack};
 use super::taps::{show, At, TapData, Taps};
 use super::Engine;
 use crate::corr::{build_q8_scratch_len, build_scratch_len, CorrElem, CorrPyramid, Shape, LEVELS};
@@ -51,7 +51,7 @@ pub const fn plan(s: &Spec, stack: &mut Stack) -> PyramidPlan {
     let mut pyramids = [Buf::EMPTY; MAX_SOURCE_VIEWS];
     let mut v = 0;
     while v < s.views as usize {
-        pyramids[v] = stack.hi::<Corr>(n * shape.row_len());
+        pyramids[v] = stack.hi::<Corr>(mul(n, shape.row_len()));
         v += 1;
     }
     let start = stack.mark();
@@ -66,7 +66,7 @@ pub const fn plan(s: &Spec, stack: &mut Stack) -> PyramidPlan {
         ),
         Precision::F16 => {
             let build = stack.lo::<u8>(f32_bytes(build_scratch_len(shape, BUILD_ROWS)));
-            let features = f32_bytes(n * shape.d);
+            let features = f32_bytes(mul(n, shape.d));
             (build, [stack.lo::<u8>(features), stack.lo::<u8>(features)])
         }
     };

@@ -4,7 +4,7 @@
 //! samples each view's pyramid there and takes the mean over the views in front.
 
 use super::backend::{Backend, Quant};
-use super::plan::{Buf, Corr, Memory, Stack};
+use super::plan::{mul, Buf, Corr, Memory, Stack};
 use super::pyramid::{corr_shape, Scales};
 use super::taps::{show, At, TapData, Taps};
 use super::update::{self, BlockPlan, Lookup, Visit, Widths, DEPTH};
@@ -37,7 +37,7 @@ pub const fn plan(s: &Spec, stack: &mut Stack) -> RefinePlan {
     let mut front = [Buf::EMPTY; MAX_SOURCE_VIEWS];
     let mut v = 0;
     while v < s.views as usize {
-        coords[v] = stack.lo::<f32>(2 * n);
+        coords[v] = stack.lo::<f32>(mul(2, n));
         front[v] = stack.lo::<u8>(n);
         v += 1;
     }

@@ -52,7 +52,11 @@ impl<'e, 'w, 'a> Stream<'e, 'w, 'a> {
     /// Bytes of one ring slot for `spec` at `precision`: one image's features,
     /// rounded up to the arena alignment.
     pub const fn slot_bytes(spec: &Spec, precision: Precision) -> usize {
-        image_feature_bytes(spec, precision).next_multiple_of(ALIGN)
+        let bytes = image_feature_bytes(spec, precision);
+        if bytes > usize::MAX - ALIGN {
+            return usize::MAX;
+        }
+        bytes.next_multiple_of(ALIGN)
     }
 
     /// Arena bytes for a stream of `keyframes` frames, whatever the buffer's

@@ -16,7 +16,7 @@
 //! 5. the **head**: `x += conv2(relu(conv1(h)))`.
 
 use super::backend::{Backend, Quant};
-use super::plan::{Act, Buf, BufSet, Hidden, Memory, Stack};
+use super::plan::{mul, Act, Buf, BufSet, Hidden, Memory, Stack};
 use super::taps::{show, At, TapData, Taps};
 use super::Engine;
 use crate::corr::CHANNELS;
@@ -176,44 +176,44 @@ pub struct BlockPlan {
 /// Pushes the GRU state (kept until the caller pops it).
 pub const fn plan_state(widths: Widths, n: usize, stack: &mut Stack) -> StatePlan {
     StatePlan {
-        hidden: stack.lo::<Hidden>(n * widths.hidden),
-        hidden_act: stack.lo::<Act>(n * widths.hidden),
-        context: stack.lo::<Act>(n * widths.context),
+        hidden: stack.lo::<Hidden>(mul(n, widths.hidden)),
+        hidden_act: stack.lo::<Act>(mul(n, widths.hidden)),
+        context: stack.lo::<Act>(mul(n, widths.context)),
     }
 }
 
 /// Pushes one step's buffers and pops them again.
 pub const fn plan_step(widths: Widths, n: usize, stack: &mut Stack) -> StepPlan {
     let start = stack.mark();
-    let state_act = stack.lo::<Act>(n * widths.state);
+    let state_act = stack.lo::<Act>(mul(n, widths.state));
     let mut corr = [Buf::EMPTY; 2];
     let mut aux = [Buf::EMPTY; 2];
     let mut fused = Buf::EMPTY;
     if widths.fuse > 0 {
-        fused = stack.lo::<Act>(n * widths.fuse);
+        fused = stack.lo::<Act>(mul(n, widths.fuse));
     } else {
-        corr[1] = stack.lo::<Act>(n * Widths::last(widths.corr));
-        aux[1] = stack.lo::<Act>(n * Widths::last(widths.aux));
+        corr[1] = stack.lo::<Act>(mul(n, Widths::last(widths.corr)));
+        aux[1] = stack.lo::<Act>(mul(n, Widths::last(widths.aux)));
     }
     let encoders = stack.mark();
     if widths.fuse > 0 {
-        corr[1] = stack.lo::<Act>(n * Widths::last(widths.corr));
-        aux[1] = stack.lo::<Act>(n * Widths::last(widths.aux));
+        corr[1] = stack.lo::<Act>(mul(n, Widths::last(widths.corr)));
+        aux[1] = stack.lo::<Act>(mul(n, Widths::last(widths.aux)));
     }
     if widths.corr[1] > 0 {
-        corr[0] = stack.lo::<Act>(n * widths.corr[0]);
+        corr[0] = stack.lo::<Act>(mul(n, widths.corr[0]));
     }
     if widths.aux[1] > 0 {
-        aux[0] = stack.lo::<Act>(n * widths.aux[0]);
+        aux[0] = stack.lo::<Act>(mul(n, widths.aux[0]));
     }
     stack.release_lo(encoders);
     let gates = [
-        stack.lo::<Hidden>(n * widths.hidden),
-        stack.lo::<Hidden>(n * widths.hidden),
+        stack.lo::<Hidden>(mul(n, widths.hidden)),
+        stack.lo::<Hidden>(mul(n, widths.hidden)),
     ];
-    let reset_hidden = stack.lo::<Act>(n * widths.hidden);
+    let reset_hidden = stack.lo::<Act>(mul(n, widths.hidden));
     stack.release_lo(encoders);
-    let head = stack.lo::<Act>(n * widths.hidden);
+    let head = stack.lo::<Act>(mul(n, widths.hidden));
     stack.release_lo(start);
     StepPlan {
         state_act,

@@ -13,7 +13,7 @@
 //! turned into metres at the end.
 
 use super::backend::{Backend, Quant};
-use super::plan::{Act, Buf, Memory, Stack};
+use super::plan::{mul, Act, Buf, Memory, Stack};
 use super::taps::{show, At, TapData, Taps};
 use super::Engine;
 use crate::error::Error;
@@ -85,31 +85,31 @@ pub const fn plan(s: &Spec, skip_half: &Buf<Act>, stack: &mut Stack) -> Upsample
     let context = s.hidden as usize + s.context as usize;
     let [u0, u1, u2] = [s.up[0] as usize, s.up[1] as usize, s.up[2] as usize];
     // Stage 1 (1/4): outputs first, then scratch.
-    let features = stack.lo::<Act>(p4 * u0);
+    let features = stack.lo::<Act>(mul(p4, u0));
     let log_depth = stack.lo::<f32>(p4);
     let outputs_1 = stack.mark();
     let first = StagePlan {
         features,
         log_depth,
         log_depth_act: stack.lo::<Act>(p4),
-        upsampled: stack.lo::<Act>(p4 * context),
-        fused: stack.lo::<Act>(p4 * u0),
-        head: stack.lo::<Act>(p4 * (u0 / 2)),
+        upsampled: stack.lo::<Act>(mul(p4, context)),
+        fused: stack.lo::<Act>(mul(p4, u0)),
+        head: stack.lo::<Act>(mul(p4, u0 / 2)),
         image: Buf::EMPTY,
     };
     stack.release_lo(outputs_1);
     stack.pop_above(skip_half); // the 1/4 skip, 1/8 context and depth state die
                                 // Stage 2 (1/2).
-    let features = stack.lo::<Act>(p2 * u1);
+    let features = stack.lo::<Act>(mul(p2, u1));
     let log_depth = stack.lo::<f32>(p2);
     let outputs_2 = stack.mark();
     let second = StagePlan {
         features,
         log_depth,
         log_depth_act: stack.lo::<Act>(p2),
-        upsampled: stack.lo::<Act>(p2 * u0),
-        fused: stack.lo::<Act>(p2 * u1),
-        head: stack.lo::<Act>(p2 * (u1 / 2)),
+        upsampled: stack.lo::<Act>(mul(p2, u0)),
+        fused: stack.lo::<Act>(mul(p2, u1)),
+        head: stack.lo::<Act>(mul(p2, u1 / 2)),
         image: Buf::EMPTY,
     };
     stack.release_lo(outputs_2);
@@ -117,15 +117,15 @@ pub const fn plan(s: &Spec, skip_half: &Buf<Act>, stack: &mut Stack) -> Upsample
     // Stage 3 (1/1): upsampled on hi; stage 2's outputs die once read, so
     // fuse1's inputs and output go on lo; fuse2's output on hi (upsampled is
     // dead by then); head1 on lo again (fuse1's output is dead).
-    let upsampled = stack.hi::<Act>(p1 * u1);
+    let upsampled = stack.hi::<Act>(mul(p1, u1));
     stack.release_lo(outputs_1);
     let log_depth_act = stack.lo::<Act>(p1);
-    let image = stack.lo::<Act>(p1 * 3);
-    let fused = stack.lo::<Act>(p1 * u2);
+    let image = stack.lo::<Act>(mul(p1, 3));
+    let fused = stack.lo::<Act>(mul(p1, u2));
     stack.pop_from(&upsampled);
-    let features = stack.hi::<Act>(p1 * u2);
+    let features = stack.hi::<Act>(mul(p1, u2));
     stack.release_lo(outputs_1);
-    let head = stack.lo::<Act>(p1 * (u2 / 2));
+    let head = stack.lo::<Act>(mul(p1, u2 / 2));
     let third = StagePlan {
         features,
         log_depth: Buf::EMPTY,

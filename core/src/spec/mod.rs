@@ -603,6 +603,31 @@ mod tests {
         }
     }
 
+    /// A spec within the pyramid guard whose other buffers pass 2^32 bytes
+    /// (864x648 with 1024-channel upsampling stages, f32: 4.7 GB; its pyramids
+    /// need 0.8 GB) gets
+    /// `usize::MAX` on 32-bit targets, where its plan would wrap to a small size
+    /// without the saturating plan arithmetic; on 64-bit its exact size.
+    #[test]
+    fn plans_past_usize_saturate() {
+        use crate::engine::stream::Stream;
+        use crate::{Engine, Precision};
+        let big = Spec {
+            width: 864,
+            height: 648,
+            up: [1024; 3],
+            ..Spec::TINY
+        };
+        assert!(big.validate().is_ok());
+        let len = Engine::arena_len(&big, Precision::F32);
+        if usize::BITS == 32 {
+            assert_eq!(len, usize::MAX);
+            assert_eq!(Stream::arena_len(&big, Precision::F32, 2), usize::MAX);
+        } else {
+            assert!(len as u64 > u32::MAX as u64, "{len}");
+        }
+    }
+
     /// The count is exact where it fits (tiny's stem by hand) and saturates, never
     /// wraps or panics, for the largest spec the type can hold.
     #[test]
