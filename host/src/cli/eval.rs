@@ -278,7 +278,16 @@ fn compare_backends(
         MEDIAN_SCENES,
     };
     let mut contenders = vec![Contender::Reference(weights)];
-    for precision in ["f16", "q8"] {
+    // The core rows where the core runs the spec (not yet `small`: the table
+    // then has the float reference and the baselines).
+    let core_precisions: &[&str] = match weights.spec.arch {
+        corrdepth_core::spec::Arch::Plain => &["f16", "q8"],
+        _ => {
+            eprintln!("note: the core engine does not run this spec yet: no core f16 / q8 rows");
+            &[]
+        }
+    };
+    for &precision in core_precisions {
         let bytes = match shipped_core(net, precision) {
             Some(file) => std::fs::read(&file)
                 .with_context(|| format!("cannot read core weights {}", file.display()))?,
