@@ -3,7 +3,7 @@
 //! compared with the usual reconstruction measures, and drawn.
 
 use super::bar;
-use anyhow::{bail, Context, Result};
+use anyhow::{bail, ensure, Context, Result};
 use corrdepth_host::corenet::to_rgb8;
 use corrdepth_host::datasets::open_sequence;
 use corrdepth_host::datasets::tuples::{parse_float_range, parse_range};
@@ -51,9 +51,19 @@ pub struct FuseArgs {
     /// Also write a shaded picture of the mesh (PNG) from the automatic viewpoint.
     #[arg(long)]
     picture: Option<PathBuf>,
+    /// The most memory the voxel blocks may take, GiB: a frame that would need
+    /// more is refused before it is fused (small voxels over a deep range need
+    /// many blocks: 1 mm voxels over 4 m can ask for tens of GiB).
+    #[arg(long, default_value_t = 2.0)]
+    memory_limit: f64,
 }
 
 pub fn run(args: &FuseArgs) -> Result<()> {
+    ensure!(
+        args.memory_limit.is_finite() && args.memory_limit > 0.0,
+        "--memory-limit {}: give a positive number of GiB",
+        args.memory_limit
+    );
     let (near, far) = parse_float_range(&args.depth_range)?;
     let params = TsdfParams {
         voxel_size: args.voxel,
@@ -62,7 +72,8 @@ pub fn run(args: &FuseArgs) -> Result<()> {
         far,
         max_weight: args.max_weight,
     };
-    let mut volume = TsdfVolume::new(params)?;
+    let mut volume = TsdfVolume::new(params)?
+        .with_memory_limit((args.memory_limit * (1u64 << 30) as f64) as usize);
     let (manifest, dir) = open_sequence(&args.scene)?;
     let count = manifest.frames.len();
     let (first, last) = match &args.frames {

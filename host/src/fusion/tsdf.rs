@@ -133,7 +133,18 @@ impl Frame<'_> {
 pub struct TsdfVolume {
     params: TsdfParams,
     blocks: HashMap<[i32; 3], Box<Block>>,
+    /// The most bytes the blocks may take ([`TsdfVolume::with_memory_limit`]).
+    memory_limit: usize,
 }
+
+/// The default of [`TsdfVolume::with_memory_limit`]: 2 GiB of voxel blocks
+/// (about 200,000 blocks of 8^3 voxels, 100 M voxels).
+pub const DEFAULT_MEMORY_LIMIT: usize = 2 << 30;
+
+/// Bytes one more block costs: the boxed block, and its hash-table slot with the
+/// table's growth to twice its entries.
+const BLOCK_COST: usize = std::mem::size_of::<Block>()
+    + 2 * (std::mem::size_of::<[i32; 3]>() + std::mem::size_of::<usize>() + 1);
 
 impl TsdfVolume {
     /// Creates an empty volume after validating `params`.
@@ -142,7 +153,17 @@ impl TsdfVolume {
         Ok(Self {
             params,
             blocks: HashMap::new(),
+            memory_limit: DEFAULT_MEMORY_LIMIT,
         })
+    }
+
+    /// The same volume refusing to grow past `bytes` of blocks: a frame whose
+    /// new blocks would pass it is an error before anything is allocated.
+    pub fn with_memory_limit(self, bytes: usize) -> Self {
+        Self {
+            memory_limit: bytes,
+            ..self
+        }
     }
 
     pub fn params(&self) -> &TsdfParams {
@@ -233,6 +254,20 @@ impl TsdfVolume {
         };
         let pixel_stride = self.pixel_stride(&k);
         let touched = self.touched_blocks(&frame, pose, pixel_stride);
+        let new = touched
+            .iter()
+            .filter(|k| !self.blocks.contains_key(*k))
+            .count();
+        let need = (self.blocks.len() + new).saturating_mul(BLOCK_COST);
+        if need > self.memory_limit {
+            bail!(
+                "fusing this frame would take the volume to about {:.2} GiB of voxel blocks ({} blocks of {:.3} m voxels), above the limit of {:.2} GiB: use a larger --voxel, a shorter --depth-range, or raise --memory-limit",
+                need as f64 / (1u64 << 30) as f64,
+                self.blocks.len() + new,
+                self.params.voxel_size,
+                self.memory_limit as f64 / (1u64 << 30) as f64
+            );
+        }
         let world_to_camera = invert_rigid(pose);
         let mut report = IntegrationReport {
             pixel_stride,
@@ -420,6 +455,36 @@ pub(crate) mod tests {
         for case in cases {
             assert!(TsdfVolume::new(case).is_err(), "{case:?} accepted");
         }
+    }
+
+    /// A frame whose new blocks would pass the limit is refused before they are
+    /// allocated, and the volume is left as it was; under a larger limit the same
+    /// frame fuses, and then needs the blocks the check counted.
+    #[test]
+    fn the_memory_limit_is_checked_before_allocating() {
+        let identity = look_at([0.0; 3], [0.0, 0.0, 1.0]);
+        let depth = vec![1.0f32; WIDTH * HEIGHT];
+        let mut free = TsdfVolume::new(params(0.005)).unwrap();
+        let report = free
+            .integrate(&depth, WIDTH, HEIGHT, K, &identity, None)
+            .unwrap();
+        let blocks = report.blocks_allocated;
+        assert!(blocks > 10);
+        let limit = (blocks - 1) * BLOCK_COST;
+        let mut tight = TsdfVolume::new(params(0.005))
+            .unwrap()
+            .with_memory_limit(limit);
+        let err = tight
+            .integrate(&depth, WIDTH, HEIGHT, K, &identity, None)
+            .unwrap_err();
+        assert!(err.to_string().contains("--memory-limit"), "{err}");
+        assert_eq!(tight.block_count(), 0);
+        let mut enough = TsdfVolume::new(params(0.005))
+            .unwrap()
+            .with_memory_limit(blocks * BLOCK_COST);
+        assert!(enough
+            .integrate(&depth, WIDTH, HEIGHT, K, &identity, None)
+            .is_ok());
     }
 
     #[test]
