@@ -75,7 +75,7 @@ fn video_streams_every_frame_and_matches_the_one_shot_run() {
         let depth = cached.join(format!("{stem}.depth.png"));
         assert_eq!(depth.is_file(), frame >= 2, "{stem}");
         assert_eq!(
-            cached.join(format!("{stem}.color.png")).is_file(),
+            cached.join(format!("{stem}.depth_color.png")).is_file(),
             frame >= 2
         );
         if frame >= 2 {

@@ -8,7 +8,7 @@
 //!                          the estimated depth as their depth (corrdepth fuse reads it)
 //! frames/NNNNNN.png        the frame, fitted to the network's size
 //! frames/NNNNNN.depth.png  estimated depth, 16-bit millimetres (0 = none)
-//! frames/NNNNNN.color.png  image | estimate | ground truth (one colour scale)
+//! frames/NNNNNN.depth_color.png  image | estimate | ground truth (one colour scale; as estimate names it)
 //! metrics.csv              per frame: keyframe, sources, AbsRel, δ<1.25, ... (with ground truth)
 //! summary.json             the sequence: frames, keyframes, frames per second, mean metrics
 //! ```
@@ -347,7 +347,7 @@ fn write_frame(
         }
         let picture = Picture::row(&row.iter().collect::<Vec<_>>(), 4);
         files.push((
-            out.join(format!("{stem}.color.png")),
+            out.join(format!("{stem}.depth_color.png")),
             png_rgb8(picture.width, picture.height, &picture.rgb)?,
         ));
     }
