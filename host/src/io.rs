@@ -761,6 +761,99 @@ pub fn read_depth(
     Ok((w, h, depth))
 }
 
+/// The PNG end chunk (`IEND`, length 0, its CRC): the last 12 bytes of every
+/// complete PNG file.
+const PNG_END: [u8; 12] = [0, 0, 0, 0, 0x49, 0x45, 0x4E, 0x44, 0xAE, 0x42, 0x60, 0x82];
+
+/// Whether `path` is a PNG (by its signature) whose last 12 bytes are not the
+/// end chunk: a file cut short.
+fn is_truncated_png(path: &Path) -> Result<bool> {
+    use std::io::{Read, Seek, SeekFrom};
+    let mut f = fs::File::open(path).with_context(|| format!("cannot read {}", path.display()))?;
+    let mut head = [0u8; 8];
+    if f.read_exact(&mut head).is_err()
+        || head != [0x89, b'P', b'N', b'G', b'\r', b'\n', 0x1A, b'\n']
+    {
+        return Ok(false);
+    }
+    let mut tail = [0u8; 12];
+    let ok = f.seek(SeekFrom::End(-12)).is_ok() && f.read_exact(&mut tail).is_ok();
+    Ok(!ok || tail != PNG_END)
+}
+
+/// Checks a frame's files from their headers, without decoding them: the image
+/// is `size` (the set's), complete (a PNG ends with its end chunk, a JPEG with
+/// its end marker); a PNG or PGM depth map is 16-bit grey and, unless it has
+/// intrinsics of its own (`depth_k`), the image's size. Errors name the file.
+pub fn check_frame_files(frame: &FrameEntry, dir: &Path, size: (usize, usize)) -> Result<()> {
+    let image = dir.join(&frame.image);
+    let dims = image::ImageReader::open(&image)
+        .and_then(|r| r.with_guessed_format())
+        .with_context(|| format!("cannot read image {}", image.display()))?
+        .into_dimensions()
+        .with_context(|| format!("cannot read image {}", image.display()))?;
+    ensure!(
+        (dims.0 as usize, dims.1 as usize) == size,
+        "image {} is {}x{}, the set's images are {}x{}",
+        image.display(),
+        dims.0,
+        dims.1,
+        size.0,
+        size.1
+    );
+    ensure!(
+        !is_truncated_png(&image)?,
+        "image {} is a truncated PNG (no end chunk)",
+        image.display()
+    );
+    let bytes_tail = {
+        let b = fs::read(&image).with_context(|| format!("cannot read {}", image.display()))?;
+        is_truncated_jpeg(&b)
+    };
+    ensure!(
+        !bytes_tail,
+        "image {} is a truncated JPEG (no end-of-image marker)",
+        image.display()
+    );
+    let Some(depth) = &frame.depth else {
+        return Ok(());
+    };
+    let depth = dir.join(depth);
+    let ext = depth
+        .extension()
+        .and_then(|e| e.to_str())
+        .unwrap_or("")
+        .to_ascii_lowercase();
+    if ext == "npy" || ext == "pfm" {
+        return Ok(());
+    }
+    ensure!(
+        !is_truncated_png(&depth)?,
+        "depth {} is a truncated PNG (no end chunk)",
+        depth.display()
+    );
+    let decoder = image::ImageReader::open(&depth)
+        .and_then(|r| r.with_guessed_format())
+        .with_context(|| format!("cannot read depth {}", depth.display()))?
+        .into_decoder()
+        .with_context(|| format!("cannot read depth {}", depth.display()))?;
+    use image::ImageDecoder;
+    let (colour, (w, h)) = (decoder.color_type(), decoder.dimensions());
+    ensure!(
+        colour == image::ColorType::L16,
+        "depth {} is {colour:?}, depth maps must be 16-bit grey",
+        depth.display()
+    );
+    ensure!(
+        frame.depth_k.is_some() || (w as usize, h as usize) == size,
+        "depth {} is {w}x{h}, its image {}x{}",
+        depth.display(),
+        size.0,
+        size.1
+    );
+    Ok(())
+}
+
 /// A loaded view: image as f32 RGB in `[0, 1]` (HWC), optional depth, camera.
 #[derive(Clone, Debug)]
 pub struct View {
@@ -1068,5 +1161,55 @@ mod tests {
         );
         assert!(f.depth.unwrap().iter().all(|&d| d == 2.0));
         assert!(f.rgb.iter().all(|&c| (c - 0.5).abs() < 1e-6));
+    }
+}
+
+#[cfg(test)]
+mod header_tests {
+    use super::*;
+
+    fn frame(image: &str, depth: Option<&str>) -> FrameEntry {
+        FrameEntry {
+            image: image.into(),
+            depth: depth.map(Into::into),
+            depth_scale: 0.001,
+            depth_invalid: None,
+            depth_k: None,
+            depth_from_disparity: None,
+            depth_range: None,
+            k: [10.0, 10.0, 8.0, 4.0],
+            pose: [[0.0; 4]; 4],
+        }
+    }
+
+    /// Header checks at import: the right size and kind pass; another size, an
+    /// 8-bit depth map and a PNG cut short fail, naming the file.
+    #[test]
+    fn frame_files_are_checked_from_their_headers() {
+        let dir = tempfile::tempdir().unwrap();
+        let d = dir.path();
+        let rgb = image::RgbImage::from_pixel(16, 8, image::Rgb([10, 20, 30]));
+        rgb.save(d.join("a.png")).unwrap();
+        image::RgbImage::new(8, 8)
+            .save(d.join("small.png"))
+            .unwrap();
+        image::ImageBuffer::<image::Luma<u16>, _>::from_pixel(16, 8, image::Luma([1000u16]))
+            .save(d.join("depth.png"))
+            .unwrap();
+        image::GrayImage::new(16, 8)
+            .save(d.join("depth8.png"))
+            .unwrap();
+        let bytes = fs::read(d.join("a.png")).unwrap();
+        fs::write(d.join("cut.png"), &bytes[..bytes.len() - 20]).unwrap();
+        let check = |f: FrameEntry| check_frame_files(&f, d, (16, 8));
+        check(frame("a.png", Some("depth.png"))).unwrap();
+        for (f, name) in [
+            (frame("small.png", None), "small.png"),
+            (frame("a.png", Some("depth8.png")), "depth8.png"),
+            (frame("cut.png", None), "cut.png"),
+        ] {
+            let err = format!("{:#}", check(f).unwrap_err());
+            assert!(err.contains(name), "{err}");
+        }
     }
 }

@@ -225,6 +225,9 @@ fn manifest_of(
         .collect();
     let first = &frames[used[0]];
     let (w, h, _) = read_rgb8(Path::new(&first.image))?;
+    for &i in &used {
+        crate::io::check_frame_files(&frames[i], Path::new("/"), (w, h))?;
+    }
     let m = Manifest {
         version: MANIFEST_VERSION,
         width: w,
