@@ -36,16 +36,25 @@ pub struct KeyframePolicy {
     pub baseline: f64,
     /// ... or whose orientation differs from it by at least this, degrees.
     pub rotation: f64,
-    /// Sources are preferably at least this far from the frame, metres.
+    /// A usable source is at least this far from the frame, metres (parallax)...
     pub min_source_baseline: f64,
+    /// ... at most this far, metres (overlap: a camera that jumped elsewhere
+    /// sees another scene) ...
+    pub max_source_baseline: f64,
+    /// ... and turned at most this far from it, degrees (overlap).
+    pub max_source_rotation: f64,
 }
 
 impl Default for KeyframePolicy {
+    /// Keyframes every 10 cm or 15 degrees; usable sources 5 cm to 1 m away and
+    /// within 30 degrees (the range of the evaluation's tuples and a little more).
     fn default() -> Self {
         KeyframePolicy {
             baseline: 0.1,
             rotation: 15.0,
             min_source_baseline: 0.05,
+            max_source_baseline: 1.0,
+            max_source_rotation: 30.0,
         }
     }
 }
@@ -63,10 +72,22 @@ impl KeyframePolicy {
         }
     }
 
+    /// Whether a keyframe at `source` can serve a frame at `pose`: baseline in
+    /// `min_source_baseline..=max_source_baseline` and rotation at most
+    /// `max_source_rotation`.
+    pub fn usable(&self, pose: &Pose, source: &Pose) -> bool {
+        let b = baseline(pose, source);
+        b >= self.min_source_baseline
+            && b <= self.max_source_baseline
+            && rotation_degrees(pose, source) <= self.max_source_rotation
+    }
+
     /// The `views` sources for a frame at `pose` among the cached keyframes
-    /// (`(id, pose)`, oldest first): the most recent ones at least
-    /// `min_source_baseline` away, topped up with the farthest of the rest;
-    /// `None` when fewer than `views` are cached.
+    /// (`(id, pose)`, oldest first): the most recent usable ones
+    /// ([`KeyframePolicy::usable`]), topped up with the rest nearest to the
+    /// usable baselines (in ratio to their geometric middle; a zero baseline
+    /// last); `None` when fewer than `views` are cached. The caller warns for a
+    /// chosen source that is not usable.
     pub fn sources(&self, pose: &Pose, cached: &[(u32, Pose)], views: usize) -> Option<Vec<u32>> {
         if cached.len() < views {
             return None;
@@ -74,15 +95,18 @@ impl KeyframePolicy {
         let mut chosen: Vec<u32> = cached
             .iter()
             .rev()
-            .filter(|(_, p)| baseline(pose, p) >= self.min_source_baseline)
+            .filter(|(_, p)| self.usable(pose, p))
             .map(|(id, _)| *id)
             .take(views)
             .collect();
+        let middle =
+            (self.min_source_baseline.max(1e-3) * self.max_source_baseline.max(1e-3)).sqrt();
+        let miss = |p: &Pose| (baseline(pose, p) / middle).ln().abs();
         let mut rest: Vec<&(u32, Pose)> = cached
             .iter()
             .filter(|(id, _)| !chosen.contains(id))
             .collect();
-        rest.sort_by(|a, b| baseline(pose, &b.1).total_cmp(&baseline(pose, &a.1)));
+        rest.sort_by(|a, b| miss(&a.1).total_cmp(&miss(&b.1)));
         chosen.extend(rest.iter().map(|(id, _)| *id).take(views - chosen.len()));
         Some(chosen)
     }
@@ -123,11 +147,32 @@ mod tests {
         assert_eq!(policy.sources(&at(0.3, 0.0), &cached, 2), Some(vec![3, 2]));
         // At 0.1 m only 1 and 3 qualify (2 is where the frame is).
         assert_eq!(policy.sources(&at(0.1, 0.0), &cached, 2), Some(vec![3, 1]));
-        // Too close to all but one: the farthest of the rest tops up.
+        // Too close to all but one: the rest nearest to the usable range tops up.
         assert_eq!(
             policy.sources(&at(0.01, 0.0), &cached[..2], 2),
             Some(vec![2, 1])
         );
         assert_eq!(policy.sources(&at(0.0, 0.0), &cached[..1], 2), None);
+    }
+
+    /// A camera that jumped 100 m: the keyframes left behind are not usable,
+    /// and among unusable ones the nearest to the usable range come first; a
+    /// keyframe turned 90 degrees is not usable either.
+    #[test]
+    fn far_or_turned_keyframes_are_not_usable() {
+        let policy = KeyframePolicy::default();
+        let cached = [(1, at(0.0, 0.0)), (2, at(100.0, 0.0)), (3, at(100.3, 0.0))];
+        assert!(!policy.usable(&at(0.0, 0.0), &at(100.0, 0.0)));
+        assert!(!policy.usable(&at(0.0, 0.0), &at(0.3, 90.0)));
+        assert!(policy.usable(&at(0.0, 0.0), &at(0.3, 10.0)));
+        // At 100.5 m: 3 (0.2 m) is usable, then 2 (0.5 m) is; 1 (100.5 m) is not.
+        assert_eq!(
+            policy.sources(&at(100.5, 0.0), &cached, 2),
+            Some(vec![3, 2])
+        );
+        // At 0.2 m: only 1 is usable; of 2 and 3 (about 100 m), the nearer tops up.
+        let chosen = policy.sources(&at(0.2, 0.0), &cached, 2).unwrap();
+        assert_eq!(chosen, vec![1, 2]);
+        assert!(!policy.usable(&at(0.2, 0.0), &cached[1].1));
     }
 }

@@ -57,9 +57,17 @@ pub struct VideoArgs {
     /// ... or its orientation turned this far, degrees.
     #[arg(long, default_value_t = 15.0)]
     keyframe_rotation: f64,
-    /// Sources preferably at least this far from the frame, metres.
+    /// A usable source is at least this far from the frame, metres...
     #[arg(long, default_value_t = 0.05)]
     min_source_baseline: f64,
+    /// ... at most this far, metres ...
+    #[arg(long, default_value_t = 1.0)]
+    max_source_baseline: f64,
+    /// ... and turned at most this far, degrees. A frame estimated from a
+    /// source outside these limits gets a warning (no usable parallax or no
+    /// overlap: the estimate may be poor).
+    #[arg(long, default_value_t = 30.0)]
+    max_source_rotation: f64,
     /// Keyframes the ring holds.
     #[arg(long, default_value_t = 4)]
     keyframes: usize,
@@ -90,6 +98,8 @@ pub fn run(args: &VideoArgs) -> Result<()> {
         baseline: args.keyframe_baseline,
         rotation: args.keyframe_rotation,
         min_source_baseline: args.min_source_baseline,
+        max_source_baseline: args.max_source_baseline,
+        max_source_rotation: args.max_source_rotation,
     };
     let started = Instant::now();
     // The whole output commits at once (io::StagedDir): a killed run leaves the
@@ -145,6 +155,39 @@ fn frame_indices(manifest: &Manifest, args: &VideoArgs) -> Result<Vec<usize>> {
     Ok((first..=last).step_by(args.every).collect())
 }
 
+/// Warns (above the progress bar) when a frame's sources include one outside the
+/// policy's usable baselines and rotation.
+fn warn_unusable(
+    progress: &indicatif::ProgressBar,
+    policy: &KeyframePolicy,
+    index: usize,
+    pose: &Pose,
+    ids: &[u32],
+    poses: &[(u32, Pose)],
+) {
+    let bad: Vec<String> = ids
+        .iter()
+        .filter_map(|id| poses.iter().find(|(i, _)| i == id))
+        .filter(|(_, p)| !policy.usable(pose, p))
+        .map(|(id, p)| {
+            format!(
+                "keyframe {id} at {:.3} m, {:.0} deg",
+                corrdepth_host::video::baseline(pose, p),
+                corrdepth_host::video::rotation_degrees(pose, p)
+            )
+        })
+        .collect();
+    if !bad.is_empty() {
+        progress.println(format!(
+            "warning: frame {index}: no usable source (baseline {}..{} m, rotation <= {} deg) for {}; the estimate may be poor",
+            policy.min_source_baseline,
+            policy.max_source_baseline,
+            policy.max_source_rotation,
+            bad.join(", ")
+        ));
+    }
+}
+
 /// A keyframe in the ring: its frame index, camera and (for --no-cache) image.
 struct Cached {
     id: u32,
@@ -184,6 +227,9 @@ fn stream_frames(
         let rgb8 = to_rgb8(&view.rgb);
         let poses: Vec<(u32, Pose)> = cached.iter().map(|c| (c.id, c.pose)).collect();
         let sources = policy.sources(&view.pose, &poses, views);
+        if let Some(ids) = &sources {
+            warn_unusable(&progress, policy, index, &view.pose, ids, &poses);
+        }
         let keyframe =
             sources.is_none() || policy.is_keyframe(&view.pose, cached.last().map(|c| &c.pose));
         let id = index as u32;
