@@ -222,6 +222,29 @@ pub fn is_truncated_jpeg(bytes: &[u8]) -> bool {
     bytes.starts_with(&[0xFF, 0xD8]) && !tail.windows(2).any(|w| w == [0xFF, 0xD9])
 }
 
+/// Whether an RGB8 image's last full row of 16x16 tiles is one textured tile
+/// repeated across the whole width (at least 4 tiles). A JPEG decoder that runs
+/// out of data (a file cut short and closed with an end marker) decodes every
+/// missing block from the same padding bits, so they come out identical; a
+/// photograph has no such row (a uniform border is identical but flat, and is
+/// not counted).
+pub fn looks_cut_short(w: usize, h: usize, rgb: &[u8]) -> bool {
+    const T: usize = 16;
+    let (tiles, rows) = (w / T, h / T);
+    if tiles < 4 || rows == 0 || rgb.len() != w * h * 3 {
+        return false;
+    }
+    let y0 = (rows - 1) * T;
+    let tile =
+        |t: usize, y: usize| &rgb[((y0 + y) * w + t * T) * 3..((y0 + y) * w + t * T + T) * 3];
+    let first: Vec<&[u8]> = (0..T).map(|y| tile(0, y)).collect();
+    let textured = first
+        .iter()
+        .any(|row| row.chunks(3).any(|p| p != &row[..3]))
+        || first.iter().any(|row| row != &first[0]);
+    textured && (1..tiles).all(|t| (0..T).all(|y| tile(t, y) == first[y]))
+}
+
 /// `path` as seen from the folder `base` (both absolute; `..` where needed), or
 /// `None` when `path` is relative or the two share no root.
 pub fn relative_path(path: &Path, base: &Path) -> Option<PathBuf> {
@@ -572,7 +595,16 @@ pub fn read_rgb8(path: &Path) -> Result<(usize, usize, Vec<u8>)> {
     let img = image::load_from_memory(&bytes)
         .with_context(|| format!("cannot read image {}", path.display()))?
         .to_rgb8();
-    Ok((img.width() as usize, img.height() as usize, img.into_raw()))
+    let (w, h) = (img.width() as usize, img.height() as usize);
+    if bytes.starts_with(&[0xFF, 0xD8]) && looks_cut_short(w, h, img.as_raw()) {
+        eprintln!(
+            "warning: image {}: its last row of 16x16 blocks repeats one textured block across the \
+             whole width, as a JPEG cut short and closed with an end marker decodes; the file is \
+             probably damaged",
+            path.display()
+        );
+    }
+    Ok((w, h, img.into_raw()))
 }
 
 /// Encodes a little-endian f32 `.npy` array (format 1.0) of shape `(h, w)`.
@@ -1211,5 +1243,39 @@ mod header_tests {
             let err = format!("{:#}", check(f).unwrap_err());
             assert!(err.contains(name), "{err}");
         }
+    }
+}
+
+#[cfg(test)]
+mod jpeg_tests {
+    use super::*;
+
+    /// A JPEG the test encodes reads back clean; cut in half and closed with an
+    /// end marker it decodes without an error (the decoder fills the rest), with
+    /// one textured block repeated along its bottom, which read_rgb8 warns of.
+    #[test]
+    fn a_half_jpeg_with_an_end_marker_is_recognised() {
+        let (w, h) = (64u32, 48u32);
+        let rgb: Vec<u8> = (0..w * h * 3).map(|i| (i * 7 % 251) as u8).collect();
+        let mut bytes = Vec::new();
+        image::codecs::jpeg::JpegEncoder::new_with_quality(&mut bytes, 90)
+            .encode(&rgb, w, h, image::ExtendedColorType::Rgb8)
+            .unwrap();
+        let dir = tempfile::tempdir().unwrap();
+        let good = dir.path().join("good.jpg");
+        fs::write(&good, &bytes).unwrap();
+        let mut cut = bytes[..bytes.len() / 2].to_vec();
+        cut.extend_from_slice(&[0xFF, 0xD9]);
+        let bad = dir.path().join("cut.jpg");
+        fs::write(&bad, &cut).unwrap();
+        // It decodes without an error, so read_rgb8 warns from its pixels.
+        let (_, _, pixels) = read_rgb8(&bad).unwrap();
+        assert!(looks_cut_short(64, 48, &pixels));
+        let (_, _, pixels) = read_rgb8(&good).unwrap();
+        assert!(!looks_cut_short(64, 48, &pixels));
+        // A flat border (identical, untextured tiles) is not taken for damage.
+        let mut border = pixels.clone();
+        border[(32 * 64 * 3)..].fill(0);
+        assert!(!looks_cut_short(64, 48, &border));
     }
 }
