@@ -938,7 +938,7 @@ pub fn load_view(m: &Manifest, dir: &Path, i: usize) -> Result<View> {
             match f.depth_k {
                 Some(dk) => Some(resample_depth(&d, dw, dh, &dk, w, h, &f.k)),
                 None if (dw, dh) == (w, h) => Some(d),
-                None => bail!("frame {i}: depth is {dw}x{dh} but the image is {w}x{h} (and the frame has no depth_k)"),
+                None => bail!("frame {i}: the depth map {p} is {dw}x{dh} but its image {} is {w}x{h} (and the frame has no depth_k)", f.image),
             }
         }
         None => None,

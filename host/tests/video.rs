@@ -282,3 +282,40 @@ fn a_killed_video_run_leaves_the_previous_output_whole() {
         "mine"
     );
 }
+
+/// `fuse` of frames whose depth is all outside the range gives no surface: an
+/// error and no file, not a 0-vertex PLY with exit 0.
+#[test]
+fn fuse_without_a_surface_writes_nothing() {
+    let dir = tempfile::tempdir().unwrap();
+    let scenes = dir.path().join("scenes");
+    corrdepth(&[
+        "synth",
+        "--out",
+        path(&scenes),
+        "--seed",
+        "7",
+        "--sources",
+        "2",
+        "--supersample",
+        "1",
+    ]);
+    let scene = scenes.join("scene_000007");
+    let mesh = dir.path().join("mesh.ply");
+    let out = Command::new(env!("CARGO_BIN_EXE_corrdepth"))
+        .args([
+            "fuse",
+            "--scene",
+            path(&scene),
+            "--out",
+            path(&mesh),
+            "--depth-range",
+            "50..60",
+        ])
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success(), "fused nothing with exit 0");
+    assert!(stderr.contains("no surface"), "{stderr}");
+    assert!(!mesh.exists());
+}

@@ -118,6 +118,14 @@ pub fn run(args: &FuseArgs) -> Result<()> {
     }
     let integrated = started.elapsed().as_secs_f64();
     let mesh = extract_surface(&volume);
+    if mesh.triangles.is_empty() {
+        bail!(
+            "no surface: {fused} frames fused into {} blocks and 0 triangles (is the depth outside --depth-range {}, invalid, or far from the origin, or --voxel {} too large for the scene?); nothing written",
+            volume.block_count(),
+            args.depth_range,
+            args.voxel
+        );
+    }
     let total = started.elapsed().as_secs_f64();
     write_mesh_files(&mesh, args)?;
     println!(

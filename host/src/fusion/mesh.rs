@@ -358,6 +358,13 @@ pub fn read_ply(data: &[u8]) -> Result<Mesh> {
 
 /// Fan-triangulates a polygon given as vertex indices (as read, f64) onto `mesh.triangles`.
 fn push_polygon(mesh: &mut Mesh, indices: &[f64]) -> Result<()> {
+    if indices.len() < 3 {
+        bail!(
+            "PLY: face {} has {} vertex indices; a face needs at least 3",
+            mesh.triangles.len(),
+            indices.len()
+        );
+    }
     let as_index = |value: f64| -> Result<u32> {
         if value < 0.0 || value > f64::from(u32::MAX) || value.fract() != 0.0 {
             bail!("PLY: bad face index {value}");
@@ -472,6 +479,16 @@ mod tests {
                    property float z\nend_header\n0 0 0\n1 nan 0\n";
         let message = read_ply(nan.as_bytes()).unwrap_err().to_string();
         assert!(message.contains("vertex 1 is not finite"), "{message}");
+        // A face of 0 (or 2) indices is one clear error, not a stray index.
+        for count in ["0", "2 0 0"] {
+            let face = format!(
+                "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\n\
+                 property float z\nelement face 1\nproperty list uchar int vertex_indices\n\
+                 end_header\n0 0 0\n{count}\n"
+            );
+            let message = read_ply(face.as_bytes()).unwrap_err().to_string();
+            assert!(message.contains("a face needs at least 3"), "{message}");
+        }
     }
 
     #[test]
