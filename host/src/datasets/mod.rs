@@ -125,6 +125,8 @@ pub fn read_frames(format: Format, dir: &Path) -> Result<Loaded> {
         Format::Demon => plain(demon::read(&dir, &Default::default()).map(|(f, _)| f)),
     }
     .with_context(|| format!("reading {} as {format:?}", dir.display()))?;
+    let mut loaded = loaded;
+    screen_poses(&mut loaded)?;
     if loaded.frames.is_empty() {
         bail!(
             "no frames found in {} ({format:?} layout){}",
@@ -133,6 +135,26 @@ pub fn read_frames(format: Format, dir: &Path) -> Result<Loaded> {
         );
     }
     Ok(loaded)
+}
+
+/// Every format's poses by one rule: a frame whose pose has a non-finite entry
+/// is skipped and listed (the loader could not place it); a finite pose that is
+/// not rigid ([`check_rigid`]) fails the import, naming the frame's image.
+fn screen_poses(loaded: &mut Loaded) -> Result<()> {
+    let mut kept = Vec::with_capacity(loaded.frames.len());
+    for f in loaded.frames.drain(..) {
+        if f.pose.iter().flatten().all(|v| v.is_finite()) {
+            check_rigid(&f.pose).with_context(|| format!("the pose of {}", f.image))?;
+            kept.push(f);
+        } else {
+            loaded.skipped.push(SkippedFrame {
+                frame: f.image.clone(),
+                reason: "the pose has a non-finite entry".into(),
+            });
+        }
+    }
+    loaded.frames = kept;
+    Ok(())
 }
 
 /// ": N skipped (first: why)" for an error message, or "" when none was skipped.
@@ -316,10 +338,23 @@ pub(crate) fn intrinsics_file(dir: &Path, name: &str, default: [f64; 4]) -> Resu
             .with_context(|| format!("in {name}"))?
             .as_slice()
         {
-            &[fx, fy, cx, cy] => Ok([fx, fy, cx, cy]),
+            &[fx, fy, cx, cy] => {
+                let positive = |v: f64| v.is_finite() && v > 0.0;
+                ensure!(
+                    positive(fx) && positive(fy) && cx.is_finite() && cy.is_finite(),
+                    "{name}: fx {fx}, fy {fy} must be finite and > 0, cx {cx}, cy {cy} finite"
+                );
+                Ok([fx, fy, cx, cy])
+            }
             _ => bail!("{name} must hold `fx fy cx cy`"),
         },
-        Err(_) => Ok(default),
+        Err(_) => {
+            eprintln!(
+                "note: no {name} in {}: using the data set's published intrinsics fx fy cx cy = {default:?}",
+                dir.display()
+            );
+            Ok(default)
+        }
     }
 }
 
@@ -467,4 +502,79 @@ pub(crate) fn sort_numerically(v: &mut [PathBuf]) {
             .and_then(|s| s.parse::<u64>().ok())
             .unwrap_or(u64::MAX)
     });
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// One rule for every format's poses: non-finite ones are skipped and
+    /// listed, finite non-rigid ones (a scaled rotation) fail naming the image.
+    #[test]
+    fn poses_are_screened() {
+        let frame = |image: &str, pose: [[f64; 4]; 4]| FrameEntry {
+            image: image.into(),
+            depth: None,
+            depth_scale: 1.0,
+            depth_invalid: None,
+            depth_k: None,
+            depth_from_disparity: None,
+            depth_range: None,
+            k: [1.0, 1.0, 0.0, 0.0],
+            pose,
+        };
+        let eye = [
+            [1.0, 0.0, 0.0, 0.0],
+            [0.0, 1.0, 0.0, 0.0],
+            [0.0, 0.0, 1.0, 0.0],
+            [0.0, 0.0, 0.0, 1.0],
+        ];
+        let mut nan = eye;
+        nan[0][3] = f64::NAN;
+        let mut loaded = Loaded {
+            frames: vec![frame("a.png", eye), frame("b.png", nan)],
+            ..Loaded::default()
+        };
+        screen_poses(&mut loaded).unwrap();
+        assert_eq!(loaded.frames.len(), 1);
+        assert_eq!(loaded.skipped[0].frame, "b.png");
+        let mut scaled = eye;
+        scaled[0][0] = 1.5;
+        let mut loaded = Loaded {
+            frames: vec![frame("c.png", scaled)],
+            ..Loaded::default()
+        };
+        let err = format!("{:#}", screen_poses(&mut loaded).unwrap_err());
+        assert!(err.contains("c.png") && err.contains("not rigid"), "{err}");
+    }
+
+    /// `fx fy cx cy` files: read when valid, refused when fx or fy is not
+    /// finite and positive, the default (with a note) when absent.
+    #[test]
+    fn intrinsics_files_are_checked() {
+        let dir = tempfile::tempdir().unwrap();
+        let d = dir.path();
+        let default = [1.0, 2.0, 3.0, 4.0];
+        assert_eq!(
+            intrinsics_file(d, "intrinsics.txt", default).unwrap(),
+            default
+        );
+        std::fs::write(d.join("intrinsics.txt"), "500 501 320 240").unwrap();
+        assert_eq!(
+            intrinsics_file(d, "intrinsics.txt", default).unwrap(),
+            [500.0, 501.0, 320.0, 240.0]
+        );
+        for bad in [
+            "0 500 320 240",
+            "500 nan 320 240",
+            "500 500 inf 240",
+            "500 500 320",
+        ] {
+            std::fs::write(d.join("intrinsics.txt"), bad).unwrap();
+            assert!(
+                intrinsics_file(d, "intrinsics.txt", default).is_err(),
+                "{bad}"
+            );
+        }
+    }
 }
