@@ -143,6 +143,16 @@ pub fn spinner(what: &str) -> ProgressBar {
     progress
 }
 
+/// Prints a line above `progress`, or on stderr when the bar is hidden (output
+/// not a terminal), where indicatif would drop it.
+pub fn say(progress: &ProgressBar, line: impl AsRef<str>) {
+    if progress.is_hidden() {
+        eprintln!("{}", line.as_ref());
+    } else {
+        progress.println(line.as_ref());
+    }
+}
+
 pub fn bar(len: u64, what: &str) -> ProgressBar {
     let progress = ProgressBar::new(len);
     progress.set_style(

@@ -630,10 +630,13 @@ impl<'a> Session<'a> {
             if !loss.is_finite() {
                 self.optimiser.t += 1;
             }
-            self.progress.println(format!(
-                "step {}: non-finite loss or gradient, update skipped",
-                step + 1
-            ));
+            super::say(
+                &self.progress,
+                format!(
+                    "step {}: non-finite loss or gradient, update skipped",
+                    step + 1
+                ),
+            );
         }
         self.progress.inc(1);
         if (step + 1).is_multiple_of(self.val_every) || step + 1 == self.args.steps {
@@ -734,12 +737,15 @@ impl<'a> Session<'a> {
         // Weights and optimiser state change together (one commit point).
         checkpoint::write(out, &self.weights, &self.optimiser, &self.identity)?;
         draw_curve(out)?;
-        self.progress.println(format!(
-            "step {done}: val AbsRel {:.4} d<1.25 {:.1}% (per iteration {})",
-            metrics.abs_rel,
-            100.0 * metrics.delta1,
-            per_iteration.join(" ")
-        ));
+        super::say(
+            &self.progress,
+            format!(
+                "step {done}: val AbsRel {:.4} d<1.25 {:.1}% (per iteration {})",
+                metrics.abs_rel,
+                100.0 * metrics.delta1,
+                per_iteration.join(" ")
+            ),
+        );
         Ok(())
     }
 

@@ -178,7 +178,7 @@ fn warn_unusable(
         })
         .collect();
     if !bad.is_empty() {
-        progress.println(format!(
+        super::say(progress, format!(
             "warning: frame {index}: no usable source (baseline {}..{} m, rotation <= {} deg) for {}; the estimate may be poor",
             policy.min_source_baseline,
             policy.max_source_baseline,
