@@ -17,6 +17,7 @@ Writes into OUT_DIR:
   zero-depth/       every depth value 0
   jump/             frame 2 and later 100 m away (a video whose camera jumps)
   still/            every pose the same (zero baselines)
+  far/              every pose moved 1,000 km from the origin
   nan-vertex.ply, face0.ply, cut.ply, far.ply, mesh.ply
                     meshes: a NaN vertex, a face of 0 indices, a truncated
                     file, a cloud 1 km away, and a clean one
@@ -178,6 +179,7 @@ def main():
         "zero-depth": lambda i, f: f.update(depth=[0.0] * len(f["depth"])),
         "jump": jump,
         "still": lambda i, f: set_pose(f, frames[0][4]),
+        "far": lambda i, f: set_pose(f, [[v + (1e6 if c == 3 and r < 3 else 0.0) for c, v in enumerate(row)] for r, row in enumerate(f["pose"])]),
     }
     for name, change in cases.items():
         write_seven_scenes(os.path.join(out, name), frames, k, change)

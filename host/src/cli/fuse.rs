@@ -58,6 +58,11 @@ pub struct FuseArgs {
     memory_limit: f64,
 }
 
+/// A camera farther than this from the origin (metres, any axis) gets a warning:
+/// f32 mesh coordinates there are spaced about 1 mm apart, a twentieth of the
+/// default voxel.
+const FAR_FROM_ORIGIN: f64 = 1e4;
+
 pub fn run(args: &FuseArgs) -> Result<()> {
     ensure!(
         args.memory_limit.is_finite() && args.memory_limit > 0.0,
@@ -91,10 +96,22 @@ pub fn run(args: &FuseArgs) -> Result<()> {
     let indices: Vec<usize> = (first..=last).step_by(args.every).collect();
     let progress = bar(indices.len() as u64, "fuse");
     let mut fused = 0;
+    let mut warned_far = false;
     for &index in &indices {
         let mut view = load_view(&manifest, &dir, index)?;
         if let Some((w, h)) = size {
             view = view.fit(w, h);
+        }
+        let centre = (0..3).map(|i| view.pose[i][3].abs()).fold(0.0, f64::max);
+        if centre > FAR_FROM_ORIGIN && !warned_far {
+            warned_far = true;
+            super::say(
+                &progress,
+                format!(
+                    "warning: frame {index}'s camera is {centre:.0} m from the origin: the mesh's f32 coordinates keep only about {:.3} m there; move the poses near the origin for a finer mesh",
+                    centre * f32::EPSILON as f64
+                ),
+            );
         }
         if let Some(depth) = &view.depth {
             let colour = to_rgb8(&view.rgb);
