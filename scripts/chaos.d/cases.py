@@ -10,6 +10,7 @@ Writes into OUT_DIR:
   no-pose/          frame 1's pose file missing
   nan-pose/         frame 1's pose with a NaN
   scaled-pose/      frame 1's rotation scaled by 1.5
+  loop-pose/        frame 1's pose file a symbolic link to itself
   skew-k/           a camera-intrinsics.txt with a skew term
   wrong-size/       frame 1's colour image 8 pixels narrower
   depth8/           frame 1's depth as 8-bit grey
@@ -183,6 +184,10 @@ def main():
     }
     for name, change in cases.items():
         write_seven_scenes(os.path.join(out, name), frames, k, change)
+    shutil.copytree(os.path.join(out, "clean"), os.path.join(out, "loop-pose"))
+    loop = os.path.join(out, "loop-pose", "frame-000001.pose.txt")
+    os.remove(loop)
+    os.symlink(loop, loop)
     shutil.copytree(os.path.join(out, "clean"), os.path.join(out, "skew-k"))
     with open(os.path.join(out, "skew-k", "camera-intrinsics.txt"), "w") as f:
         f.write("%r 3.0 %r\n0 %r %r\n0 0 1\n" % (k[0], k[2], k[1], k[3]))
