@@ -461,35 +461,6 @@ pub fn kill_point(name: &str) {
     }
 }
 
-/// [`clean_orphans`] for the folders of [`StagedDir`].
-fn clean_orphan_folders(dir: &Path, name: &str) -> Result<()> {
-    let Ok(entries) = fs::read_dir(dir) else {
-        return Ok(());
-    };
-    let target = dir.join(name);
-    for entry in entries.flatten() {
-        let file = entry.file_name().to_string_lossy().into_owned();
-        let Some(rest) = file.strip_prefix(&format!(".{name}.")) else {
-            continue;
-        };
-        let (kind, pid) = rest.split_at(rest.len().min(3));
-        let Ok(pid) = pid.parse::<u32>() else {
-            continue;
-        };
-        let path = entry.path();
-        if !matches!(kind, "tmp" | "old") || !path.is_dir() || !writer_gone(pid, &path) {
-            continue;
-        }
-        if kind == "old" && !target.exists() {
-            fs::rename(&path, &target)
-        } else {
-            fs::remove_dir_all(&path)
-        }
-        .with_context(|| format!("cannot clean up {}", path.display()))?;
-    }
-    Ok(())
-}
-
 /// The folder (`.` for a bare name) and file name of a target path.
 fn split_target(path: &Path) -> (PathBuf, String) {
     let dir = path
@@ -507,6 +478,17 @@ fn split_target(path: &Path) -> (PathBuf, String) {
 /// puts back a `.NAME.oldPID` whose target is missing (a writer killed between
 /// its renames); other set-aside files of dead writers are removed.
 fn clean_orphans(dir: &Path, name: &str) -> Result<()> {
+    clean_leftovers(dir, name, false)
+}
+
+/// [`clean_orphans`] for the staging and set-aside folders of [`StagedDir`].
+fn clean_orphan_folders(dir: &Path, name: &str) -> Result<()> {
+    clean_leftovers(dir, name, true)
+}
+
+/// The leftovers of dead writers of `name` in `dir`: files, or with `folders`
+/// folders (see [`clean_orphans`]).
+fn clean_leftovers(dir: &Path, name: &str, folders: bool) -> Result<()> {
     let Ok(entries) = fs::read_dir(dir) else {
         return Ok(());
     };
@@ -520,12 +502,14 @@ fn clean_orphans(dir: &Path, name: &str) -> Result<()> {
         let Ok(pid) = pid.parse::<u32>() else {
             continue;
         };
-        if !matches!(kind, "tmp" | "old") || !writer_gone(pid, &entry.path()) {
+        let path = entry.path();
+        if !matches!(kind, "tmp" | "old") || path.is_dir() != folders || !writer_gone(pid, &path) {
             continue;
         }
-        let path = entry.path();
         if kind == "old" && !target.exists() {
             fs::rename(&path, &target)
+        } else if folders {
+            fs::remove_dir_all(&path)
         } else {
             fs::remove_file(&path)
         }

@@ -73,23 +73,47 @@ fn candle_values(t: &candle_core::Tensor) -> Vec<f32> {
     t.flatten_all().unwrap().to_vec1::<f32>().unwrap()
 }
 
-#[test]
-fn forward_matches_the_candle_reference_stage_by_stage() {
+/// The candle reference's and the torch backend's forward passes of `w` on the
+/// test example.
+fn both_forwards(
+    w: &Weights,
+) -> (
+    corrdepth_host::reference::Output,
+    corrdepth_host::torch::net::TorchOutput,
+) {
     tch::set_num_threads(1);
-    let w = shipped();
     let ex = example();
     let input = Input {
         images: ex.images.iter().map(Vec::as_slice).collect(),
         k: ex.k.clone(),
         poses: ex.poses.clone(),
     };
-    let c = Reference::new(&w)
+    let c = Reference::new(w)
         .forward(&input, &Inject::default())
         .unwrap();
-    let t = TorchNet::from_weights(&w, Device::Cpu, Precision::F32, false)
+    let t = TorchNet::from_weights(w, Device::Cpu, Precision::F32, false)
         .unwrap()
         .forward(&input)
         .unwrap();
+    (c, t)
+}
+
+/// Prints every (stage, relative difference, bound) and fails on any past its bound.
+fn assert_within(checks: &[(String, f64, f64)]) {
+    let mut failed = Vec::new();
+    for (name, r, b) in checks {
+        println!("{name:<32} rel {r:.2e}  bound {b:.2e}");
+        if r.is_nan() || *r > *b {
+            failed.push(name.clone());
+        }
+    }
+    assert!(failed.is_empty(), "beyond their bounds: {failed:?}");
+}
+
+#[test]
+fn forward_matches_the_candle_reference_stage_by_stage() {
+    let w = shipped();
+    let (c, t) = both_forwards(&w);
     let mut checks: Vec<(String, f64, f64)> = vec![(
         "features".into(),
         rel(&values(&t.features).unwrap(), &candle_values(&c.features)),
@@ -152,14 +176,7 @@ fn forward_matches_the_candle_reference_stage_by_stage() {
         rel(&pick(&t.init_depth), &pick(&c.init_depth)),
         bound(28, 576),
     ));
-    let mut failed = Vec::new();
-    for (name, r, b) in &checks {
-        println!("{name:<32} rel {r:.2e}  bound {b:.2e}");
-        if r.is_nan() || *r > *b {
-            failed.push(name.clone());
-        }
-    }
-    assert!(failed.is_empty(), "beyond their bounds: {failed:?}");
+    assert_within(&checks);
 }
 
 /// Spec `small` with RAFT-small's pretrained encoders and flow stage (bounds in
@@ -167,23 +184,10 @@ fn forward_matches_the_candle_reference_stage_by_stage() {
 #[test]
 #[ignore = "needs ./scripts/pretrained; ./scripts/test runs it"]
 fn small_forward_matches_the_candle_reference() {
-    tch::set_num_threads(1);
     let path =
         Path::new(env!("CARGO_MANIFEST_DIR")).join("../data/pretrained/raft-small.safetensors");
     let w = corrdepth_host::raft::small_weights(&path, 3).expect("./scripts/pretrained first");
-    let ex = example();
-    let input = Input {
-        images: ex.images.iter().map(Vec::as_slice).collect(),
-        k: ex.k.clone(),
-        poses: ex.poses.clone(),
-    };
-    let c = Reference::new(&w)
-        .forward(&input, &Inject::default())
-        .unwrap();
-    let t = TorchNet::from_weights(&w, Device::Cpu, Precision::F32, false)
-        .unwrap()
-        .forward(&input)
-        .unwrap();
+    let (c, t) = both_forwards(&w);
     let mut checks: Vec<(String, f64, f64)> = vec![(
         "features".into(),
         rel(&values(&t.features).unwrap(), &candle_values(&c.features)),
@@ -219,14 +223,7 @@ fn small_forward_matches_the_candle_reference() {
         rel(&values(a).unwrap(), &candle_values(b)),
         bound(124, 2178),
     ));
-    let mut failed = Vec::new();
-    for (name, r, b) in &checks {
-        println!("{name:<32} rel {r:.2e}  bound {b:.2e}");
-        if r.is_nan() || *r > *b {
-            failed.push(name.clone());
-        }
-    }
-    assert!(failed.is_empty(), "beyond their bounds: {failed:?}");
+    assert_within(&checks);
 }
 
 #[test]

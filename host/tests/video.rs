@@ -16,6 +16,24 @@ fn corrdepth(args: &[&str]) -> String {
     String::from_utf8_lossy(&out.stdout).into_owned()
 }
 
+/// Renders synthetic scene `seed` with `sources` source views under `dir`; its folder.
+fn synth(dir: &Path, seed: u64, sources: usize) -> std::path::PathBuf {
+    let scenes = dir.join("scenes");
+    let (seed_text, sources_text) = (seed.to_string(), sources.to_string());
+    corrdepth(&[
+        "synth",
+        "--out",
+        path(&scenes),
+        "--seed",
+        &seed_text,
+        "--sources",
+        &sources_text,
+        "--supersample",
+        "1",
+    ]);
+    scenes.join(format!("scene_{seed:06}"))
+}
+
 fn path(p: &Path) -> &str {
     p.to_str().expect("utf-8 path")
 }
@@ -23,19 +41,7 @@ fn path(p: &Path) -> &str {
 #[test]
 fn video_streams_every_frame_and_matches_the_one_shot_run() {
     let dir = tempfile::tempdir().unwrap();
-    let scenes = dir.path().join("scenes");
-    corrdepth(&[
-        "synth",
-        "--out",
-        path(&scenes),
-        "--seed",
-        "5",
-        "--sources",
-        "4",
-        "--supersample",
-        "1",
-    ]);
-    let scene = scenes.join("scene_000005");
+    let scene = synth(dir.path(), 5, 4);
     let (cached, fresh) = (dir.path().join("cached"), dir.path().join("fresh"));
     // Every frame a keyframe and any source allowed: frames 0 and 1 fill the ring,
     // 2, 3 and 4 are estimated from the two most recent keyframes.
@@ -204,19 +210,7 @@ fn listing(dir: &Path) -> Vec<String> {
 #[test]
 fn a_killed_video_run_leaves_the_previous_output_whole() {
     let dir = tempfile::tempdir().unwrap();
-    let scenes = dir.path().join("scenes");
-    corrdepth(&[
-        "synth",
-        "--out",
-        path(&scenes),
-        "--seed",
-        "6",
-        "--sources",
-        "4",
-        "--supersample",
-        "1",
-    ]);
-    let scene = scenes.join("scene_000006");
+    let scene = synth(dir.path(), 6, 4);
     let out = dir.path().join("video");
     let flags = [
         "--keyframe-baseline",
@@ -288,19 +282,7 @@ fn a_killed_video_run_leaves_the_previous_output_whole() {
 #[test]
 fn fuse_without_a_surface_writes_nothing() {
     let dir = tempfile::tempdir().unwrap();
-    let scenes = dir.path().join("scenes");
-    corrdepth(&[
-        "synth",
-        "--out",
-        path(&scenes),
-        "--seed",
-        "7",
-        "--sources",
-        "2",
-        "--supersample",
-        "1",
-    ]);
-    let scene = scenes.join("scene_000007");
+    let scene = synth(dir.path(), 7, 2);
     let mesh = dir.path().join("mesh.ply");
     let out = Command::new(env!("CARGO_BIN_EXE_corrdepth"))
         .args([
