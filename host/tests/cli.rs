@@ -394,7 +394,18 @@ fn errors_are_one_line_and_leave_no_files() {
     std::fs::rename(&seq, moved.join("seq")).unwrap();
     std::fs::rename(&out, moved.join("out")).unwrap();
     let mesh = tmp.path().join("moved.ply");
-    let (ok, _, err) = corrdepth(&["fuse", "--scene", p(&moved.join("out")), "--out", p(&mesh)]);
+    // (2 mm voxels: the 8x6 frames see a 2 cm patch at 1.5 m.)
+    let (ok, _, err) = corrdepth(&[
+        "fuse",
+        "--scene",
+        p(&moved.join("out")),
+        "--out",
+        p(&mesh),
+        "--voxel",
+        "0.002",
+        "--truncation",
+        "0.008",
+    ]);
     assert!(ok && mesh.exists(), "the moved scene: {err}");
     std::fs::rename(moved.join("seq"), &seq).unwrap();
     std::fs::rename(moved.join("out"), &out).unwrap();

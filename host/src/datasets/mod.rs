@@ -115,6 +115,7 @@ pub fn read_frames(format: Format, dir: &Path) -> Result<Loaded> {
             ..Loaded::default()
         })
     };
+    take_notes(); // none left from an earlier read
     let loaded = match format {
         Format::SevenScenes => seven_scenes::read(&dir),
         Format::Tum => plain(tum::read(&dir)),
@@ -127,6 +128,7 @@ pub fn read_frames(format: Format, dir: &Path) -> Result<Loaded> {
     .with_context(|| format!("reading {} as {format:?}", dir.display()))?;
     let mut loaded = loaded;
     screen_poses(&mut loaded)?;
+    let notes = take_notes();
     if loaded.frames.is_empty() {
         bail!(
             "no frames found in {} ({format:?} layout){}",
@@ -134,7 +136,30 @@ pub fn read_frames(format: Format, dir: &Path) -> Result<Loaded> {
             skipped_summary(&loaded.skipped)
         );
     }
+    for line in notes {
+        eprintln!("{line}");
+    }
     Ok(loaded)
+}
+
+/// Notes a loader makes while reading (which defaults it used), printed by
+/// [`read_frames`] once the read succeeds, so that a failing command's stderr is
+/// its one error line.
+static NOTES: std::sync::Mutex<Vec<String>> = std::sync::Mutex::new(Vec::new());
+
+/// Queues a note for [`read_frames`] to print.
+pub(crate) fn note(line: String) {
+    if let Ok(mut notes) = NOTES.lock() {
+        notes.push(line);
+    }
+}
+
+/// Takes the queued notes.
+fn take_notes() -> Vec<String> {
+    NOTES
+        .lock()
+        .map(|mut n| std::mem::take(&mut *n))
+        .unwrap_or_default()
 }
 
 /// Every format's poses by one rule: a frame whose pose has a non-finite entry
@@ -349,10 +374,10 @@ pub(crate) fn intrinsics_file(dir: &Path, name: &str, default: [f64; 4]) -> Resu
             _ => bail!("{name} must hold `fx fy cx cy`"),
         },
         Err(_) => {
-            eprintln!(
+            note(format!(
                 "note: no {name} in {}: using the data set's published intrinsics fx fy cx cy = {default:?}",
                 dir.display()
-            );
+            ));
             Ok(default)
         }
     }

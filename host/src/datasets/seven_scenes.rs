@@ -74,11 +74,11 @@ pub fn looks_like(dir: &Path) -> bool {
 fn intrinsics(dir: &Path) -> Result<[f64; 4]> {
     let path = dir.join("camera-intrinsics.txt");
     let Ok(text) = std::fs::read_to_string(&path) else {
-        eprintln!(
+        super::note(format!(
             "note: no camera-intrinsics.txt in {}: using the published 7-Scenes intrinsics fx fy cx cy = {:?}",
             dir.display(),
             DEFAULT_K
-        );
+        ));
         return Ok(DEFAULT_K);
     };
     let v = numbers(&text).context("in camera-intrinsics.txt")?;
