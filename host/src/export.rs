@@ -191,7 +191,6 @@ fn ohwi(w: &Weights, l: &Layer) -> Result<(Vec<f32>, Vec<f32>)> {
 
 /// Exports float weights as an f32 or f16 core file.
 pub fn export_float(w: &Weights, p: Precision) -> Result<Vec<u8>> {
-    ensure_core_runs(&w.spec)?;
     let mut f = FileWriter::default();
     for l in layers(&w.spec).iter() {
         let (wt, b) = ohwi(w, l)?;
@@ -293,11 +292,11 @@ fn input_parts(s: &Spec, l: &Layer, sc: &dyn Fn(&str) -> Result<f32>) -> Result<
         .collect()
 }
 
-/// Refuses specs the core engine cannot run (so no file is written that
+/// Refuses specs the core engine cannot run in q8 (so no file is written that
 /// `Engine::new` would reject).
 fn ensure_core_runs(spec: &corrdepth_core::spec::Spec) -> Result<()> {
     if spec.arch != corrdepth_core::spec::Arch::Plain {
-        bail!("spec `small` (RAFT-small's encoders and flow stage) has no core export yet: the core engine has no instance normalisation or bottleneck encoder; run it with --backend reference");
+        bail!("spec `small` has no q8 export yet (its instance normalisation is not calibrated): export it as f32 or f16");
     }
     Ok(())
 }

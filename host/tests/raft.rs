@@ -21,7 +21,7 @@
 //! and 192x136 (24x17 to 3x2: odd levels, floored).
 
 use corrdepth_host::raft::{Raft, Variant};
-use corrdepth_host::synth::{generate, SynthConfig};
+use corrdepth_host::synth::{generate, Scene, SynthConfig};
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
@@ -192,7 +192,8 @@ fn small_flow_stage_is_raft_small() {
     let out = Reference::new(&weights)
         .forward(&input, &Inject::default())
         .unwrap();
-    for view in 0..2 {
+    let core_flows = core_f32_flows(&weights, &scene);
+    for (view, core_flow) in core_flows.iter().enumerate() {
         let ours = out.flows[view]
             .last()
             .unwrap()
@@ -213,5 +214,39 @@ fn small_flow_stage_is_raft_small() {
             mean <= 1e-4 && max <= 1e-3,
             "view {view}: {mean:.2e} / {max:.2e} px"
         );
+        let (mean, max) = mean_epe(core_flow, &theirs);
+        eprintln!("small view {view}: |core f32 - RAFT| {mean:.2e} (max {max:.2e})");
+        assert!(
+            mean <= 1e-4 && max <= 1e-3,
+            "core f32, view {view}: {mean:.2e} / {max:.2e} px"
+        );
     }
+}
+
+/// The core f32 engine's last 1/8 flow of each source view on `scene`'s first
+/// three frames, planar (all x, then all y) like [`Raft::low_flow`].
+fn core_f32_flows(weights: &corrdepth_host::weights::Weights, scene: &Scene) -> Vec<Vec<f32>> {
+    use corrdepth_host::corenet::{Collect, CoreInput, CoreNet};
+    let file =
+        corrdepth_host::export::export_float(weights, corrdepth_core::weights::Precision::F32)
+            .unwrap();
+    let frames = &scene.frames[..3];
+    let input = CoreInput {
+        images: frames.iter().map(|f| f.rgb.as_slice()).collect(),
+        k: frames.iter().map(|f| f.k).collect(),
+        poses: frames.iter().map(|f| f.pose).collect(),
+    };
+    let mut taps = Collect {
+        only: vec!["flow"],
+        ..Collect::default()
+    };
+    CoreNet::new(&file).unwrap().run(&input, &mut taps).unwrap();
+    let last = weights.spec.flow_iters - 1;
+    (0..2u8)
+        .map(|view| {
+            let hwc = &taps.map[&("flow".to_string(), view, last)].v;
+            let x = hwc.iter().step_by(2);
+            x.chain(hwc.iter().skip(1).step_by(2)).copied().collect()
+        })
+        .collect()
 }

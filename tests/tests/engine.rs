@@ -84,6 +84,93 @@ fn core_f32_matches_the_reference() {
     }
 }
 
+/// Mean and largest |a - b| over paired values.
+fn mean_max_abs(a: &[f32], b: &[f32]) -> (f64, f64) {
+    assert_eq!(a.len(), b.len());
+    let d: Vec<f64> = a.iter().zip(b).map(|(x, y)| (x - y).abs() as f64).collect();
+    (
+        d.iter().sum::<f64>() / d.len() as f64,
+        d.iter().copied().fold(0.0, f64::max),
+    )
+}
+
+/// Spec `small` (bottleneck encoders interpreted from the layer table, instance
+/// normalisation, RAFT's level rule, RAFT-small's flow step) in the core f32 and
+/// f16 engines against the candle reference, on seeded weights (the equivalence
+/// holds for any weights; RAFT's own against host/tests/raft.rs). Bounds: f32
+/// accumulated in other orders, about 1e-6 relative per layer over some 50
+/// layers and 8 flow steps, gives 1e-4 px mean and 1e-3 px largest flow
+/// difference (host/tests/raft.rs holds the reference to RAFT by the same bound),
+/// and 1e-3 relative in the final depth, as for `tiny`. f16 rounds every
+/// activation to 2^-11 relative: the final-depth AbsRel bound of `tiny`'s f16,
+/// 0.005.
+#[test]
+fn core_runs_small_like_the_reference() {
+    use corrdepth_core::spec::Spec;
+    let w = Weights::init(&Spec::SMALL, 3).unwrap();
+    let f32_file = export_float(&w, Precision::F32).unwrap();
+    let f16_file = export_float(&w, Precision::F16).unwrap();
+    let (imgs, k, poses) = tuple(0);
+    let fimgs: Vec<Vec<f32>> = imgs
+        .iter()
+        .map(|v| v.iter().map(|&u| u as f32 / 255.0).collect())
+        .collect();
+    let rin = Input {
+        images: fimgs.iter().map(|v| v.as_slice()).collect(),
+        k: k.clone(),
+        poses: poses.clone(),
+    };
+    let out = Reference::new(&w)
+        .forward(&rin, &Inject::default())
+        .unwrap();
+    let reference_depth = out.depth().unwrap();
+    let cin = CoreInput {
+        images: imgs.iter().map(|v| v.as_slice()).collect(),
+        k,
+        poses,
+    };
+    for kernel in [Kernel::Scalar, Kernel::Simd] {
+        let mut net = CoreNet::new(&f32_file).unwrap();
+        net.set_kernel(kernel);
+        let mut taps = Collect::default();
+        let (depth, _) = net.run(&cin, &mut taps).unwrap();
+        for view in 0..2u8 {
+            let last = Spec::SMALL.flow_iters - 1;
+            let ours = &taps.map[&("flow".to_string(), view, last)].v;
+            // The reference's [1, 2, h, w] as the core's HWC (x, y per pixel).
+            let theirs = out.flows[view as usize]
+                .last()
+                .unwrap()
+                .get(0)
+                .unwrap()
+                .permute((1, 2, 0))
+                .unwrap()
+                .flatten_all()
+                .unwrap()
+                .to_vec1::<f32>()
+                .unwrap();
+            let (mean, max) = mean_max_abs(ours, &theirs);
+            let magnitude = mean_max_abs(&theirs, &vec![0.0; theirs.len()]).0;
+            eprintln!("{kernel:?} view {view}: flow {magnitude:.3} px, |core - reference| {mean:.2e} (max {max:.2e})");
+            assert!(magnitude > 0.01, "a flow of zero tests nothing");
+            assert!(
+                mean <= 1e-4 && max <= 1e-3,
+                "view {view}: {mean:.2e} / {max:.2e} px"
+            );
+        }
+        let mr = max_rel(&depth, &reference_depth);
+        eprintln!("{kernel:?}: final depth max rel {mr:.2e}");
+        assert!(mr <= 1e-3, "final depth max relative difference {mr}");
+    }
+    let (depth, _) = CoreNet::new(&f16_file)
+        .unwrap()
+        .run(&cin, &mut NoTaps)
+        .unwrap();
+    let (ar, _) = abs_rel(&depth, &reference_depth);
+    eprintln!("f16: AbsRel {ar:.5} against the f32 reference");
+    assert!(ar <= 0.005, "f16 AbsRel {ar}");
+}
+
 fn abs_rel(a: &[f32], b: &[f32]) -> (f64, f64) {
     let mut s = 0.0;
     let mut good = 0usize;

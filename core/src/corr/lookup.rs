@@ -13,7 +13,6 @@
 
 use super::{CorrElem, CorrPyramid, CHANNELS, LEVELS, RADIUS, WINDOW, WINDOW_LEN};
 use crate::error::{check_len, Error};
-use crate::geometry::scale_coord;
 use crate::Kernel;
 use wide::f32x8;
 
@@ -168,12 +167,6 @@ pub fn fuse<T: CorrElem>(
     }
 }
 
-/// Level-`l` centre of level-0 position `c`.
-#[inline]
-pub(super) fn level_centre(c: f32, l: usize) -> f32 {
-    scale_coord(c, (1u32 << l) as f32)
-}
-
 /// True when the window around `c` (level size `n`) may touch the level: finite
 /// and within `[-R - 1, n + R]`, which also keeps the integer casts in range.
 #[inline]
@@ -193,7 +186,7 @@ pub fn sample_scalar<T: CorrElem>(
     let s = pyr.shape();
     for l in 0..LEVELS {
         let o = &mut out[l * WINDOW_LEN..(l + 1) * WINDOW_LEN];
-        let (cx, cy) = (level_centre(x, l), level_centre(y, l));
+        let (cx, cy) = (pyr.level_centre(x, l), pyr.level_centre(y, l));
         if !(near(cx, s.level_w(l)) && near(cy, s.level_h(l))) {
             o.fill(0.0);
             continue;
@@ -240,7 +233,7 @@ pub fn sample_patch<T: CorrElem>(
     for l in 0..LEVELS {
         let o = &mut out[l * WINDOW_LEN..(l + 1) * WINDOW_LEN];
         let (wl, hl) = (s.level_w(l), s.level_h(l));
-        let (cx, cy) = (level_centre(x, l), level_centre(y, l));
+        let (cx, cy) = (pyr.level_centre(x, l), pyr.level_centre(y, l));
         if !(near(cx, wl) && near(cy, hl)) {
             o.fill(0.0);
             continue;
@@ -296,7 +289,7 @@ pub fn sample_simd<T: CorrElem>(
     for l in 0..LEVELS {
         let o = &mut out[l * WINDOW_LEN..(l + 1) * WINDOW_LEN];
         let (wl, hl) = (s.level_w(l), s.level_h(l));
-        let (cx, cy) = (level_centre(x, l), level_centre(y, l));
+        let (cx, cy) = (pyr.level_centre(x, l), pyr.level_centre(y, l));
         if !(near(cx, wl) && near(cy, hl)) {
             o.fill(0.0);
             continue;

@@ -25,7 +25,7 @@
 //! int16 (zero padded) and, on Cortex-M with the DSP extension, forms each sample
 //! with two `SMLAD`s on neighbouring pairs.
 
-use super::lookup::{level_centre, near};
+use super::lookup::near;
 use super::{CorrPyramid, CHANNELS, LEVELS, RADIUS, WINDOW, WINDOW_LEN};
 use crate::error::Error;
 use crate::geometry::MAX_SOURCE_VIEWS;
@@ -126,7 +126,7 @@ fn each_window(
     }
     for (l, o) in sums.chunks_exact_mut(WINDOW_LEN).enumerate() {
         let (wl, hl) = (s.level_w(l), s.level_h(l));
-        let (cx, cy) = (level_centre(x, l), level_centre(y, l));
+        let (cx, cy) = (pyr.level_centre(x, l), pyr.level_centre(y, l));
         let Ok(o) = <&mut [i32; WINDOW_LEN]>::try_from(o) else {
             continue;
         };

@@ -14,8 +14,9 @@
 //! - Lookup ([`lookup_fused`]): for reference pixel `p` matched (or reprojected) to
 //!   level-0 source position `c`, level `l` is sampled on the square 7x7 grid
 //!   `c_l + (dx, dy)`, `dx, dy in -3..=3`, where `c_l` is `c` moved to level `l`
-//!   with the project's one scaling rule ([`crate::geometry::scale_coord`] with
-//!   `s = 2^l`) and the offsets are not scaled. Samples are bilinear; positions
+//!   by the pyramid's [`LevelRule`] (by default the project's one scaling rule,
+//!   [`crate::geometry::scale_coord`] with `s = 2^l`; spec `small` uses RAFT's)
+//!   and the offsets are not scaled. Samples are bilinear; positions
 //!   outside the source map read 0. Channel order: level-major, then `dx` major,
 //!   `dy` minor (RAFT's order): `channel = 49 * l + 7 * (dx + 3) + (dy + 3)`.
 //!
@@ -38,6 +39,7 @@ pub use lookup_i8::{accumulate_patch, accumulate_scalar, weights_q14, LookupResc
 
 use crate::arena::{bytes_for, Arena, Element};
 use crate::error::{check_len, Error};
+use crate::spec::LevelRule;
 use half::f16;
 
 /// Pyramid levels.
@@ -296,6 +298,7 @@ pub struct CorrPyramid<'a, T: CorrElem> {
     shape: Shape,
     data: &'a mut [T],
     scales: [f32; LEVELS],
+    rule: LevelRule,
 }
 
 impl<'a, T: CorrElem> CorrPyramid<'a, T> {
@@ -318,6 +321,7 @@ impl<'a, T: CorrElem> CorrPyramid<'a, T> {
             shape,
             data,
             scales: [1.0; LEVELS],
+            rule: LevelRule::PixelCentre,
         })
     }
 
@@ -346,6 +350,24 @@ impl<'a, T: CorrElem> CorrPyramid<'a, T> {
         shape.validate()?;
         let data = arena.alloc::<T>("pyramid storage", Self::storage_len(shape))?;
         Self::new(shape, data)
+    }
+
+    /// The same pyramid addressed by `rule` (default [`LevelRule::PixelCentre`];
+    /// a spec's rule is [`crate::spec::Spec::level_rule`]).
+    pub fn with_rule(mut self, rule: LevelRule) -> Self {
+        self.rule = rule;
+        self
+    }
+
+    /// How lookups move a level-0 position to each level.
+    pub fn rule(&self) -> LevelRule {
+        self.rule
+    }
+
+    /// The level-`l` coordinate of level-0 coordinate `c`, by the pyramid's rule.
+    #[inline]
+    pub fn level_centre(&self, c: f32, l: usize) -> f32 {
+        self.rule.scale(c, (1u32 << l) as f32)
     }
 
     /// The feature-map shape.

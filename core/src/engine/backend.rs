@@ -165,6 +165,10 @@ pub trait Backend {
     /// Residual output `y = relu(x + y)`; `l` is the block's `conv2`.
     fn residual(l: &LayerRef<'_>, x: &[Self::A], y: &mut [Self::A]) -> Result<(), Error>;
 
+    /// Instance normalisation in place of layer `l`'s output `x` (`n` pixels of
+    /// `c` channels, HWC; [`crate::nn::norm`]).
+    fn instance_norm(l: &LayerRef<'_>, n: usize, c: usize, x: &mut [Self::A]) -> Result<(), Error>;
+
     /// An f32 value as an activation (q8: quantized with the scale `q`).
     fn from_f32(q: &QParams, which: Quant, v: f32) -> Self::A;
 
@@ -366,6 +370,10 @@ impl<E: FloatSel> Backend for Float<E> {
         ops::add_relu_float(x, y)
     }
 
+    fn instance_norm(_: &LayerRef<'_>, n: usize, c: usize, x: &mut [E]) -> Result<(), Error> {
+        crate::nn::norm::instance_norm_float(n, c, x)
+    }
+
     fn from_f32(_: &QParams, _: Quant, v: f32) -> E {
         E::from_f32(v)
     }
@@ -548,6 +556,16 @@ impl Backend for Q8 {
 
     fn residual(l: &LayerRef<'_>, x: &[i8], y: &mut [i8]) -> Result<(), Error> {
         ops::add_relu_q8(x, y, l.add[0], l.add[1])
+    }
+
+    /// Not exported yet: the exporter does not calibrate the integer statistics'
+    /// parameters ([`crate::nn::norm::instance_norm_q8`]), so q8 files of an arch
+    /// with instance normalisation are refused ([`super::Engine::new`]).
+    fn instance_norm(l: &LayerRef<'_>, _: usize, _: usize, _: &mut [i8]) -> Result<(), Error> {
+        Err(Error::BadWeights {
+            tensor: l.name,
+            what: "q8 instance normalisation is not exported yet",
+        })
     }
 
     fn from_f32(q: &QParams, which: Quant, v: f32) -> i8 {

@@ -11,12 +11,14 @@
 //!   are the upsampling stages' skip features.
 
 use super::backend::Backend;
-use super::plan::{mul, Act, Buf, Memory, Stack};
+use super::interpreter::{self, SLOTS};
+use super::plan::{mul, Act, Buf, Mark, Memory, Stack};
 use super::taps::{show, At, Taps};
 use super::Engine;
 use crate::error::Error;
 use crate::nn::conv::Part;
-use crate::spec::Spec;
+use crate::spec::{Arch, Spec};
+use crate::weights::Precision;
 
 /// The layer names of one encoder.
 struct Names {
@@ -66,8 +68,11 @@ pub struct EncoderPlan {
     image: Buf<Act>,
     /// Per level: the level's input (the entry conv's output, later the copy of
     /// the block output that feeds the next level), the block's first conv, the
-    /// block output.
+    /// block output (plain encoders).
     levels: [[Buf<Act>; 3]; 3],
+    /// The value slots of an interpreted encoder ([`interpreter`]; bottleneck
+    /// encoders), each as large as the largest value.
+    slots: [Buf<Act>; SLOTS],
 }
 
 /// Pushes the encoders' buffers; their scratch is popped before returning.
@@ -86,6 +91,71 @@ pub const fn plan(s: &Spec, stack: &mut Stack) -> EncoderPlan {
     let features = stack.lo::<Act>(mul(mul(s.views as usize + 1, n), s.feat as usize));
     let outputs = stack.mark();
     let image = stack.hi::<Act>(mul(mul(w, h), 3));
+    let (levels, slots) = match s.arch {
+        Arch::Plain => (plain_levels(s, stack, outputs), [Buf::EMPTY; SLOTS]),
+        Arch::RaftSmall => {
+            let mut slots = [Buf::EMPTY; SLOTS];
+            let mut i = 0;
+            while i < SLOTS {
+                slots[i] = stack.lo::<Act>(slot_elems(s));
+                i += 1;
+            }
+            ([[Buf::EMPTY; 3]; 3], slots)
+        }
+    };
+    stack.release(outputs);
+    EncoderPlan {
+        skip_half,
+        skip_quarter,
+        context,
+        flow_context,
+        features,
+        image,
+        levels,
+        slots,
+    }
+}
+
+/// Elements of an interpreted encoder's slot: its largest value (1/2 with
+/// `enc[0]` channels, 1/4 with `enc[1]`, 1/8 with the widest of the level-3
+/// features, the output and the context convolutions).
+const fn slot_elems(s: &Spec) -> usize {
+    let (w, h) = (s.width as usize, s.height as usize);
+    let n = s.low_w() * s.low_h();
+    let widest = max(
+        max(s.enc[2] as usize, s.feat as usize),
+        max(
+            s.flow_hidden as usize + s.flow_context as usize,
+            s.hidden as usize + s.context as usize,
+        ),
+    );
+    max(
+        max(
+            mul((w / 2) * (h / 2), s.enc[0] as usize),
+            mul((w / 4) * (h / 4), s.enc[1] as usize),
+        ),
+        mul(n, widest),
+    )
+}
+
+const fn max(a: usize, b: usize) -> usize {
+    if a > b {
+        a
+    } else {
+        b
+    }
+}
+
+/// The plain encoder's level buffers (the image is on the high stack above
+/// `outputs`).
+const fn plain_levels(s: &Spec, stack: &mut Stack, outputs: Mark) -> [[Buf<Act>; 3]; 3] {
+    let (w, h) = (s.width as usize, s.height as usize);
+    let n = s.low_w() * s.low_h();
+    let sizes = [
+        mul((w / 2) * (h / 2), s.enc[0] as usize),
+        mul((w / 4) * (h / 4), s.enc[1] as usize),
+        mul(n, s.enc[2] as usize),
+    ];
     let mut levels = [[Buf::EMPTY; 3]; 3];
     // Level 2's input before level 1's scratch; level 3's input before level 2's rest.
     levels[1][0] = stack.lo::<Act>(sizes[1]);
@@ -100,16 +170,7 @@ pub const fn plan(s: &Spec, stack: &mut Stack) -> EncoderPlan {
     levels[1][2] = stack.lo::<Act>(sizes[1]);
     levels[2][1] = stack.lo::<Act>(sizes[2]);
     levels[2][2] = stack.lo::<Act>(sizes[2]);
-    stack.release(outputs);
-    EncoderPlan {
-        skip_half,
-        skip_quarter,
-        context,
-        flow_context,
-        features,
-        image,
-        levels,
-    }
+    levels
 }
 
 /// Where a run's source-view features come from.
@@ -145,12 +206,12 @@ pub fn run<B: Backend>(
     sources: Sources<'_>,
     taps: &mut dyn Taps,
 ) -> Result<(), Error> {
-    encode::<B>(engine, mem, reference, &CONTEXT, 0, taps)?;
-    encode::<B>(engine, mem, reference, &FEATURES, 0, taps)?;
+    encode_with::<B>(engine, mem, reference, &CONTEXT, 0, taps)?;
+    encode_with::<B>(engine, mem, reference, &FEATURES, 0, taps)?;
     match sources {
         Sources::Images(images) => {
             for (index, image) in images.iter().enumerate() {
-                encode::<B>(engine, mem, image, &FEATURES, index + 1, taps)?;
+                encode_with::<B>(engine, mem, image, &FEATURES, index + 1, taps)?;
             }
             Ok(())
         }
@@ -168,7 +229,7 @@ pub fn features_into<B: Backend>(
     slot: &mut [u8],
     taps: &mut dyn Taps,
 ) -> Result<(), Error> {
-    encode::<B>(engine, mem, image, &FEATURES, 0, taps)?;
+    encode_with::<B>(engine, mem, image, &FEATURES, 0, taps)?;
     let per_image = image_feature_bytes(&engine.spec, B::P);
     let all = mem.take::<B, _>(engine.plan.encoder.features.as_bytes(B::P))?;
     let to = slot.get_mut(..per_image).ok_or(RING_SLOT)?;
@@ -222,7 +283,82 @@ fn copy_ring<B: Backend>(
     Ok(())
 }
 
-/// One encoder over image `index` (its RGB8 bytes are `image`).
+/// One encoder over image `index` (its RGB8 bytes are `image`): the plain
+/// encoder's hand-written stage, or the layer table interpreted.
+fn encode_with<B: Backend>(
+    engine: &Engine<'_>,
+    mem: &mut Memory<'_>,
+    image: &[u8],
+    names: &Names,
+    index: usize,
+    taps: &mut dyn Taps,
+) -> Result<(), Error> {
+    match engine.spec.arch {
+        Arch::Plain => encode::<B>(engine, mem, image, names, index, taps),
+        // q8 is refused at load (`Engine::new`); the constant test keeps the
+        // interpreter out of q8-only builds (the firmware).
+        Arch::RaftSmall if B::P == Precision::Q8 => Err(Error::BadWeights {
+            tensor: "",
+            what: "arch raft-small runs in f32 and f16 only",
+        }),
+        Arch::RaftSmall => interpret::<B>(engine, mem, image, names, index, taps),
+    }
+}
+
+/// [`interpreter::run`] of `fnet` (into image `index`'s features) or `cnet` (into
+/// the skips, the flow stage's state and, by `depth.ctx`, the depth stage's).
+#[inline(never)]
+fn interpret<B: Backend>(
+    engine: &Engine<'_>,
+    mem: &mut Memory<'_>,
+    image: &[u8],
+    names: &Names,
+    index: usize,
+    taps: &mut dyn Taps,
+) -> Result<(), Error> {
+    let plan = &engine.plan.encoder;
+    let s = engine.spec;
+    let bufs = (
+        plan.skip_half,
+        plan.skip_quarter,
+        plan.context,
+        plan.flow_context,
+    );
+    let (pixels, slots, col, features, (skip_half, skip_quarter, context, flow_context)) = mem
+        .take::<B, _>((
+            plan.image,
+            plan.slots,
+            engine.plan.scratch,
+            plan.features,
+            bufs,
+        ))?;
+    for (o, &u) in pixels.iter_mut().zip(image) {
+        *o = B::pixel(u);
+    }
+    let mut slots = slots;
+    let at = At::view(index);
+    if core::ptr::eq(names, &CONTEXT) {
+        let [half, quarter, _, out] = s.context_taps();
+        let outputs = &mut [
+            (half, skip_half),
+            (quarter, skip_quarter),
+            (out, flow_context),
+            ("depth.ctx", context),
+        ];
+        interpreter::run::<B>(engine, "cnet", pixels, &mut slots, col, outputs, (at, taps))
+    } else {
+        let per_image = features.len() / (s.views as usize + 1);
+        let one = features
+            .get_mut(index * per_image..(index + 1) * per_image)
+            .ok_or(Error::BadParameter {
+                what: "image index past the spec's views (internal error)",
+            })?;
+        let outputs = &mut [(s.feature_output(), one)];
+        interpreter::run::<B>(engine, "fnet", pixels, &mut slots, col, outputs, (at, taps))
+    }
+}
+
+/// One plain encoder over image `index` (its RGB8 bytes are `image`).
 #[inline(never)]
 fn encode<B: Backend>(
     engine: &Engine<'_>,

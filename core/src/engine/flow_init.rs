@@ -1,5 +1,5 @@
 //! Flow initialisation (the paper's first stage): per source view, the flow
-//! update block ([`super::update::FLOW`]) iterates the 1/8 flow from zero over
+//! update block ([`super::update::flow_block`]) iterates the 1/8 flow from zero over
 //! that view's pyramid; the matches (pixel + flow) of all views are then
 //! triangulated in closed form into the initial depth ([`crate::geometry`]).
 
@@ -7,7 +7,7 @@ use super::backend::{Backend, Quant};
 use super::plan::{mul, Buf, Corr, Memory, Stack};
 use super::pyramid::{corr_shape, Scales};
 use super::taps::{show, At, TapData, Taps};
-use super::update::{self, BlockPlan, Lookup, Visit, Widths, FLOW};
+use super::update::{self, flow_block, BlockPlan, Lookup, Visit, Widths};
 use super::Engine;
 use crate::corr::{CorrPyramid, Probe, Shape, CHANNELS};
 use crate::error::Error;
@@ -71,7 +71,8 @@ impl<B: Backend> Lookup<B> for ViewAtFlow {
         flow: &[f32],
         visit: &mut Visit<'_, B::A>,
     ) -> Result<(), Error> {
-        let pyramid = CorrPyramid::from_parts(self.shape, storage, self.scales)?;
+        let pyramid = CorrPyramid::from_parts(self.shape, storage, self.scales)?
+            .with_rule(engine.spec.level_rule());
         let mut values = [B::A::default(); CHANNELS];
         let w = self.shape.w;
         for (pixel, f) in flow.chunks_exact(2).enumerate() {
@@ -101,9 +102,10 @@ pub fn run<B: Backend>(
     let plan = &engine.plan.flow;
     let s = &engine.spec;
     let w = s.low_w();
+    let block_layers = flow_block(s);
     for view in 0..s.views as usize {
         let context = engine.plan.encoder.flow_context;
-        update::init::<B>(engine, &FLOW, &plan.block.state, context, mem)?;
+        update::init::<B>(engine, block_layers, &plan.block.state, context, mem)?;
         mem.take::<B, _>(plan.flow)?.fill(0.0);
         let lookup = ViewAtFlow {
             pyramid: engine.plan.pyramid.pyramids[view],
@@ -113,7 +115,8 @@ pub fn run<B: Backend>(
         for iter in 0..s.flow_iters as usize {
             let at = At { view, iter };
             let (block, flow) = (&plan.block, plan.flow);
-            update::step::<B, _>(engine, &FLOW, block, &lookup, flow, mem, (at, &mut *taps))?;
+            let layers = block_layers;
+            update::step::<B, _>(engine, layers, block, &lookup, flow, mem, (at, &mut *taps))?;
         }
         let (flow, matches) = mem.take::<B, _>((plan.flow, plan.matches[view]))?;
         for (pixel, (m, f)) in matches

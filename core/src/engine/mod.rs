@@ -53,6 +53,7 @@
 pub mod backend;
 pub mod encoder;
 pub mod flow_init;
+pub mod interpreter;
 pub mod layer;
 pub mod plan;
 pub mod pyramid;
@@ -177,10 +178,10 @@ impl<'w> Engine<'w> {
         let file = WeightsFile::parse(bytes)?;
         let spec = file.spec();
         let precision = file.precision();
-        if spec.arch != spec::Arch::Plain {
+        if spec.arch != spec::Arch::Plain && precision == Precision::Q8 {
             return Err(Error::BadWeights {
                 tensor: "",
-                what: "arch raft-small (spec `small`) runs on the host only: the engine has no instance normalisation or bottleneck encoder yet",
+                what: "arch raft-small (spec `small`) runs in f32 and f16: q8 instance normalisation is not exported yet",
             });
         }
         let mut loaded = Ok(());

@@ -93,7 +93,8 @@ impl<B: Backend> Lookup<B> for ViewsAtDepth {
         let mut pyramids: heapless::Vec<CorrPyramid<'_, B::C>, MAX_SOURCE_VIEWS> =
             heapless::Vec::new();
         for (data, scales) in storage.into_iter().zip(self.scales).take(self.views) {
-            let pyramid = CorrPyramid::from_parts(self.shape, data, scales)?;
+            let pyramid = CorrPyramid::from_parts(self.shape, data, scales)?
+                .with_rule(engine.spec.level_rule());
             pyramids.push(pyramid).map_err(|_| capacity)?;
         }
         let mut values = [B::A::default(); CHANNELS];

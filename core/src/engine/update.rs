@@ -22,7 +22,7 @@ use super::Engine;
 use crate::corr::CHANNELS;
 use crate::error::Error;
 use crate::nn::conv::Part;
-use crate::spec::{GruKind, Spec};
+use crate::spec::{self, Arch, GruKind, Spec};
 
 /// The layers and conventions of one update block.
 pub struct Block {
@@ -44,8 +44,11 @@ pub struct Block {
     hidden_source: usize,
     /// Tap name of each pixel's lookup values.
     lookup_tap: &'static str,
-    /// Tap name of the state after each step.
+    /// Tap name of the state after each step, and the state's value name in the
+    /// layer table's wiring.
     state_tap: &'static str,
+    /// The context's value name in the wiring.
+    context: &'static str,
 }
 
 /// The flow initialisation's block (state: flow in 1/8 pixels, x then y).
@@ -63,7 +66,23 @@ pub const FLOW: Block = Block {
     hidden_source: 1,
     lookup_tap: "flow.corr",
     state_tap: "flow",
+    context: "flow.context",
 };
+
+/// The flow block of [`Arch::RaftSmall`]: RAFT-small's motion encoder, whose
+/// flow branch has a second convolution (`flow.menc.flow2`).
+pub const FLOW_RAFT_SMALL: Block = Block {
+    aux: &["flow.menc.flow", "flow.menc.flow2"],
+    ..FLOW
+};
+
+/// The flow block of `spec`'s arch.
+pub const fn flow_block(spec: &Spec) -> &'static Block {
+    match spec.arch {
+        Arch::Plain => &FLOW,
+        Arch::RaftSmall => &FLOW_RAFT_SMALL,
+    }
+}
 
 /// The depth refinement's block (state: log-depth, log metres).
 pub const DEPTH: Block = Block {
@@ -80,6 +99,7 @@ pub const DEPTH: Block = Block {
     hidden_source: 0,
     lookup_tap: "depth.corr",
     state_tap: "logd",
+    context: "depth.context",
 };
 
 /// Channel counts of a block, for its plan.
@@ -97,6 +117,8 @@ pub struct Widths {
     aux: [usize; 2],
     /// Output channels of the fusion (0: none).
     fuse: usize,
+    /// Hidden channels of the head.
+    head: usize,
 }
 
 impl Widths {
@@ -107,8 +129,9 @@ impl Widths {
             context: s.flow_context as usize,
             state: 2,
             corr: [s.motion[0] as usize, 0],
-            aux: [s.motion[1] as usize, 0],
+            aux: s.flow_aux(),
             fuse: (s.motion[2] as usize).saturating_sub(2),
+            head: s.flow_head(),
         }
     }
 
@@ -121,6 +144,7 @@ impl Widths {
             corr: [s.cenc[0] as usize, s.cenc[1] as usize],
             aux: [s.denc[0] as usize, s.denc[1] as usize],
             fuse: 0,
+            head: s.hidden as usize,
         }
     }
 
@@ -213,7 +237,7 @@ pub const fn plan_step(widths: Widths, n: usize, stack: &mut Stack) -> StepPlan 
     ];
     let reset_hidden = stack.lo::<Act>(mul(n, widths.hidden));
     stack.release_lo(encoders);
-    let head = stack.lo::<Act>(mul(n, widths.hidden));
+    let head = stack.lo::<Act>(mul(n, widths.head));
     stack.release_lo(start);
     StepPlan {
         state_act,
@@ -305,14 +329,17 @@ pub fn step<B: Backend, L: Lookup<B>>(
     let (hidden_act, mid, x, col) =
         mem.take::<B, _>((plan.state.hidden_act, step.head, state, scratch))?;
     let grid = [engine.spec.low_h(), engine.spec.low_w()];
-    let c = mid.len() / engine.spec.low_pixels().max(1);
+    let pixels = engine.spec.low_pixels().max(1);
     let parts = [Part {
         data: &*hidden_act,
-        c,
+        c: hidden_act.len() / pixels,
     }];
     engine.conv::<B>(block.head[0], grid, &parts, mid, col, taps, at)?;
     let head = engine.layer::<B>(block.head[1])?;
-    let parts = [Part { data: &*mid, c }];
+    let parts = [Part {
+        data: &*mid,
+        c: mid.len() / pixels,
+    }];
     B::conv_add_f32(
         engine.kernel,
         &head,
@@ -492,18 +519,13 @@ fn gru<B: Backend>(
     mem: &mut Memory<'_>,
     (at, taps): (At, &mut dyn Taps),
 ) -> Result<(), Error> {
-    let step = &plan.step;
-    let inputs = if block.fuse.is_some() {
-        (step.fused, step.state_act)
-    } else {
-        (step.corr[1], step.aux[1])
-    };
+    let inputs = gru_inputs(engine, block, plan)?;
     let state = &plan.state;
-    let (hidden, hidden_act, context, (first, second), [z, r], reset_hidden, col) = mem
+    let step = &plan.step;
+    let (hidden, hidden_act, [first, second, third], [z, r], reset_hidden, col) = mem
         .take::<B, _>((
             state.hidden,
             state.hidden_act,
-            state.context,
             inputs,
             step.gates,
             step.reset_hidden,
@@ -512,20 +534,10 @@ fn gru<B: Backend>(
     let grid = [engine.spec.low_h(), engine.spec.low_w()];
     let pixels = engine.spec.low_pixels().max(1);
     let c = hidden.len() / pixels;
-    let x = [
-        Part {
-            data: &*first,
-            c: first.len() / pixels,
-        },
-        Part {
-            data: &*second,
-            c: second.len() / pixels,
-        },
-        Part {
-            data: &*context,
-            c: context.len() / pixels,
-        },
-    ];
+    let x = [&*first, &*second, &*third].map(|data| Part {
+        data,
+        c: data.len() / pixels,
+    });
     let passes = match engine.spec.gru {
         GruKind::Conv => &block.gru[..1],
         GruKind::SepConv => &block.gru[..],
@@ -571,4 +583,45 @@ fn gru<B: Backend>(
         );
     }
     Ok(())
+}
+
+/// The buffers of the GRU's input after the hidden state, in the order the
+/// layer table's wiring of the block's first gate lists them (the encoders'
+/// outputs, the state, the context).
+fn gru_inputs(
+    engine: &Engine<'_>,
+    block: &Block,
+    plan: &BlockPlan,
+) -> Result<[Buf<Act>; 3], Error> {
+    let wiring_error = Error::BadParameter {
+        what: "a GRU gate's wiring names a value the update block does not make (internal error)",
+    };
+    let gate = block.gru[0][0];
+    let wiring = spec::wiring(&engine.spec, gate).ok_or(Error::BadWeights {
+        tensor: gate,
+        what: "layer missing",
+    })?;
+    let step = &plan.step;
+    fn last(names: &[&'static str]) -> Option<&'static str> {
+        names.last().copied()
+    }
+    let source = |name: &str| -> Result<Buf<Act>, Error> {
+        if Some(name) == block.fuse {
+            Ok(step.fused)
+        } else if block.fuse.is_none() && Some(name) == last(block.corr) {
+            Ok(step.corr[1])
+        } else if block.fuse.is_none() && Some(name) == last(block.aux) {
+            Ok(step.aux[1])
+        } else if name == block.state_tap {
+            Ok(step.state_act)
+        } else if name == block.context {
+            Ok(plan.state.context)
+        } else {
+            Err(wiring_error)
+        }
+    };
+    match wiring.inputs {
+        [_hidden, a, b, c] => Ok([source(a)?, source(b)?, source(c)?]),
+        _ => Err(wiring_error),
+    }
 }

@@ -248,6 +248,25 @@ impl Spec {
         }
     }
 
+    /// Hidden channels of the flow head (`flow.head.conv1`'s output): the flow
+    /// GRU's width, or RAFT-small's 128.
+    pub const fn flow_head(&self) -> usize {
+        match self.arch {
+            Arch::Plain => self.flow_hidden as usize,
+            Arch::RaftSmall => table::RAFT_SMALL_HEAD,
+        }
+    }
+
+    /// Output channels of the flow stage's convolutions of the flow itself
+    /// (`flow.menc.flow`, then `flow.menc.flow2` or 0 where there is none).
+    pub const fn flow_aux(&self) -> [usize; 2] {
+        let first = self.motion[1] as usize;
+        match self.arch {
+            Arch::Plain => [first, 0],
+            Arch::RaftSmall => [first, table::RAFT_SMALL_FLOW2],
+        }
+    }
+
     /// Width at 1/8 resolution.
     pub const fn low_w(&self) -> usize {
         self.width as usize / 8

@@ -16,10 +16,10 @@ pub const RAFT_SMALL_ENC: [u16; 3] = [32, 64, 96];
 pub const RAFT_SMALL_MOTION: [u16; 3] = [96, 64, 82];
 
 /// RAFT-small's `convf2` output channels.
-const RAFT_SMALL_FLOW2: usize = 32;
+pub(super) const RAFT_SMALL_FLOW2: usize = 32;
 
 /// RAFT-small's flow-head hidden channels.
-const RAFT_SMALL_HEAD: usize = 128;
+pub(super) const RAFT_SMALL_HEAD: usize = 128;
 
 /// The flow stage's tensor names in RAFT-small's checkpoint (without `module.`)
 /// and in a `small` spec; `fnet.*` and `cnet.*` keep RAFT's names unchanged.
@@ -175,6 +175,9 @@ const fn conv(
 pub(super) type Sink<'a> = &'a mut dyn FnMut(Layer, Wiring);
 
 /// Calls `sink` with every convolution of `spec` and its wiring, in execution order.
+/// Not inlined: the table's code stays in one copy however many lookups call it
+/// (it matters in firmware text).
+#[inline(never)]
 pub(super) fn each_layer(spec: &Spec, sink: Sink<'_>) {
     match spec.arch {
         Arch::Plain => {
@@ -314,12 +317,13 @@ fn plain_flow(s: &Spec, sink: Sink<'_>) {
     );
     const GRU_IN: &[&str] = &["flow.hidden", "flow.menc.out", "flow", "flow.context"];
     gru(sink, s.gru, &FLOW_GRU, fh, m2 + fc, GRU_IN);
+    let head = s.flow_head();
     sink(
-        conv("flow.head.conv1", fh, fh, (3, 3), 1, 8, flow, Activation),
+        conv("flow.head.conv1", fh, head, (3, 3), 1, 8, flow, Activation),
         Wiring::relu(&["flow.hidden"]),
     );
     sink(
-        conv("flow.head.conv2", fh, 2, (3, 3), 1, 8, flow, Head),
+        conv("flow.head.conv2", head, 2, (3, 3), 1, 8, flow, Head),
         Wiring::linear(&["flow.head.conv1"]),
     );
 }
@@ -435,7 +439,7 @@ fn raft_small_flow(s: &Spec, sink: Sink<'_>) {
     let flow = Runs::PerFlowStep;
     let (fh, fc) = (s.flow_hidden as usize, s.flow_context as usize);
     let [m0, m1, m2] = s.motion.map(|c| c as usize);
-    let (f2, head) = (RAFT_SMALL_FLOW2, RAFT_SMALL_HEAD);
+    let (f2, head) = (RAFT_SMALL_FLOW2, s.flow_head());
     let three = (3, 3);
     sink(
         conv("flow.menc.corr", 196, m0, (1, 1), 1, 8, flow, Activation),

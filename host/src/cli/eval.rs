@@ -278,13 +278,13 @@ fn compare_backends(
         MEDIAN_SCENES,
     };
     let mut contenders = vec![Contender::Reference(weights)];
-    // The core rows where the core runs the spec (not yet `small`: the table
-    // then has the float reference and the baselines).
+    // The core rows at the precisions the core runs the spec in (`small`: no q8
+    // yet).
     let core_precisions: &[&str] = match weights.spec.arch {
         corrdepth_core::spec::Arch::Plain => &["f16", "q8"],
         _ => {
-            eprintln!("note: the core engine does not run this spec yet: no core f16 / q8 rows");
-            &[]
+            eprintln!("note: the core engine runs this spec in f32 and f16 only: no core q8 row");
+            &["f16"]
         }
     };
     for &precision in core_precisions {

@@ -28,11 +28,7 @@ pub fn run(args: &InfoArgs) -> Result<()> {
     };
     println!("core kernels on this CPU: {kernel}");
     print_stages(&spec, &all);
-    if spec.arch == corrdepth_core::spec::Arch::Plain {
-        print_precisions(&spec);
-    } else {
-        println!("core engine: not yet for this spec (host reference and torch backend only)");
-    }
+    print_precisions(&spec);
     if args.layers {
         println!();
         for layer in all.iter() {
@@ -83,6 +79,10 @@ fn print_stages(spec: &Spec, all: &[Layer]) {
 fn print_precisions(spec: &Spec) {
     println!("core arena (Engine::arena_len) and weights file per precision:");
     for precision in [Precision::F32, Precision::F16, Precision::Q8] {
+        if spec.arch != corrdepth_core::spec::Arch::Plain && precision == Precision::Q8 {
+            println!("  q8   not yet for this spec (its instance normalisation is not calibrated)");
+            continue;
+        }
         let weight_bytes = match precision {
             Precision::F32 => 4 * param_count(spec),
             Precision::F16 => 2 * param_count(spec),
