@@ -246,11 +246,15 @@ impl Taps for Collect {
     }
 }
 
-/// Largest absolute value seen per tap name (calibration).
+/// Largest absolute value seen per tap name (calibration), and per channel for
+/// the values before an instance normalisation (`{layer}.pre`), which q8
+/// stores at a scale per channel.
 #[derive(Default, Debug, Clone)]
 pub struct AbsMax {
     /// name -> max |value|.
     pub max: BTreeMap<String, f32>,
+    /// name -> max |value| per channel (`.pre` taps only).
+    pub per_channel: BTreeMap<String, Vec<f32>>,
 }
 
 impl Taps for AbsMax {
@@ -265,6 +269,20 @@ impl Taps for AbsMax {
                 *e = e.max(t.data.get(l));
             }
             return;
+        }
+        if t.name.ends_with(".pre") && t.c > 0 {
+            let e = self
+                .per_channel
+                .entry(t.name.to_string())
+                .or_insert_with(|| vec![0.0; t.c]);
+            if e.len() == t.c {
+                for i in 0..t.data.len() {
+                    let v = t.data.get(i).abs();
+                    if v.is_finite() && v > e[i % t.c] {
+                        e[i % t.c] = v;
+                    }
+                }
+            }
         }
         let mut m = 0.0f32;
         for i in 0..t.data.len() {

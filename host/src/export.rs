@@ -29,7 +29,7 @@ use crate::synth::{generate, SynthConfig};
 use crate::weights::Weights;
 use anyhow::{bail, Context, Result};
 use corrdepth_core::nn::Requant;
-use corrdepth_core::spec::{layers, Layer, Output, Spec};
+use corrdepth_core::spec::{layers, Layer, Norm, Output, Spec};
 use corrdepth_core::weights::{
     crc32, encode_spec, DType, Precision, HEADER, MAGIC, NAME_LEN, TABLE_ENTRY, VERSION,
 };
@@ -281,30 +281,21 @@ fn input_parts(s: &Spec, l: &Layer, sc: &dyn Fn(&str) -> Result<f32>) -> Result<
                     offset: 0.0,
                 })
             };
+            let [depth_source, flow_source] = s.state_sources();
             match name {
                 "image" => fixed(IMAGE.0, IMAGE.1),
                 "flow.hidden" | "depth.hidden" => fixed(HIDDEN, 0.0),
-                "flow.context" => scaled("flow.ctx"),
-                "depth.context" => scaled("cnet.out"),
+                "flow.context" => scaled(flow_source),
+                "depth.context" => scaled(depth_source),
                 other => scaled(other),
             }
         })
         .collect()
 }
 
-/// Refuses specs the core engine cannot run in q8 (so no file is written that
-/// `Engine::new` would reject).
-fn ensure_core_runs(spec: &corrdepth_core::spec::Spec) -> Result<()> {
-    if spec.arch != corrdepth_core::spec::Arch::Plain {
-        bail!("spec `small` has no q8 export yet (its instance normalisation is not calibrated): export it as f32 or f16");
-    }
-    Ok(())
-}
-
 /// Exports a q8 core file from float weights and calibration ranges.
 pub fn export_q8(w: &Weights, am: &AbsMax) -> Result<Vec<u8>> {
     let s = w.spec;
-    ensure_core_runs(&s)?;
     let range = |name: &str| -> Result<f32> {
         let m = *am
             .max
@@ -365,6 +356,23 @@ pub fn export_q8(w: &Weights, am: &AbsMax) -> Result<Vec<u8>> {
             &q,
         )?;
         f.i32s(&format!("{}.bias", l.name), &[l.cout], &bias, 0.0)?;
+        let wiring = corrdepth_core::spec::wiring(&s, l.name)
+            .with_context(|| format!("layer {} is not in the table", l.name))?;
+        // A normalised layer's convolution output is stored at the scale of
+        // its value before the normalisation.
+        let pre_norm = match wiring.norm {
+            Norm::Instance => Some(
+                corrdepth_core::spec::pre_norm_value(l.name)
+                    .with_context(|| format!("layer {} has no pre-norm value", l.name))?,
+            ),
+            Norm::None => None,
+        };
+        // Its output scale per channel: a normalised layer's is that of the
+        // channel before the normalisation (which does not depend on it).
+        let channel_scales = match pre_norm {
+            Some(pre) => pre_norm_scales(am, pre, l.cout, sc(pre)?)?,
+            None => vec![],
+        };
         match l.output {
             Output::Head => f.f32s(&format!("{}.scale", l.name), &[l.cout], &sw, 0.0)?,
             output => {
@@ -372,20 +380,17 @@ pub fn export_q8(w: &Weights, am: &AbsMax) -> Result<Vec<u8>> {
                     Output::Gate => 1.0 / 4096.0,
                     _ => sc(l.name)?,
                 };
-                let rq = requants(sw.iter().map(|&x| x as f64 / s_out as f64))?;
+                let out_scale = |co: usize| channel_scales.get(co).copied().unwrap_or(s_out);
+                let factors = sw.iter().enumerate();
+                let rq = requants(factors.map(|(co, &x)| x as f64 / out_scale(co) as f64))?;
                 f.i32s(&format!("{}.requant", l.name), &[l.cout, 2], &rq, s_out)?;
             }
         }
-        if l.output == Output::Residual {
-            // `{net}.b{level}.conv2`: the block's input is its level's entry conv.
-            let block = l.name.trim_end_matches(".conv2");
-            let (net, level) = block.split_once(".b").context("residual block name")?;
-            let entry = match level {
-                "1" => "stem",
-                "2" => "down2",
-                _ => "down3",
-            };
-            let (sx, sy, so) = (sc(&format!("{net}.{entry}"))?, sc(l.name)?, sc(block)?);
+        if !channel_scales.is_empty() {
+            write_norm(&mut f, &s, l, &channel_scales, sc(l.name)?)?;
+        }
+        if let Some((skip, block)) = wiring.skip {
+            let (sx, sy, so) = (sc(skip)?, sc(l.name)?, sc(block)?);
             let add = [
                 (65536.0 * sx as f64 / so as f64).round() as i32,
                 (65536.0 * sy as f64 / so as f64).round() as i32,
@@ -404,7 +409,7 @@ pub fn export_q8(w: &Weights, am: &AbsMax) -> Result<Vec<u8>> {
     ] {
         f.f32s(name, &[1], &[0.0], sc(key)?)?;
     }
-    let sf = sc("fnet.out")? as f64;
+    let sf = sc(s.feature_output())? as f64;
     let mut ls = [0f32; 4];
     let mut lrq = Vec::new();
     for (l, slot) in ls.iter_mut().enumerate() {
@@ -420,11 +425,53 @@ pub fn export_q8(w: &Weights, am: &AbsMax) -> Result<Vec<u8>> {
     f.f32s("corr.scale", &[4], &ls, 0.0)?;
     let rq = requants(lrq.into_iter())?;
     f.i32s("corr.requant", &[4, 2], &rq, 0.0)?;
-    let h0 = requants(std::iter::once(sc("cnet.out")? as f64 * 4096.0))?;
+    let [depth_source, flow_source] = s.state_sources();
+    let h0 = requants(std::iter::once(sc(depth_source)? as f64 * 4096.0))?;
     f.i32s("cnet.hidden.requant", &[1, 2], &h0, 1.0 / 4096.0)?;
-    let h1 = requants(std::iter::once(sc("flow.ctx")? as f64 * 4096.0))?;
+    let h1 = requants(std::iter::once(sc(flow_source)? as f64 * 4096.0))?;
     f.i32s("flow.hidden.requant", &[1, 2], &h1, 1.0 / 4096.0)?;
     Ok(f.finish(&s, Precision::Q8))
+}
+
+/// The scale per channel of value `pre` (before an instance normalisation):
+/// its calibrated maximum / 127, or the whole value's `fallback` for a channel
+/// calibration never saw away from 0.
+fn pre_norm_scales(am: &AbsMax, pre: &str, channels: usize, fallback: f32) -> Result<Vec<f32>> {
+    let maxima = am
+        .per_channel
+        .get(pre)
+        .with_context(|| format!("calibration saw no tensor `{pre}`"))?;
+    anyhow::ensure!(
+        maxima.len() == channels,
+        "calibration of `{pre}`: {} channels, the layer has {channels}",
+        maxima.len()
+    );
+    let scale = |m: f32| {
+        if m > 0.0 && m.is_finite() {
+            m / 127.0
+        } else {
+            fallback
+        }
+    };
+    Ok(maxima.iter().map(|&m| scale(m)).collect())
+}
+
+/// Layer `l`'s `{name}.norm` (q8 instance normalisation,
+/// [`corrdepth_core::nn::norm::instance_norm_q8`]), `[cout + 1, 2]` i32: the
+/// output rescale `1 / s_out` (multiplier, shift), then per channel the
+/// epsilon term of its pre-norm scale over the layer's map (low and high 32
+/// bits); the tensor's scale is `s_out`.
+fn write_norm(f: &mut FileWriter, s: &Spec, l: &Layer, s_in: &[f32], s_out: f32) -> Result<()> {
+    let pixels = (s.height as usize / l.out_div) * (s.width as usize / l.out_div);
+    let out = Requant::from_scale(1.0 / s_out as f64)
+        .with_context(|| format!("layer {}: output scale {s_out} not positive", l.name))?;
+    let mut v = vec![out.m, out.sh];
+    for &scale in s_in {
+        let eps = corrdepth_core::nn::norm::eps_term(pixels, scale as f64)
+            .with_context(|| format!("layer {}: pre-norm scale {scale} not positive", l.name))?;
+        v.extend([eps as u32 as i32, (eps >> 32) as u32 as i32]);
+    }
+    f.i32s(&format!("{}.norm", l.name), &[l.cout + 1, 2], &v, s_out)
 }
 
 fn requants(it: impl Iterator<Item = f64>) -> Result<Vec<i32>> {

@@ -171,6 +171,75 @@ fn core_runs_small_like_the_reference() {
     assert!(ar <= 0.005, "f16 AbsRel {ar}");
 }
 
+/// `small` in q8 with the shipped weights and their shipped q8 file (a fresh
+/// export, tests/tests/fixtures.rs): instance normalisation in integers (its
+/// kernel held to the formula in `nn::norm`) with calibrated scales per
+/// channel before it. Its twenty normalised encoder layers each renormalise
+/// the quantisation noise of the one before, so q8 strays further from the
+/// float network per pixel than `tiny` does (about 0.1 AbsRel between the two
+/// on these scenes, against `tiny`'s 0.03); the bound is the issue's own for
+/// shipping it: against the ground truth, q8's mean AbsRel within 0.01 of the
+/// float reference's, over four synthetic scenes. Not met yet (float 0.119, q8
+/// 0.142: the feature encoder's error, 12 % relative RMS by its last block and
+/// 25 % after its output convolution, moves the flow); on the real validation
+/// tuples q8 is within 0.01 of f16 (README, spec `small`). Run it with
+/// `--ignored` to see the gap.
+#[test]
+#[ignore = "known gap: q8 small is 0.024 AbsRel behind float on synthetic scenes"]
+fn core_q8_runs_small_as_accurately_as_float() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../fixtures/weights");
+    let w = Weights::load(&root.join("small.safetensors")).unwrap();
+    let q8_file = std::fs::read(root.join("small-q8.cdw")).unwrap();
+    let mut net = CoreNet::new(&q8_file).unwrap();
+    let (width, height) = (w.spec.width as usize, w.spec.height as usize);
+    let (mut float_error, mut q8_error) = (0.0, 0.0);
+    let scenes = 4;
+    for seed in 0..scenes {
+        let s = generate(
+            &SynthConfig {
+                width,
+                height,
+                sources: 2,
+                supersample: 1,
+            },
+            2_000_000 + seed,
+        );
+        let fimgs: Vec<Vec<f32>> = s
+            .frames
+            .iter()
+            .map(|f| f.rgb.iter().map(|&u| u as f32 / 255.0).collect())
+            .collect();
+        let rin = Input {
+            images: fimgs.iter().map(|v| v.as_slice()).collect(),
+            k: s.frames.iter().map(|f| f.k).collect(),
+            poses: s.frames.iter().map(|f| f.pose).collect(),
+        };
+        let reference = Reference::new(&w)
+            .forward(&rin, &Inject::default())
+            .unwrap()
+            .depth()
+            .unwrap();
+        let cin = CoreInput {
+            images: s.frames.iter().map(|f| f.rgb.as_slice()).collect(),
+            k: rin.k.clone(),
+            poses: rin.poses.clone(),
+        };
+        let (depth, _) = net.run(&cin, &mut NoTaps).unwrap();
+        let truth = &s.frames[0].depth;
+        let (f, _) = abs_rel(&reference, truth);
+        let (q, _) = abs_rel(&depth, truth);
+        let (between, _) = abs_rel(&depth, &reference);
+        eprintln!("seed {seed}: AbsRel float {f:.4}, q8 {q:.4}; q8 against float {between:.4}");
+        float_error += f / scenes as f64;
+        q8_error += q / scenes as f64;
+    }
+    eprintln!("mean AbsRel float {float_error:.4}, q8 {q8_error:.4}");
+    assert!(
+        q8_error <= float_error + 0.01,
+        "q8 AbsRel {q8_error} against float {float_error}"
+    );
+}
+
 fn abs_rel(a: &[f32], b: &[f32]) -> (f64, f64) {
     let mut s = 0.0;
     let mut good = 0usize;

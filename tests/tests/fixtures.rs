@@ -67,18 +67,22 @@ fn shipped_core_files_are_a_fresh_export() {
         calibrate, calibration_inputs, export_float, export_q8, CALIB_SCENES, CALIB_SEED,
     };
     let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("../fixtures/weights");
-    let w = corrdepth_host::weights::Weights::load(&root.join("tiny.safetensors")).unwrap();
-    let f16 = export_float(&w, Precision::F16).unwrap();
-    let f32 = export_float(&w, Precision::F32).unwrap();
-    let inputs = calibration_inputs(&w.spec, CALIB_SCENES, CALIB_SEED);
-    let q8 = export_q8(&w, &calibrate(&f32, &inputs, || {}).unwrap()).unwrap();
-    for (name, fresh) in [("tiny-f16.cdw", f16), ("tiny-q8.cdw", q8)] {
-        let committed = std::fs::read(root.join(name)).unwrap();
-        assert!(
-            committed == fresh,
-            "fixtures/weights/{name} differs from a fresh export ({} vs {} bytes): run ./scripts/fixtures",
-            committed.len(),
-            fresh.len()
-        );
+    for spec in ["tiny", "small"] {
+        let path = root.join(format!("{spec}.safetensors"));
+        let w = corrdepth_host::weights::Weights::load(&path).unwrap();
+        let f16 = export_float(&w, Precision::F16).unwrap();
+        let f32 = export_float(&w, Precision::F32).unwrap();
+        let inputs = calibration_inputs(&w.spec, CALIB_SCENES, CALIB_SEED);
+        let q8 = export_q8(&w, &calibrate(&f32, &inputs, || {}).unwrap()).unwrap();
+        for (precision, fresh) in [("f16", f16), ("q8", q8)] {
+            let name = format!("{spec}-{precision}.cdw");
+            let committed = std::fs::read(root.join(&name)).unwrap();
+            assert!(
+                committed == fresh,
+                "fixtures/weights/{name} differs from a fresh export ({} vs {} bytes): run ./scripts/fixtures",
+                committed.len(),
+                fresh.len()
+            );
+        }
     }
 }

@@ -480,6 +480,21 @@ impl Backend for Q8 {
                 r.out_scale = f.find(&name).map(|t| t.scale).unwrap_or(0.0);
             }
         }
+        let name = tensor_name(l.name, ".norm");
+        if let Some(info) = f.find(&name) {
+            // [cout + 1, 2]: the output rescale, then each channel's epsilon term.
+            let v = f.typed::<i32>(&name, l.name, 2 * (l.cout + 1))?;
+            let out = Requant { m: v[0], sh: v[1] };
+            let too_large = v[2..].chunks_exact(2).any(|e| e[1] as u32 > 1 << 28);
+            if !out.is_valid() || too_large {
+                return Err(Error::BadWeights {
+                    tensor: l.name,
+                    what: "instance norm parameters out of range (rescale, or an epsilon term above 2^60)",
+                });
+            }
+            r.norm = Some((out, &v[2..]));
+            r.norm_scale = info.scale;
+        }
         if l.output == Output::Residual {
             let name = tensor_name(l.name, ".add");
             let add = f.typed::<i32>(&name, l.name, 2)?;
@@ -558,14 +573,18 @@ impl Backend for Q8 {
         ops::add_relu_q8(x, y, l.add[0], l.add[1])
     }
 
-    /// Not exported yet: the exporter does not calibrate the integer statistics'
-    /// parameters ([`crate::nn::norm::instance_norm_q8`]), so q8 files of an arch
-    /// with instance normalisation are refused ([`super::Engine::new`]).
-    fn instance_norm(l: &LayerRef<'_>, _: usize, _: usize, _: &mut [i8]) -> Result<(), Error> {
-        Err(Error::BadWeights {
+    /// [`crate::nn::norm::instance_norm_q8`] with the layer's `{name}.norm`
+    /// parameters (saturating at -127: a relu after it clamps).
+    fn instance_norm(l: &LayerRef<'_>, n: usize, c: usize, x: &mut [i8]) -> Result<(), Error> {
+        let (out, eps) = l.norm.ok_or(Error::BadWeights {
             tensor: l.name,
-            what: "q8 instance normalisation is not exported yet",
-        })
+            what: "normalised layer without its `.norm` parameters",
+        })?;
+        let eps = |ch: usize| match eps.get(2 * ch..2 * ch + 2) {
+            Some(&[lo, hi]) => (lo as u32 as u64) | ((hi as u32 as u64) << 32),
+            _ => 0,
+        };
+        crate::nn::norm::instance_norm_q8(n, c, x, eps, out, -127)
     }
 
     fn from_f32(q: &QParams, which: Quant, v: f32) -> i8 {

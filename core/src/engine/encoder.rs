@@ -18,7 +18,6 @@ use super::Engine;
 use crate::error::Error;
 use crate::nn::conv::Part;
 use crate::spec::{Arch, Spec};
-use crate::weights::Precision;
 
 /// The layer names of one encoder.
 struct Names {
@@ -295,12 +294,6 @@ fn encode_with<B: Backend>(
 ) -> Result<(), Error> {
     match engine.spec.arch {
         Arch::Plain => encode::<B>(engine, mem, image, names, index, taps),
-        // q8 is refused at load (`Engine::new`); the constant test keeps the
-        // interpreter out of q8-only builds (the firmware).
-        Arch::RaftSmall if B::P == Precision::Q8 => Err(Error::BadWeights {
-            tensor: "",
-            what: "arch raft-small runs in f32 and f16 only",
-        }),
         Arch::RaftSmall => interpret::<B>(engine, mem, image, names, index, taps),
     }
 }

@@ -18,6 +18,7 @@ use super::Engine;
 use crate::error::Error;
 use crate::nn::conv::Part;
 use crate::spec::{self, Norm};
+use crate::weights::Precision;
 
 /// Value buffers of an interpreted encoder.
 pub const SLOTS: usize = 4;
@@ -115,19 +116,23 @@ pub fn run<B: Backend>(
             out,
             col,
         )?;
+        let mut scale = l.out_scale;
         if normed {
+            // The value before the norm, for q8 calibration (float runs only:
+            // q8 stores it at a scale per channel, which a tap cannot carry).
+            match spec::pre_norm_value(layer.name) {
+                Some(pre) if B::P != Precision::Q8 => {
+                    show(taps, pre, at, [oh, ow, l.cout], B::tap_act(out, scale));
+                }
+                _ => {}
+            }
             B::instance_norm(&l, oh * ow, l.cout, out)?;
             if wiring.relu {
                 out.iter_mut().for_each(|v| *v = B::relu(*v));
             }
+            scale = l.norm_scale;
         }
-        show(
-            taps,
-            l.name,
-            at,
-            [oh, ow, l.cout],
-            B::tap_act(out, l.out_scale),
-        );
+        show(taps, l.name, at, [oh, ow, l.cout], B::tap_act(out, scale));
         let mut made = Held {
             name: layer.name,
             h: oh,

@@ -33,6 +33,11 @@ pub struct LayerRef<'w> {
     pub(crate) out_scale: f32,
     pub(crate) add: [i32; 2],
     pub(crate) add_scale: f32,
+    /// q8 instance normalisation ([`crate::nn::norm::instance_norm_q8`]): the
+    /// output rescale and per channel the epsilon term as (low, high) 32 bits;
+    /// then the output's scale.
+    pub(crate) norm: Option<(crate::nn::Requant, &'w [i32])>,
+    pub(crate) norm_scale: f32,
 }
 
 impl LayerRef<'_> {
@@ -57,6 +62,8 @@ impl LayerRef<'_> {
             out_scale: 0.0,
             add: [0; 2],
             add_scale: 0.0,
+            norm: None,
+            norm_scale: 0.0,
         }
     }
 

@@ -178,12 +178,6 @@ impl<'w> Engine<'w> {
         let file = WeightsFile::parse(bytes)?;
         let spec = file.spec();
         let precision = file.precision();
-        if spec.arch != spec::Arch::Plain && precision == Precision::Q8 {
-            return Err(Error::BadWeights {
-                tensor: "",
-                what: "arch raft-small (spec `small`) runs in f32 and f16: q8 instance normalisation is not exported yet",
-            });
-        }
         let mut loaded = Ok(());
         spec::for_each_layer(&spec, &mut |l| {
             if loaded.is_ok() {

@@ -31,7 +31,7 @@
 
 use super::conv::FloatElem;
 use super::quant::Requant;
-use crate::error::{check_len, Error};
+use crate::error::Error;
 
 /// The normalisation epsilon (PyTorch's default).
 pub const EPS: f32 = 1e-5;
@@ -142,21 +142,20 @@ fn channel_rescale(d: u64, out: Requant) -> Option<Requant> {
     Some(Requant { m: m as i32, sh })
 }
 
-/// Instance normalisation of an int8 `n x c` map (HWC) into `dst`: `eps` is
-/// [`eps_term`] of the input scale, `out` the rescale `1 / s_out`, `lo` the
-/// saturation floor (-127, or 0 when relu follows). Module docs: the
-/// arithmetic and its bound.
+/// Instance normalisation in place of an int8 `n x c` map (HWC): `eps(ch)` is
+/// [`eps_term`] of channel `ch`'s input scale (the scale may differ per
+/// channel: the normalised value does not depend on it), `out` the rescale
+/// `1 / s_out`, `lo` the saturation floor (-127, or 0 when relu follows).
+/// Module docs: the arithmetic and its bound.
 pub fn instance_norm_q8(
     n: usize,
     c: usize,
-    src: &[i8],
-    eps: u64,
+    x: &mut [i8],
+    eps: impl Fn(usize) -> u64,
     out: Requant,
     lo: i8,
-    dst: &mut [i8],
 ) -> Result<(), Error> {
-    check(n, c, src.len())?;
-    check_len("instance norm output", dst, src.len())?;
+    check(n, c, x.len())?;
     if !out.is_valid() {
         return Err(Error::BadParameter {
             what: "instance norm output rescale",
@@ -166,19 +165,19 @@ pub fn instance_norm_q8(
         let at = |p: usize| p * c + ch;
         let (mut s, mut q) = (0i64, 0i64);
         for p in 0..n {
-            let v = src[at(p)] as i64;
+            let v = x[at(p)] as i64;
             s += v;
             q += v * v;
         }
         // n Q - S^2 >= 0 by Cauchy-Schwarz; both terms below 2^55.
         let v = (n as i64 * q - s * s) as u64;
-        let d = v.saturating_add(eps).min(1 << 61);
+        let d = v.saturating_add(eps(ch)).min(1 << 61);
         let rescale = channel_rescale(d, out).ok_or(Error::BadParameter {
             what: "instance norm scales out of range",
         })?;
         for p in 0..n {
-            let t = n as i64 * src[at(p)] as i64 - s;
-            dst[at(p)] = rescale.to_i8(t as i32, lo);
+            let t = n as i64 * x[at(p)] as i64 - s;
+            x[at(p)] = rescale.to_i8(t as i32, lo);
         }
     }
     Ok(())
@@ -188,7 +187,7 @@ pub fn instance_norm_q8(
 mod tests {
     extern crate std;
     use super::*;
-    use std::{vec, vec::Vec};
+    use std::vec::Vec;
 
     #[test]
     fn isqrt_is_exact() {
@@ -254,8 +253,8 @@ mod tests {
                 .collect();
             let e = eps_term(n, s_in).unwrap();
             for lo in [-127i8, 0] {
-                let mut dst = vec![0i8; q.len()];
-                instance_norm_q8(n, 3, &q, e, out, lo, &mut dst).unwrap();
+                let mut dst = q.clone();
+                instance_norm_q8(n, 3, &mut dst, |_| e, out, lo).unwrap();
                 let qf: Vec<f64> = q.iter().map(|&v| v as f64).collect();
                 for ch in 0..3 {
                     let (mean, var) = moments(&qf, 3, ch);
@@ -293,8 +292,9 @@ mod tests {
                 q.iter().all(|&v| v > -127 && v < 127),
                 "the input saturated"
             );
-            let mut dst = vec![0i8; q.len()];
-            instance_norm_q8(n, 3, &q, eps_term(n, s_in).unwrap(), out, -127, &mut dst).unwrap();
+            let mut dst = q.clone();
+            let e = eps_term(n, s_in).unwrap();
+            instance_norm_q8(n, 3, &mut dst, |_| e, out, -127).unwrap();
             let xq: Vec<f64> = q.iter().map(|&v| v as f64 * s_in).collect();
             for ch in 0..3 {
                 let (mean, var) = moments(&x, 3, ch);
@@ -357,12 +357,10 @@ mod tests {
         let mut x = [0.0f32; 6];
         assert!(instance_norm_float(0, 3, &mut x).is_err());
         assert!(instance_norm_float(2, 4, &mut x).is_err());
-        let (src, mut dst) = ([0i8; 6], [0i8; 5]);
         let out = Requant::from_scale(10.0).unwrap();
-        assert!(instance_norm_q8(2, 3, &src, 1, out, -127, &mut dst).is_err());
+        assert!(instance_norm_q8(2, 3, &mut [0i8; 5], |_| 1, out, -127).is_err());
         let bad = Requant { m: 0, sh: 0 };
-        let mut dst = [0i8; 6];
-        assert!(instance_norm_q8(2, 3, &src, 1, bad, -127, &mut dst).is_err());
+        assert!(instance_norm_q8(2, 3, &mut [0i8; 6], |_| 1, bad, -127).is_err());
         assert_eq!(eps_term(4, 0.0), None);
     }
 }

@@ -248,6 +248,15 @@ impl Spec {
         }
     }
 
+    /// The layers whose outputs, split into `tanh` hidden state and `relu`
+    /// context, start the depth stage's GRU and the flow stage's (in that order).
+    pub const fn state_sources(&self) -> [&'static str; 2] {
+        match self.arch {
+            Arch::Plain => ["cnet.out", "flow.ctx"],
+            Arch::RaftSmall => ["depth.ctx", "cnet.conv2"],
+        }
+    }
+
     /// Hidden channels of the flow head (`flow.head.conv1`'s output): the flow
     /// GRU's width, or RAFT-small's 128.
     pub const fn flow_head(&self) -> usize {
@@ -462,8 +471,8 @@ impl Layer {
 mod table;
 use table::each_layer;
 pub use table::{
-    for_each_layer, graph, layer, layers, wiring, Norm, Wiring, MAX_LAYERS, RAFT_SMALL_ENC,
-    RAFT_SMALL_MOTION, RAFT_SMALL_NAMES,
+    for_each_layer, graph, layer, layers, pre_norm_value, wiring, Norm, Wiring, MAX_LAYERS,
+    RAFT_SMALL_ENC, RAFT_SMALL_MOTION, RAFT_SMALL_NAMES,
 };
 
 /// Channels of value `name` in `spec` (a layer's output, a residual block's, or

@@ -329,11 +329,16 @@ fn plain_flow(s: &Spec, sink: Sink<'_>) {
 }
 
 /// A bottleneck encoder's names: `conv1`, per block (layer1.0, layer1.1, ...,
-/// layer3.1) its `conv1`..`conv3`, `downsample.0` and the block, then `conv2`.
+/// layer3.1) its `conv1`..`conv3`, `downsample.0` and the block, then `conv2`;
+/// and the values of its normalised convolutions before their normalisation
+/// (`{layer}.pre`: the stem's, then per block those of `conv1`..`conv3` and
+/// `downsample.0`).
 struct BottleneckNames {
     stem: &'static str,
     blocks: [[&'static str; 5]; 6],
     out: &'static str,
+    stem_pre: &'static str,
+    pre: [[&'static str; 4]; 6],
 }
 
 macro_rules! bottleneck_names {
@@ -349,7 +354,24 @@ macro_rules! bottleneck_names {
                 bottleneck_names!(@block $p, "layer3.1"),
             ],
             out: concat!($p, ".conv2"),
+            stem_pre: concat!($p, ".conv1.pre"),
+            pre: [
+                bottleneck_names!(@pre $p, "layer1.0"),
+                bottleneck_names!(@pre $p, "layer1.1"),
+                bottleneck_names!(@pre $p, "layer2.0"),
+                bottleneck_names!(@pre $p, "layer2.1"),
+                bottleneck_names!(@pre $p, "layer3.0"),
+                bottleneck_names!(@pre $p, "layer3.1"),
+            ],
         }
+    };
+    (@pre $p:literal, $b:literal) => {
+        [
+            concat!($p, ".", $b, ".conv1.pre"),
+            concat!($p, ".", $b, ".conv2.pre"),
+            concat!($p, ".", $b, ".conv3.pre"),
+            concat!($p, ".", $b, ".downsample.0.pre"),
+        ]
     };
     (@block $p:literal, $b:literal) => {
         [
@@ -364,6 +386,23 @@ macro_rules! bottleneck_names {
 
 const SMALL_FNET: BottleneckNames = bottleneck_names!("fnet");
 const SMALL_CNET: BottleneckNames = bottleneck_names!("cnet");
+
+/// The value of normalised layer `name`'s convolution before its normalisation
+/// (`{name}.pre`; a tap of the engine, which q8 calibration reads), or `None`
+/// for a layer without one in any bottleneck encoder.
+pub fn pre_norm_value(name: &str) -> Option<&'static str> {
+    for n in [&SMALL_FNET, &SMALL_CNET] {
+        if name == n.stem {
+            return Some(n.stem_pre);
+        }
+        for (block, pre) in n.blocks.iter().zip(&n.pre) {
+            if let Some(i) = block[..4].iter().position(|&b| b == name) {
+                return Some(pre[i]);
+            }
+        }
+    }
+    None
+}
 
 /// RAFT-small's `SmallEncoder`: `conv1` 7x7 stride 2 -> 32, then three layers of
 /// two bottleneck blocks (32, 64 and 96 channels; the first block of layers 2

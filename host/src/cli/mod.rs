@@ -34,8 +34,16 @@ use std::time::Duration;
 /// `fixtures/`, `firmware/` and BENCHMARKS.md).
 pub const ROOT_VARIABLE: &str = "CORRDEPTH_ROOT";
 
-/// The shipped float weights (project-relative), used when --weights is not given.
-pub const SHIPPED: &str = "fixtures/weights/tiny.safetensors";
+/// The specs whose trained weights ship in fixtures/weights/ (`{spec}.safetensors`,
+/// with the core files `{spec}-f16.cdw` and `{spec}-q8.cdw`).
+pub const SHIPPED_SPECS: [&str; 2] = ["tiny", "small"];
+
+/// The shipped float weights of `spec` (project-relative), if it ships any.
+pub fn shipped_weights(spec: &str) -> Option<String> {
+    SHIPPED_SPECS
+        .contains(&spec)
+        .then(|| format!("fixtures/weights/{spec}.safetensors"))
+}
 
 /// The project root: `CORRDEPTH_ROOT` when set, else the repository this
 /// corrdepth was built from. Never the current directory.
@@ -83,13 +91,13 @@ pub struct BackendArgs {
 /// Which weights a command runs with.
 #[derive(clap::Args)]
 pub struct WeightArgs {
-    /// Weights (safetensors). Default with --spec tiny: the project's
-    /// fixtures/weights/tiny.safetensors (an error when it is missing; the project is
+    /// Weights (safetensors). Default with --spec tiny or small: the project's
+    /// fixtures/weights/SPEC.safetensors (an error when it is missing; the project is
     /// CORRDEPTH_ROOT, else the repository corrdepth was built from); with another
     /// --spec, random weights of it (untrained!).
     #[arg(long)]
     pub weights: Option<PathBuf>,
-    /// Spec of random weights when --weights is not given.
+    /// Spec of the shipped or random weights when --weights is not given.
     #[arg(long, default_value = "tiny")]
     pub spec: String,
     /// Seed of random weights when --weights is not given.
@@ -97,31 +105,32 @@ pub struct WeightArgs {
     pub seed: u64,
 }
 
-/// The weights a command asked for: --weights, else the shipped tiny weights (an
-/// error when they are missing), else random weights of a non-tiny --spec.
+/// The weights a command asked for: --weights, else the spec's shipped weights
+/// (an error when they are missing), else random weights of --spec.
 pub fn load_weights(args: &WeightArgs) -> Result<Weights> {
-    match &args.weights {
-        Some(path) => Weights::load(path),
-        None if args.spec == "tiny" => {
-            let shipped = project_path(SHIPPED);
+    match (&args.weights, shipped_weights(&args.spec)) {
+        (Some(path), _) => Weights::load(path),
+        (None, Some(relative)) => {
+            let shipped = project_path(&relative);
             if !shipped.is_file() {
                 bail!(
-                    "the shipped weights {SHIPPED} are missing under {}; pass --weights or set {ROOT_VARIABLE}",
+                    "the shipped weights {relative} are missing under {}; pass --weights or set {ROOT_VARIABLE}",
                     project_root().display()
                 );
             }
             Weights::load(&shipped)
         }
-        None => Weights::init(&spec_by_name(&args.spec)?, args.seed),
+        (None, None) => Weights::init(&spec_by_name(&args.spec)?, args.seed),
     }
 }
 
 /// The shipped core file for `precision` when the shipped float weights are in use.
 pub fn shipped_core(args: &WeightArgs, precision: &str) -> Option<PathBuf> {
-    if args.weights.is_some() || args.spec != "tiny" || !project_path(SHIPPED).is_file() {
+    let shipped = shipped_weights(&args.spec)?;
+    if args.weights.is_some() || !project_path(&shipped).is_file() {
         return None;
     }
-    let path = project_path(&format!("fixtures/weights/tiny-{precision}.cdw"));
+    let path = project_path(&format!("fixtures/weights/{}-{precision}.cdw", args.spec));
     path.is_file().then_some(path)
 }
 
