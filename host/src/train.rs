@@ -492,17 +492,18 @@ impl AdamW {
     }
 
     /// The state as safetensors bytes: `m.{name}`, `v.{name}`, metadata `step` and
-    /// `run` (the run's arguments, checked on resume).
+    /// `run` (the run's arguments, checked on resume). Moments that are all zero
+    /// (a frozen parameter's: `small`'s 990 k pretrained ones) are left out, and
+    /// read back as zeros ([`AdamW::from_bytes`]).
     pub fn to_bytes(&self, run: &str) -> Result<Vec<u8>> {
         let mut all: Vec<(String, Vec<usize>, Vec<u8>)> = Vec::new();
         for (pre, map) in [("m", &self.m), ("v", &self.v), ("e", &self.ema)] {
             for (n, t) in map {
-                let bytes: Vec<u8> = t
-                    .flatten_all()?
-                    .to_vec1::<f32>()?
-                    .iter()
-                    .flat_map(|x| x.to_le_bytes())
-                    .collect();
+                let values = t.flatten_all()?.to_vec1::<f32>()?;
+                if pre != "e" && values.iter().all(|&x| x == 0.0) {
+                    continue;
+                }
+                let bytes: Vec<u8> = values.iter().flat_map(|x| x.to_le_bytes()).collect();
                 all.push((format!("{pre}.{n}"), t.dims().to_vec(), bytes));
             }
         }
@@ -569,8 +570,12 @@ impl AdamW {
         s.keep_average(w, ema_decay)?;
         for (pre, map) in [("m", &mut s.m), ("v", &mut s.v), ("e", &mut s.ema)] {
             for (n, t) in map.iter_mut() {
+                let name = format!("{pre}.{n}");
+                if pre != "e" && !st.names().iter().any(|stored| **stored == name) {
+                    continue; // all zero (not stored): `t` is zeros already
+                }
                 let tv = st
-                    .tensor(&format!("{pre}.{n}"))
+                    .tensor(&name)
                     .with_context(|| format!("optimiser state lacks {pre}.{n}"))?;
                 let vals: Vec<f32> = tv
                     .data()
@@ -711,6 +716,28 @@ mod tests {
     /// The moving average is ema_t = d·ema_{t-1} + (1 − d)·w_t from ema_0 = w_0,
     /// checked against that recurrence evaluated in f64 on the recorded weights;
     /// it survives a save/load, and `evaluated` hands it out as weights.
+    /// All-zero moments (a frozen parameter's) are not stored, and load back as
+    /// zeros: a fresh state's file holds no tensor, and the loaded state equals it.
+    #[test]
+    fn zero_moments_are_left_out_and_read_back() {
+        let w = Weights::init(&Spec::TINY, 5).unwrap();
+        let fresh = AdamW::new(&w).unwrap();
+        let bytes = fresh.to_bytes("frozen").unwrap();
+        let stored = safetensors::SafeTensors::deserialize(&bytes).unwrap();
+        assert!(stored.names().is_empty(), "zero moments were stored");
+        let back = AdamW::from_bytes(&bytes, &w).unwrap();
+        for (a, b) in fresh
+            .m
+            .values()
+            .chain(fresh.v.values())
+            .zip(back.m.values().chain(back.v.values()))
+        {
+            assert_eq!(a.dims(), b.dims());
+            let b = b.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+            assert!(b.iter().all(|&x| x == 0.0));
+        }
+    }
+
     #[test]
     fn moving_average_follows_its_recurrence_and_round_trips() {
         let w = Weights::init(&Spec::TINY, 4).unwrap();

@@ -33,6 +33,25 @@ fn tuple(seed: u64) -> Tuple {
     )
 }
 
+/// The float reference on RGB8 `imgs` (converted as the core converts them).
+fn reference_forward(
+    w: &Weights,
+    imgs: &[Vec<u8>],
+    k: &[[f64; 4]],
+    poses: &[[[f64; 4]; 4]],
+) -> corrdepth_host::reference::Output {
+    let fimgs: Vec<Vec<f32>> = imgs
+        .iter()
+        .map(|v| v.iter().map(|&u| u as f32 / 255.0).collect())
+        .collect();
+    let rin = Input {
+        images: fimgs.iter().map(|v| v.as_slice()).collect(),
+        k: k.to_vec(),
+        poses: poses.to_vec(),
+    };
+    Reference::new(w).forward(&rin, &Inject::default()).unwrap()
+}
+
 fn max_rel(a: &[f32], b: &[f32]) -> f64 {
     a.iter()
         .zip(b)
@@ -49,18 +68,7 @@ fn core_f32_matches_the_reference() {
         net.set_kernel(kernel);
         for seed in 0..2 {
             let (imgs, k, poses) = tuple(seed);
-            let fimgs: Vec<Vec<f32>> = imgs
-                .iter()
-                .map(|v| v.iter().map(|&u| u as f32 / 255.0).collect())
-                .collect();
-            let rin = Input {
-                images: fimgs.iter().map(|v| v.as_slice()).collect(),
-                k: k.clone(),
-                poses: poses.clone(),
-            };
-            let out = Reference::new(&w)
-                .forward(&rin, &Inject::default())
-                .unwrap();
+            let out = reference_forward(&w, &imgs, &k, &poses);
             let cin = CoreInput {
                 images: imgs.iter().map(|v| v.as_slice()).collect(),
                 k,
@@ -111,18 +119,7 @@ fn core_runs_small_like_the_reference() {
     let f32_file = export_float(&w, Precision::F32).unwrap();
     let f16_file = export_float(&w, Precision::F16).unwrap();
     let (imgs, k, poses) = tuple(0);
-    let fimgs: Vec<Vec<f32>> = imgs
-        .iter()
-        .map(|v| v.iter().map(|&u| u as f32 / 255.0).collect())
-        .collect();
-    let rin = Input {
-        images: fimgs.iter().map(|v| v.as_slice()).collect(),
-        k: k.clone(),
-        poses: poses.clone(),
-    };
-    let out = Reference::new(&w)
-        .forward(&rin, &Inject::default())
-        .unwrap();
+    let out = reference_forward(&w, &imgs, &k, &poses);
     let reference_depth = out.depth().unwrap();
     let cin = CoreInput {
         images: imgs.iter().map(|v| v.as_slice()).collect(),
@@ -204,25 +201,14 @@ fn core_q8_runs_small_as_accurately_as_float() {
             },
             2_000_000 + seed,
         );
-        let fimgs: Vec<Vec<f32>> = s
-            .frames
-            .iter()
-            .map(|f| f.rgb.iter().map(|&u| u as f32 / 255.0).collect())
-            .collect();
-        let rin = Input {
-            images: fimgs.iter().map(|v| v.as_slice()).collect(),
-            k: s.frames.iter().map(|f| f.k).collect(),
-            poses: s.frames.iter().map(|f| f.pose).collect(),
-        };
-        let reference = Reference::new(&w)
-            .forward(&rin, &Inject::default())
-            .unwrap()
-            .depth()
-            .unwrap();
+        let imgs: Vec<Vec<u8>> = s.frames.iter().map(|f| f.rgb.clone()).collect();
+        let k: Vec<[f64; 4]> = s.frames.iter().map(|f| f.k).collect();
+        let poses: Vec<[[f64; 4]; 4]> = s.frames.iter().map(|f| f.pose).collect();
+        let reference = reference_forward(&w, &imgs, &k, &poses).depth().unwrap();
         let cin = CoreInput {
-            images: s.frames.iter().map(|f| f.rgb.as_slice()).collect(),
-            k: rin.k.clone(),
-            poses: rin.poses.clone(),
+            images: imgs.iter().map(|v| v.as_slice()).collect(),
+            k,
+            poses,
         };
         let (depth, _) = net.run(&cin, &mut NoTaps).unwrap();
         let truth = &s.frames[0].depth;
@@ -287,20 +273,7 @@ fn core_f16_and_q8_against_the_reference() {
         let mut net = CoreNet::new(file).unwrap();
         for seed in 0..2 {
             let (imgs, k, poses) = tuple(seed);
-            let fimgs: Vec<Vec<f32>> = imgs
-                .iter()
-                .map(|v| v.iter().map(|&u| u as f32 / 255.0).collect())
-                .collect();
-            let rin = Input {
-                images: fimgs.iter().map(|v| v.as_slice()).collect(),
-                k: k.clone(),
-                poses: poses.clone(),
-            };
-            let rd = Reference::new(&w)
-                .forward(&rin, &Inject::default())
-                .unwrap()
-                .depth()
-                .unwrap();
+            let rd = reference_forward(&w, &imgs, &k, &poses).depth().unwrap();
             let cin = CoreInput {
                 images: imgs.iter().map(|v| v.as_slice()).collect(),
                 k,

@@ -340,15 +340,24 @@ fn interpret<B: Backend>(
         ];
         interpreter::run::<B>(engine, "cnet", pixels, &mut slots, col, outputs, (at, taps))
     } else {
-        let per_image = features.len() / (s.views as usize + 1);
-        let one = features
-            .get_mut(index * per_image..(index + 1) * per_image)
-            .ok_or(Error::BadParameter {
-                what: "image index past the spec's views (internal error)",
-            })?;
+        let one = image_features(&s, features, index)?;
         let outputs = &mut [(s.feature_output(), one)];
         interpreter::run::<B>(engine, "fnet", pixels, &mut slots, col, outputs, (at, taps))
     }
+}
+
+/// Image `index`'s part of the features of every image (reference first).
+fn image_features<'f, A>(
+    s: &Spec,
+    features: &'f mut [A],
+    index: usize,
+) -> Result<&'f mut [A], Error> {
+    let per_image = features.len() / (s.views as usize + 1);
+    features
+        .get_mut(index * per_image..(index + 1) * per_image)
+        .ok_or(Error::BadParameter {
+            what: "image index past the spec's views (internal error)",
+        })
 }
 
 /// One plain encoder over image `index` (its RGB8 bytes are `image`).
@@ -443,13 +452,7 @@ fn encode<B: Backend>(
         (x, context, flow_context, col)
     } else {
         let (x, features, col) = mem.take::<B, _>((plan.levels[2][2], plan.features, scratch))?;
-        let per_image = features.len() / (s.views as usize + 1);
-        let one = features
-            .get_mut(index * per_image..(index + 1) * per_image)
-            .ok_or(Error::BadParameter {
-                what: "image index past the spec's views (internal error)",
-            })?;
-        (x, one, &mut [][..], col)
+        (x, image_features(&s, features, index)?, &mut [][..], col)
     };
     let low = [s.low_h(), s.low_w()];
     let parts = [Part {

@@ -278,16 +278,7 @@ fn compare_backends(
         MEDIAN_SCENES,
     };
     let mut contenders = vec![Contender::Reference(weights)];
-    // The core rows at the precisions the core runs the spec in (`small`: no q8
-    // yet).
-    let core_precisions: &[&str] = match weights.spec.arch {
-        corrdepth_core::spec::Arch::Plain => &["f16", "q8"],
-        _ => {
-            eprintln!("note: the core engine runs this spec in f32 and f16 only: no core q8 row");
-            &["f16"]
-        }
-    };
-    for &precision in core_precisions {
+    for precision in ["f16", "q8"] {
         let bytes = match shipped_core(net, precision) {
             Some(file) => std::fs::read(&file)
                 .with_context(|| format!("cannot read core weights {}", file.display()))?,

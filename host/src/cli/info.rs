@@ -79,10 +79,6 @@ fn print_stages(spec: &Spec, all: &[Layer]) {
 fn print_precisions(spec: &Spec) {
     println!("core arena (Engine::arena_len) and weights file per precision:");
     for precision in [Precision::F32, Precision::F16, Precision::Q8] {
-        if spec.arch != corrdepth_core::spec::Arch::Plain && precision == Precision::Q8 {
-            println!("  q8   not yet for this spec (its instance normalisation is not calibrated)");
-            continue;
-        }
         let weight_bytes = match precision {
             Precision::F32 => 4 * param_count(spec),
             Precision::F16 => 2 * param_count(spec),
