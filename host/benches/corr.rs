@@ -3,7 +3,7 @@
 //! `paper` size (80x60, D = 256, 4 views), for f32 / f16 / int8 storage and the
 //! scalar and SIMD kernels.
 //!
-//! `cargo bench -p corrdepth-core --bench corr` (add `-- tiny` or `-- paper` to filter).
+//! `cargo bench -p corrdepth-host --bench corr` (add `-- tiny` or `-- paper` to filter).
 //! The int8 runs use fixed (calibrated) scales, the mode the quantized network uses;
 //! `Scales::Measure` adds a second pass.
 
