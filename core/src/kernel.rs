@@ -6,7 +6,9 @@
 pub enum Kernel {
     /// The portable scalar reference: plain loops, obviously correct.
     Scalar,
-    /// The SIMD version (`wide`), held to the scalar one by the tests.
+    /// The SIMD version, held to the scalar one by the tests: `wide` vectors for
+    /// the float kernels, `core::arch` intrinsics (AVX2, NEON) and inline `asm!`
+    /// (Cortex-M `SMLAD`) for most q8 ones.
     Simd,
     /// [`Kernel::Simd`] with the q8 convolutions' and the q8 correlation's dot
     /// products on the CPU's int8 dot-product instruction: `SDOT` (Armv8.2

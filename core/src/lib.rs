@@ -2,7 +2,7 @@
 //!
 //! `#![no_std]`, heap-free multi-view depth estimation from all-pairs correlations
 //! (the method of *Exploiting Correspondences with All-pairs Correlations for
-//! Multi-view Depth Estimation*; the conventions are in the repository's README).
+//! Multi-view Depth Estimation*; the conventions are in the repository's docs/architecture.md).
 //!
 //! - [`geometry`]: intrinsics, camera-to-world poses, relative poses, the one
 //!   resolution-scaling rule, reprojection of a depth map, closed-form multi-view

@@ -97,7 +97,7 @@ fn noise_free_relative_error_below_1e4() {
     );
 }
 
-/// E(d) of DESIGN.md in f64.
+/// E(d) of the module docs of `geometry::triangulate`, in f64.
 fn cost(d: f64, x: f64, y: f64, k: &Intrinsics, views: &[SourceView], m: &[[f32; 2]]) -> f64 {
     let v = [
         (x - k.cx as f64) / k.fx as f64,

@@ -5,7 +5,7 @@
 //!   core's OHWI and stored in the precision; biases likewise. There is no
 //!   normalisation layer in the architecture (it is folded into the convolutions
 //!   by construction: the network is trained without one), so nothing else changes.
-//! - **q8** (DESIGN.md "Numerics in the core"): calibration runs the core's own f32
+//! - **q8** (docs/core.md, "Precisions, kernels and memory"): calibration runs the core's own f32
 //!   engine on [`CALIB_SCENES`] synthetic scenes (seeds [`CALIB_SEED`].., inside the
 //!   training range, disjoint from validation and test) and records, through the
 //!   engine's taps, the largest absolute value of every activation tensor. Scales
@@ -42,7 +42,7 @@ use std::collections::BTreeMap;
 /// of 0.02 on scene 7), 64 gives 0.016 / 0.019, 128 gives 0.019 / 0.020. 64 is the
 /// smallest draw that passes both with the shipped weights; the bound sits at this
 /// model's q8 noise, so a retrained model may need another look (the test-set table
-/// in the README is the better measure: q8 within 0.001 AbsRel of float there).
+/// in docs/accuracy.md is the better measure: q8 within 0.001 AbsRel of float there).
 pub const CALIB_SCENES: usize = 64;
 /// Seed of the first calibration scene (training range).
 pub const CALIB_SEED: u64 = 15_000_000;

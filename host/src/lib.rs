@@ -1,23 +1,23 @@
 //! # corrdepth-host
 //!
-//! The std side of corrdepth:
-//! - [`synth`]: the synthetic scene generator (CPU ray caster, exact depth), and
-//!   [`scene`]: writing scenes to folders;
-//! - [`io`]: the scene manifest, image / depth / `.npy` loaders, fitting a view to
-//!   a network input size, atomic writes;
-//! - [`metrics`]: AbsRel, Abs, SqRel, RMSE, δ thresholds;
-//! - [`viz`]: colour-mapped depth pictures with a scale bar;
-//! - [`accuracy`]: the comparison table of `corrdepth eval --compare` (networks and
-//!   baselines on the same tuples, error per refinement iteration);
-//! - [`raft`]: RAFT's own optical flow (pretrained checkpoints) and the "RAFT flow +
-//!   triangulation" baseline;
-//! - [`demon_table`]: our `eval --compare` rows on DeMoN's test sets beside the
-//!   paper's published table;
-//! - [`report`]: the generated sections of `BENCHMARKS.md` (firmware output, ELF sizes);
-//! - the `corrdepth` command line (`src/main.rs`).
-//!
-//! The float reference network follows (see the issues); the benchmark comparing
-//! the core's correlation volume with `candle-core` lives in `benches/`.
+//! The std side of corrdepth, and the `corrdepth` command line (`src/main.rs`,
+//! `src/cli/`). By what the modules hold:
+//! - scenes and data: [`synth`] (the synthetic scene generator: CPU ray caster,
+//!   exact depth), [`scene`] (writing scenes), [`io`] (manifests, image and depth
+//!   loaders, fitting a view to the network's size, atomic writes), [`datasets`]
+//!   (real-capture loaders and tuple selection);
+//! - networks: [`reference`] (the candle float reference, with autograd),
+//!   [`weights`] (safetensors weights and spec metadata), [`raft`] (RAFT and
+//!   RAFT-small as published), [`corenet`] (the core engine run from the host),
+//!   [`export`] (safetensors to core weights files, q8 calibration);
+//! - training: [`train`], [`training_data`], [`supervision`], [`checkpoint`], and
+//!   `torch` (the libtorch backend, feature `torch`);
+//! - evaluation: [`metrics`], [`accuracy`] (`eval --compare`), [`demon_table`],
+//!   [`parallax`], [`plane_sweep`], [`pipeline`] (estimate one tuple and write its
+//!   outputs), [`golden`] (golden stage tensors), [`profile`] (time per tap);
+//! - video and 3D: [`video`] (keyframes), [`fusion`] (TSDF, meshes);
+//! - pictures and reports: [`viz`], [`report`] (the generated sections of the
+//!   documents), [`firmware`] (building and running the firmware under QEMU).
 
 pub mod accuracy;
 pub mod checkpoint;

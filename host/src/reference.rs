@@ -899,7 +899,7 @@ impl<'w> Reference<'w> {
 }
 
 impl Reference<'_> {
-    /// The upsampling module (1/8 -> 1/4 -> 1/2 -> 1/1, DESIGN.md) on a 1/8
+    /// The upsampling module (1/8 -> 1/4 -> 1/2 -> 1/1, docs/architecture.md) on a 1/8
     /// log-depth `[1, 1, h, w]`, with the context features `[F1, F2, F3]` and the
     /// reference image `[1, 3, H, W]` (in [-1, 1]) as skips: the depth after each
     /// stage, metres.

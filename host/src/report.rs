@@ -349,10 +349,44 @@ pub fn layers_markdown(run: &FirmwareRun) -> String {
     s
 }
 
+/// Flash (text + data) and RAM (data + bss + peak stack) of a firmware, bytes.
+pub fn flash_and_ram(text: u64, data: u64, bss: u64, stack: u64) -> (u64, u64) {
+    (text + data, data + bss + stack)
+}
+
+/// README's summary of the firmware: per board, instructions per inference, flash,
+/// RAM and the depth digest. `flash_ram[i]` belongs to `runs[i]`.
+pub fn summary_markdown(runs: &[FirmwareRun], flash_ram: &[(u64, u64)]) -> String {
+    let mut s = String::from("| `tiny` q8 firmware |");
+    for r in runs {
+        s += &format!(" {} |", r.board);
+    }
+    s += "\n|---|";
+    s += &"---:|".repeat(runs.len());
+    s += "\n";
+    let mut row = |label: &str, cell: &dyn Fn(usize) -> String| {
+        s += &format!("| {label} |");
+        for i in 0..runs.len() {
+            s += &format!(" {} |", cell(i));
+        }
+        s += "\n";
+    };
+    row("instructions per inference (QEMU `-icount`)", &|i| {
+        thousands(runs[i].total)
+    });
+    row("**flash (text + data)**, bytes", &|i| {
+        thousands(flash_ram[i].0)
+    });
+    row("RAM (data + bss + peak stack), bytes", &|i| {
+        thousands(flash_ram[i].1)
+    });
+    row("depth digest", &|i| format!("`{}`", runs[i].digest));
+    s
+}
+
 /// The size section for one board's ELF and run.
 pub fn sizes_markdown(board: &str, text: u64, data: u64, bss: u64, r: &FirmwareRun) -> String {
-    let flash = text + data;
-    let ram = data + bss + r.stack;
+    let (flash, ram) = flash_and_ram(text, data, bss, r.stack);
     format!(
         "Board {board}:\n\n| | bytes | budget |\n|---|---:|---:|\n\
          | text (code + read-only data: weights, scene, ground truth) | {} | |\n\
@@ -393,6 +427,42 @@ pub fn replace_section(doc: &str, name: &str, body: &str) -> Result<String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_summary_has_a_row_per_figure_and_a_column_per_board() {
+        let run = |board: &str, total: u64| FirmwareRun {
+            board: board.into(),
+            digest: "a4828d4678628095".into(),
+            total,
+            ..FirmwareRun::default()
+        };
+        let runs = [
+            run("mps2-an386 (Cortex-M4F)", 634_566_960),
+            run("mps2-an500 (Cortex-M7)", 7),
+        ];
+        let (flash, ram) = flash_and_ram(898_976, 0, 646_544, 12_932);
+        assert_eq!((flash, ram), (898_976, 659_476));
+        let table = summary_markdown(&runs, &[(flash, ram), (1, 2)]);
+        let lines: Vec<&str> = table.lines().collect();
+        assert_eq!(lines.len(), 6, "{table}");
+        assert_eq!(
+            lines[0],
+            "| `tiny` q8 firmware | mps2-an386 (Cortex-M4F) | mps2-an500 (Cortex-M7) |"
+        );
+        assert_eq!(
+            lines[2],
+            "| instructions per inference (QEMU `-icount`) | 634,566,960 | 7 |"
+        );
+        assert_eq!(lines[3], "| **flash (text + data)**, bytes | 898,976 | 1 |");
+        assert_eq!(
+            lines[4],
+            "| RAM (data + bss + peak stack), bytes | 659,476 | 2 |"
+        );
+        assert_eq!(
+            lines[5],
+            "| depth digest | `a4828d4678628095` | `a4828d4678628095` |"
+        );
+    }
 
     const OUT: &str = "corrdepth firmware on mps2-an386 (Cortex-M4F)\n\
         conv3x3 q8 dsp 20x16x24->24: 2310800 instructions for 1658880 MACs = 1.393 instructions/MAC\n\

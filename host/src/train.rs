@@ -8,7 +8,7 @@
 //! augmentation (brightness 0.8-1.2, contrast 0.8-1.2, gamma 0.8-1.25, Gaussian noise
 //! sigma 0-0.02). Scenes are rendered by a second thread while the first trains.
 //!
-//! # Loss (DESIGN.md)
+//! # Loss (docs/training.md)
 //! `mean_views sum_t g^(N-t) |F_gt - F_t|_1` over every source view's flow iterations (RAFT's
 //! sequence loss, against the flow implied by ground-truth depth and poses,
 //! [`crate::supervision`]) plus `sum_t g^(N-t) |D_gt_low - D_t_low|_1 + |D_gt - D|_1`

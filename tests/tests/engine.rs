@@ -179,7 +179,7 @@ fn core_runs_small_like_the_reference() {
 /// float reference's, over four synthetic scenes. Not met yet (float 0.119, q8
 /// 0.142: the feature encoder's error, 12 % relative RMS by its last block and
 /// 25 % after its output convolution, moves the flow); on the real validation
-/// tuples q8 is within 0.01 of f16 (README, spec `small`). Run it with
+/// tuples q8 is within 0.01 of f16 (docs/training.md, "Training `small` from RAFT-small"). Run it with
 /// `--ignored` to see the gap.
 #[test]
 #[ignore = "known gap: q8 small is 0.024 AbsRel behind float on synthetic scenes"]

@@ -122,8 +122,8 @@ fn core_stages(
 ///   more where a quantized flow tips a triangulation, which the final-depth
 ///   criteria (AbsRel, delta) bound.
 ///
-/// The measured errors are printed with `--nocapture`; the README's table
-/// (Golden tests) quotes them from that output.
+/// The measured errors are printed with `--nocapture`; the table of docs/core.md
+/// ("Golden tests") quotes them from that output.
 fn check(p: Precision, d: &Diff) -> bool {
     match p {
         Precision::F32 => d.max_over_range <= 1e-4,

@@ -413,7 +413,7 @@ impl CorrPyramid<'_, i8> {
     /// values, floor pooling as for float). Each level is stored as
     /// `requant[l].to_i8(acc_l)`: the exporter chooses `requant[l]` as the factor
     /// `s_ref s_src / (sqrt(D) 4^l scale_l)`, so the stored value times
-    /// `scales[l]` is the correlation of DESIGN.md. `row` needs
+    /// `scales[l]` is the correlation `C` of the module docs. `row` needs
     /// [`build_q8_scratch_len`] elements. Kernels: [`Kernel::Scalar`] one dot
     /// product at a time; [`Kernel::Simd`] the q8 convolution's block kernel
     /// (`crate::nn::conv::dot_rows_i8`): four reference pixels against four source

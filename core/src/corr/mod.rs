@@ -1,6 +1,6 @@
 //! All-pairs correlation: the pyramid and the radius-3 lookup.
 //!
-//! # Definitions (DESIGN.md)
+//! # Definitions (docs/architecture.md, "Conventions")
 //! - Feature maps are `h x w x d`, **HWC** (channels innermost), row-major pixels,
 //!   f32. The reference and the source map have the same size.
 //! - Level 0: `C(p, q) = <E(p), E_k(q)> / sqrt(d)` for every reference pixel `p` and
@@ -21,7 +21,7 @@
 //!   `dy` minor (RAFT's order): `channel = 49 * l + 7 * (dx + 3) + (dy + 3)`.
 //!
 //! The centre at level `l` uses `(c + 0.5) / 2^l - 0.5`, the rule every other stage
-//! uses; DESIGN.md's wording "centre scaled by 1/2^l" is read that way because the
+//! uses; the design's wording "centre scaled by 1/2^l" is read that way because the
 //! 2x2 floor pooling puts level-`l` pixel `j` at level-0 position
 //! `2^l j + (2^l - 1) / 2`. RAFT's plain `c / 2^l` would sample a quarter to
 //! nearly half a pixel away from that centre at levels 1-3.

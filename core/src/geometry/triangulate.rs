@@ -1,7 +1,7 @@
 //! Closed-form multi-view triangulation of a reference pixel from its matches.
 //!
 //! For reference pixel `p` with ray `v = K^-1 p̄` and matches `p_k` in source views
-//! with rays `u_k = K_k^-1 p̄_k`, the depth `d` minimises (DESIGN.md, paper eq. 2)
+//! with rays `u_k = K_k^-1 p̄_k`, the depth `d` minimises (the paper's eq. 2)
 //!
 //! ```text
 //! E(d) = sum_k | u_k x (R_k v d + t_k) |^2 = sum_k | d a_k + b_k |^2,
@@ -13,7 +13,7 @@
 //! the parallax angle, and forming it in f32 costs a few `eps_f32 / parallax` of
 //! relative depth (about 1e-4 for a point 20 m away seen over a 5 cm baseline). The
 //! per-pixel terms are therefore evaluated in **f64** (inputs and outputs stay
-//! f32). This deviates from DESIGN.md's "geometry in f32": on the Cortex-M4F/M7
+//! f32). This deviates from the design's "geometry in f32" (docs/architecture.md, "Deviations"): on the Cortex-M4F/M7
 //! f64 is software-emulated, but triangulation runs once per 1/8-resolution pixel
 //! (a few hundred pixels for `tiny`), a negligible share of an inference.
 //!

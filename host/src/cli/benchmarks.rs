@@ -1,13 +1,14 @@
 //! `corrdepth benchmarks`: the generated sections of BENCHMARKS.md (the firmware
-//! under QEMU and, with --host, the host timings).
+//! under QEMU and, with --host, the host timings), of docs/video-and-3d.md (the
+//! firmware streaming) and of README.md (the firmware summary).
 
 use super::{given_or_project, project_path, project_root, spinner, ROOT_VARIABLE};
 use anyhow::{bail, Context, Result};
 use corrdepth_host::firmware::{self, Board};
 use corrdepth_host::io::write_atomic;
 use corrdepth_host::report::{
-    elf_sizes, instructions_markdown, layers_markdown, parse_firmware, replace_section,
-    sizes_markdown, stream_markdown, FirmwareRun,
+    elf_sizes, flash_and_ram, instructions_markdown, layers_markdown, parse_firmware,
+    replace_section, sizes_markdown, stream_markdown, summary_markdown, FirmwareRun,
 };
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -33,7 +34,7 @@ pub struct BenchmarksArgs {
     timeout: u64,
     /// Write nothing: measure the firmware sections (instruction counts, sizes,
     /// digests; deterministic under QEMU -icount with the pinned toolchain) and fail
-    /// when they differ from the committed BENCHMARKS.md and README.md (the test
+    /// when they differ from the committed BENCHMARKS.md, docs/video-and-3d.md and README.md (the test
     /// script runs this).
     #[arg(long, conflicts_with_all = ["host", "update_expected_size"])]
     check: bool,
@@ -67,14 +68,19 @@ pub fn run(args: &BenchmarksArgs) -> Result<()> {
         runs.push(run);
         sizes.push(size);
     }
-    let mut new_doc = doc.clone();
-    let readme = project_path("README.md");
-    let readme_doc = std::fs::read_to_string(&readme)
-        .with_context(|| format!("cannot read {}", readme.display()))?;
-    let mut new_readme = readme_doc.clone();
+    // The generated sections: this file's (BENCHMARKS.md), the streaming table of
+    // docs/video-and-3d.md and the summary table of README.md.
+    let mut pages = vec![(out.clone(), doc.clone(), doc)];
+    for page in ["docs/video-and-3d.md", "README.md"] {
+        let path = project_path(page);
+        let text = std::fs::read_to_string(&path)
+            .with_context(|| format!("cannot read {}", path.display()))?;
+        pages.push((path, text.clone(), text));
+    }
     if !runs.is_empty() {
-        new_doc = replace_section(
-            &new_doc,
+        let bench = &mut pages[0].2;
+        *bench = replace_section(
+            bench,
             "firmware-instructions",
             &instructions_markdown(&runs),
         )?;
@@ -83,27 +89,36 @@ pub fn run(args: &BenchmarksArgs) -> Result<()> {
             body += &sizes_markdown(&size.board, size.text, size.data, size.bss, run);
             body += "\n";
         }
-        new_doc = replace_section(&new_doc, "firmware-sizes", &body)?;
+        *bench = replace_section(bench, "firmware-sizes", &body)?;
         if let Some(first) = runs.first() {
-            new_doc = replace_section(&new_doc, "firmware-layers", &layers_markdown(first))?;
+            *bench = replace_section(bench, "firmware-layers", &layers_markdown(first))?;
         }
-        new_readme = replace_section(&new_readme, "firmware-stream", &stream_markdown(&runs))?;
+        pages[1].2 = replace_section(&pages[1].2, "firmware-stream", &stream_markdown(&runs))?;
+        let flash_ram: Vec<(u64, u64)> = sizes
+            .iter()
+            .zip(&runs)
+            .map(|(size, run)| flash_and_ram(size.text, size.data, size.bss, run.stack))
+            .collect();
+        let summary = summary_markdown(&runs, &flash_ram);
+        pages[2].2 = replace_section(&pages[2].2, "firmware-summary", &summary)?;
     }
     if args.check {
-        check_same(&out, &doc, &new_doc)?;
-        check_same(&readme, &readme_doc, &new_readme)?;
-        println!(
-            "the firmware figures of {} and {} are current",
-            out.display(),
-            readme.display()
-        );
+        for (path, committed, now) in &pages {
+            check_same(path, committed, now)?;
+        }
+        let names: Vec<String> = pages
+            .iter()
+            .map(|(path, ..)| path.display().to_string())
+            .collect();
+        println!("the firmware figures of {} are current", names.join(", "));
         return Ok(());
     }
     if args.host {
-        new_doc = replace_section(&new_doc, "host-tiny", &host_timings()?)?;
+        pages[0].2 = replace_section(&pages[0].2, "host-tiny", &host_timings()?)?;
     }
-    write_atomic(&out, new_doc.as_bytes())?;
-    write_atomic(&readme, new_readme.as_bytes())?;
+    for (path, _, now) in &pages {
+        write_atomic(path, now.as_bytes())?;
+    }
     if args.update_expected_size {
         write_expected_size(&firmware, &sizes, &runs)?;
     }
@@ -145,19 +160,25 @@ fn check_same(path: &Path, doc: &str, now: &str) -> Result<()> {
     )
 }
 
-/// Whether two lines are the same code-size row (text or flash) with byte counts
-/// within [`TEXT_SLACK`] of each other.
+/// Whether two lines are the same code-size row (text or flash) whose byte counts
+/// (every cell after the label) are each within [`TEXT_SLACK`] of each other.
 fn within_text_slack(a: &str, b: &str) -> bool {
     let size_row = |l: &str| l.starts_with("| text (") || l.starts_with("| **flash (");
-    let bytes = |l: &str| -> Option<(String, u64)> {
-        let cells: Vec<&str> = l.split('|').collect();
-        let value = cells.get(2)?.trim().trim_matches('*').replace(',', "");
-        Some((cells.get(1)?.to_string(), value.parse().ok()?))
-    };
-    match (size_row(a) && size_row(b), bytes(a), bytes(b)) {
-        (true, Some((la, va)), Some((lb, vb))) => la == lb && va.abs_diff(vb) <= TEXT_SLACK,
-        _ => false,
+    let (cells_a, cells_b): (Vec<&str>, Vec<&str>) =
+        (a.split('|').collect(), b.split('|').collect());
+    if !(size_row(a) && size_row(b)) || cells_a.len() != cells_b.len() || cells_a[1] != cells_b[1] {
+        return false;
     }
+    let bytes = |cell: &str| {
+        cell.trim()
+            .trim_matches('*')
+            .replace(',', "")
+            .parse::<u64>()
+            .ok()
+    };
+    cells_a.iter().zip(&cells_b).skip(2).all(|(x, y)| {
+        x == y || matches!((bytes(x), bytes(y)), (Some(u), Some(v)) if u.abs_diff(v) <= TEXT_SLACK)
+    })
 }
 
 /// Builds the firmware for `board` and runs it on QEMU with `-icount`.
@@ -252,6 +273,16 @@ mod tests {
         assert!(!within_text_slack(&text("806,408"), &text("807,000")));
         let flash = |v: &str| format!("| **flash (text + data)** | **{v}** | 1 MiB = 1,048,576 |");
         assert!(within_text_slack(&flash("806,408"), &flash("806,480")));
+        // README's summary: one flash cell per board, each held to the slack.
+        let boards = |a: &str, b: &str| format!("| **flash (text + data)**, bytes | {a} | {b} |");
+        assert!(within_text_slack(
+            &boards("898,976", "898,976"),
+            &boards("898,900", "899,000")
+        ));
+        assert!(!within_text_slack(
+            &boards("898,976", "898,976"),
+            &boards("898,976", "900,000")
+        ));
         let stack = |v: &str| format!("| peak stack (painted and measured) | {v} | |");
         assert!(!within_text_slack(&stack("15,232"), &stack("15,240")));
         let doc = format!("a\n{}\nb\n", text("806,408"));

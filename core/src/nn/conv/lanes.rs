@@ -13,9 +13,9 @@
 //!
 //! Convolutions whose weights and strip fit in the scratch take the same lanes
 //! without the gathered columns: their taps are broadcast straight from a strip
-//! of input rows ([`super::strip`]; from 1.30 to 0.80 ms for `up.s3.fuse1`, 0.71
-//! to 0.44 for `fnet.b1.conv1`). The others (those whose strip does not fit)
-//! gather a column per output pixel.
+//! of input rows ([`super::strip`]; what that gained per layer is in
+//! docs/speed-history.md). The others (those whose strip does not fit) gather a
+//! column per output pixel.
 
 use super::band::{self, Band};
 use super::q8::{rescale_lanes, QOut};
@@ -29,9 +29,9 @@ use core::arch::x86_64::{
 };
 
 /// Output channels the kernel takes: at least 4 (below, most of the eight lanes
-/// would multiply zeros; at 4 half of them do, and the kernel still beats the
-/// four-channel block: `up.s3.head1` 0.59 -> 0.56 ms), at most three registers of
-/// eight.
+/// would multiply zeros; at 4 half of them do, and the kernel still beat the
+/// four-channel block when measured, docs/speed-history.md), at most three
+/// registers of eight.
 const CHANNELS: core::ops::RangeInclusive<usize> = 4..=24;
 
 /// int16 scratch the kernel needs for `s` with `parts` input parts: [`PIXELS`]
