@@ -169,7 +169,7 @@ fn label(names: &[Option<&str>; 4]) -> String {
 }
 
 /// The Markdown table: our rows (the methods of the first set, in its order,
-/// matched across sets by [`method`]; "-" where a set lacks one) and then the
+/// matched across sets by `method`; "-" where a set lacks one) and then the
 /// published rows, a column pair per set. `ours[i]` holds the rows of
 /// [`SETS`]`[i]`; `resolution` names our input size.
 pub fn markdown(ours: &[Vec<Measured>; 4], resolution: &str) -> String {

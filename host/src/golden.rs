@@ -1,5 +1,5 @@
-//! Golden stage tensors of the float reference (`corrdepth golden`) and the quick
-//! side-by-side timing of `corrdepth bench`.
+//! Golden stage tensors of the float reference (`corrdepth golden`), and the
+//! inputs and agreement measure the golden tests and `corrdepth bench` share.
 //!
 //! # Golden files (one folder per scene, all `.npy` f32, HWC flattened to 2-D)
 //! | file | shape | what |
@@ -17,7 +17,6 @@
 //! RGB8 (the core's input), given to the reference as `u / 255`.
 
 use crate::corenet::{to_rgb8, CoreInput, CoreNet, Views8};
-use crate::export::{calibrate, calibration_inputs, export_float, export_q8, CALIB_SEED};
 use crate::io::{npy_f32, Manifest};
 use crate::pipeline::load_tuple;
 use crate::reference::{Inject, Input, Reference};
@@ -25,9 +24,8 @@ use crate::weights::{spec_to_json, Weights};
 use anyhow::{Context, Result};
 use candle_core::Tensor;
 use corrdepth_core::engine::NoTaps;
-use corrdepth_core::{Engine, Precision};
+use corrdepth_core::Precision;
 use std::path::Path;
-use std::time::Instant;
 
 /// `[1, C, H, W]` (or `[C, H, W]`) to HWC values and `(h, w, c)`.
 pub fn to_hwc(t: &Tensor) -> Result<(usize, usize, usize, Vec<f32>)> {
@@ -195,12 +193,6 @@ pub fn make(
     Ok(files)
 }
 
-/// The median of `v` (not empty).
-pub(crate) fn median(mut v: Vec<f64>) -> f64 {
-    v.sort_by(|a, b| a.total_cmp(b));
-    v[v.len() / 2]
-}
-
 /// AbsRel and δ < 1.25 of `a` against `b`.
 pub fn agreement(a: &[f32], b: &[f32]) -> (f64, f64) {
     let mut s = 0.0;
@@ -217,114 +209,6 @@ pub fn agreement(a: &[f32], b: &[f32]) -> (f64, f64) {
         }
     }
     (s / n.max(1) as f64, good as f64 / n.max(1) as f64)
-}
-
-/// `corrdepth bench`: times the reference and the core in f32 / f16 / q8; with
-/// `layers`, then the q8 core's time per tap ([`crate::profile`]).
-pub fn bench(
-    w: &Weights,
-    scene: &Path,
-    runs: usize,
-    calib_scenes: usize,
-    layers: bool,
-) -> Result<()> {
-    let (imgs, k, poses) = scene_input(w, scene)?;
-    let threads = std::env::var("RAYON_NUM_THREADS").unwrap_or_else(|_| "all".into());
-    println!(
-        "scene {} ({}x{}, {} source views), {runs} runs each; candle threads: {threads}, core: 1 thread",
-        scene.file_name().unwrap_or(scene.as_os_str()).to_string_lossy(),
-        w.spec.width,
-        w.spec.height,
-        w.spec.views
-    );
-    let mut times = Vec::new();
-    let mut reference = Vec::new();
-    for _ in 0..runs {
-        let t = Instant::now();
-        let out = reference_run(w, &imgs, &k, &poses)?;
-        times.push(t.elapsed().as_secs_f64() * 1e3);
-        reference = out.depth()?;
-    }
-    let ref_ms = median(times);
-    println!(
-        "{:<18} {:>10} {:>8} {:>10} {:>8} {:>12} {:>12}",
-        "backend", "median ms", "speedup", "AbsRel", "d<1.25", "arena bytes", "weights B"
-    );
-    println!(
-        "{:<18} {:>10.1} {:>8} {:>10} {:>8} {:>12} {:>12}",
-        "reference (candle)",
-        ref_ms,
-        "1.00",
-        "-",
-        "-",
-        "-",
-        w.to_bytes()?.len()
-    );
-    let f32b = export_float(w, Precision::F32)?;
-    let cal = calibration_inputs(&w.spec, calib_scenes, CALIB_SEED);
-    let am = calibrate(&f32b, &cal, || {})?;
-    let files = [
-        ("core f32", f32b.clone()),
-        ("core f16", export_float(w, Precision::F16)?),
-        ("core q8", export_q8(w, &am)?),
-    ];
-    for (name, bytes) in files {
-        let mut net = CoreNet::new(&bytes)?;
-        let input = CoreInput {
-            images: imgs.iter().map(|v| v.as_slice()).collect(),
-            k: k.clone(),
-            poses: poses.clone(),
-        };
-        let mut times = Vec::new();
-        let mut depth = Vec::new();
-        for _ in 0..runs {
-            let t = Instant::now();
-            let (d, _) = net.run(&input, &mut NoTaps)?;
-            times.push(t.elapsed().as_secs_f64() * 1e3);
-            depth = d;
-        }
-        let ms = median(times);
-        let (ar, d1) = agreement(&depth, &reference);
-        let p = net.precision();
-        println!(
-            "{:<18} {:>10.1} {:>8.2} {:>10.5} {:>7.2}% {:>12} {:>12}",
-            name,
-            ms,
-            ref_ms / ms,
-            ar,
-            100.0 * d1,
-            Engine::arena_len(&w.spec, p),
-            bytes.len()
-        );
-        if layers && p == Precision::Q8 {
-            let (rows, total) = crate::profile::layer_times(&mut net, &input, runs)?;
-            print_layer_times(&rows, total);
-        }
-    }
-    Ok(())
-}
-
-/// The per-tap table of `corrdepth bench --layers`, in inference order.
-fn print_layer_times(rows: &[crate::profile::LayerTime], total: f64) {
-    println!("\ncore q8 per tap (median of the runs; a tap's time runs from the tap before it):");
-    println!("{:<22} {:>6} {:>9} {:>7}", "tap", "calls", "ms", "share");
-    for r in rows {
-        println!(
-            "{:<22} {:>6} {:>9.3} {:>6.1}%",
-            r.name,
-            r.calls,
-            r.ms,
-            100.0 * r.ms / total
-        );
-    }
-    let sum: f64 = rows.iter().map(|r| r.ms).sum();
-    println!(
-        "{:<22} {:>6} {:>9.3} {:>6.1}%  (whole inference, timed around it: {total:.3} ms)",
-        "sum of taps",
-        "",
-        sum,
-        100.0 * sum / total
-    );
 }
 
 /// Loads a golden `.npy` as `(rows, cols, values)`.

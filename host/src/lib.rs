@@ -6,7 +6,8 @@
 //!   exact depth), [`scene`] (writing scenes), [`io`] (manifests, image and depth
 //!   loaders, fitting a view to the network's size, atomic writes), [`datasets`]
 //!   (real-capture loaders and tuple selection);
-//! - networks: [`reference`] (the candle float reference, with autograd),
+//! - networks: [`reference`](mod@reference) (the candle float reference, with autograd),
+//!   [`ops`] (the candle operations it shares with RAFT),
 //!   [`weights`] (safetensors weights and spec metadata), [`raft`] (RAFT and
 //!   RAFT-small as published), [`corenet`] (the core engine run from the host),
 //!   [`export`] (safetensors to core weights files, q8 calibration);
@@ -14,12 +15,14 @@
 //!   `torch` (the libtorch backend, feature `torch`);
 //! - evaluation: [`metrics`], [`accuracy`] (`eval --compare`), [`demon_table`],
 //!   [`parallax`], [`plane_sweep`], [`pipeline`] (estimate one tuple and write its
-//!   outputs), [`golden`] (golden stage tensors), [`profile`] (time per tap);
+//!   outputs), [`golden`] (golden stage tensors), [`bench`](mod@bench) (timing: whole
+//!   network and per tap);
 //! - video and 3D: [`video`] (keyframes), [`fusion`] (TSDF, meshes);
 //! - pictures and reports: [`viz`], [`report`] (the generated sections of the
 //!   documents), [`firmware`] (building and running the firmware under QEMU).
 
 pub mod accuracy;
+pub mod bench;
 pub mod checkpoint;
 pub mod corenet;
 pub mod datasets;
@@ -30,10 +33,10 @@ pub mod fusion;
 pub mod golden;
 pub mod io;
 pub mod metrics;
+pub mod ops;
 pub mod parallax;
 pub mod pipeline;
 pub mod plane_sweep;
-pub mod profile;
 pub mod raft;
 pub mod reference;
 pub mod report;

@@ -21,17 +21,15 @@
 //! offset `(x + i - r, y + j - r)` (RAFT's `meshgrid(dy, dx)` puts its first
 //! index on x). Instance normalisation: biased variance, eps 1e-5, no affine.
 
+use crate::ops::{conv_same, instance_norm, NORM_EPS};
 use crate::weights::Weights;
 use anyhow::{bail, ensure, Context, Result};
-use candle_core::{Device, Tensor, D};
+use candle_core::{Device, Tensor};
 use corrdepth_core::geometry::{triangulate_map, Cameras, TriangulationConfig};
 use corrdepth_core::spec::{Spec, RAFT_SMALL_NAMES};
 use corrdepth_core::Kernel;
 use std::collections::HashMap;
 use std::path::Path;
-
-/// Normalisation epsilon of RAFT's instance and batch norms (PyTorch's default).
-const NORM_EPS: f64 = 1e-5;
 
 /// Largest image side [`Raft::flow`] takes: the all-pairs volume holds
 /// `(W H / 64)^2` f32, 1 GiB at 1024x1024 (and about as much again while the
@@ -116,7 +114,7 @@ impl Raft {
     fn conv(&self, name: &str, x: &Tensor, stride: usize) -> Result<Tensor> {
         let k = self.get(&format!("{name}.weight"))?;
         let b = self.get(&format!("{name}.bias"))?;
-        crate::reference::conv_same(x, k, b, stride)
+        conv_same(x, k, b, stride)
     }
 
     fn norm(&self, name: &str, x: &Tensor, norm: Norm) -> Result<Tensor> {
@@ -439,19 +437,6 @@ fn to_tensor(rgb: &[f32], width: usize, height: usize) -> Result<Tensor> {
         .contiguous()?
         .affine(2.0, -1.0)?
         .unsqueeze(0)?)
-}
-
-/// Per-channel normalisation over each image's pixels (biased variance, epsilon
-/// 1e-5, no affine): PyTorch's `InstanceNorm2d` default, as RAFT's `fnet` uses it.
-pub(crate) fn instance_norm(x: &Tensor) -> Result<Tensor> {
-    let (b, c, h, w) = x.dims4()?;
-    let flat = x.reshape((b, c, h * w))?;
-    let mean = flat.mean_keepdim(D::Minus1)?;
-    let centred = flat.broadcast_sub(&mean)?;
-    let var = centred.sqr()?.mean_keepdim(D::Minus1)?;
-    Ok(centred
-        .broadcast_div(&(var + NORM_EPS)?.sqrt()?)?
-        .reshape((b, c, h, w))?)
 }
 
 /// RAFT's `CorrBlock`: all-pairs `f1^T f2 / sqrt(D)`, then 3 average poolings.

@@ -34,6 +34,7 @@
 //! by the sequence loss at that iteration), the triangulated initial depth, and the
 //! log-depth entering each refinement iteration.
 
+use crate::ops::{conv_same, instance_norm};
 use crate::weights::Weights;
 use anyhow::{ensure, Context, Result};
 use candle_core::{DType, Device, Tensor, D};
@@ -337,21 +338,6 @@ fn triangulate(low: &LowGrid, matches: &[Vec<f32>]) -> Result<InitialDepth> {
     })
 }
 
-/// Convolution of `[N, C, H, W]` `x` with kernel `k` (`[O, C, kh, kw]`) and bias `b`
-/// (`[O]`), "same" zero padding (`k / 2` per side, also for 1x5 / 5x1 kernels) and
-/// `stride`: the one convolution of the reference and of [`crate::raft`].
-pub fn conv_same(x: &Tensor, k: &Tensor, b: &Tensor, stride: usize) -> Result<Tensor> {
-    let (_, _, kh, kw) = k.dims4()?;
-    let y = if kh == kw {
-        x.conv2d(k, kh / 2, stride, 1, 1)?
-    } else {
-        x.pad_with_zeros(2, kh / 2, kh / 2)?
-            .pad_with_zeros(3, kw / 2, kw / 2)?
-            .conv2d(k, 0, stride, 1, 1)?
-    };
-    Ok(y.broadcast_add(&b.reshape((1, (), 1, 1))?)?)
-}
-
 /// `sigmoid(x) = (1 + tanh(x / 2)) / 2`: no overflow of `exp` for large |x|, so the
 /// gradient stays finite.
 fn sigmoid(x: &Tensor) -> Result<Tensor> {
@@ -461,7 +447,7 @@ impl<'w> Reference<'w> {
             let x = concat(values, w.inputs)?;
             let mut y = self.conv(l.name, &x, l.stride)?;
             if w.norm == Norm::Instance {
-                y = crate::raft::instance_norm(&y)?;
+                y = instance_norm(&y)?;
             }
             if w.relu {
                 y = y.relu()?;

@@ -306,7 +306,7 @@ fn core_f16_and_q8_against_the_reference() {
 #[test]
 fn layer_profile_accounts_for_every_tap() {
     use corrdepth_core::{Tap, Taps};
-    use corrdepth_host::profile::layer_times;
+    use corrdepth_host::bench::layer_times;
     use std::collections::BTreeMap;
     struct Count(Vec<(&'static str, usize)>);
     impl Taps for Count {

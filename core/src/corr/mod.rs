@@ -240,13 +240,7 @@ impl CorrElem for i8 {
     const QUANTIZED: bool = true;
     #[inline]
     fn quantize(v: f32, inv_scale: f32) -> i8 {
-        // A NaN stays NaN through the clamp, truncates to 0, and fails both
-        // comparisons: 0, with no branch of its own.
-        let c = (v * inv_scale).clamp(-127.0, 127.0);
-        let q = c as i32;
-        // Exact: |c| <= 127, so c and its integer part share an exponent range.
-        let f = c - q as f32;
-        (q + (f >= 0.5) as i32 - (f <= -0.5) as i32) as i8
+        crate::nn::quant::quantize_i8(v, inv_scale)
     }
     #[inline]
     fn dequantize(self, scale: f32) -> f32 {

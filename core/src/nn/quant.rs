@@ -176,11 +176,17 @@ impl Requant {
 }
 
 /// Quantizes a real value to int8 with `inv_scale = 1 / scale`: round half away
-/// from zero, saturate to `[-127, 127]`, NaN to 0 (the same rule as the int8
-/// correlation pyramid, [`crate::corr::CorrElem`] for `i8`).
+/// from zero, saturate to `[-127, 127]`, NaN to 0. The one int8 rounding rule:
+/// activations, and the int8 correlation pyramid (`CorrElem` for `i8`).
 #[inline]
 pub fn quantize_i8(v: f32, inv_scale: f32) -> i8 {
-    <i8 as crate::corr::CorrElem>::quantize(v, inv_scale)
+    // A NaN stays NaN through the clamp, truncates to 0, and fails both
+    // comparisons: 0, with no branch of its own.
+    let c = (v * inv_scale).clamp(-127.0, 127.0);
+    let q = c as i32;
+    // Exact: |c| <= 127, so c and its integer part share an exponent range.
+    let f = c - q as f32;
+    (q + (f >= 0.5) as i32 - (f <= -0.5) as i32) as i8
 }
 
 /// Q0.15 hidden state to the int8 convolution input (scale 1/128):

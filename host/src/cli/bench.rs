@@ -27,7 +27,7 @@ pub fn run(args: &BenchArgs) -> Result<()> {
     anyhow::ensure!(args.runs >= 1, "--runs must be at least 1");
     anyhow::ensure!(args.calib_scenes >= 1, "--calib-scenes must be at least 1");
     let scene = given_or_project(&args.scene, "fixtures/scenes/scene_000042");
-    corrdepth_host::golden::bench(&weights, &scene, args.runs, args.calib_scenes, args.layers)?;
+    corrdepth_host::bench::run(&weights, &scene, args.runs, args.calib_scenes, args.layers)?;
     warn_untrained(&weights);
     Ok(())
 }
