@@ -9,7 +9,7 @@
 //!   bilinearly upsampled to full resolution ([`upsample_bilinear`]).
 //! - **Median constant**: every pixel of every tuple gets one depth, the median
 //!   ground-truth depth of [`MEDIAN_SCENES`] *training* scenes (seeds
-//!   [`crate::train::TRAIN_SEEDS`]+), so the baseline sees nothing of the test set.
+//!   [`crate::training::step::TRAIN_SEEDS`]+), so the baseline sees nothing of the test set.
 
 use crate::corenet::CoreNet;
 use crate::datasets::open_scene;
@@ -21,7 +21,7 @@ use crate::plane_sweep::{plane_sweep, SweepConfig};
 use crate::raft::{triangulated_depth, Raft};
 use crate::reference::cameras;
 use crate::synth::{generate, SynthConfig};
-use crate::train::TRAIN_SEEDS;
+use crate::training::step::TRAIN_SEEDS;
 use crate::viz::{line_chart, Picture};
 use crate::weights::Weights;
 use anyhow::{Context, Result};

@@ -11,8 +11,8 @@
 //!   [`weights`] (safetensors weights and spec metadata), [`raft`] (RAFT and
 //!   RAFT-small as published), [`corenet`] (the core engine run from the host),
 //!   [`export`] (safetensors to core weights files, q8 calibration);
-//! - training: [`train`], [`training_data`], [`supervision`], [`checkpoint`], and
-//!   `torch` (the libtorch backend, feature `torch`);
+//! - training: [`training`] (the candle training step, the data mix, supervision,
+//!   checkpoints, and the libtorch backend behind the feature `torch`);
 //! - evaluation: [`metrics`], [`accuracy`] (`eval --compare`), [`demon_table`],
 //!   [`parallax`], [`plane_sweep`], [`pipeline`] (estimate one tuple and write its
 //!   outputs), [`golden`] (golden stage tensors), [`bench`](mod@bench) (timing: whole
@@ -23,7 +23,6 @@
 
 pub mod accuracy;
 pub mod bench;
-pub mod checkpoint;
 pub mod corenet;
 pub mod datasets;
 pub mod demon_table;
@@ -42,12 +41,8 @@ pub mod reference;
 pub mod report;
 pub mod rng;
 pub mod scene;
-pub mod supervision;
 pub mod synth;
-#[cfg(feature = "torch")]
-pub mod torch;
-pub mod train;
-pub mod training_data;
+pub mod training;
 pub mod video;
 pub mod viz;
 pub mod weights;

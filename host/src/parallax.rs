@@ -5,7 +5,7 @@
 //! For reference pixel `p` with ground-truth depth `d` and source view `s`,
 //! `parallax_s(p) = |m_s(p, d) - m_s(p, inf)|` in full-resolution source pixels,
 //! where `m_s(p, d)` is the projection of the point at depth `d` on `p`'s ray
-//! ([`crate::supervision::matches_from_depth`]) and `m_s(p, inf)` the projection of
+//! ([`crate::training::supervision::matches_from_depth`]) and `m_s(p, inf)` the projection of
 //! the ray's vanishing point. A pixel's parallax is the largest over its sources
 //! (the best-conditioned view). A depth error of relative size `e` moves the match
 //! by about `e * parallax` pixels, so a pixel with one pixel of parallax needs
@@ -15,7 +15,7 @@
 //! [`Binned`] pools per-pixel errors by parallax bin ([`EDGES`]), to show where the
 //! error of a method comes from.
 
-use crate::supervision::matches_from_depth;
+use crate::training::supervision::matches_from_depth;
 use corrdepth_core::geometry::Cameras;
 use serde::Serialize;
 

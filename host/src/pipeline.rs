@@ -5,7 +5,7 @@ use crate::corenet::{to_rgb8, Collect, CoreInput, CoreNet};
 use crate::io::{load_view, png_gray16, png_rgb8, Manifest, View};
 use crate::metrics::{compute, Metrics};
 use crate::reference::{Inject, Input, Reference};
-use crate::supervision::low_res_depth;
+use crate::training::supervision::low_res_depth;
 use crate::viz::{depth_picture, depth_range, Picture};
 use crate::weights::Weights;
 use anyhow::{ensure, Context, Result};

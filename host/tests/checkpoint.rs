@@ -1,10 +1,10 @@
 //! A training run killed at each point of writing a checkpoint resumes exactly: the
 //! resumed run's losses equal the uninterrupted run's, bit for bit (candle on the CPU
 //! is deterministic for a fixed thread count). Kill points: `CORRDEPTH_KILL_AT`
-//! (`corrdepth_host::checkpoint::KILL_POINTS`), where the process aborts as
+//! (`corrdepth_host::training::checkpoint::KILL_POINTS`), where the process aborts as
 //! suddenly as `kill -9`.
 
-use corrdepth_host::checkpoint::KILL_POINTS;
+use corrdepth_host::training::checkpoint::KILL_POINTS;
 use std::path::Path;
 use std::process::Command;
 

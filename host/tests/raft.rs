@@ -183,7 +183,7 @@ fn small_flow_stage_is_raft_small() {
         },
         30_000_011,
     );
-    let ex = corrdepth_host::train::eval_example(&scene, 2);
+    let ex = corrdepth_host::training::step::eval_example(&scene, 2);
     let input = Input {
         images: ex.images.iter().map(Vec::as_slice).collect(),
         k: ex.k.clone(),

@@ -32,8 +32,8 @@
 
 use corrdepth_host::reference::{Inject, Input, Reference};
 use corrdepth_host::synth::{generate, SynthConfig};
-use corrdepth_host::torch::{net::values, trainer, Precision, TorchNet};
-use corrdepth_host::train::{eval_example, example_gradients};
+use corrdepth_host::training::step::{eval_example, example_gradients};
+use corrdepth_host::training::torch::{net::values, trainer, Precision, TorchNet};
 use corrdepth_host::weights::Weights;
 use std::path::Path;
 use tch::Device;
@@ -59,7 +59,7 @@ fn shipped() -> Weights {
     Weights::load(&p).expect("shipped weights")
 }
 
-fn example() -> corrdepth_host::train::Example {
+fn example() -> corrdepth_host::training::step::Example {
     let cfg = SynthConfig {
         width: 160,
         height: 128,
@@ -79,7 +79,7 @@ fn both_forwards(
     w: &Weights,
 ) -> (
     corrdepth_host::reference::Output,
-    corrdepth_host::torch::net::TorchOutput,
+    corrdepth_host::training::torch::net::TorchOutput,
 ) {
     tch::set_num_threads(1);
     let ex = example();

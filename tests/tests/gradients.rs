@@ -1,13 +1,13 @@
 //! The reference is differentiable where training needs it: with the training loss
-//! itself (`corrdepth_host::train::loss`: flow sequence loss against ground-truth
+//! itself (`corrdepth_host::training::step::loss`: flow sequence loss against ground-truth
 //! flow, depth sequence loss and the full-resolution term), every parameter tensor
 //! gets a finite gradient, and none is all zero.
 
 use corrdepth_core::spec::Spec;
 use corrdepth_host::reference::{cameras, Inject, Input, Reference};
-use corrdepth_host::supervision::{low_res_depth, matches_from_depth};
 use corrdepth_host::synth::{generate, SynthConfig};
-use corrdepth_host::train::{eval_example, loss};
+use corrdepth_host::training::step::{eval_example, loss};
+use corrdepth_host::training::supervision::{low_res_depth, matches_from_depth};
 use corrdepth_host::weights::Weights;
 
 #[test]

@@ -8,8 +8,8 @@ use corrdepth_core::geometry::reproject;
 use corrdepth_core::spec::Spec;
 use corrdepth_core::Kernel;
 use corrdepth_host::reference::{cameras, Inject, Input, Reference};
-use corrdepth_host::supervision::{low_res_depth, matches_from_depth};
 use corrdepth_host::synth::{generate, Scene, SynthConfig};
+use corrdepth_host::training::supervision::{low_res_depth, matches_from_depth};
 use corrdepth_host::weights::Weights;
 
 fn scene(seed: u64) -> Scene {

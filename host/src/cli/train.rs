@@ -4,14 +4,14 @@
 use super::spinner;
 use anyhow::{bail, Context, Result};
 use corrdepth_core::spec::Spec;
-use corrdepth_host::checkpoint;
 use corrdepth_host::io::{write_all_atomic, write_atomic};
 use corrdepth_host::metrics::Metrics;
 use corrdepth_host::synth::{generate, SynthConfig, TextureBank};
-use corrdepth_host::train::{
+use corrdepth_host::training::checkpoint;
+use corrdepth_host::training::data::{DataMix, RealSet, MAX_TEXTURES};
+use corrdepth_host::training::step::{
     batch_gradients, eval_example, learning_rate, validate, AdamW, Example, VAL_SEEDS,
 };
-use corrdepth_host::training_data::{DataMix, RealSet, MAX_TEXTURES};
 use corrdepth_host::weights::{spec_by_name, Weights};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::fs::File;
@@ -70,7 +70,7 @@ pub struct TrainArgs {
 }
 
 /// What `corrdepth train` trains and validates on besides synthetic scenes
-/// (`corrdepth_host::training_data`).
+/// (`corrdepth_host::training::data`).
 #[derive(clap::Args, Clone, Default)]
 pub struct MixArgs {
     /// A real training scene (imported manifest or dataset folder); repeat for several.
@@ -234,7 +234,7 @@ enum Stepper {
     Candle,
     /// libtorch; the weights and optimiser are brought up to date by [`Stepper::sync`].
     #[cfg(feature = "torch")]
-    Torch(Box<corrdepth_host::torch::TorchTrainer>),
+    Torch(Box<corrdepth_host::training::torch::TorchTrainer>),
 }
 
 impl Stepper {
@@ -255,7 +255,7 @@ impl Stepper {
             }
             #[cfg(feature = "torch")]
             "torch" => {
-                use corrdepth_host::torch::{parse_device, Precision, TorchTrainer};
+                use corrdepth_host::training::torch::{parse_device, Precision, TorchTrainer};
                 let precision = if backend.bf16 {
                     Precision::Bf16
                 } else {

@@ -11,7 +11,7 @@
 //! # Loss (docs/training.md)
 //! `mean_views sum_t g^(N-t) |F_gt - F_t|_1` over every source view's flow iterations (RAFT's
 //! sequence loss, against the flow implied by ground-truth depth and poses,
-//! [`crate::supervision`]) plus `sum_t g^(N-t) |D_gt_low - D_t_low|_1 + |D_gt - D|_1`
+//! [`crate::training::supervision`]) plus `sum_t g^(N-t) |D_gt_low - D_t_low|_1 + |D_gt - D|_1`
 //! over the depth iterations and the full-resolution output, g = 0.8, each term a
 //! mean over valid pixels.
 //!
@@ -26,8 +26,8 @@ use crate::io::write_atomic;
 use crate::metrics::{compute, Metrics};
 use crate::reference::{cameras, Inject, Input, Output, Reference};
 use crate::rng::Rng;
-use crate::supervision::{low_res_depth, matches_from_depth};
 use crate::synth::{Scene, SynthConfig};
+use crate::training::supervision::{low_res_depth, matches_from_depth};
 use crate::weights::Weights;
 use anyhow::{Context, Result};
 use candle_core::{backprop::GradStore, Device, Tensor};

@@ -6,9 +6,9 @@
 //! is not a tensor op is shared with the reference, not rewritten: the lookup's
 //! bilinear taps ([`crate::reference::lookup_taps`]), the upsampling matrices
 //! ([`crate::reference::up_matrix_values`]), the loss targets
-//! ([`crate::train::loss_targets`]), and the core's triangulation and reprojection.
+//! ([`crate::training::step::loss_targets`]), and the core's triangulation and reprojection.
 //! Weights and optimiser state convert to and from the candle [`crate::weights::Weights`]
-//! and [`crate::train::AdamW`], so checkpoints stay the same safetensors files and
+//! and [`crate::training::step::AdamW`], so checkpoints stay the same safetensors files and
 //! everything downstream (validation, export, golden, firmware) is unchanged.
 //!
 //! # Precision

@@ -1,5 +1,5 @@
 //! What `corrdepth train` trains on: synthetic scenes rendered on the fly
-//! ([`crate::train::train_example`]) mixed with real tuples from imported scenes.
+//! ([`crate::training::step::train_example`]) mixed with real tuples from imported scenes.
 //!
 //! # Real tuples
 //! A real example is a tuple of an imported scene ([`crate::datasets`]): its reference
@@ -7,7 +7,7 @@
 //! fitted to the spec's size ([`crate::io::View::fit`]), with the same photometric
 //! augmentation as the synthetic images. The scene's depth supervises the depth and,
 //! through depth and poses, the flow; pixels without depth (0) are masked out of both
-//! terms of the loss ([`crate::train::loss`]).
+//! terms of the loss ([`crate::training::step::loss`]).
 //!
 //! # Mix
 //! Example `i` of a run is real with probability `ratio`, decided by its own random
@@ -37,7 +37,7 @@ use crate::datasets::open_scene;
 use crate::io::{load_view, Manifest};
 use crate::rng::Rng;
 use crate::synth::TextureBank;
-use crate::train::{augment, train_example_with, Example};
+use crate::training::step::{augment, train_example_with, Example};
 use anyhow::{bail, Context, Result};
 use std::path::{Path, PathBuf};
 
@@ -342,13 +342,13 @@ mod tests {
         let m = mix(0.5, Vec::new(), false);
         for i in 0..3 {
             let a = m.example(i).unwrap();
-            let b = crate::train::train_example(32, 24, 2, 3, i);
+            let b = crate::training::step::train_example(32, 24, 2, 3, i);
             assert_eq!(a.images, b.images);
             assert_eq!(a.depth, b.depth);
         }
         // Sensor effects change the images, not the geometry.
         let s = mix(0.0, Vec::new(), true).example(0).unwrap();
-        let b = crate::train::train_example(32, 24, 2, 3, 0);
+        let b = crate::training::step::train_example(32, 24, 2, 3, 0);
         assert_ne!(s.images, b.images);
         assert_eq!((s.depth, s.poses), (b.depth, b.poses));
         assert!(s.images.iter().flatten().all(|v| (0.0..=1.0).contains(v)));
@@ -361,8 +361,8 @@ mod tests {
     #[test]
     fn mirror_and_scale_keep_every_match_consistent() {
         use crate::reference::cameras;
-        use crate::supervision::matches_from_depth;
-        use crate::train::train_example;
+        use crate::training::step::train_example;
+        use crate::training::supervision::matches_from_depth;
         let (w, h) = (32, 24);
         let matches = |ex: &Example| {
             let cams = cameras(&ex.k, &ex.poses).unwrap();
