@@ -3,7 +3,7 @@
 //! The core never allocates. Every buffer a computation needs comes either from a
 //! slice the caller passes in or from an [`Arena`] over a caller-owned byte buffer
 //! (in firmware, a `static`). Buffer sizes are `const fn`s of the problem size
-//! (see [`crate::corr::CorrPyramid::storage_len`] and friends) so a firmware image can
+//! (see `CorrPyramid::storage_len` in the correlation module, and friends) so a firmware image can
 //! size its static storage at compile time; [`bytes_for`] turns an element count
 //! into the arena bytes it takes.
 //!

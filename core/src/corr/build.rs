@@ -31,7 +31,7 @@
 
 use super::{CorrElem, CorrPyramid, Shape, LEVELS};
 use crate::error::{check_len, Error};
-use crate::Kernel;
+use crate::kernel::Kernel;
 use wide::f32x8;
 
 /// Source pixels per packed panel (the micro-kernel's width).

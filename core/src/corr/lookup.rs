@@ -13,7 +13,7 @@
 
 use super::{CorrElem, CorrPyramid, CHANNELS, LEVELS, RADIUS, WINDOW, WINDOW_LEN};
 use crate::error::{check_len, Error};
-use crate::Kernel;
+use crate::kernel::Kernel;
 use wide::f32x8;
 
 /// How the lookups of several source views are combined.

@@ -10,12 +10,12 @@ use crate::corr::{
     Fusion, LookupRescale, Probe, Sampler, Scales, CHANNELS, LEVELS,
 };
 use crate::error::Error;
+use crate::kernel::Kernel;
 use crate::nn::conv::{conv_float, conv_q8, ConvShape, FloatElem, Part, QOut};
 use crate::nn::ops;
 use crate::nn::quant::{q15_to_i8, quantize_i8, tanh_q, Requant};
 use crate::spec::{Layer, Output};
 use crate::weights::{Precision, TensorElem, WeightsFile};
-use crate::Kernel;
 use core::marker::PhantomData;
 use half::f16;
 

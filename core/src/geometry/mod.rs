@@ -27,13 +27,13 @@ pub use triangulate::{
 
 /// Pixels `w * h` and interleaved-coordinate length `2 w h` of a map, or an error
 /// for a zero side or a size that overflows `usize`.
-pub(crate) fn map_len(w: usize, h: usize) -> Result<(usize, usize), crate::Error> {
+pub(crate) fn map_len(w: usize, h: usize) -> Result<(usize, usize), crate::error::Error> {
     if w == 0 || h == 0 {
-        return Err(crate::Error::BadDimensions {
+        return Err(crate::error::Error::BadDimensions {
             what: "map has a zero dimension",
         });
     }
-    let big = crate::Error::BadDimensions {
+    let big = crate::error::Error::BadDimensions {
         what: "map too large",
     };
     let n = w.checked_mul(h).ok_or(big)?;

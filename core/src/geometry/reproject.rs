@@ -2,7 +2,7 @@
 
 use super::{Intrinsics, SourceView};
 use crate::error::{check_len, Error};
-use crate::Kernel;
+use crate::kernel::Kernel;
 use wide::f32x8;
 
 /// Smallest camera-frame `z` (metres) at which a point counts as in front of a

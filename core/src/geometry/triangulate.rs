@@ -33,7 +33,7 @@
 
 use super::{Intrinsics, SourceView, MAX_SOURCE_VIEWS};
 use crate::error::{check_len, Error};
-use crate::Kernel;
+use crate::kernel::Kernel;
 use wide::f64x4;
 
 /// Per-pixel validity flags written by [`triangulate_map`] (bit set).

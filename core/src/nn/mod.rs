@@ -4,7 +4,7 @@
 //!
 //! Maps are HWC (channels innermost), row-major. Every kernel comes as a scalar
 //! reference and (where it matters for speed) a SIMD version selected by
-//! [`crate::Kernel`]; tests hold them together (q8 bit-exactly).
+//! [`crate::kernel::Kernel`]; tests hold them together (q8 bit-exactly).
 
 pub mod conv;
 #[cfg(target_arch = "arm")]

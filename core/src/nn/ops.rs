@@ -352,7 +352,8 @@ mod tests {
     #[test]
     fn int_and_float_upsampling_agree() {
         let (h, w, c) = (3, 5, 2);
-        let mixed: [i8; 30] = core::array::from_fn(|i| (i as i8 * 37) % 100 - 50);
+        let mixed: [i8; 30] =
+            core::array::from_fn(|i| ((i as i8).wrapping_mul(37) % 100).wrapping_sub(50));
         // The extremes: the int8 sum is not saturated, so it must stay in range.
         let extremes: [i8; 30] =
             core::array::from_fn(|i| if (i * 7) % 3 == 0 { 127 } else { -127 });

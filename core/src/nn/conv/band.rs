@@ -11,9 +11,10 @@
 //! output row move up), so that the gather sees a one-part input whose kernel
 //! rows are contiguous runs. Pixels outside the input are zero pixels in the
 //! band, exactly the zero padding, so the gathered columns and every sum are the
-//! values the per-part gather gives. Stride 1 and up to [`MAX_CHANNELS`] input
-//! channels only (the upsampling fusions, the tiny GRUs); other inputs gather part
-//! by part.
+//! values the per-part gather gives. Stride 1 and up to the instruction set's
+//! `Isa::BAND_CHANNELS` input channels only (64: the upsampling fusions and the
+//! tiny spec's flow GRU; 96 on x86-64, whose scratch is larger anyway); other
+//! inputs gather part by part.
 //!
 //! Layout: band row `ky`, column `b` holds input pixel `(oy + ky - kh / 2,
 //! x0 + b - kw / 2)` for output row `oy` of the tile starting at output column
@@ -21,31 +22,19 @@
 //! columns), whose output pixel `(kh / 2, ox - x0 + kw / 2)` reads exactly the
 //! receptive field of output pixel `(oy, ox)`.
 
-use super::{ConvShape, Part};
+use super::shape::{ConvShape, Part};
 
 /// Output columns per band tile. Small, because the band lives in the arena
 /// (the tiny q8 arena has 512 KiB); a multiple of every target's
-/// [`super::Q8_PIXELS`].
+/// block's pixels (`Block::PIXELS`).
 pub const TILE: usize = 8;
-
-/// Widest input (channels) that goes through the band: the upsampling fusions
-/// and the tiny spec's flow GRU (64 channels; banding it took the M4F inference
-/// from 737.3 M to 724.2 M instructions). Wider inputs gather part by part: the
-/// tiny depth GRU (80 channels, in whole quads: banding it too would save 7 M
-/// more, but its band takes the tiny q8 arena past 512 KiB, by 1 KB at a tile
-/// of 8 columns and 47 bytes at 4) and the paper spec's GRUs. On x86-64 the
-/// scratch is larger anyway (the strip's, `engine::plan::max_strip`), and holds
-/// the depth GRU's band too without growing: there the limit is 96.
-pub const MAX_CHANNELS: usize = match cfg!(all(target_arch = "x86_64", target_feature = "avx2")) {
-    true => 96,
-    false => 64,
-};
 
 /// int8 values of the band of shape `s`: `kh * (TILE + kw - 1) * cin`; 0 when
 /// `s` does not go through the band (a stride other than 1, or more than
-/// [`MAX_CHANNELS`] input channels).
-pub(super) const fn len(s: &ConvShape) -> usize {
-    if s.stride != 1 || s.cin > MAX_CHANNELS {
+/// `max_channels` input channels: the instruction set's
+/// [`Isa::BAND_CHANNELS`](super::isa::Isa::BAND_CHANNELS)).
+pub(super) const fn len(s: &ConvShape, max_channels: usize) -> usize {
+    if s.stride != 1 || s.cin > max_channels {
         return 0;
     }
     s.kh * (TILE + s.kw - 1) * s.cin
@@ -65,11 +54,11 @@ pub(super) struct Band<'a> {
 impl<'a> Band<'a> {
     /// A band for shape `s` in `buf` (at least [`len`] values); `None` if `buf`
     /// is shorter or `s` does not go through the band.
-    pub(super) fn new(s: &ConvShape, buf: &'a mut [i8]) -> Option<Self> {
-        if len(s) == 0 {
+    pub(super) fn new(s: &ConvShape, max_channels: usize, buf: &'a mut [i8]) -> Option<Self> {
+        if len(s, max_channels) == 0 {
             return None;
         }
-        let buf = buf.get_mut(..len(s))?;
+        let buf = buf.get_mut(..len(s, max_channels))?;
         Some(Band {
             buf,
             shape: ConvShape {
@@ -131,9 +120,9 @@ impl<'a> Band<'a> {
 /// receptive rows packed into it first (`shape` the band's, `inputs` its one part,
 /// `at` the band's output pixel for `(oy, x0)`); without, whole rows of `parts`
 /// (`shape` is `s`, `at` is `(oy, 0)`). The next pixels of a segment read the
-/// next columns of `at`. (The four-channel driver, `q8::conv_q8_simd`, writes
-/// the same loop out: through this function its Cortex-M code took 2.3 % more
-/// instructions per tiny inference.)
+/// next columns of `at`. (The block driver, `q8::blocks`, writes the same loop
+/// out: through this function its Cortex-M code took more instructions;
+/// docs/speed-history.md.)
 #[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
 #[inline(always)]
 pub(super) fn each_row(

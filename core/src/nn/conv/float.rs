@@ -2,7 +2,8 @@
 //! is the nested-loop reference; [`Kernel::Simd`] gathers each output pixel's
 //! column once and runs `wide::f32x8` FMAs over four output channels at a time.
 
-use super::{conv_scratch_len, padded, ConvShape, Part, PIXELS};
+use super::scratch::{conv_scratch_len, PIXELS};
+use super::shape::{padded, ConvShape, Part};
 use crate::error::{check_len, Error};
 use crate::kernel::Kernel;
 use half::f16;

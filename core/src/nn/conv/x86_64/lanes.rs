@@ -13,14 +13,16 @@
 //!
 //! Convolutions whose weights and strip fit in the scratch take the same lanes
 //! without the gathered columns: their taps are broadcast straight from a strip
-//! of input rows ([`super::strip`]; what that gained per layer is in
+//! of input rows (`strip`; what that gained per layer is in
 //! docs/speed-history.md). The others (those whose strip does not fit) gather a
 //! column per output pixel.
 
-use super::band::{self, Band};
-use super::q8::{rescale_lanes, QOut};
-use super::{conv_q8_band_len, copy_i8, padded, widen_i8, ConvShape, Part, PIXELS};
-use crate::error::Error;
+use super::super::band::{self, Band};
+use super::super::portable::{widen_i8, PIXELS};
+use super::super::shape::{padded, ConvShape, Part};
+use super::super::store::{as_i8, QOut};
+use super::{bytes, copy_i8, non_negative, rescale_lanes, Avx2};
+use crate::nn::conv::isa::Isa;
 use crate::nn::quant::Requant;
 use core::arch::x86_64::{
     __m128i, __m256i, _mm256_add_epi32, _mm256_cvtepi8_epi16, _mm256_loadu_si256,
@@ -44,10 +46,12 @@ const fn scratch_len(s: &ConvShape, parts: usize) -> usize {
 }
 
 /// int16 scratch of the row band for `parts` input parts: the band's
-/// ([`conv_q8_band_len`]) rounded up to an even length, none for one part.
+/// rounded up to an even length, none for one part.
 const fn band_room(s: &ConvShape, parts: usize) -> usize {
     match parts > 1 {
-        true => conv_q8_band_len(s).next_multiple_of(2),
+        true => band::len(s, Avx2::BAND_CHANNELS)
+            .div_ceil(2)
+            .next_multiple_of(2),
         false => 0,
     }
 }
@@ -57,37 +61,21 @@ const fn weights_len(rp: usize, cout: usize) -> usize {
     rp / 2 * cout.div_ceil(8) * 16
 }
 
-/// How [`conv_q8_lanes`] feeds the lanes.
-#[derive(Clone, Copy, PartialEq, Eq)]
-pub(super) enum Route {
-    /// Taps broadcast from a strip of input rows ([`super::strip`]).
-    Strip,
-    /// Taps broadcast from a column gathered per output pixel.
-    Gathered,
-}
-
-/// How [`conv_q8_lanes`] runs this convolution, if it does: through the strip
-/// when `s` goes through it ([`super::strip`]: kernel, map size, passes of up to
-/// 24 output channels, few input channels below 4 outputs), `scratch` has room for it and
-/// the outputs are floats or rescales of the 32-bit form; else from gathered
-/// columns for 4-24 output channels, one input part or several that go through
-/// the row band, int8 or int16 outputs whose rescales all have the 32-bit form,
-/// and room in `scratch` for the columns, the band and the rearranged weights.
-pub(super) fn route(
+/// Whether the lanes take the convolution from gathered columns: 4-24 output
+/// channels, one input part or several that go through the row band, int8 or
+/// int16 outputs whose rescales all have the 32-bit form, and room in
+/// `scratch` for the columns, the band and the rearranged weights.
+pub(super) fn takes_gathered(
     s: &ConvShape,
     parts: &[Part<'_, i8>],
     rq: &[Requant],
-    out: &QOut<'_>,
+    float: bool,
     scratch: usize,
-) -> Option<Route> {
-    let float = matches!(out, QOut::F32 { .. });
+) -> bool {
     let high = rq.iter().all(|r| r.high_word().is_some());
-    let strip = super::strip::scratch_len(s);
-    if strip > 0 && scratch >= strip && (float || high) {
-        return Some(Route::Strip);
-    }
-    let gathered = (parts.len() == 1 || band::len(s) > 0) && scratch >= scratch_len(s, parts.len());
-    (gathered && CHANNELS.contains(&s.cout) && !float && high).then_some(Route::Gathered)
+    let banded = parts.len() == 1 || band::len(s, Avx2::BAND_CHANNELS) > 0;
+    let room = scratch >= scratch_len(s, parts.len());
+    banded && room && CHANNELS.contains(&s.cout) && !float && high
 }
 
 /// Eight output channels' biases and rescale terms in lane order (lanes past the
@@ -120,7 +108,7 @@ impl Rescale {
     }
 
     /// The eight sums plus the biases, rescaled and saturated to `[lo, hi]`
-    /// ([`super::q8::rescale_lanes`]).
+    /// ([`rescale_lanes`]).
     #[inline(always)]
     fn apply(&self, sums: __m256i, lo: i32, hi: i32) -> __m256i {
         rescale_lanes(
@@ -169,7 +157,7 @@ fn dot<const REGS: usize, const U: bool>(
     let zero = unsafe { _mm256_setzero_si256() };
     let (mut a, mut b) = ([zero; REGS], [zero; REGS]);
     if U {
-        let bytes = super::q8::bytes(cols);
+        let bytes = bytes(cols);
         let quad = |c: &[i8]| i32::from_le_bytes([c[0] as u8, c[1] as u8, c[2] as u8, c[3] as u8]);
         let (c0, c1) = (
             bytes.get(..rp).unwrap_or(&[]),
@@ -215,10 +203,9 @@ fn dot<const REGS: usize, const U: bool>(
 }
 
 /// The convolution (arguments checked by [`super::conv_q8`]) by `route`
-/// ([`route`]'s answer for it).
+/// (what [`takes_strip`] or [`takes_gathered`] said of it).
 #[allow(clippy::too_many_arguments)]
 pub(super) fn conv_q8_lanes(
-    route: Route,
     s: &ConvShape,
     parts: &[Part<'_, i8>],
     weights: &[i8],
@@ -226,36 +213,22 @@ pub(super) fn conv_q8_lanes(
     requant: &[Requant],
     out: &mut QOut<'_>,
     scratch: &mut [i16],
-) -> Result<(), Error> {
+) {
     // Unsigned int8 columns when every input is >= 0 (after a ReLU).
-    let unsigned = parts.iter().all(|p| super::x86::non_negative(p.data));
-    if route == Route::Strip {
-        let got = scratch.len();
-        let rescales = (bias, requant);
-        return match super::strip::conv_q8_strip(
-            s, parts, weights, rescales, unsigned, out, scratch,
-        ) {
-            true => Ok(()),
-            false => Err(Error::BufferSize {
-                buffer: "conv scratch",
-                expected: super::strip::scratch_len(s),
-                got,
-            }),
-        };
-    }
+    let unsigned = parts.iter().all(|p| non_negative(p.data));
     let rl = s.row_len();
     let rp = padded(rl);
     let (cols, rest) = scratch.split_at_mut((PIXELS * rp).min(scratch.len()));
     cols.fill(0);
     let (band, rest) = rest.split_at_mut(band_room(s, parts.len()).min(rest.len()));
-    let lw = super::q8::as_i8(rest);
+    let lw = as_i8(rest);
     let n = weights_len(rp, s.cout).min(lw.len());
     let lw = &mut lw[..n];
     match unsigned {
         true => pack::<4>(weights, (rl, s.cout), lw),
         false => pack::<2>(weights, (rl, s.cout), lw),
     }
-    let band = Band::new(s, super::q8::as_i8(band)).filter(|_| parts.len() > 1);
+    let band = Band::new(s, Avx2::BAND_CHANNELS, as_i8(band)).filter(|_| parts.len() > 1);
     let rescale = [0, 1, 2].map(|g| Rescale::new(bias, requant, g));
     let lanes = Lanes {
         s,
@@ -272,7 +245,6 @@ pub(super) fn conv_q8_lanes(
         (2, true) => lanes.run::<2, true>(parts, band),
         (_, true) => lanes.run::<3, true>(parts, band),
     }
-    Ok(())
 }
 
 /// One convolution's fixed arguments, its rearranged weights and columns.
@@ -318,7 +290,7 @@ impl Lanes<'_, '_> {
             for j in 0..np {
                 let x = at.1 + ox - x0 + j;
                 if U {
-                    let c = &mut super::q8::as_i8(self.cols)[j * rp..j * rp + rl];
+                    let c = &mut as_i8(self.cols)[j * rp..j * rp + rl];
                     shape.gather(inputs, at.0, x, c, 0i8, copy_i8);
                 } else {
                     let c = &mut self.cols[j * rp..j * rp + rl];
@@ -390,7 +362,7 @@ pub(super) fn store(
 
 /// The first `n <= 8` of `v` into `out[at..]`: eight or four values as one move
 /// of a constant size, others one by one (a copy of a variable length is a call
-/// to `memcpy`, which cost 2 % of a tiny q8 inference here).
+/// to `memcpy`, which costs more than the copy here).
 #[inline(always)]
 fn put<T: Copy>(out: &mut [T], at: usize, v: &[T; 8], n: usize) {
     match (n, out.get_mut(at..at + n)) {

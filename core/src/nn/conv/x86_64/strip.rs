@@ -21,9 +21,11 @@
 //! tests and a copy of every tap), which cost more than the multiply-adds on the
 //! few-channel full-resolution layers.
 
+use super::super::portable::widen_i8;
+use super::super::shape::{ConvShape, Part};
+use super::super::store::{as_i8, QOut};
+use super::bytes;
 use super::lanes::{store, Rescale};
-use super::q8::QOut;
-use super::{widen_i8, ConvShape, Part};
 use crate::nn::quant::Requant;
 use core::arch::x86_64::{
     __m128i, __m256i, _mm256_add_epi32, _mm256_cvtepi8_epi16, _mm256_loadu_si256,
@@ -79,7 +81,7 @@ const fn room(s: &ConvShape, t: usize, unsigned: bool) -> usize {
 /// whose rows [`super::direct`] dots in few long chunks, while the lanes would
 /// idle), an empty map, a stride of 0, or a kernel taller than [`MAX_KH`] or of
 /// even size.
-pub(super) const fn scratch_len(s: &ConvShape) -> usize {
+pub(crate) const fn scratch_len(s: &ConvShape) -> usize {
     let odd = !s.kh.is_multiple_of(2) && !s.kw.is_multiple_of(2);
     let empty = s.h == 0 || s.w == 0 || s.cin == 0 || s.cout == 0;
     // Checked before the output size, which divides by the stride.
@@ -153,6 +155,16 @@ fn width(s: &ConvShape, unsigned: bool, scratch: usize) -> Option<usize> {
         .find(|&t| room(s, t, unsigned) <= scratch)
 }
 
+/// Whether the strip takes the convolution: `s` goes through it
+/// ([`scratch_len`]: kernel, map size, passes of up to 24 output channels, few
+/// input channels below 4 outputs), `scratch` has room for it, and the outputs
+/// are floats or rescales of the 32-bit form.
+pub(super) fn takes_strip(s: &ConvShape, rq: &[Requant], float: bool, scratch: usize) -> bool {
+    let high = rq.iter().all(|r| r.high_word().is_some());
+    let strip = scratch_len(s);
+    strip > 0 && scratch >= strip && (float || high)
+}
+
 /// The convolution through a strip (arguments checked by [`super::conv_q8`]),
 /// in passes of [`pass`] output channels: `unsigned` when every input value is
 /// `>= 0`, `scratch` at least [`scratch_len`]. Returns false, having written
@@ -213,7 +225,7 @@ fn one_pass(
     };
     let (lw, buf) = scratch.split_at_mut(weights_len(s, unsigned).div_ceil(2));
     let groups = groups(s, unsigned);
-    let lw = &mut super::q8::as_i8(lw)[..weights_len(s, unsigned)];
+    let lw = &mut as_i8(lw)[..weights_len(s, unsigned)];
     let strip = Strip {
         s,
         t,
@@ -288,7 +300,7 @@ impl Strip<'_> {
                     let at = packed.rem_euclid(s.kh as isize) as usize * slot;
                     match U {
                         true => {
-                            let dst = &mut super::q8::as_i8(buf)[at..at + slot];
+                            let dst = &mut as_i8(buf)[at..at + slot];
                             self.pack_row(parts, (packed, xs), dst, |d, v| d.copy_from_slice(v));
                         }
                         false => {
@@ -389,7 +401,7 @@ impl Strip<'_> {
         let (run, step) = (self.groups * taps, s.stride * s.cin);
         let groups = run / taps;
         let group_bytes = 8 * taps * REGS;
-        let bytes = super::q8::bytes(buf);
+        let bytes = bytes(buf);
         // SAFETY: AVX2 (the module's cfg).
         let (zero, ones) = unsafe { (_mm256_setzero_si256(), _mm256_set1_epi16(1)) };
         let mut acc = [[zero; REGS]; P];

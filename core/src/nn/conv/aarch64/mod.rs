@@ -1,8 +1,8 @@
 //! The q8 block on aarch64, in two versions of the same sums:
-//! - [`block_sums_neon`] (every aarch64 CPU, [`crate::Kernel::Simd`]): the int8
+//! - [`block_sums_neon`] (every aarch64 CPU, [`crate::kernel::Kernel::Simd`]): the int8
 //!   weights widened to int16 (`SXTL`) and multiplied into int32 lanes with
 //!   `SMLAL`/`SMLAL2`, four products per instruction;
-//! - [`block_sums_sdot`] (Armv8.2 FEAT_DotProd, [`crate::Kernel::SimdDot`]): `SDOT`
+//! - [`block_sums_sdot`] (Armv8.2 FEAT_DotProd, [`crate::kernel::Kernel::SimdDot`]): `SDOT`
 //!   multiplies 16 int8 pairs and adds them in fours into four int32 lanes, with
 //!   no widening.
 //!
@@ -12,7 +12,9 @@
 //! block narrows them back to int8 (`UZP1`, the low bytes) as it loads them.
 //! `./scripts/aarch64-kernel-loops` counts the instructions of both inner loops.
 
-use super::{chunk16, PIXELS};
+use super::isa::{Block, Isa};
+use super::portable::{chunk16, gather_i16, Rows, PIXELS};
+use super::shape::{padded, ConvShape, Part};
 use crate::kernel::DotProduct;
 
 // Every helper below calls NEON intrinsics in `unsafe` blocks on this ground: NEON
@@ -30,7 +32,7 @@ use core::arch::aarch64::{
 /// `out[pixel][channel]`: [`block_sums_sdot`] with `dot`, else
 /// [`block_sums_neon`].
 #[inline(always)]
-pub(super) fn dot_block_i8(
+fn dot_block_i8(
     cols: &[i16],
     shape: (usize, usize),
     w: &[i8],
@@ -44,6 +46,95 @@ pub(super) fn dot_block_i8(
         Some(_) => unsafe { block_sums_sdot(cols, shape, w, rows) },
         None => block_sums_neon(cols, shape, w, rows),
     };
+}
+
+/// The aarch64 instruction set: [`NeonBlock`] for every input, the portable
+/// direct kernel, no routes of its own.
+pub(crate) struct Neon;
+
+impl Isa for Neon {
+    type Block = NeonBlock;
+    type Unsigned = NeonBlock;
+    type DirectWeights<'a> = ();
+
+    #[inline(always)]
+    fn dot_i8(a: &[i8], b: &[i8]) -> i32 {
+        super::portable::dot_i8_scalar(a, b)
+    }
+
+    #[inline(always)]
+    fn direct_weights(_: &[i8], _: &ConvShape, _: usize, _: &mut [i16]) -> Option<()> {
+        None
+    }
+
+    #[inline(always)]
+    fn direct_row(_: &(), _: usize, _: usize, _: &[i8]) -> Option<i32> {
+        None
+    }
+}
+
+/// The aarch64 block: the portable gather, [`dot_block_i8`]'s sums.
+pub(crate) struct NeonBlock;
+
+/// [`NeonBlock`]'s weights: the rows, and the dot-product instruction if the
+/// caller has one.
+pub(crate) struct NeonRows<'a> {
+    rows: Rows<'a>,
+    dot: Option<DotProduct>,
+}
+
+impl Block for NeonBlock {
+    const PIXELS: usize = PIXELS;
+    type Sums = [[i32; 4]; PIXELS];
+    type Weights<'a> = NeonRows<'a>;
+    type Row = ();
+
+    #[inline(always)]
+    fn zero_sums() -> Self::Sums {
+        [[0; 4]; PIXELS]
+    }
+
+    #[inline(always)]
+    fn new_row() {}
+
+    #[inline(always)]
+    fn weights<'a>(
+        w: &'a [i8],
+        s: &ConvShape,
+        _: usize,
+        _: &'a mut [i16],
+        dot: Option<DotProduct>,
+    ) -> NeonRows<'a> {
+        let row_len = s.row_len();
+        NeonRows {
+            rows: Rows { w, row_len },
+            dot,
+        }
+    }
+
+    #[inline(always)]
+    fn gather(
+        shape: &ConvShape,
+        inputs: &[Part<'_, i8>],
+        at: (usize, usize),
+        np: usize,
+        cols: &mut [i16],
+        _: &mut (),
+    ) {
+        gather_i16(shape, inputs, at, np, cols);
+    }
+
+    #[inline(always)]
+    fn dot(
+        w: &NeonRows<'_>,
+        cols: &[i16],
+        np: usize,
+        (co, nb): (usize, usize),
+        sums: &mut Self::Sums,
+    ) {
+        let (rl, rp) = (w.rows.row_len, padded(w.rows.row_len));
+        dot_block_i8(cols, (rp, np), w.rows.w, (co * rl, rl, nb), sums, w.dot);
+    }
 }
 
 /// Four output channels' int32 lanes for each of the [`PIXELS`] columns.
@@ -182,7 +273,7 @@ fn sdot(mut acc: int32x4_t, a: int8x16_t, b: int8x16_t) -> int32x4_t {
 ///
 /// # Safety
 ///
-/// The CPU implements FEAT_DotProd (a [`crate::DotProduct`] exists).
+/// The CPU implements FEAT_DotProd (a [`crate::kernel::DotProduct`] exists).
 #[target_feature(enable = "neon,dotprod")]
 unsafe fn block_sums_sdot(
     cols: &[i16],

@@ -9,10 +9,9 @@
 //! the left or right border go tap by tap. Integer sums are exact, so the results
 //! equal the scalar kernel's bit for bit.
 
-#[cfg(not(all(target_arch = "x86_64", target_feature = "avx2")))]
-use super::q8::dot_i8_scalar;
-use super::q8::QOut;
-use super::{ConvShape, Part};
+use super::super::isa::Isa;
+use super::super::shape::{ConvShape, Part};
+use super::super::store::QOut;
 use crate::nn::quant::Requant;
 
 /// The most output channels the direct kernel takes.
@@ -23,41 +22,33 @@ pub(super) fn applies(s: &ConvShape, parts: &[Part<'_, i8>]) -> bool {
     s.cout <= MAX_OUTPUTS && parts.len() == 1
 }
 
-/// The convolution of `part` (arguments checked by [`super::conv_q8`]). On 32-bit
-/// Arm, when the kernel rows are whole quads and `scratch` has room, the weights
-/// are widened once ([`super::cortex_m::WideRows`]) and the pixels whose field
-/// lies inside the input take [`inside_wide`].
-pub(super) fn conv_q8_direct(
+/// The convolution of `part` (arguments checked by [`super::conv_q8`]) on
+/// instruction set `I`: its dot product ([`Isa::dot_i8`]), and where it widens
+/// the weights once into `scratch` ([`Isa::direct_weights`], 32-bit Arm), the
+/// pixels whose field lies inside the input take [`inside_wide`].
+pub(super) fn conv_q8_direct<I: Isa>(
     s: &ConvShape,
     part: &Part<'_, i8>,
     weights: &[i8],
     bias: &[i32],
     requant: &[Requant],
     out: &mut QOut<'_>,
-    _scratch: &mut [i16],
+    scratch: &mut [i16],
 ) {
     let (oh, ow) = (s.out_h(), s.out_w());
     let (ph, pw) = (s.kh / 2, s.kw / 2);
     let row_len = s.kw * s.cin;
-    #[cfg(target_arch = "arm")]
-    let wide = match row_len.is_multiple_of(4) {
-        true => {
-            super::cortex_m::WideRows::new(weights, (s.kh * row_len, s.cout), oh * ow, _scratch)
-        }
-        false => None,
-    };
+    let wide = I::direct_weights(weights, s, oh * ow, scratch);
     for oy in 0..oh {
         let top = (oy * s.stride).checked_sub(ph).filter(|&t| t + s.kh <= s.h);
         for ox in 0..ow {
             let x0 = (ox * s.stride) as isize - pw as isize;
             let inside = x0 >= 0 && x0 as usize + s.kw <= s.w;
-            #[cfg(target_arch = "arm")]
             if let (Some(wide), Some(top), true) = (&wide, top, inside) {
                 let field = (top * s.w + x0 as usize) * s.cin;
-                inside_wide(s, part, field, wide, bias, requant, out, oy * ow + ox);
+                inside_wide::<I>(s, part, field, wide, (bias, requant), out, oy * ow + ox);
                 continue;
             }
-            let _ = top;
             for co in 0..s.cout {
                 let mut acc = bias.get(co).copied().unwrap_or(0);
                 for ky in 0..s.kh {
@@ -73,7 +64,7 @@ pub(super) fn conv_q8_direct(
                     if inside {
                         let start = (row + x0 as usize) * s.cin;
                         if let Some(x) = part.data.get(start..start + row_len) {
-                            acc = acc.wrapping_add(dot(x, w));
+                            acc = acc.wrapping_add(I::dot_i8(x, w));
                         }
                         continue;
                     }
@@ -84,7 +75,7 @@ pub(super) fn conv_q8_direct(
                         }
                         let start = (row + ix as usize) * s.cin;
                         if let Some(x) = part.data.get(start..start + s.cin) {
-                            acc = acc.wrapping_add(dot(x, wk));
+                            acc = acc.wrapping_add(I::dot_i8(x, wk));
                         }
                     }
                 }
@@ -96,17 +87,14 @@ pub(super) fn conv_q8_direct(
 
 /// Output pixel `i` (every channel) whose receptive field lies inside the input,
 /// its first value at `field`, against the widened weights: each kernel row one
-/// [`dot_quads_wide`](super::cortex_m::dot_quads_wide).
-#[cfg(target_arch = "arm")]
-#[allow(clippy::too_many_arguments)]
+/// [`Isa::direct_row`].
 #[inline(always)]
-fn inside_wide(
+fn inside_wide<I: Isa>(
     s: &ConvShape,
     part: &Part<'_, i8>,
     field: usize,
-    wide: &super::cortex_m::WideRows<'_>,
-    bias: &[i32],
-    requant: &[Requant],
+    wide: &I::DirectWeights<'_>,
+    (bias, requant): (&[i32], &[Requant]),
     out: &mut QOut<'_>,
     i: usize,
 ) {
@@ -115,47 +103,11 @@ fn inside_wide(
         let mut acc = bias.get(co).copied().unwrap_or(0);
         for ky in 0..s.kh {
             let start = field + ky * s.w * s.cin;
-            let w = wide.row_part(co, ky * row_len / 2, row_len / 2);
-            if let (Some(x), Some(w)) = (part.data.get(start..start + row_len), w) {
-                acc = acc.wrapping_add(super::cortex_m::dot_quads_wide(x, w));
+            let x = part.data.get(start..start + row_len);
+            if let Some(sum) = x.and_then(|x| I::direct_row(wide, co, ky, x)) {
+                acc = acc.wrapping_add(sum);
             }
         }
         out.store(i * s.cout + co, co, acc, requant);
     }
-}
-
-/// `sum a[i] b[i]` over int8: on Cortex-M with the DSP extension four values per
-/// step (one word of each, two `SXTB16` each, two `SMLAD`), the rest one by one.
-#[cfg(corrdepth_dsp)]
-#[inline(always)]
-fn dot(a: &[i8], b: &[i8]) -> i32 {
-    use super::cortex_m::load_u32 as word;
-    use crate::nn::dsp::{smlad, sxtb16, sxtb16_ror8};
-    let mut acc = 0i32;
-    let (qa, qb) = (a.chunks_exact(4), b.chunks_exact(4));
-    let (ra, rb) = (qa.remainder(), qb.remainder());
-    for (x, y) in qa.zip(qb) {
-        let (x, y) = (word(x), word(y));
-        acc = smlad(
-            sxtb16_ror8(x),
-            sxtb16_ror8(y),
-            smlad(sxtb16(x), sxtb16(y), acc),
-        );
-    }
-    acc.wrapping_add(dot_i8_scalar(ra, rb))
-}
-
-/// `sum a[i] b[i]` over int8: 16 values per step with a masked last chunk
-/// (x86-64 AVX2).
-#[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
-#[inline(always)]
-fn dot(a: &[i8], b: &[i8]) -> i32 {
-    super::x86::dot_i8(a, b)
-}
-
-/// `sum a[i] b[i]` over int8 (the compiler vectorises it where it can).
-#[cfg(not(any(corrdepth_dsp, all(target_arch = "x86_64", target_feature = "avx2"))))]
-#[inline(always)]
-fn dot(a: &[i8], b: &[i8]) -> i32 {
-    dot_i8_scalar(a, b)
 }
