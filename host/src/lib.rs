@@ -36,6 +36,7 @@ pub mod ops;
 pub mod parallax;
 pub mod pipeline;
 pub mod plane_sweep;
+pub mod progress;
 pub mod raft;
 pub mod reference;
 pub mod report;

@@ -28,7 +28,6 @@ use corrdepth_host::metrics::Metrics;
 use corrdepth_host::weights::{spec_by_name, Weights};
 use indicatif::{ProgressBar, ProgressStyle};
 use std::path::{Path, PathBuf};
-use std::time::Duration;
 
 /// The environment variable naming the project root (the folder holding
 /// `fixtures/`, `firmware/` and BENCHMARKS.md).
@@ -145,22 +144,7 @@ pub fn warn_untrained(weights: &Weights) {
     }
 }
 
-pub fn spinner(what: &str) -> ProgressBar {
-    let progress = ProgressBar::new_spinner();
-    progress.set_message(what.to_string());
-    progress.enable_steady_tick(Duration::from_millis(120));
-    progress
-}
-
-/// Prints a line above `progress`, or on stderr when the bar is hidden (output
-/// not a terminal), where indicatif would drop it.
-pub fn say(progress: &ProgressBar, line: impl AsRef<str>) {
-    if progress.is_hidden() {
-        eprintln!("{}", line.as_ref());
-    } else {
-        progress.println(line.as_ref());
-    }
-}
+pub use corrdepth_host::progress::{say, spinner};
 
 pub fn bar(len: u64, what: &str) -> ProgressBar {
     let progress = ProgressBar::new(len);
