@@ -76,6 +76,28 @@ pub(crate) struct Conv<'c, 'o> {
     pub(crate) scratch: &'c mut [i16],
 }
 
+impl<'c, 'o> Conv<'c, 'o> {
+    /// The arguments as one value.
+    pub(crate) fn new(
+        s: &'c ConvShape,
+        parts: &'c [Part<'c, i8>],
+        weights: &'c [i8],
+        (bias, requant): (&'c [i32], &'c [Requant]),
+        out: &'c mut QOut<'o>,
+        scratch: &'c mut [i16],
+    ) -> Self {
+        Conv {
+            s,
+            parts,
+            weights,
+            bias,
+            requant,
+            out,
+            scratch,
+        }
+    }
+}
+
 /// The int16 scratch as int8 values (twice as many).
 pub(crate) fn as_i8(v: &mut [i16]) -> &mut [i8] {
     // SAFETY: i8 has no alignment requirement, `2 len` i8 cover exactly the same

@@ -13,8 +13,8 @@
 //! `./scripts/aarch64-kernel-loops` counts the instructions of both inner loops.
 
 use super::isa::{Block, Isa};
-use super::portable::{chunk16, gather_i16, Rows, PIXELS};
-use super::shape::{padded, ConvShape, Part};
+use super::portable::{chunk16, no_direct_weights, rows_block, Rows, PIXELS};
+use super::shape::padded;
 use crate::kernel::DotProduct;
 
 // Every helper below calls NEON intrinsics in `unsafe` blocks on this ground: NEON
@@ -55,85 +55,24 @@ pub(crate) struct Neon;
 impl Isa for Neon {
     type Block = NeonBlock;
     type Unsigned = NeonBlock;
-    type DirectWeights<'a> = ();
+    no_direct_weights!();
 
     #[inline(always)]
     fn dot_i8(a: &[i8], b: &[i8]) -> i32 {
         super::portable::dot_i8_scalar(a, b)
-    }
-
-    #[inline(always)]
-    fn direct_weights(_: &[i8], _: &ConvShape, _: usize, _: &mut [i16]) -> Option<()> {
-        None
-    }
-
-    #[inline(always)]
-    fn direct_row(_: &(), _: usize, _: usize, _: &[i8]) -> Option<i32> {
-        None
     }
 }
 
 /// The aarch64 block: the portable gather, [`dot_block_i8`]'s sums.
 pub(crate) struct NeonBlock;
 
-/// [`NeonBlock`]'s weights: the rows, and the dot-product instruction if the
-/// caller has one.
-pub(crate) struct NeonRows<'a> {
-    rows: Rows<'a>,
-    dot: Option<DotProduct>,
-}
-
 impl Block for NeonBlock {
-    const PIXELS: usize = PIXELS;
-    type Sums = [[i32; 4]; PIXELS];
-    type Weights<'a> = NeonRows<'a>;
-    type Row = ();
+    rows_block!(gather_i16);
 
     #[inline(always)]
-    fn zero_sums() -> Self::Sums {
-        [[0; 4]; PIXELS]
-    }
-
-    #[inline(always)]
-    fn new_row() {}
-
-    #[inline(always)]
-    fn weights<'a>(
-        w: &'a [i8],
-        s: &ConvShape,
-        _: usize,
-        _: &'a mut [i16],
-        dot: Option<DotProduct>,
-    ) -> NeonRows<'a> {
-        let row_len = s.row_len();
-        NeonRows {
-            rows: Rows { w, row_len },
-            dot,
-        }
-    }
-
-    #[inline(always)]
-    fn gather(
-        shape: &ConvShape,
-        inputs: &[Part<'_, i8>],
-        at: (usize, usize),
-        np: usize,
-        cols: &mut [i16],
-        _: &mut (),
-    ) {
-        gather_i16(shape, inputs, at, np, cols);
-    }
-
-    #[inline(always)]
-    fn dot(
-        w: &NeonRows<'_>,
-        cols: &[i16],
-        np: usize,
-        (co, nb): (usize, usize),
-        sums: &mut Self::Sums,
-    ) {
-        let (rl, rp) = (w.rows.row_len, padded(w.rows.row_len));
-        dot_block_i8(cols, (rp, np), w.rows.w, (co * rl, rl, nb), sums, w.dot);
+    fn dot(w: &Rows<'_>, cols: &[i16], np: usize, (co, nb): (usize, usize), sums: &mut Self::Sums) {
+        let (rl, rp) = (w.row_len, padded(w.row_len));
+        dot_block_i8(cols, (rp, np), w.w, (co * rl, rl, nb), sums, w.dot);
     }
 }
 

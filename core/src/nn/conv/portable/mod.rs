@@ -71,56 +71,101 @@ pub(crate) fn gather_i16(
     }
 }
 
-/// A convolution's weights as they are, with their row length.
+/// A convolution's weights as they are, with their row length and the CPU's
+/// int8 dot-product instruction if the caller has one (aarch64 `SDOT`).
 pub(crate) struct Rows<'a> {
     /// `cout` rows of `row_len` values.
     pub(crate) w: &'a [i8],
     /// Values per row (`kh * kw * cin`).
     pub(crate) row_len: usize,
+    /// The dot-product instruction, for the blocks that use it (aarch64's;
+    /// unread elsewhere).
+    #[allow(dead_code)]
+    pub(crate) dot: Option<DotProduct>,
 }
+
+/// The items of a [`Block`] of [`PIXELS`] pixels whose weights are [`Rows`]
+/// and whose gather keeps nothing from one block to the next: the portable,
+/// x86-64 and aarch64 blocks, which differ in their dot product (and the
+/// unsigned block in its gather). `rows_block!(gather_i16)` adds the int16
+/// gather ([`gather_i16`]).
+macro_rules! rows_block {
+    (gather_i16) => {
+        $crate::nn::conv::portable::rows_block!();
+
+        #[inline(always)]
+        fn gather(
+            shape: &$crate::nn::conv::shape::ConvShape,
+            inputs: &[$crate::nn::conv::shape::Part<'_, i8>],
+            at: (usize, usize),
+            np: usize,
+            cols: &mut [i16],
+            _: &mut (),
+        ) {
+            $crate::nn::conv::portable::gather_i16(shape, inputs, at, np, cols);
+        }
+    };
+    () => {
+        const PIXELS: usize = $crate::nn::conv::portable::PIXELS;
+        type Sums = [[i32; 4]; $crate::nn::conv::portable::PIXELS];
+        type Weights<'a> = $crate::nn::conv::portable::Rows<'a>;
+        type Row = ();
+
+        #[inline(always)]
+        fn zero_sums() -> Self::Sums {
+            [[0; 4]; $crate::nn::conv::portable::PIXELS]
+        }
+
+        #[inline(always)]
+        fn new_row() {}
+
+        #[inline(always)]
+        fn weights<'a>(
+            w: &'a [i8],
+            s: &$crate::nn::conv::shape::ConvShape,
+            _: usize,
+            _: &'a mut [i16],
+            dot: Option<$crate::kernel::DotProduct>,
+        ) -> $crate::nn::conv::portable::Rows<'a> {
+            let row_len = s.row_len();
+            $crate::nn::conv::portable::Rows { w, row_len, dot }
+        }
+    };
+}
+// Named by the x86-64 and aarch64 folders (unused where they are not built).
+#[allow(unused_imports)]
+pub(crate) use rows_block;
+
+/// The items of an [`Isa`] without weights widened for the direct kernel.
+macro_rules! no_direct_weights {
+    () => {
+        type DirectWeights<'a> = ();
+
+        #[inline(always)]
+        fn direct_weights(
+            _: &[i8],
+            _: &$crate::nn::conv::shape::ConvShape,
+            _: usize,
+            _: &mut [i16],
+        ) -> Option<()> {
+            None
+        }
+
+        #[inline(always)]
+        fn direct_row(_: &(), _: usize, _: usize, _: &[i8]) -> Option<i32> {
+            None
+        }
+    };
+}
+// Named by the x86-64 and aarch64 folders (unused where they are not built).
+#[allow(unused_imports)]
+pub(crate) use no_direct_weights;
 
 /// The portable block: [`gather_i16`] and [`block_sums`] on [`Plain`].
 pub(crate) struct PortableBlock;
 
 impl Block for PortableBlock {
-    const PIXELS: usize = PIXELS;
-    type Sums = [[i32; 4]; PIXELS];
-    type Weights<'a> = Rows<'a>;
-    type Row = ();
-
-    #[inline(always)]
-    fn zero_sums() -> Self::Sums {
-        [[0; 4]; PIXELS]
-    }
-
-    #[inline(always)]
-    fn new_row() {}
-
-    #[inline(always)]
-    fn weights<'a>(
-        w: &'a [i8],
-        s: &ConvShape,
-        _: usize,
-        _: &'a mut [i16],
-        _: Option<DotProduct>,
-    ) -> Rows<'a> {
-        Rows {
-            w,
-            row_len: s.row_len(),
-        }
-    }
-
-    #[inline(always)]
-    fn gather(
-        shape: &ConvShape,
-        inputs: &[Part<'_, i8>],
-        at: (usize, usize),
-        np: usize,
-        cols: &mut [i16],
-        _: &mut (),
-    ) {
-        gather_i16(shape, inputs, at, np, cols);
-    }
+    rows_block!(gather_i16);
 
     #[inline(always)]
     fn dot(w: &Rows<'_>, cols: &[i16], np: usize, (co, nb): (usize, usize), sums: &mut Self::Sums) {
@@ -137,21 +182,11 @@ pub(crate) struct Portable;
 impl Isa for Portable {
     type Block = PortableBlock;
     type Unsigned = PortableBlock;
-    type DirectWeights<'a> = ();
+    no_direct_weights!();
 
     #[inline(always)]
     fn dot_i8(a: &[i8], b: &[i8]) -> i32 {
         dot_i8_scalar(a, b)
-    }
-
-    #[inline(always)]
-    fn direct_weights(_: &[i8], _: &ConvShape, _: usize, _: &mut [i16]) -> Option<()> {
-        None
-    }
-
-    #[inline(always)]
-    fn direct_row(_: &(), _: usize, _: usize, _: &[i8]) -> Option<i32> {
-        None
     }
 }
 

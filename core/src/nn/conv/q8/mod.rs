@@ -52,15 +52,7 @@ pub fn conv_q8(
             choose::<Native>(s, parts, requant, &out, scratch.len())
         }
     };
-    let c = Conv {
-        s,
-        parts,
-        weights,
-        bias,
-        requant,
-        out: &mut out,
-        scratch,
-    };
+    let c = Conv::new(s, parts, weights, (bias, requant), &mut out, scratch);
     match run::<Native>(route, kernel.dot_product(), c)? {
         true => Ok(()),
         // `choose` names only routes that take the convolution.
@@ -88,15 +80,7 @@ pub fn conv_q8_route(
     scratch: &mut [i16],
 ) -> Result<bool, Error> {
     check(s, parts, weights, (bias, requant), &out)?;
-    let c = Conv {
-        s,
-        parts,
-        weights,
-        bias,
-        requant,
-        out: &mut out,
-        scratch,
-    };
+    let c = Conv::new(s, parts, weights, (bias, requant), &mut out, scratch);
     run::<Native>(route, dot, c)
 }
 

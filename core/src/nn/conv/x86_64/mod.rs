@@ -20,12 +20,11 @@ pub(crate) use strip::scratch_len as strip_len;
 use unsigned::{copy_i8, non_negative, U8Block};
 
 use super::isa::{Block, Isa, Q8Route};
-use super::portable::{Lanes, Rows, PIXELS};
+use super::portable::{no_direct_weights, rows_block, Lanes, Rows, PIXELS};
 use super::rescale::HighBlock;
 use super::shape::{padded, ConvShape, Part};
 use super::store::Conv;
 use crate::error::Error;
-use crate::kernel::DotProduct;
 use crate::nn::quant::Requant;
 use core::arch::x86_64::__m256i;
 
@@ -35,7 +34,7 @@ pub(crate) struct Avx2;
 impl Isa for Avx2 {
     type Block = I16Block;
     type Unsigned = U8Block;
-    type DirectWeights<'a> = ();
+    no_direct_weights!();
 
     /// The scratch is larger on x86-64 anyway (the strip's,
     /// `engine::plan::max_strip`) and holds the band of the tiny depth GRU's 80
@@ -50,16 +49,6 @@ impl Isa for Avx2 {
     #[inline(always)]
     fn dot_i8(a: &[i8], b: &[i8]) -> i32 {
         dot_i8(a, b)
-    }
-
-    #[inline(always)]
-    fn direct_weights(_: &[i8], _: &ConvShape, _: usize, _: &mut [i16]) -> Option<()> {
-        None
-    }
-
-    #[inline(always)]
-    fn direct_row(_: &(), _: usize, _: usize, _: &[i8]) -> Option<i32> {
-        None
     }
 
     #[inline(always)]
@@ -107,44 +96,7 @@ impl Isa for Avx2 {
 pub(crate) struct I16Block;
 
 impl Block for I16Block {
-    const PIXELS: usize = PIXELS;
-    type Sums = [[i32; 4]; PIXELS];
-    type Weights<'a> = Rows<'a>;
-    type Row = ();
-
-    #[inline(always)]
-    fn zero_sums() -> Self::Sums {
-        [[0; 4]; PIXELS]
-    }
-
-    #[inline(always)]
-    fn new_row() {}
-
-    #[inline(always)]
-    fn weights<'a>(
-        w: &'a [i8],
-        s: &ConvShape,
-        _: usize,
-        _: &'a mut [i16],
-        _: Option<DotProduct>,
-    ) -> Rows<'a> {
-        Rows {
-            w,
-            row_len: s.row_len(),
-        }
-    }
-
-    #[inline(always)]
-    fn gather(
-        shape: &ConvShape,
-        inputs: &[Part<'_, i8>],
-        at: (usize, usize),
-        np: usize,
-        cols: &mut [i16],
-        _: &mut (),
-    ) {
-        super::portable::gather_i16(shape, inputs, at, np, cols);
-    }
+    rows_block!(gather_i16);
 
     #[inline(always)]
     fn dot(w: &Rows<'_>, cols: &[i16], np: usize, (co, nb): (usize, usize), sums: &mut Self::Sums) {

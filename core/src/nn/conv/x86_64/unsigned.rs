@@ -3,44 +3,18 @@
 //! unsigned by signed (`pmaddubsw`, 32 products per instruction), no widening.
 
 use super::super::isa::Block;
-use super::super::portable::{Rows, PIXELS};
+use super::super::portable::{rows_block, Rows, PIXELS};
 use super::super::rescale::HighBlock;
 use super::super::shape::{ConvShape, Part};
 use super::super::store::as_i8;
 use super::{bytes, sums8, tail16, I16Block};
-use crate::kernel::DotProduct;
 
 /// The unsigned block: columns gathered as int8, each zero padded to a
 /// multiple of [`U8_CHUNK`] bytes, dotted by [`dot_block_u8`].
 pub(crate) struct U8Block;
 
 impl Block for U8Block {
-    const PIXELS: usize = PIXELS;
-    type Sums = [[i32; 4]; PIXELS];
-    type Weights<'a> = Rows<'a>;
-    type Row = ();
-
-    #[inline(always)]
-    fn zero_sums() -> Self::Sums {
-        [[0; 4]; PIXELS]
-    }
-
-    #[inline(always)]
-    fn new_row() {}
-
-    #[inline(always)]
-    fn weights<'a>(
-        w: &'a [i8],
-        s: &ConvShape,
-        _: usize,
-        _: &'a mut [i16],
-        _: Option<DotProduct>,
-    ) -> Rows<'a> {
-        Rows {
-            w,
-            row_len: s.row_len(),
-        }
-    }
+    rows_block!();
 
     #[inline(always)]
     fn gather(
