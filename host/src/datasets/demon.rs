@@ -12,7 +12,8 @@
 //! Each sample becomes one tuple (reference 0000, source 0001). Every frame gets
 //! the set's evaluation depth range ([`SETS`]) as its `depth_range`.
 
-use super::{check_intrinsics_matrix, check_rigid, frame, numbers};
+use super::camera::{check_intrinsics_matrix, check_rigid};
+use super::parse::{frame, numbers};
 use crate::io::{FrameEntry, Tuple};
 use anyhow::{bail, ensure, Context, Result};
 use std::path::Path;

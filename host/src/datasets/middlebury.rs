@@ -5,7 +5,7 @@
 //! +baseline along x (camera-to-world). Depth = fx (baseline / 1000) / (d + doffs),
 //! converted when the depth is read (the frame's `depth_from_disparity`).
 
-use super::{numbers, path_string};
+use super::parse::{numbers, path_string};
 use crate::io::FrameEntry;
 use anyhow::{bail, Context, Result};
 use std::path::Path;

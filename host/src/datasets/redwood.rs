@@ -4,7 +4,7 @@
 //! folders (`image/`, `color/` or `rgb/`; `depth/`, 16-bit millimetres) whose files,
 //! sorted by name, are the trajectory's frames in order.
 
-use super::{files_with, matrix4, numbers, path_string};
+use super::parse::{files_with, matrix4, numbers, path_string};
 use crate::io::FrameEntry;
 use anyhow::{bail, Context, Result};
 use std::path::{Path, PathBuf};

@@ -6,7 +6,8 @@
 //! ones, the frame carries `depth_k` and the depth is resampled onto the colour grid
 //! when loaded ([`crate::io::resample_depth`]).
 
-use super::{files_with, frame, intrinsics_of, read_matrix4, sort_numerically};
+use super::camera::intrinsics_of;
+use super::parse::{files_with, frame, read_matrix4, sort_numerically};
 use crate::io::FrameEntry;
 use anyhow::{Context, Result};
 use std::path::Path;

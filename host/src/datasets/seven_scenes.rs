@@ -11,7 +11,9 @@
 //! ([`Loaded::skipped`]); one without depth is kept (a source view without ground
 //! truth; `corrdepth import` reports those it imports).
 
-use super::{check_rigid, frame, numbers, read_matrix4, Loaded};
+use super::camera::check_rigid;
+use super::parse::{frame, numbers, read_matrix4};
+use super::Loaded;
 use crate::io::SkippedFrame;
 use anyhow::{bail, Context, Result};
 use std::collections::BTreeMap;

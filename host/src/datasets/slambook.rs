@@ -4,7 +4,8 @@
 //! `tx ty tz qx qy qz qw`, camera-to-world. Intrinsics from `intrinsics.txt`
 //! (`fx fy cx cy`) when present, else the ones `joinMap` uses ([`DEFAULT_K`]).
 
-use super::{frame, intrinsics_file, numbers, pose_from_quaternion};
+use super::camera::pose_from_quaternion;
+use super::parse::{frame, intrinsics_file, numbers};
 use crate::io::FrameEntry;
 use anyhow::{bail, Context, Result};
 use std::path::Path;

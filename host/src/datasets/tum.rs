@@ -5,7 +5,8 @@
 //! 5000 per metre. TUM stores no intrinsics: [`DEFAULT_K`] (the ROS default the
 //! benchmark documents) unless `intrinsics.txt` in the folder holds `fx fy cx cy`.
 
-use super::{intrinsics_file, numbers, path_string, pose_from_quaternion};
+use super::camera::pose_from_quaternion;
+use super::parse::{intrinsics_file, numbers, path_string};
 use crate::io::FrameEntry;
 use anyhow::{bail, Context, Result};
 use std::path::Path;

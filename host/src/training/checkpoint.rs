@@ -21,7 +21,7 @@
 //! no destructors, no flushing, as sudden as `kill -9`) at that point of writing the
 //! checkpoint: [`KILL_POINTS`], in order. The recovery test kills a run at each one.
 
-use crate::training::step::AdamW;
+use crate::training::optimiser::AdamW;
 use crate::weights::Weights;
 use anyhow::{bail, Context, Result};
 use std::io::Write;

@@ -1,5 +1,6 @@
 //! Everything training is, on either backend:
-//! - [`step`]: the training examples, the loss, AdamW and one candle step;
+//! - [`step`]: the training examples, the loss and one candle step;
+//! - [`optimiser`]: AdamW and the learning-rate schedule;
 //! - [`data`]: the training mix of synthetic scenes and real tuples;
 //! - [`supervision`]: ground-truth flow and low-resolution depth from depth and
 //!   poses (the evaluation's parallax pooling uses it too);
@@ -14,6 +15,7 @@
 
 pub mod checkpoint;
 pub mod data;
+pub mod optimiser;
 pub mod options;
 pub mod records;
 pub mod run;

@@ -4,10 +4,11 @@
 
 use super::checkpoint;
 use super::data::{DataMix, RealSet, MAX_TEXTURES};
+use super::optimiser::AdamW;
 use super::options::Options;
 use super::records::{compare_logs, truncate_logs};
 use super::session::Session;
-use super::step::{AdamW, Example};
+use super::step::Example;
 use super::validation::Validation;
 use crate::progress::spinner;
 use crate::synth::TextureBank;

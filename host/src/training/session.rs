@@ -3,9 +3,10 @@
 //! its checkpoints and validations.
 
 use super::checkpoint;
+use super::optimiser::{learning_rate, AdamW};
 use super::options::{BackendOptions, Options};
 use super::records::draw_curve;
-use super::step::{batch_gradients, learning_rate, validate, AdamW, Example};
+use super::step::{batch_gradients, validate, Example};
 use super::validation::{abs_rel_per_iteration, val_row, validate_real, Validation};
 use crate::io::write_atomic;
 use crate::weights::Weights;

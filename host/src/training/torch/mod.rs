@@ -8,7 +8,7 @@
 //! ([`crate::reference::up_matrix_values`]), the loss targets
 //! ([`crate::training::step::loss_targets`]), and the core's triangulation and reprojection.
 //! Weights and optimiser state convert to and from the candle [`crate::weights::Weights`]
-//! and [`crate::training::step::AdamW`], so checkpoints stay the same safetensors files and
+//! and [`crate::training::optimiser::AdamW`], so checkpoints stay the same safetensors files and
 //! everything downstream (validation, export, golden, firmware) is unchanged.
 //!
 //! # Precision

@@ -1,13 +1,14 @@
 //! Training on libtorch: the loss of [`crate::training::step::loss`] on a [`TorchOutput`],
 //! data-parallel gradients (one example per worker thread, each libtorch op on one
 //! intra-op thread, gradients averaged) and the AdamW update of
-//! [`crate::training::step::AdamW`] (same formula, same element-wise clamp, same skip of
+//! [`crate::training::optimiser::AdamW`] (same formula, same element-wise clamp, same skip of
 //! non-finite updates).
 
 use super::net::{values, TorchNet, TorchOutput};
 use super::Precision;
 use crate::reference::Input;
-use crate::training::step::{loss_targets, AdamW, Example, MaskedTarget, GAMMA};
+use crate::training::optimiser::AdamW;
+use crate::training::step::{loss_targets, Example, MaskedTarget, GAMMA};
 use crate::weights::Weights;
 use anyhow::{Context, Result};
 use std::collections::BTreeMap;

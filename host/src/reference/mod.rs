@@ -34,17 +34,25 @@
 //! by the sequence loss at that iteration), the triangulated initial depth, and the
 //! log-depth entering each refinement iteration.
 
+mod flow;
+mod lookup;
+mod memory;
+mod upsample;
+
 use crate::ops::{conv_same, instance_norm};
+use memory::MEMORY_LIMIT;
+
 use crate::weights::Weights;
 use anyhow::{ensure, Context, Result};
-use candle_core::{DType, Device, Tensor, D};
-use corrdepth_core::corr::{CHANNELS, LEVELS, RADIUS, WINDOW, WINDOW_LEN};
+use candle_core::{Device, Tensor};
 use corrdepth_core::geometry::{
-    reproject, scale_coord, triangulate_map, Cameras, Intrinsics, Pose, TriangulationConfig,
-    TriangulationStats,
+    reproject, triangulate_map, Cameras, Intrinsics, Pose, TriangulationConfig, TriangulationStats,
 };
-use corrdepth_core::spec::{graph, wiring, Arch, GruKind, LevelRule, Norm, Spec};
+use corrdepth_core::spec::{graph, Arch, GruKind, Norm, Spec};
 use corrdepth_core::Kernel;
+pub use lookup::{lookup_taps, RefPyramid};
+pub use memory::{memory_estimate, set_memory_limit, DEFAULT_MEMORY_LIMIT};
+pub use upsample::up_matrix_values;
 
 /// One inference's input, at the spec's resolution.
 pub struct Input<'a> {
@@ -98,40 +106,6 @@ impl Output {
     }
 }
 
-/// The default of [`set_memory_limit`]: 8 GiB.
-pub const DEFAULT_MEMORY_LIMIT: u64 = 8 << 30;
-
-static MEMORY_LIMIT: std::sync::atomic::AtomicU64 =
-    std::sync::atomic::AtomicU64::new(DEFAULT_MEMORY_LIMIT);
-
-/// Sets the most memory a forward pass of the reference may need, bytes (the
-/// CLI's `--memory-limit`); [`Reference::forward`] refuses a spec whose
-/// [`memory_estimate`] is above it before allocating anything.
-pub fn set_memory_limit(bytes: u64) {
-    MEMORY_LIMIT.store(bytes, std::sync::atomic::Ordering::Relaxed);
-}
-
-/// Bytes a forward pass of `spec` holds at its peak, from above: per source
-/// view the correlation pyramid twice (its levels and their flattened copies,
-/// `n (n + n/3 + 4)` f32 for `n` cells at 1/8) plus the `n x n` product it is
-/// made from, and the encoders' largest activations (every image at 1/2 with
-/// up to 64 channels, three copies).
-pub fn memory_estimate(spec: &Spec) -> u64 {
-    let n = (spec.width as u64 / 8) * (spec.height as u64 / 8);
-    let pyramid = n.saturating_mul(n + n / 3 + 4).saturating_mul(2);
-    let correlation = pyramid.saturating_add(n.saturating_mul(n));
-    let half = (spec.width as u64 / 2) * (spec.height as u64 / 2);
-    let images = spec.views as u64 + 1;
-    let encoders = half
-        .saturating_mul(64)
-        .saturating_mul(images)
-        .saturating_mul(3);
-    correlation
-        .saturating_mul(spec.views as u64)
-        .saturating_add(encoders)
-        .saturating_mul(4)
-}
-
 /// The reference network: weights plus the forward pass.
 pub struct Reference<'w> {
     w: &'w Weights,
@@ -140,68 +114,6 @@ pub struct Reference<'w> {
     /// Record the autograd graph (training); otherwise the weights enter detached
     /// and intermediates are freed as soon as they are used.
     train: bool,
-}
-
-/// The bilinear taps of the lookup at pyramid level `l` (`hl x wl` cells) for
-/// level-0 positions `coords` (`2 n`): per pixel, window position (x offset major)
-/// and corner, the flattened cell index (`hl * wl` = the zero column for samples
-/// outside the map or non-finite positions) and its weight; `n * 49 * 4` each.
-/// Level coordinates follow `rule` (the spec's). Shared by the candle reference
-/// and the libtorch backend.
-pub fn lookup_taps(
-    coords: &[f32],
-    l: usize,
-    hl: usize,
-    wl: usize,
-    rule: LevelRule,
-) -> (Vec<u32>, Vec<f32>) {
-    let n = coords.len() / 2;
-    let cells = hl * wl;
-    let mut idx = vec![cells as u32; n * WINDOW_LEN * 4];
-    let mut wts = vec![0.0f32; n * WINDOW_LEN * 4];
-    let s = (1u32 << l) as f32;
-    for p in 0..n {
-        let (x, y) = (coords[2 * p], coords[2 * p + 1]);
-        if !(x.is_finite() && y.is_finite()) {
-            continue;
-        }
-        let (cx, cy) = (rule.scale(x, s), rule.scale(y, s));
-        if cx.abs() > 1e6 || cy.abs() > 1e6 {
-            continue;
-        }
-        for dx in 0..WINDOW {
-            for dy in 0..WINDOW {
-                let sx = cx + (dx as f32 - RADIUS as f32);
-                let sy = cy + (dy as f32 - RADIUS as f32);
-                let (x0, y0) = (sx.floor(), sy.floor());
-                let (fx, fy) = (sx - x0, sy - y0);
-                let base = ((p * WINDOW_LEN) + dx * WINDOW + dy) * 4;
-                let corners = [
-                    (0i64, 0i64, (1.0 - fx) * (1.0 - fy)),
-                    (1, 0, fx * (1.0 - fy)),
-                    (0, 1, (1.0 - fx) * fy),
-                    (1, 1, fx * fy),
-                ];
-                for (j, (ox, oy, wt)) in corners.into_iter().enumerate() {
-                    let (xi, yi) = (x0 as i64 + ox, y0 as i64 + oy);
-                    if xi >= 0 && yi >= 0 && (xi as usize) < wl && (yi as usize) < hl {
-                        idx[base + j] = (yi as usize * wl + xi as usize) as u32;
-                        wts[base + j] = wt;
-                    }
-                }
-            }
-        }
-    }
-    (idx, wts)
-}
-
-/// One view's correlation pyramid in the reference.
-pub struct RefPyramid {
-    /// Levels `[n, 1, h_l, w_l]` (n = reference pixels).
-    pub levels: Vec<Tensor>,
-    /// The same levels flattened to `[n, h_l * w_l + 1]`, the last column zero
-    /// (the target of out-of-map samples); built once, gathered from by every lookup.
-    flat: Vec<Tensor>,
 }
 
 /// The 1/8 grid the flow and depth iterations run on.
@@ -258,31 +170,6 @@ fn concat(values: &Values, names: &[&str]) -> Result<Tensor> {
     })
 }
 
-/// The flow network's context, shared by every source view (`[1, C, h, w]`).
-struct FlowContext {
-    /// The initial hidden state, `tanh`, `flow_hidden` channels.
-    hidden: Tensor,
-    /// The context input of every GRU step, `relu`, `flow_context` channels.
-    input: Tensor,
-}
-
-/// One source view's flow iterations.
-struct ViewFlow {
-    /// The flow after each iteration, `[1, 2, h, w]` (x, y; 1/8-resolution pixels).
-    per_iteration: Vec<Tensor>,
-    /// The final flow (zero when there are no iterations).
-    last: Tensor,
-}
-
-/// The flow initialisation's outputs (stage 3, before triangulation).
-struct FlowInit {
-    /// Per source view, the flow after each iteration, `[1, 2, h, w]`.
-    flows: Vec<Vec<Tensor>>,
-    /// Per source view, the matches to triangulate, `(x, y)` per reference cell
-    /// (`2 * h * w`, 1/8-resolution pixels).
-    matches: Vec<Vec<f32>>,
-}
-
 /// The triangulated initial depth (stage 3).
 struct InitialDepth {
     /// Filled depth at 1/8, metres, `h * w`.
@@ -300,16 +187,6 @@ struct Refined {
     /// The final log-depth `ln D`, `[1, 1, h, w]` (the initial one when there are
     /// no iterations), the upsampler's input.
     log_depth: Tensor,
-}
-
-/// The level-0 positions `grid + flow` (`2 n`, `(x, y)` interleaved) of the grid
-/// positions `grid` (`2 n`) displaced by `flow` `[1, 2, h, w]` (x plane, y plane).
-fn positions(grid: &[f32], flow: &Tensor) -> Result<Vec<f32>> {
-    let n = grid.len() / 2;
-    let fl = flow.flatten_all()?.to_vec1::<f32>()?;
-    Ok((0..n)
-        .flat_map(|p| [grid[2 * p] + fl[p], grid[2 * p + 1] + fl[n + p]])
-        .collect())
 }
 
 /// Triangulates the per-view `matches` with the core's closed form on the 1/8
@@ -342,48 +219,6 @@ fn triangulate(low: &LowGrid, matches: &[Vec<f32>]) -> Result<InitialDepth> {
 /// gradient stays finite.
 fn sigmoid(x: &Tensor) -> Result<Tensor> {
     Ok(((x * 0.5)?.tanh()? + 1.0)?.affine(0.5, 0.0)?)
-}
-
-/// `[C, n_out]`-style bilinear 2x interpolation matrix `A` (`2n x n`) with the
-/// pixel-centre rule: output `i` samples input `(i + 0.5) / 2 - 0.5`, clamped.
-fn up_matrix(n: usize, dev: &Device) -> Result<Tensor> {
-    Ok(Tensor::from_vec(up_matrix_values(n), (2 * n, n), dev)?)
-}
-
-/// The entries of `up_matrix`, row-major `2n x n` (shared with the libtorch backend).
-pub fn up_matrix_values(n: usize) -> Vec<f32> {
-    let m = 2 * n;
-    let mut a = vec![0.0f32; m * n];
-    for i in 0..m {
-        let s = scale_coord(i as f32, 2.0).clamp(0.0, (n - 1) as f32);
-        let i0 = s.floor() as usize;
-        let i1 = (i0 + 1).min(n - 1);
-        let f = s - i0 as f32;
-        a[i * n + i0] += 1.0 - f;
-        a[i * n + i1] += f;
-    }
-    a
-}
-
-/// Bilinear 2x upsampling of `[1, C, H, W]` by two matrix products (differentiable).
-fn up2(x: &Tensor) -> Result<Tensor> {
-    let (b, c, h, w) = x.dims4()?;
-    ensure!(b == 1, "up2 expects batch 1");
-    let dev = x.device();
-    let aw = up_matrix(w, dev)?; // [2w, w]
-    let ah = up_matrix(h, dev)?; // [2h, h]
-    let y = x.reshape((c * h, w))?.matmul(&aw.t()?)?; // [c*h, 2w]
-    let y = y
-        .reshape((c, h, 2 * w))?
-        .transpose(1, 2)?
-        .contiguous()?
-        .reshape((c * 2 * w, h))?;
-    let y = y.matmul(&ah.t()?)?; // [c*2w, 2h]
-    let y = y
-        .reshape((c, 2 * w, 2 * h))?
-        .transpose(1, 2)?
-        .contiguous()?;
-    Ok(y.reshape((1, c, 2 * h, 2 * w))?)
 }
 
 impl<'w> Reference<'w> {
@@ -478,80 +313,6 @@ impl<'w> Reference<'w> {
             GruKind::Conv => Ok(h),
             GruKind::SepConv => self.gru_pass(p, "2", &h, x),
         }
-    }
-
-    /// The correlation pyramid of reference features `e` and source features `f`
-    /// (`[D, h, w]` each).
-    pub fn pyramid(&self, e: &Tensor, f: &Tensor) -> Result<RefPyramid> {
-        let (d, h, w) = e.dims3()?;
-        let n = h * w;
-        let et = e.reshape((d, n))?.t()?; // [n, d]
-        let fm = f.reshape((d, n))?; // [d, n]
-        let c0 = (et.matmul(&fm)? / (d as f64).sqrt())?.reshape((n, 1, h, w))?;
-        let mut levels = vec![c0];
-        for _ in 1..LEVELS {
-            let prev = levels.last().context("level")?;
-            let (_, _, ph, pw) = prev.dims4()?;
-            let next = if ph >= 2 && pw >= 2 {
-                // Crop to even sides first: the floor rule drops the last row or
-                // column anyway, and candle's avg_pool2d backward (nearest-neighbour
-                // upsampling of the gradient to the input size) spreads gradient onto
-                // the dropped row/column and misplaces it when a side is odd (5x4 ->
-                // 2x2 at the tiny spec's last level). Found by the libtorch
-                // equivalence test (host/tests/torch.rs); the forward is unchanged.
-                prev.narrow(2, 0, ph / 2 * 2)?
-                    .narrow(3, 0, pw / 2 * 2)?
-                    .avg_pool2d(2)?
-            } else {
-                Tensor::zeros((n, 1, ph / 2, pw / 2), DType::F32, &self.dev)?
-            };
-            levels.push(next);
-        }
-        let flat = levels
-            .iter()
-            .map(|lv| {
-                let (_, _, hl, wl) = lv.dims4()?;
-                Ok(Tensor::cat(
-                    &[
-                        &lv.reshape((n, hl * wl))?,
-                        &Tensor::zeros((n, 1), DType::F32, &self.dev)?,
-                    ],
-                    1,
-                )?
-                .contiguous()?)
-            })
-            .collect::<Result<_>>()?;
-        Ok(RefPyramid { levels, flat })
-    }
-
-    /// Looks up one view: `coords` are level-0 positions (`2 n`, detached);
-    /// returns `[1, 196, h, w]`.
-    pub fn lookup(&self, pyr: &RefPyramid, coords: &[f32], h: usize, w: usize) -> Result<Tensor> {
-        let n = h * w;
-        ensure!(
-            coords.len() == 2 * n,
-            "lookup needs {} coordinates, got {}",
-            2 * n,
-            coords.len()
-        );
-        ensure!(
-            pyr.levels.first().map(|l| l.dim(0)).transpose()? == Some(n),
-            "pyramid is not of a {w}x{h} map"
-        );
-        let mut outs = Vec::with_capacity(LEVELS);
-        for (l, (lv, flat)) in pyr.levels.iter().zip(&pyr.flat).enumerate() {
-            let (_, _, hl, wl) = lv.dims4()?;
-            let (idx, wts) = lookup_taps(coords, l, hl, wl, self.spec.level_rule());
-            let idx = Tensor::from_vec(idx, (n, WINDOW_LEN * 4), &self.dev)?;
-            let wts = Tensor::from_vec(wts, (n, WINDOW_LEN, 4), &self.dev)?;
-            let g = flat
-                .contiguous()?
-                .gather(&idx, 1)?
-                .reshape((n, WINDOW_LEN, 4))?;
-            outs.push((g * wts)?.sum(D::Minus1)?); // [n, 49]
-        }
-        let v = Tensor::cat(&outs, 1)?; // [n, 196]
-        Ok(v.t()?.contiguous()?.reshape((1, CHANNELS, h, w))?)
     }
 
     /// Runs the network. `inject` replaces stages (see [`Inject`]). The stages run
@@ -658,119 +419,6 @@ impl<'w> Reference<'w> {
             context: [f1?, f2?, f3],
             flow_features,
         })
-    }
-
-    /// Stage 2: the correlation pyramid of the reference's features against each
-    /// source view's, from the `fnet` outputs `[views + 1, D, h, w]` (reference
-    /// first); one pyramid per source view, in input order.
-    fn pyramids(&self, features: &Tensor) -> Result<Vec<RefPyramid>> {
-        let reference = features.get(0)?;
-        (0..self.spec.views as usize)
-            .map(|k| self.pyramid(&reference, &features.get(k + 1)?))
-            .collect()
-    }
-
-    /// Stage 3, the flow initialisation: per source view, RAFT-style iterations
-    /// from zero flow over that view's pyramid, from the `flow.ctx` context of
-    /// `cnet`'s 1/8 feature `flow_features`; the matches `p + flow` (or the
-    /// injected ones) go to [`triangulate`].
-    fn flow_init(
-        &self,
-        low: &LowGrid,
-        pyramids: &[RefPyramid],
-        flow_features: &Tensor,
-        inject: &Inject,
-    ) -> Result<FlowInit> {
-        let n = low.cells();
-        let grid: Vec<f32> = (0..n)
-            .flat_map(|p| [(p % low.width) as f32, (p / low.width) as f32])
-            .collect();
-        let (fh, fc) = (
-            self.spec.flow_hidden as usize,
-            self.spec.flow_context as usize,
-        );
-        let fctx = match self.spec.arch {
-            Arch::Plain => self.conv("flow.ctx", flow_features, 1)?,
-            Arch::RaftSmall => flow_features.clone(),
-        };
-        let context = FlowContext {
-            hidden: fctx.narrow(1, 0, fh)?.tanh()?,
-            input: fctx.narrow(1, fh, fc)?.relu()?,
-        };
-        let mut flows = Vec::with_capacity(pyramids.len());
-        let mut matches = Vec::with_capacity(pyramids.len());
-        for (k, pyramid) in pyramids.iter().enumerate() {
-            let view = self.flow_view(low, pyramid, &grid, &context)?;
-            let m = match &inject.matches {
-                Some(mm) => mm
-                    .get(k)
-                    .context("injected matches missing a view")?
-                    .clone(),
-                None => positions(&grid, &view.last)?,
-            };
-            ensure!(
-                m.len() == 2 * n,
-                "matches of view {k} have {} values, need {}",
-                m.len(),
-                2 * n
-            );
-            flows.push(view.per_iteration);
-            matches.push(m);
-        }
-        Ok(FlowInit { flows, matches })
-    }
-
-    /// The flow iterations of one source view: the flow (detached at the start of
-    /// each iteration, so the lookup's coordinates carry no gradient) is updated
-    /// by [`Reference::flow_update`] from the lookup at `grid + flow`.
-    fn flow_view(
-        &self,
-        low: &LowGrid,
-        pyramid: &RefPyramid,
-        grid: &[f32],
-        context: &FlowContext,
-    ) -> Result<ViewFlow> {
-        let mut hidden = context.hidden.clone();
-        let mut flow = Tensor::zeros((1, 2, low.height, low.width), DType::F32, &self.dev)?;
-        let mut per_iteration = Vec::new();
-        for _ in 0..self.spec.flow_iters {
-            flow = flow.detach();
-            let coords = positions(grid, &flow)?;
-            let corr = self.lookup(pyramid, &coords, low.height, low.width)?;
-            let (next, delta) = self.flow_update(&corr, &flow, &hidden, &context.input)?;
-            hidden = next;
-            flow = (flow + delta)?;
-            per_iteration.push(flow.clone());
-        }
-        Ok(ViewFlow {
-            per_iteration,
-            last: flow,
-        })
-    }
-
-    /// One flow update: the motion encoder over the lookup `corr` `[1, 196, h, w]`
-    /// and `flow` `[1, 2, h, w]`, the GRU over `hidden` with the context `input`,
-    /// and the head; returns the new hidden state and the flow increment
-    /// `[1, 2, h, w]` (1/8-resolution pixels).
-    fn flow_update(
-        &self,
-        corr: &Tensor,
-        flow: &Tensor,
-        hidden: &Tensor,
-        input: &Tensor,
-    ) -> Result<(Tensor, Tensor)> {
-        let mut values = Values::from([("flow.corr", corr.clone()), ("flow", flow.clone())]);
-        self.run_layers("flow.menc", &mut values)?;
-        values.insert("flow.context", input.clone());
-        let gates = wiring(&self.spec, "flow.gru.convz1").context("no flow GRU")?;
-        let x = concat(&values, &gates.inputs[1..])?;
-        let hidden = self.gru("flow.gru", hidden, &x)?;
-        let delta = self.conv(
-            "flow.head.conv2",
-            &self.relu_conv("flow.head.conv1", &hidden, 1)?,
-            1,
-        )?;
-        Ok((hidden, delta))
     }
 
     /// Stage 4, depth refinement on log-depth `L = ln D` from the triangulated
@@ -884,61 +532,6 @@ impl<'w> Reference<'w> {
     }
 }
 
-impl Reference<'_> {
-    /// The upsampling module (1/8 -> 1/4 -> 1/2 -> 1/1, docs/architecture.md) on a 1/8
-    /// log-depth `[1, 1, h, w]`, with the context features `[F1, F2, F3]` and the
-    /// reference image `[1, 3, H, W]` (in [-1, 1]) as skips: the depth after each
-    /// stage, metres.
-    pub fn upsample(
-        &self,
-        logd: &Tensor,
-        context: &[Tensor; 3],
-        image: &Tensor,
-    ) -> Result<Vec<Tensor>> {
-        let [f1, f2, f3] = context;
-        let skips = [f2, f1, image];
-        let mut feat = f3.clone();
-        let mut logd = logd.clone();
-        let mut up_depths = Vec::new();
-        for (i, skip) in skips.iter().enumerate() {
-            let p = format!("up.s{}", i + 1);
-            let lu = up2(&logd)?;
-            let fu = up2(&feat)?;
-            let x = Tensor::cat(&[&lu, &fu, *skip], 1)?;
-            let x = self.relu_conv(&format!("{p}.fuse1"), &x, 1)?;
-            feat = self.relu_conv(&format!("{p}.fuse2"), &x, 1)?;
-            let dl = self.conv(
-                &format!("{p}.head2"),
-                &self.relu_conv(&format!("{p}.head1"), &feat, 1)?,
-                1,
-            )?;
-            logd = (lu + dl)?;
-            up_depths.push(logd.exp()?);
-        }
-        Ok(up_depths)
-    }
-
-    /// The full-resolution depth (metres, row-major) the network would output after
-    /// 0, 1, ..., `depth_iters` refinement iterations: the upsampling module run on
-    /// the triangulated initial depth and on each iteration's 1/8 depth of `out`
-    /// (the last entry is [`Output::depth`] up to rounding of exp/ln).
-    pub fn full_res_per_iteration(&self, out: &Output) -> Result<Vec<Vec<f32>>> {
-        let (_, _, h, w) = out.context[2].dims4()?;
-        let log0: Vec<f32> = out.init_depth.iter().map(|d| d.max(1e-3).ln()).collect();
-        let mut lows = vec![Tensor::from_vec(log0, (1, 1, h, w), &self.dev)?];
-        for d in &out.depths {
-            lows.push(d.log()?);
-        }
-        lows.iter()
-            .map(|l| {
-                let ups = self.upsample(l, &out.context, &out.image)?;
-                let last = ups.last().context("no upsampling stage")?;
-                Ok(last.flatten_all()?.to_vec1::<f32>()?)
-            })
-            .collect()
-    }
-}
-
 /// Validated cameras from manifest-style intrinsics and poses (reference first).
 pub fn cameras(k: &[[f64; 4]], poses: &[[[f64; 4]; 4]]) -> Result<Cameras> {
     let intr = |i: usize| -> Result<Intrinsics> {
@@ -958,40 +551,4 @@ pub fn cameras(k: &[[f64; 4]], poses: &[[[f64; 4]; 4]]) -> Result<Cameras> {
         .map(|i| Ok((intr(i)?, pose(i)?)))
         .collect::<Result<_>>()?;
     Cameras::new(intr(0)?, &pose(0)?, &sources).map_err(|e| anyhow::anyhow!("{e}"))
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    /// A spec past the limit is refused before any allocation (the 2048x2048
-    /// one needs about 46 GiB), and `tiny` is far below it.
-    #[test]
-    fn huge_specs_are_refused_before_allocating() {
-        let huge = Spec {
-            width: 2048,
-            height: 2048,
-            ..Spec::TINY
-        };
-        assert!(memory_estimate(&huge) > 40 << 30);
-        assert!(memory_estimate(&Spec::TINY) < 64 << 20);
-        let w = Weights::init(&huge, 0).unwrap();
-        let image = vec![0.5f32; 2048 * 2048 * 3];
-        let identity = [
-            [1.0, 0.0, 0.0, 0.0],
-            [0.0, 1.0, 0.0, 0.0],
-            [0.0, 0.0, 1.0, 0.0],
-            [0.0, 0.0, 0.0, 1.0],
-        ];
-        let input = Input {
-            images: vec![&image[..]; 3],
-            k: vec![[500.0, 500.0, 1024.0, 1024.0]; 3],
-            poses: vec![identity; 3],
-        };
-        let err = Reference::new(&w)
-            .forward(&input, &Inject::default())
-            .err()
-            .expect("a 46 GiB forward pass was attempted");
-        assert!(err.to_string().contains("--memory-limit"), "{err}");
-    }
 }

@@ -21,15 +21,20 @@
 //! offset `(x + i - r, y + j - r)` (RAFT's `meshgrid(dy, dx)` puts its first
 //! index on x). Instance normalisation: biased variance, eps 1e-5, no affine.
 
+mod corr;
+mod upsample;
+
 use crate::ops::{conv_same, instance_norm, NORM_EPS};
 use crate::weights::Weights;
 use anyhow::{bail, ensure, Context, Result};
 use candle_core::{Device, Tensor};
+use corr::{lookup, pyramid};
 use corrdepth_core::geometry::{triangulate_map, Cameras, TriangulationConfig};
 use corrdepth_core::spec::{Spec, RAFT_SMALL_NAMES};
 use corrdepth_core::Kernel;
 use std::collections::HashMap;
 use std::path::Path;
+use upsample::{convex_upsample, upflow8};
 
 /// Largest image side [`Raft::flow`] takes: the all-pairs volume holds
 /// `(W H / 64)^2` f32, 1 GiB at 1024x1024 (and about as much again while the
@@ -68,11 +73,6 @@ pub struct Raft {
     /// Small or large.
     pub variant: Variant,
     w: HashMap<String, Tensor>,
-}
-
-/// The pyramid levels of one pair: level `l` is `[n, h_l, w_l]` row-major.
-struct Pyramid {
-    levels: Vec<(Vec<f32>, usize, usize)>,
 }
 
 impl Raft {
@@ -439,133 +439,6 @@ fn to_tensor(rgb: &[f32], width: usize, height: usize) -> Result<Tensor> {
         .unsqueeze(0)?)
 }
 
-/// RAFT's `CorrBlock`: all-pairs `f1^T f2 / sqrt(D)`, then 3 average poolings.
-fn pyramid(f1: &Tensor, f2: &Tensor) -> Result<Pyramid> {
-    let (_, d, h, w) = f1.dims4()?;
-    let n = h * w;
-    let a = f1.reshape((d, n))?.t()?;
-    let b = f2.reshape((d, n))?;
-    let mut level = (a.matmul(&b)? / (d as f64).sqrt())?.reshape((n, 1, h, w))?;
-    let mut levels = Vec::new();
-    for l in 0..4 {
-        let (_, _, hl, wl) = level.dims4()?;
-        levels.push((level.flatten_all()?.to_vec1::<f32>()?, hl, wl));
-        if l < 3 {
-            ensure!(hl >= 2 && wl >= 2, "a pyramid level of {wl}x{hl}");
-            level = level
-                .narrow(2, 0, hl / 2 * 2)?
-                .narrow(3, 0, wl / 2 * 2)?
-                .avg_pool2d(2)?;
-        }
-    }
-    Ok(Pyramid { levels })
-}
-
-/// `grid_sample(align_corners=True)` of one map at `(x, y)`, zeros outside.
-fn sample(map: &[f32], hl: usize, wl: usize, x: f32, y: f32) -> f32 {
-    let (x0, y0) = (x.floor(), y.floor());
-    let (fx, fy) = (x - x0, y - y0);
-    let at = |xi: f32, yi: f32| -> f32 {
-        if xi < 0.0 || yi < 0.0 || xi > (wl - 1) as f32 || yi > (hl - 1) as f32 {
-            0.0
-        } else {
-            map[yi as usize * wl + xi as usize]
-        }
-    };
-    at(x0, y0) * (1.0 - fx) * (1.0 - fy)
-        + at(x0 + 1.0, y0) * fx * (1.0 - fy)
-        + at(x0, y0 + 1.0) * (1.0 - fx) * fy
-        + at(x0 + 1.0, y0 + 1.0) * fx * fy
-}
-
-/// The lookup at `coords0 + flow`: `[1, 4 (2r+1)^2, h, w]` in RAFT's channel order.
-fn lookup(p: &Pyramid, flow: &[f32], w: usize, h: usize, r: i64) -> Result<Tensor> {
-    let n = w * h;
-    let side = (2 * r + 1) as usize;
-    let per = side * side;
-    let channels = p.levels.len() * per;
-    let mut out = vec![0.0f32; channels * n];
-    for pixel in 0..n {
-        let x = (pixel % w) as f32 + flow[pixel];
-        let y = (pixel / w) as f32 + flow[n + pixel];
-        for (l, (map, hl, wl)) in p.levels.iter().enumerate() {
-            let scale = (1u32 << l) as f32;
-            let one = &map[pixel * hl * wl..(pixel + 1) * hl * wl];
-            let (cx, cy) = (x / scale, y / scale);
-            for i in 0..side {
-                for j in 0..side {
-                    let (dx, dy) = ((i as i64 - r) as f32, (j as i64 - r) as f32);
-                    let v = sample(one, *hl, *wl, cx + dx, cy + dy);
-                    out[(l * per + i * side + j) * n + pixel] = v;
-                }
-            }
-        }
-    }
-    Ok(Tensor::from_vec(out, (1, channels, h, w), &Device::Cpu)?)
-}
-
-/// RAFT's `upflow8`: `8 * interpolate(flow, 8x, bilinear, align_corners=True)`.
-fn upflow8(flow: &[f32], w: usize, h: usize) -> Vec<f32> {
-    let (ow, oh) = (8 * w, 8 * h);
-    let coord = |o: usize, out: usize, inp: usize| -> (usize, usize, f32) {
-        let s = if out > 1 {
-            o as f32 * (inp - 1) as f32 / (out - 1) as f32
-        } else {
-            0.0
-        };
-        let i0 = (s.floor() as usize).min(inp - 1);
-        let i1 = (i0 + 1).min(inp - 1);
-        (i0, i1, s - i0 as f32)
-    };
-    let mut up = vec![0.0f32; 2 * ow * oh];
-    for c in 0..2 {
-        let plane = &flow[c * w * h..(c + 1) * w * h];
-        for oy in 0..oh {
-            let (y0, y1, fy) = coord(oy, oh, h);
-            for ox in 0..ow {
-                let (x0, x1, fx) = coord(ox, ow, w);
-                let top = plane[y0 * w + x0] * (1.0 - fx) + plane[y0 * w + x1] * fx;
-                let bottom = plane[y1 * w + x0] * (1.0 - fx) + plane[y1 * w + x1] * fx;
-                up[c * ow * oh + oy * ow + ox] = 8.0 * (top * (1.0 - fy) + bottom * fy);
-            }
-        }
-    }
-    up
-}
-
-/// RAFT's `upsample_flow`: each output pixel a softmax-weighted (over 9) convex
-/// combination of `8 * flow` in the 3x3 neighbourhood (zeros outside).
-fn convex_upsample(flow: &[f32], mask: &Tensor, w: usize, h: usize) -> Result<Vec<f32>> {
-    let mask = mask.flatten_all()?.to_vec1::<f32>()?; // [9, 8, 8, h, w]
-    let n = w * h;
-    let (ow, oh) = (8 * w, 8 * h);
-    let mut up = vec![0.0f32; 2 * ow * oh];
-    for y in 0..h {
-        for x in 0..w {
-            for sy in 0..8 {
-                for sx in 0..8 {
-                    let at = |k: usize| mask[((k * 8 + sy) * 8 + sx) * n + y * w + x];
-                    let peak = (0..9).map(at).fold(f32::NEG_INFINITY, f32::max);
-                    let weights: Vec<f32> = (0..9).map(|k| (at(k) - peak).exp()).collect();
-                    let total: f32 = weights.iter().sum();
-                    for c in 0..2 {
-                        let mut v = 0.0f32;
-                        for (k, wk) in weights.iter().enumerate() {
-                            let (nx, ny) =
-                                (x as i64 + k as i64 % 3 - 1, y as i64 + k as i64 / 3 - 1);
-                            if nx >= 0 && ny >= 0 && (nx as usize) < w && (ny as usize) < h {
-                                v += wk / total * 8.0 * flow[c * n + ny as usize * w + nx as usize];
-                            }
-                        }
-                        up[c * ow * oh + (8 * y + sy) * ow + 8 * x + sx] = v;
-                    }
-                }
-            }
-        }
-    }
-    Ok(up)
-}
-
 /// The "RAFT flow + triangulation" baseline: RAFT's flow from the reference to
 /// every source (`iterations` updates), then per pixel the core's closed-form
 /// least-squares depth of all sources' matches
@@ -617,106 +490,4 @@ pub fn triangulated_depth(
     )
     .map_err(|e| anyhow::anyhow!("triangulation: {e}"))?;
     Ok(depth)
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    /// `grid_sample(align_corners=True)`: exact at pixel centres, linear between,
-    /// zeros outside (so half a pixel outside keeps half the border value).
-    #[test]
-    fn sampling_is_grid_samples() {
-        let map = [1.0, 2.0, 3.0, 4.0]; // 2x2
-        assert_eq!(sample(&map, 2, 2, 1.0, 0.0), 2.0);
-        assert_eq!(sample(&map, 2, 2, 0.5, 0.5), 2.5);
-        assert_eq!(sample(&map, 2, 2, -0.5, 0.0), 0.5);
-        assert_eq!(sample(&map, 2, 2, 1.5, 1.0), 2.0);
-        assert_eq!(sample(&map, 2, 2, 3.0, 0.0), 0.0);
-    }
-
-    /// Window channel `7 i + j` of level `l` samples `(x / 2^l + i - 3, y / 2^l + j - 3)`.
-    #[test]
-    fn lookup_channel_order_and_level_rule() {
-        let (w, h) = (8usize, 8usize);
-        // Every pixel's level-0 map is the ramp x + 100 y; level 1 is 4x4 of 2x + 1000 y.
-        let ramp = |wl: usize, hl: usize, a: f32, b: f32| -> Vec<f32> {
-            (0..w * h)
-                .flat_map(|_| (0..hl * wl).map(move |q| a * (q % wl) as f32 + b * (q / wl) as f32))
-                .collect()
-        };
-        let p = Pyramid {
-            levels: vec![
-                (ramp(8, 8, 1.0, 100.0), 8, 8),
-                (ramp(4, 4, 2.0, 1000.0), 4, 4),
-                (vec![0.0; w * h * 4], 2, 2),
-                (vec![0.0; w * h], 1, 1),
-            ],
-        };
-        let mut flow = vec![0.0f32; 2 * w * h];
-        let pixel = 3 * w + 3; // (3, 3)
-        flow[pixel] = 0.5; // x = 3.5
-        let corr = lookup(&p, &flow, w, h, 3).unwrap();
-        let v = corr.flatten_all().unwrap().to_vec1::<f32>().unwrap();
-        let at = |c: usize| v[c * w * h + pixel];
-        // Level 0, i = 4, j = 5: (3.5 + 1, 3 + 2) -> 4.5 + 500.
-        assert_eq!(at(4 * 7 + 5), 504.5);
-        // Level 1 (c / 2, RAFT's rule): centre (1.75, 1.5); i = 3, j = 4 -> (1.75, 2.5).
-        assert_eq!(at(49 + 3 * 7 + 4), 2.0 * 1.75 + 1000.0 * 2.5);
-    }
-
-    /// `upflow8`: 8x the flow, corners kept (align_corners=True), linear between.
-    #[test]
-    fn upflow8_is_align_corners_bilinear() {
-        let (w, h) = (2usize, 2usize);
-        let flow = [0.0, 1.0, 2.0, 3.0, 5.0, 5.0, 5.0, 5.0];
-        let up = upflow8(&flow, w, h);
-        let (ow, oh) = (16usize, 16usize);
-        assert_eq!(up[0], 0.0);
-        assert_eq!(up[ow - 1], 8.0);
-        assert_eq!(up[(oh - 1) * ow], 16.0);
-        assert_eq!(up[ow * oh - 1], 24.0);
-        let mid = up[5 * ow + 10];
-        let expect = 8.0 * (10.0 / 15.0 + 2.0 * 5.0 / 15.0);
-        assert!((mid - expect).abs() < 1e-5, "{mid} {expect}");
-        assert!(up[ow * oh..].iter().all(|&v| v == 40.0));
-    }
-
-    /// With a zero mask the convex upsampling is 8x the 3x3 mean (zeros outside).
-    #[test]
-    fn convex_upsampling_with_uniform_mask() {
-        let (w, h) = (3usize, 3usize);
-        let flow: Vec<f32> = (0..2 * w * h).map(|i| i as f32).collect();
-        let mask = Tensor::zeros((1, 576, h, w), candle_core::DType::F32, &Device::Cpu).unwrap();
-        let up = convex_upsample(&flow, &mask, w, h).unwrap();
-        let ow = 8 * w;
-        // Centre cell (1, 1) of the x plane: mean of 0..9 = 4.
-        assert!((up[8 * ow + 8] - 8.0 * 4.0).abs() < 1e-4);
-        // Corner cell (0, 0): 4 of its 9 neighbours inside (0, 1, 3, 4) / 9.
-        assert!((up[0] - 8.0 * 8.0 / 9.0).abs() < 1e-4);
-    }
-
-    /// The mask's layout `[9, 8, 8, h, w]` (neighbour k, sub-row, sub-column): a
-    /// one-hot weight on neighbour k of one sub-pixel takes exactly that
-    /// neighbour's flow there.
-    #[test]
-    fn convex_upsampling_mask_layout() {
-        let (w, h) = (3usize, 3usize);
-        let n = w * h;
-        let flow: Vec<f32> = (0..2 * n).map(|i| i as f32).collect();
-        let mut mask = vec![0.0f32; 576 * n];
-        let (k, sy, sx) = (5usize, 2usize, 6usize); // k = 5: the right neighbour
-        mask[((k * 8 + sy) * 8 + sx) * n + w + 1] = 100.0; // cell (1, 1)
-        let mask = Tensor::from_vec(mask, (1, 576, h, w), &Device::Cpu).unwrap();
-        let up = convex_upsample(&flow, &mask, w, h).unwrap();
-        let ow = 8 * w;
-        // Cell (1, 1) sub-pixel (2, 6) = output (10, 14): 8 x flow of cell (1, 2).
-        assert!(
-            (up[10 * ow + 14] - 8.0 * 5.0).abs() < 1e-3,
-            "{}",
-            up[10 * ow + 14]
-        );
-        // The transposed sub-pixel (6, 2) stays the uniform mean, 8 x 4.
-        assert!((up[14 * ow + 10] - 8.0 * 4.0).abs() < 1e-3);
-    }
 }
