@@ -51,6 +51,8 @@
 //! (upsampled log-depth entering stage N) and `up.sN.out` (log-depth after stage N).
 
 pub mod backend;
+mod backend_q8;
+mod conv_scratch;
 pub mod encoder;
 pub mod flow_init;
 pub mod interpreter;
@@ -61,6 +63,7 @@ pub mod refine;
 pub mod stream;
 pub mod taps;
 pub mod update;
+mod update_plan;
 pub mod upsample;
 
 use crate::arena::ALIGN;
@@ -134,7 +137,7 @@ pub struct Plan {
 /// The plan for `spec` at `precision`: the stages' plans in pipeline order.
 pub const fn plan(s: &Spec, precision: Precision) -> Plan {
     let mut stack = Stack::new(precision);
-    let scratch = stack.lo::<u8>(plan::conv_scratch_bytes(s, precision));
+    let scratch = stack.lo::<u8>(conv_scratch::conv_scratch_bytes(s, precision));
     let encoder = encoder::plan(s, &mut stack);
     let n = s.low_pixels();
     let log_depth = stack.hi::<f32>(n);

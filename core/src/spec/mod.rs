@@ -13,7 +13,7 @@
 //! padding (`k / 2`). [`Arch::Plain`] specs (`tiny`, `paper`) have no
 //! normalisation (folded into the convolutions at export). [`Arch::RaftSmall`]
 //! (`small`) replaces steps 1 and 3 by RAFT-small's layers (see [`Arch`] and
-//! `table.rs`), with instance normalisation in `fnet`: a deliberate departure
+//! `table.rs`, `encoders.rs`), with instance normalisation in `fnet`: a deliberate departure
 //! from "normalisation folded at export", since instance statistics depend on the
 //! image; the core engine does not run that arch yet (it returns an error).
 //!
@@ -51,58 +51,23 @@
 //! [hidden, input] -> hidden; `SepConvGru` (paper, RAFT) has a 1x5 pass
 //! (`convz1`, `convr1`, `convq1`) then a 5x1 pass (`convz2`, `convr2`, `convq2`).
 
+mod arch;
+mod builder;
+mod edges;
+mod encoders;
+mod layer;
+mod table;
+pub use arch::{Arch, GruKind, LevelRule};
+pub use edges::{Norm, Wiring};
+pub use encoders::pre_norm_value;
+pub use layer::{Layer, Output, Runs};
+use table::each_layer;
+pub use table::{
+    for_each_layer, graph, layer, layers, wiring, MAX_LAYERS, RAFT_SMALL_ENC, RAFT_SMALL_MOTION,
+    RAFT_SMALL_NAMES,
+};
+
 use crate::error::Error;
-
-/// The GRU cell of the update blocks.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-#[cfg_attr(feature = "defmt", derive(defmt::Format))]
-#[repr(u8)]
-pub enum GruKind {
-    /// One 3x3 convolution per gate.
-    Conv = 0,
-    /// RAFT's separable GRU: a 1x5 then a 5x1 pass.
-    SepConv = 1,
-}
-
-/// The family a spec's encoders and flow stage belong to.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-#[cfg_attr(feature = "defmt", derive(defmt::Format))]
-#[repr(u8)]
-pub enum Arch {
-    /// The project's own (`tiny`, `paper`): encoders of plain residual blocks, the
-    /// flow stage learnt here, pyramid levels by the pixel-centre rule
-    /// `(c + 0.5) / 2^l - 0.5`.
-    Plain = 0,
-    /// RAFT-small's encoders and flow stage, layer for layer, so its published
-    /// weights load unchanged ([`RAFT_SMALL_NAMES`]): bottleneck blocks, instance
-    /// normalisation in `fnet`, a second flow convolution `flow.menc.flow2`, the GRU
-    /// input `[context, motion, flow]`, a 128-channel flow head, and RAFT's level
-    /// rule `c / 2^l` (what the weights learnt; a deliberate departure from the
-    /// project's convention, on this arch only). The depth stage reads its own
-    /// hidden state and context from `depth.ctx`, a 1x1 on `cnet`'s 1/8 feature.
-    RaftSmall = 1,
-}
-
-/// How a pyramid level's coordinates follow from level-0 coordinates.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum LevelRule {
-    /// `(c + 0.5) / 2^l - 0.5`: pixel centres of the finer level average into the
-    /// coarser one's (the project's convention).
-    PixelCentre,
-    /// `c / 2^l`: RAFT's (`corr.py`), which its pretrained weights expect.
-    Raft,
-}
-
-impl LevelRule {
-    /// The level-`l` coordinate of level-0 coordinate `c` (`scale` = 2^l).
-    #[inline]
-    pub fn scale(self, c: f32, scale: f32) -> f32 {
-        match self {
-            LevelRule::PixelCentre => crate::geometry::scale_coord(c, scale),
-            LevelRule::Raft => c / scale,
-        }
-    }
-}
 
 /// A network specification. All sizes are channels unless stated.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -376,104 +341,6 @@ pub const MAX_SIDE: u16 = 2048;
 
 /// The largest channel count of any layer of a spec.
 pub const MAX_CHANNELS: u16 = 1024;
-
-/// Where a layer runs, for counting multiply-accumulates.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Runs {
-    /// Once per image of every view (reference and sources): the feature encoder.
-    PerImage,
-    /// Once per inference, on the reference.
-    Once,
-    /// Once per source view and flow iteration.
-    PerFlowStep,
-    /// Once per depth iteration.
-    PerDepthStep,
-}
-
-/// One convolution of the network.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct Layer {
-    /// Tensor-name prefix; the weight is `{name}.weight` (`[cout, cin, kh, kw]`),
-    /// the bias `{name}.bias` (`[cout]`).
-    pub name: &'static str,
-    /// Input channels.
-    pub cin: usize,
-    /// Output channels.
-    pub cout: usize,
-    /// Kernel height.
-    pub kh: usize,
-    /// Kernel width.
-    pub kw: usize,
-    /// Stride (both axes).
-    pub stride: usize,
-    /// Output resolution divisor (1 = full input, 8 = 1/8).
-    pub out_div: usize,
-    /// How often it runs per inference.
-    pub runs: Runs,
-    /// How its output is stored in a q8 build.
-    pub output: Output,
-}
-
-/// How a layer's output is stored in a q8 build (float builds keep every output
-/// in the activation type). The engine and the exporter both read it from here.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Output {
-    /// int8 activation, requantized with `{layer}.requant`.
-    Activation,
-    /// The second conv of a residual block: an int8 activation as above, then
-    /// added to the block's input with the two multipliers of `{layer}.add`.
-    Residual,
-    /// int16 Q3.12 GRU gate pre-activation, requantized with `{layer}.requant`.
-    Gate,
-    /// f32 residual of a head (flow or log-depth), scaled by `{layer}.scale`.
-    Head,
-}
-
-impl Layer {
-    /// Weight and bias parameters (u64: no count overflows a 32-bit target).
-    pub const fn params(&self) -> u64 {
-        (self.cout as u64) * (self.cin as u64) * (self.kh as u64) * (self.kw as u64)
-            + self.cout as u64
-    }
-
-    /// Multiply-accumulates of one application at `spec`'s input size (u64:
-    /// `paper` needs about 1e12 per inference).
-    pub const fn macs_once(&self, spec: &Spec) -> u64 {
-        let div = if self.out_div == 0 { 1 } else { self.out_div };
-        let px = (spec.width as u64 / div as u64) * (spec.height as u64 / div as u64);
-        // Saturating: any spec the type can hold gives a count, never a wrap
-        // (65535^2 pixels x 65535^2 channels x 7^2 taps is past u64).
-        px.saturating_mul(self.cout as u64)
-            .saturating_mul(self.cin as u64)
-            .saturating_mul(self.kh as u64 * self.kw as u64)
-    }
-
-    /// Multiply-accumulates per inference.
-    pub const fn macs(&self, spec: &Spec) -> u64 {
-        let times = match self.runs {
-            Runs::PerImage => spec.views as u64 + 1,
-            Runs::Once => 1,
-            Runs::PerFlowStep => spec.views as u64 * spec.flow_iters as u64,
-            Runs::PerDepthStep => spec.depth_iters as u64,
-        };
-        self.macs_once(spec).saturating_mul(times)
-    }
-
-    /// The stage a layer belongs to: the part of its name before the first dot.
-    pub fn stage(&self) -> &'static str {
-        match self.name.find('.') {
-            Some(i) => &self.name[..i],
-            None => self.name,
-        }
-    }
-}
-
-mod table;
-use table::each_layer;
-pub use table::{
-    for_each_layer, graph, layer, layers, pre_norm_value, wiring, Norm, Wiring, MAX_LAYERS,
-    RAFT_SMALL_ENC, RAFT_SMALL_MOTION, RAFT_SMALL_NAMES,
-};
 
 /// Channels of value `name` in `spec` (a layer's output, a residual block's, or
 /// one of the pipeline values listed at [`Wiring`]); `None` for an unknown name.

@@ -3,6 +3,11 @@
 //! graph that the float reference, the torch backend, the exporter and the core
 //! read.
 
+use super::builder::{conv, slice_of, Sink};
+use super::edges::{Norm, Wiring};
+use super::encoders::{
+    bottleneck_encoder, plain_encoder, PLAIN_CNET, PLAIN_FNET, SMALL_CNET, SMALL_FNET,
+};
 use super::{Arch, GruKind, Layer, Output, Runs, Spec};
 
 /// Upper bound on the number of layers of any spec (`small` has 79).
@@ -34,69 +39,6 @@ pub const RAFT_SMALL_NAMES: [(&str, &str); 9] = [
     ("update_block.flow_head.conv1", "flow.head.conv1"),
     ("update_block.flow_head.conv2", "flow.head.conv2"),
 ];
-
-/// Normalisation of a convolution's output.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Norm {
-    /// None (or folded into the convolution at export).
-    None,
-    /// Instance normalisation: per channel over the image, biased variance,
-    /// epsilon 1e-5, no affine parameters (PyTorch's `InstanceNorm2d` default).
-    Instance,
-}
-
-/// How a layer's input is assembled and its output finished: the edges of the
-/// graph. Every backend that interprets the graph reads them from here.
-///
-/// A value is named by the layer that makes it, by a residual block (its output,
-/// see `skip`), or is one the pipeline makes: `image` (3, `2 rgb - 1`),
-/// `flow.corr` and `depth.corr` (the 196-channel lookups), `flow` (2, 1/8 px),
-/// `flow.hidden` and `depth.hidden` (the GRU states), `flow.context` and
-/// `depth.context` (relu of a context split), `logd` (log-depth at 1/8) and
-/// `up.s1.logd`..`up.s3.logd` (log-depth upsampled into stage s).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub struct Wiring {
-    /// The values concatenated along channels, in order, as the input. For a GRU
-    /// gate the first is the hidden state (gated by `r` in `convq`).
-    pub inputs: &'static [&'static str],
-    /// Normalisation of the convolution's output.
-    pub norm: Norm,
-    /// Whether relu follows the normalisation.
-    pub relu: bool,
-    /// The last convolution of a residual block: (the value added to its output,
-    /// the block's name). The block's output, `relu(skip + output)`, is the value
-    /// named by the block.
-    pub skip: Option<(&'static str, &'static str)>,
-}
-
-impl Wiring {
-    const fn relu(inputs: &'static [&'static str]) -> Wiring {
-        Wiring {
-            inputs,
-            norm: Norm::None,
-            relu: true,
-            skip: None,
-        }
-    }
-
-    const fn linear(inputs: &'static [&'static str]) -> Wiring {
-        Wiring {
-            relu: false,
-            ..Wiring::relu(inputs)
-        }
-    }
-
-    const fn normed(self, norm: Norm) -> Wiring {
-        Wiring { norm, ..self }
-    }
-
-    const fn residual(self, skip: &'static str, block: &'static str) -> Wiring {
-        Wiring {
-            skip: Some((skip, block)),
-            ..self
-        }
-    }
-}
 
 /// Every convolution of `spec`, in execution order.
 pub fn layers(spec: &Spec) -> heapless::Vec<Layer, MAX_LAYERS> {
@@ -147,33 +89,6 @@ pub fn for_each_layer(spec: &Spec, sink: &mut dyn FnMut(Layer)) {
     each_layer(spec, &mut |l, _| sink(l));
 }
 
-/// Builds [`Layer`]s: `(name, cin, cout, kernel (h, w), stride, out_div, runs, output)`.
-#[allow(clippy::too_many_arguments)]
-const fn conv(
-    name: &'static str,
-    cin: usize,
-    cout: usize,
-    (kh, kw): (usize, usize),
-    stride: usize,
-    out_div: usize,
-    runs: Runs,
-    output: Output,
-) -> Layer {
-    Layer {
-        name,
-        cin,
-        cout,
-        kh,
-        kw,
-        stride,
-        out_div,
-        runs,
-        output,
-    }
-}
-
-pub(super) type Sink<'a> = &'a mut dyn FnMut(Layer, Wiring);
-
 /// Calls `sink` with every convolution of `spec` and its wiring, in execution order.
 /// Not inlined: the table's code stays in one copy however many lookups call it
 /// (it matters in firmware text).
@@ -196,89 +111,6 @@ pub(super) fn each_layer(spec: &Spec, sink: Sink<'_>) {
     }
     depth_stage(spec, sink);
     upsampler(spec, sink);
-}
-
-/// A plain encoder's layer and value names (see the module docs).
-struct PlainNames {
-    layers: [&'static str; 10],
-    /// The blocks b1, b2, b3.
-    blocks: [&'static str; 3],
-}
-
-const PLAIN_FNET: PlainNames = PlainNames {
-    layers: [
-        "fnet.stem",
-        "fnet.b1.conv1",
-        "fnet.b1.conv2",
-        "fnet.down2",
-        "fnet.b2.conv1",
-        "fnet.b2.conv2",
-        "fnet.down3",
-        "fnet.b3.conv1",
-        "fnet.b3.conv2",
-        "fnet.out",
-    ],
-    blocks: ["fnet.b1", "fnet.b2", "fnet.b3"],
-};
-
-const PLAIN_CNET: PlainNames = PlainNames {
-    layers: [
-        "cnet.stem",
-        "cnet.b1.conv1",
-        "cnet.b1.conv2",
-        "cnet.down2",
-        "cnet.b2.conv1",
-        "cnet.b2.conv2",
-        "cnet.down3",
-        "cnet.b3.conv1",
-        "cnet.b3.conv2",
-        "cnet.out",
-    ],
-    blocks: ["cnet.b1", "cnet.b2", "cnet.b3"],
-};
-
-/// The stem, then per level its entry convolution (`down2`, `down3`; the stem
-/// for level 1) and its residual block's two, then `out`.
-fn plain_encoder(s: &Spec, n: &'static PlainNames, runs: Runs, out: usize, sink: Sink<'_>) {
-    use Output::{Activation, Residual};
-    let stem = s.stem_k as usize;
-    let widths = s.enc.map(|c| c as usize);
-    let l = &n.layers;
-    sink(
-        conv(l[0], 3, widths[0], (stem, stem), 2, 2, runs, Activation),
-        Wiring::relu(&["image"]),
-    );
-    for level in 0..3 {
-        let (c, div) = (widths[level], 2 << level);
-        // The block's input: the stem or the level's entry convolution.
-        let entry = l[3 * level];
-        if level > 0 {
-            let cin = widths[level - 1];
-            let input = core::slice::from_ref(&n.blocks[level - 1]);
-            sink(
-                conv(entry, cin, c, (3, 3), 2, div, runs, Activation),
-                Wiring::relu(input),
-            );
-        }
-        let (conv1, conv2) = (l[3 * level + 1], l[3 * level + 2]);
-        sink(
-            conv(conv1, c, c, (3, 3), 1, div, runs, Activation),
-            Wiring::relu(slice_of(&n.layers, 3 * level)),
-        );
-        sink(
-            conv(conv2, c, c, (3, 3), 1, div, runs, Residual),
-            Wiring::relu(slice_of(&n.layers, 3 * level + 1)).residual(entry, n.blocks[level]),
-        );
-    }
-    sink(
-        conv(l[9], widths[2], out, (1, 1), 1, 8, runs, Activation),
-        Wiring::linear(slice_of(&n.blocks, 2)),
-    );
-}
-
-/// The one-element slice of `names[i]` (a static input list).
-fn slice_of(names: &'static [&'static str], i: usize) -> &'static [&'static str] {
-    core::slice::from_ref(&names[i])
 }
 
 /// Tiny's and paper's flow stage (module docs, step 3).
@@ -325,146 +157,6 @@ fn plain_flow(s: &Spec, sink: Sink<'_>) {
     sink(
         conv("flow.head.conv2", head, 2, (3, 3), 1, 8, flow, Head),
         Wiring::linear(&["flow.head.conv1"]),
-    );
-}
-
-/// A bottleneck encoder's names: `conv1`, per block (layer1.0, layer1.1, ...,
-/// layer3.1) its `conv1`..`conv3`, `downsample.0` and the block, then `conv2`;
-/// and the values of its normalised convolutions before their normalisation
-/// (`{layer}.pre`: the stem's, then per block those of `conv1`..`conv3` and
-/// `downsample.0`).
-struct BottleneckNames {
-    stem: &'static str,
-    blocks: [[&'static str; 5]; 6],
-    out: &'static str,
-    stem_pre: &'static str,
-    pre: [[&'static str; 4]; 6],
-}
-
-macro_rules! bottleneck_names {
-    ($p:literal) => {
-        BottleneckNames {
-            stem: concat!($p, ".conv1"),
-            blocks: [
-                bottleneck_names!(@block $p, "layer1.0"),
-                bottleneck_names!(@block $p, "layer1.1"),
-                bottleneck_names!(@block $p, "layer2.0"),
-                bottleneck_names!(@block $p, "layer2.1"),
-                bottleneck_names!(@block $p, "layer3.0"),
-                bottleneck_names!(@block $p, "layer3.1"),
-            ],
-            out: concat!($p, ".conv2"),
-            stem_pre: concat!($p, ".conv1.pre"),
-            pre: [
-                bottleneck_names!(@pre $p, "layer1.0"),
-                bottleneck_names!(@pre $p, "layer1.1"),
-                bottleneck_names!(@pre $p, "layer2.0"),
-                bottleneck_names!(@pre $p, "layer2.1"),
-                bottleneck_names!(@pre $p, "layer3.0"),
-                bottleneck_names!(@pre $p, "layer3.1"),
-            ],
-        }
-    };
-    (@pre $p:literal, $b:literal) => {
-        [
-            concat!($p, ".", $b, ".conv1.pre"),
-            concat!($p, ".", $b, ".conv2.pre"),
-            concat!($p, ".", $b, ".conv3.pre"),
-            concat!($p, ".", $b, ".downsample.0.pre"),
-        ]
-    };
-    (@block $p:literal, $b:literal) => {
-        [
-            concat!($p, ".", $b, ".conv1"),
-            concat!($p, ".", $b, ".conv2"),
-            concat!($p, ".", $b, ".conv3"),
-            concat!($p, ".", $b, ".downsample.0"),
-            concat!($p, ".", $b),
-        ]
-    };
-}
-
-const SMALL_FNET: BottleneckNames = bottleneck_names!("fnet");
-const SMALL_CNET: BottleneckNames = bottleneck_names!("cnet");
-
-/// The value of normalised layer `name`'s convolution before its normalisation
-/// (`{name}.pre`; a tap of the engine, which q8 calibration reads), or `None`
-/// for a layer without one in any bottleneck encoder.
-pub fn pre_norm_value(name: &str) -> Option<&'static str> {
-    for n in [&SMALL_FNET, &SMALL_CNET] {
-        if name == n.stem {
-            return Some(n.stem_pre);
-        }
-        for (block, pre) in n.blocks.iter().zip(&n.pre) {
-            if let Some(i) = block[..4].iter().position(|&b| b == name) {
-                return Some(pre[i]);
-            }
-        }
-    }
-    None
-}
-
-/// RAFT-small's `SmallEncoder`: `conv1` 7x7 stride 2 -> 32, then three layers of
-/// two bottleneck blocks (32, 64 and 96 channels; the first block of layers 2
-/// and 3 strides by 2 and has a 1x1 `downsample`), then `conv2` 1x1 -> `out`.
-/// A bottleneck block is `relu(skip + relu(n(conv3(relu(n(conv2(relu(n(conv1(x))))))))))`
-/// with `conv1` 1x1 -> planes / 4, `conv2` 3x3 (the stride), `conv3` 1x1 -> planes.
-fn bottleneck_encoder(
-    n: &'static BottleneckNames,
-    runs: Runs,
-    norm: Norm,
-    out: usize,
-    sink: Sink<'_>,
-) {
-    use Output::{Activation, Residual};
-    sink(
-        conv(n.stem, 3, 32, (7, 7), 2, 2, runs, Activation),
-        Wiring::relu(&["image"]).normed(norm),
-    );
-    // (input channels, planes, stride, output divisor) per block.
-    const BLOCKS: [(usize, usize, usize, usize); 6] = [
-        (32, 32, 1, 2),
-        (32, 32, 1, 2),
-        (32, 64, 2, 4),
-        (64, 64, 1, 4),
-        (64, 96, 2, 8),
-        (96, 96, 1, 8),
-    ];
-    for (i, &(cin, planes, stride, div)) in BLOCKS.iter().enumerate() {
-        let b = &n.blocks[i];
-        let input = if i == 0 {
-            core::slice::from_ref(&n.stem)
-        } else {
-            slice_of(&n.blocks[i - 1], 4)
-        };
-        let q = planes / 4;
-        let (one, three) = ((1, 1), (3, 3));
-        let in_div = div / stride;
-        sink(
-            conv(b[0], cin, q, one, 1, in_div, runs, Activation),
-            Wiring::relu(input).normed(norm),
-        );
-        sink(
-            conv(b[1], q, q, three, stride, div, runs, Activation),
-            Wiring::relu(slice_of(b, 0)).normed(norm),
-        );
-        let skip = if stride == 1 { input[0] } else { b[3] };
-        if stride != 1 {
-            sink(
-                conv(b[3], cin, planes, one, stride, div, runs, Activation),
-                Wiring::linear(input).normed(norm),
-            );
-        }
-        sink(
-            conv(b[2], q, planes, one, 1, div, runs, Residual),
-            Wiring::relu(slice_of(b, 1))
-                .normed(norm)
-                .residual(skip, b[4]),
-        );
-    }
-    sink(
-        conv(n.out, 96, out, (1, 1), 1, 8, runs, Activation),
-        Wiring::linear(slice_of(&n.blocks[5], 4)),
     );
 }
 

@@ -37,7 +37,7 @@ impl Isa for Avx2 {
     no_direct_weights!();
 
     /// The scratch is larger on x86-64 anyway (the strip's,
-    /// `engine::plan::max_strip`) and holds the band of the tiny depth GRU's 80
+    /// `engine::conv_scratch::max_strip`) and holds the band of the tiny depth GRU's 80
     /// channels without growing.
     const BAND_CHANNELS: usize = 96;
 
