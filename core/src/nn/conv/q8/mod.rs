@@ -80,6 +80,12 @@ pub fn conv_q8_route(
     scratch: &mut [i16],
 ) -> Result<bool, Error> {
     check(s, parts, weights, (bias, requant), &out)?;
+    if route == Q8Route::PortableBlocks {
+        let (band, rescale) = (<Native as Isa>::BAND_CHANNELS, (bias, requant));
+        let out = &mut out;
+        blocks::conv_blocks::<PortableBlock>(s, parts, weights, rescale, out, scratch, band, dot)?;
+        return Ok(true);
+    }
     let c = Conv::new(s, parts, weights, (bias, requant), &mut out, scratch);
     run::<Native>(route, dot, c)
 }
@@ -131,7 +137,9 @@ fn choose<I: Isa>(
 }
 
 /// Runs `route` on instruction set `I` (arguments checked); `Ok(false)` when
-/// it does not take the convolution.
+/// it does not take the convolution. [`Q8Route::PortableBlocks`] is
+/// [`conv_q8_route`]'s alone: on targets with a block of their own nothing
+/// else runs it, and a firmware image need not hold it.
 fn run<I: Isa>(route: Q8Route, dot: Option<DotProduct>, c: Conv<'_, '_>) -> Result<bool, Error> {
     let (s, parts, w) = (c.s, c.parts, c.weights);
     let rescale = (c.bias, c.requant);
@@ -143,9 +151,8 @@ fn run<I: Isa>(route: Q8Route, dot: Option<DotProduct>, c: Conv<'_, '_>) -> Resu
             direct::conv_q8_direct::<I>(s, part, w, c.bias, c.requant, c.out, c.scratch);
         }
         Q8Route::Direct => return Ok(false),
-        Q8Route::PortableBlocks => {
-            blocks::conv_blocks::<PortableBlock>(s, parts, w, rescale, c.out, c.scratch, band, dot)?
-        }
+        // Only by name (`conv_q8_route`), so that `conv_q8` does not carry it.
+        Q8Route::PortableBlocks => return Ok(false),
         Q8Route::Blocks => {
             blocks::conv_blocks::<I::Block>(s, parts, w, rescale, c.out, c.scratch, band, dot)?
         }
