@@ -115,45 +115,6 @@ impl<'a> Band<'a> {
     }
 }
 
-/// Calls `row(shape, inputs, at, oy, x0, x1)` for the output pixels `(oy, x0 ..
-/// x1)` of `s`, all of them: with a band, tile by tile, each output row's
-/// receptive rows packed into it first (`shape` the band's, `inputs` its one part,
-/// `at` the band's output pixel for `(oy, x0)`); without, whole rows of `parts`
-/// (`shape` is `s`, `at` is `(oy, 0)`). The next pixels of a segment read the
-/// next columns of `at`. (The block driver, `q8::blocks`, writes the same loop
-/// out: through this function its Cortex-M code took more instructions;
-/// docs/speed-history.md.)
-#[cfg(all(target_arch = "x86_64", target_feature = "avx2"))]
-#[inline(always)]
-pub(super) fn each_row(
-    s: &ConvShape,
-    parts: &[Part<'_, i8>],
-    band: Option<Band<'_>>,
-    mut row: impl FnMut(&ConvShape, &[Part<'_, i8>], (usize, usize), usize, usize, usize),
-) {
-    let (oh, ow) = (s.out_h(), s.out_w());
-    match band {
-        Some(mut band) => {
-            let mut x0 = 0;
-            while x0 < ow {
-                let x1 = (x0 + TILE).min(ow);
-                band.start_tile(x0);
-                for oy in 0..oh {
-                    band.pack(s, parts, oy);
-                    let (r, bx) = band.pixel(x0);
-                    row(&band.shape, &[band.part()], (r, bx), oy, x0, x1);
-                }
-                x0 = x1;
-            }
-        }
-        None => {
-            for oy in 0..oh {
-                row(s, parts, (oy, 0), oy, 0, ow);
-            }
-        }
-    }
-}
-
 /// Input row `iy`, columns `xs ..`, of the concatenated `parts` into `dst`
 /// (whole pixels of `cin` values); zero pixels outside the map.
 fn pack_row(s: &ConvShape, parts: &[Part<'_, i8>], iy: isize, xs: isize, dst: &mut [i8]) {

@@ -17,7 +17,7 @@
 //! docs/speed-history.md). The others (those whose strip does not fit) gather a
 //! column per output pixel.
 
-use super::super::band::{self, Band};
+use super::super::band::{self, Band, TILE};
 use super::super::portable::{widen_i8, PIXELS};
 use super::super::shape::{padded, ConvShape, Part};
 use super::super::store::{as_i8, QOut};
@@ -257,7 +257,7 @@ struct Lanes<'a, 'o> {
 }
 
 impl Lanes<'_, '_> {
-    /// Every output pixel ([`band::each_row`]), `8 REGS` channels, unsigned
+    /// Every output pixel ([`each_row`]), `8 REGS` channels, unsigned
     /// int8 columns if `U` (else int16).
     #[inline(never)]
     fn run<const REGS: usize, const U: bool>(
@@ -265,7 +265,7 @@ impl Lanes<'_, '_> {
         parts: &[Part<'_, i8>],
         band: Option<Band<'_>>,
     ) {
-        band::each_row(self.s, parts, band, |shape, inputs, at, oy, x0, x1| {
+        each_row(self.s, parts, band, |shape, inputs, at, oy, x0, x1| {
             self.row::<REGS, U>(shape, inputs, at, oy, x0, x1)
         });
     }
@@ -374,5 +374,43 @@ fn put<T: Copy>(out: &mut [T], at: usize, v: &[T; 8], n: usize) {
             }
         }
         (_, None) => {}
+    }
+}
+
+/// Calls `row(shape, inputs, at, oy, x0, x1)` for the output pixels `(oy, x0 ..
+/// x1)` of `s`, all of them: with a band, tile by tile, each output row's
+/// receptive rows packed into it first (`shape` the band's, `inputs` its one part,
+/// `at` the band's output pixel for `(oy, x0)`); without, whole rows of `parts`
+/// (`shape` is `s`, `at` is `(oy, 0)`). The next pixels of a segment read the
+/// next columns of `at`. (The block driver, `q8::blocks`, writes the same loop
+/// out: through a function like this one its Cortex-M code took more
+/// instructions; docs/speed-history.md.)
+#[inline(always)]
+fn each_row(
+    s: &ConvShape,
+    parts: &[Part<'_, i8>],
+    band: Option<Band<'_>>,
+    mut row: impl FnMut(&ConvShape, &[Part<'_, i8>], (usize, usize), usize, usize, usize),
+) {
+    let (oh, ow) = (s.out_h(), s.out_w());
+    match band {
+        Some(mut band) => {
+            let mut x0 = 0;
+            while x0 < ow {
+                let x1 = (x0 + TILE).min(ow);
+                band.start_tile(x0);
+                for oy in 0..oh {
+                    band.pack(s, parts, oy);
+                    let (r, bx) = band.pixel(x0);
+                    row(&band.shape, &[band.part()], (r, bx), oy, x0, x1);
+                }
+                x0 = x1;
+            }
+        }
+        None => {
+            for oy in 0..oh {
+                row(s, parts, (oy, 0), oy, 0, ow);
+            }
+        }
     }
 }
