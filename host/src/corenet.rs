@@ -97,7 +97,11 @@ pub fn check_arena(
     spec: &corrdepth_core::spec::Spec,
     precision: corrdepth_core::Precision,
 ) -> Result<()> {
-    let len = corrdepth_core::Engine::arena_len(spec, precision);
+    check_arena_len(corrdepth_core::Engine::arena_len(spec, precision))
+}
+
+/// An error when an arena of `len` bytes is past [`MAX_ARENA`].
+pub fn check_arena_len(len: usize) -> Result<()> {
     anyhow::ensure!(
         len <= MAX_ARENA,
         "the spec needs an arena of {len} bytes, above the host's limit of {MAX_ARENA} \
@@ -109,11 +113,7 @@ pub fn check_arena(
 /// A zeroed arena of `len` bytes, or an error (past [`MAX_ARENA`], or when the
 /// memory is not there) instead of an allocation abort.
 fn allocate_arena(len: usize) -> Result<Vec<u8>> {
-    anyhow::ensure!(
-        len <= MAX_ARENA,
-        "the spec needs an arena of {len} bytes, above the host's limit of {MAX_ARENA} \
-         (16 GiB): use a smaller spec or a lower precision"
-    );
+    check_arena_len(len)?;
     let mut arena = Vec::new();
     arena
         .try_reserve_exact(len)

@@ -210,6 +210,29 @@ pub fn export_float(w: &Weights, p: Precision) -> Result<Vec<u8>> {
     Ok(f.finish(&w.spec, p))
 }
 
+/// The core weights file of `weights` at `precision`; q8 calibrates on
+/// `calib_scenes` synthetic scenes ([`calibration_inputs`] from [`CALIB_SEED`]),
+/// calling `progress` after each.
+pub fn export_core(
+    weights: &Weights,
+    precision: Precision,
+    calib_scenes: usize,
+    progress: impl FnMut(),
+) -> Result<Vec<u8>> {
+    match precision {
+        Precision::F32 | Precision::F16 => export_float(weights, precision),
+        Precision::Q8 => {
+            // The calibration runs the f32 core: refuse a spec it cannot hold
+            // before rendering any calibration scene.
+            crate::corenet::check_arena(&weights.spec, Precision::F32)?;
+            let float_bytes = export_float(weights, Precision::F32)?;
+            let inputs = calibration_inputs(&weights.spec, calib_scenes, CALIB_SEED);
+            let ranges = calibrate(&float_bytes, &inputs, progress)?;
+            export_q8(weights, &ranges)
+        }
+    }
+}
+
 /// The calibration scenes' inputs: `(images RGB8, k, poses)`.
 pub fn calibration_inputs(spec: &Spec, count: usize, seed0: u64) -> Vec<Views8> {
     let cfg = SynthConfig {

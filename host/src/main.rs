@@ -35,7 +35,8 @@ enum Command {
     /// Parameters and multiply-accumulates per stage of a spec.
     Info(cli::info::InfoArgs),
     /// Estimate the depth of a scene's reference view; writes depth.png (16-bit mm),
-    /// depth_color.png, points.ply and, with ground truth, metrics.json.
+    /// depth.npy (f32 metres), depth_color.png, points.ply and, with ground truth,
+    /// metrics.json.
     Estimate(cli::estimate::EstimateArgs),
     /// Train the float reference on synthetic scenes generated on the fly. Writes
     /// weights.safetensors, optim.safetensors, log.csv, val.csv and curve.png into OUT.

@@ -2,7 +2,7 @@
 //! shared by `corrdepth estimate` and `corrdepth eval`.
 
 use crate::corenet::{to_rgb8, Collect, CoreInput, CoreNet};
-use crate::io::{load_view, png_gray16, png_rgb8, Manifest, View};
+use crate::io::{load_view, npy_f32, png_gray16, png_rgb8, Manifest, View};
 use crate::metrics::{compute, Metrics};
 use crate::reference::{Inject, Input, Reference};
 use crate::training::supervision::low_res_depth;
@@ -238,6 +238,9 @@ pub fn check_depth(depth: &[f32]) -> Result<()> {
 pub struct Outputs {
     /// `depth.png`: 16-bit grey, millimetres (0 = no value, saturates at 65.535 m).
     pub depth_png: Vec<u8>,
+    /// `depth.npy`: the network's depth exactly, `f32` metres, `height x width`
+    /// (NumPy's format, little-endian, C order).
+    pub depth_npy: Vec<u8>,
     /// `depth_color.png`: image | estimate | ground truth (if any), one colour scale.
     pub color_png: Vec<u8>,
     /// `points.ply`: coloured point cloud in world coordinates (binary PLY).
@@ -266,6 +269,7 @@ pub fn outputs(e: &Estimate) -> Result<Outputs> {
     let v = &e.view;
     let (w, h) = (v.width, v.height);
     let depth_png = png_gray16(w, h, &millimetres(&e.depth))?;
+    let depth_npy = npy_f32(h, w, &e.depth);
     let range = match &v.depth {
         Some(gt) => depth_range(gt),
         None => depth_range(&e.depth),
@@ -286,6 +290,7 @@ pub fn outputs(e: &Estimate) -> Result<Outputs> {
         .transpose()?;
     Ok(Outputs {
         depth_png,
+        depth_npy,
         color_png,
         ply,
         metrics_json,

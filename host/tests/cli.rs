@@ -103,7 +103,13 @@ fn synth_estimate_eval() {
         "no warning for random weights: {err}"
     );
     assert!(stdout.contains("AbsRel"));
-    for f in ["depth.png", "depth_color.png", "points.ply", "metrics.json"] {
+    for f in [
+        "depth.png",
+        "depth.npy",
+        "depth_color.png",
+        "points.ply",
+        "metrics.json",
+    ] {
         assert!(out.join(f).is_file(), "{f} missing");
     }
     let m: serde_json::Value =
@@ -503,7 +509,13 @@ fn estimate_from_another_folder_uses_the_shipped_weights() {
     assert!(ok, "{err}");
     assert!(!err.contains("UNTRAINED"), "random weights used: {err}");
     assert!(stdout.contains("AbsRel"), "{stdout}");
-    for f in ["depth.png", "depth_color.png", "points.ply", "metrics.json"] {
+    for f in [
+        "depth.png",
+        "depth.npy",
+        "depth_color.png",
+        "points.ply",
+        "metrics.json",
+    ] {
         assert!(tmp.path().join("est").join(f).is_file(), "{f} missing");
     }
     // The same depth as with the shipped float and q8 core files named explicitly.
@@ -598,14 +610,20 @@ fn a_failing_write_keeps_the_old_outputs_and_leaves_no_temporary_files() {
     let random = random_weights(tmp.path());
     let (ok, _, err) = estimate_with(&scene, &out, &random);
     assert!(ok, "{err}");
-    let names = ["depth.png", "depth_color.png", "points.ply", "metrics.json"];
+    let names = [
+        "depth.png",
+        "depth.npy",
+        "depth_color.png",
+        "points.ply",
+        "metrics.json",
+    ];
     let before: Vec<Vec<u8>> = names
         .iter()
         .map(|n| std::fs::read(out.join(n)).unwrap())
         .collect();
     // The limit lies between the images (written first) and the point cloud of the
-    // run that is to fail (the shipped weights, measured in a probe run): two files
-    // staged, the third fails.
+    // run that is to fail (the shipped weights, measured in a probe run): three
+    // files staged, the fourth fails.
     let probe = tmp.path().join("probe");
     let (ok, _, err) = corrdepth(&["estimate", "--scene", p(&scene), "--out", p(&probe)]);
     assert!(ok, "{err}");
@@ -615,10 +633,10 @@ fn a_failing_write_keeps_the_old_outputs_and_leaves_no_temporary_files() {
         .collect();
     let limit_blocks = 200; // sh's `ulimit -f` counts 512-byte blocks: 100 KiB
     assert!(
-        sizes[0] < limit_blocks * 512 && sizes[1] < limit_blocks * 512,
+        sizes[..3].iter().all(|&size| size < limit_blocks * 512),
         "{sizes:?}"
     );
-    assert!(sizes[2] > limit_blocks * 512, "{sizes:?}");
+    assert!(sizes[3] > limit_blocks * 512, "{sizes:?}");
     let script = format!(
         "trap '' XFSZ; ulimit -f {limit_blocks}; exec \"$0\" estimate --scene \"$1\" --out \"$2\""
     );
@@ -654,7 +672,13 @@ fn a_failing_write_keeps_the_old_outputs_and_leaves_no_temporary_files() {
     left.sort();
     assert_eq!(
         left,
-        ["depth.png", "depth_color.png", "metrics.json", "points.ply"]
+        [
+            "depth.npy",
+            "depth.png",
+            "depth_color.png",
+            "metrics.json",
+            "points.ply"
+        ]
     );
 }
 

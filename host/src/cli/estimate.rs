@@ -45,12 +45,14 @@ pub fn run(args: &EstimateArgs) -> Result<()> {
     Ok(())
 }
 
-/// depth.png, depth_color.png, points.ply and, with ground truth, metrics.json.
+/// depth.png, depth.npy, depth_color.png, points.ply and, with ground truth,
+/// metrics.json.
 fn write_outputs(result: &Estimate, out: &Path) -> Result<()> {
     // Everything is encoded before anything is written; each file is atomic.
     let files = outputs(result)?;
     let mut list: Vec<(PathBuf, &[u8])> = vec![
         (out.join("depth.png"), &files.depth_png),
+        (out.join("depth.npy"), &files.depth_npy),
         (out.join("depth_color.png"), &files.color_png),
         (out.join("points.ply"), &files.ply),
     ];
@@ -63,7 +65,7 @@ fn write_outputs(result: &Estimate, out: &Path) -> Result<()> {
         let _ = std::fs::remove_file(out.join("metrics.json"));
     }
     println!(
-        "wrote depth.png, depth_color.png, points.ply{} to {}",
+        "wrote depth.png, depth.npy, depth_color.png, points.ply{} to {}",
         if files.metrics_json.is_some() {
             ", metrics.json"
         } else {

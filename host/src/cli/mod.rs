@@ -21,9 +21,7 @@ pub mod video;
 use anyhow::{bail, Context, Result};
 use corrdepth_core::Precision;
 use corrdepth_host::corenet::CoreNet;
-use corrdepth_host::export::{
-    calibrate, calibration_inputs, export_float, export_q8, CALIB_SCENES, CALIB_SEED,
-};
+use corrdepth_host::export::{export_core, CALIB_SCENES};
 use corrdepth_host::metrics::Metrics;
 use corrdepth_host::weights::{spec_by_name, Weights};
 use indicatif::{ProgressBar, ProgressStyle};
@@ -196,20 +194,13 @@ pub fn export_bytes(
     precision: Precision,
     calib_scenes: usize,
 ) -> Result<Vec<u8>> {
-    match precision {
-        Precision::F32 | Precision::F16 => export_float(weights, precision),
-        Precision::Q8 => {
-            // The calibration runs the f32 core: refuse a spec it cannot hold
-            // before rendering any calibration scene.
-            corrdepth_host::corenet::check_arena(&weights.spec, Precision::F32)?;
-            let float_bytes = export_float(weights, Precision::F32)?;
-            let progress = bar(calib_scenes as u64, "calibrating q8");
-            let inputs = calibration_inputs(&weights.spec, calib_scenes, CALIB_SEED);
-            let ranges = calibrate(&float_bytes, &inputs, || progress.inc(1))?;
-            progress.finish_and_clear();
-            export_q8(weights, &ranges)
-        }
+    if precision != Precision::Q8 {
+        return export_core(weights, precision, 0, || {});
     }
+    let progress = bar(calib_scenes as u64, "calibrating q8");
+    let bytes = export_core(weights, precision, calib_scenes, || progress.inc(1));
+    progress.finish_and_clear();
+    bytes
 }
 
 /// The core network a command asked for (`None` for the reference backend).
