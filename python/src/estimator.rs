@@ -211,7 +211,10 @@ fn warn_about_baselines(py: Python<'_>, poses: &[crate::arrays::Pose]) -> PyResu
     let reference = centre(&poses[0]);
     for (i, pose) in poses.iter().enumerate().skip(1) {
         let c = centre(pose);
-        let baseline = (0..3).map(|a| (c[a] - reference[a]).powi(2)).sum::<f64>().sqrt();
+        let baseline = (0..3)
+            .map(|a| (c[a] - reference[a]).powi(2))
+            .sum::<f64>()
+            .sqrt();
         if baseline < MIN_BASELINE {
             let message = format!(
                 "source {} is {:.2} mm from the reference camera: no baseline, so no \
