@@ -97,6 +97,7 @@ def estimate_dataset(
     format: Optional[str] = None,
     workers: int = 2,
     address: Optional[str] = None,
+    batch_size: int = 8,
 ) -> list[dict[str, Any]]:
     """Estimates every tuple of a dataset on Ray; returns the per-tuple rows
     (scene, tuple, reference_frame, depth_png and the metrics), in order.
@@ -105,6 +106,7 @@ def estimate_dataset(
     format: the dataset layout, None to recognise it.
     workers: actors, one estimator and one CPU each.
     address: a running Ray cluster; None starts a local Ray with ``workers`` CPUs.
+    batch_size: tuples per call of a worker.
     """
     import ray
 
@@ -123,7 +125,10 @@ def estimate_dataset(
         else:
             ray.init(address=address)
     try:
-        dataset = ray.data.from_items(items, override_num_blocks=max(1, min(len(items), 8 * workers)))
+        # A few blocks per worker, several tuples per batch: Ray's cost per task
+        # (tens of milliseconds) is above a tiny q8 inference (about 16 ms).
+        blocks = max(1, min(len(items), 4 * workers))
+        dataset = ray.data.from_items(items, override_num_blocks=blocks)
         results = dataset.map_batches(
             _DepthWorker,
             fn_constructor_kwargs={
@@ -133,7 +138,7 @@ def estimate_dataset(
                 "precision": precision,
                 "format": format,
             },
-            batch_size=1,
+            batch_size=batch_size,
             compute=ray.data.ActorPoolStrategy(size=workers),
             num_cpus=1,
         ).take_all()
