@@ -12,9 +12,10 @@ use corrdepth_host::fusion::mesh::{read_ply, sample_points, write_ply, Mesh};
 use corrdepth_host::fusion::render::{auto_camera, render};
 use corrdepth_host::fusion::surface::extract_surface;
 use corrdepth_host::fusion::tsdf::{TsdfParams, TsdfVolume};
-use corrdepth_host::io::{load_view, png_rgb8, write_all_atomic, write_atomic};
+use corrdepth_host::io::{load_view, png_rgb8, write_all_atomic, write_atomic, Manifest, View};
 use corrdepth_host::viz::Picture;
-use std::path::PathBuf;
+use indicatif::ProgressBar;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 #[derive(clap::Args)]
@@ -56,6 +57,10 @@ pub struct FuseArgs {
     /// many blocks: 1 mm voxels over 4 m can ask for tens of GiB).
     #[arg(long, default_value_t = 2.0)]
     memory_limit: f64,
+    /// Threads of each frame's integration; default every core. The mesh is
+    /// the same whatever the count.
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
+    threads: Option<u32>,
 }
 
 /// A camera farther than this from the origin (metres, any axis) gets a warning:
@@ -78,7 +83,11 @@ pub fn run(args: &FuseArgs) -> Result<()> {
         max_weight: args.max_weight,
     };
     let mut volume = TsdfVolume::new(params)?
-        .with_memory_limit((args.memory_limit * (1u64 << 30) as f64) as usize);
+        .with_memory_limit((args.memory_limit * (1u64 << 30) as f64) as usize)
+        .with_threads(match args.threads {
+            Some(threads) => threads as usize,
+            None => std::thread::available_parallelism().map_or(1, |n| n.get()),
+        });
     let (manifest, dir) = open_sequence(&args.scene)?;
     let count = manifest.frames.len();
     let (first, last) = match &args.frames {
@@ -95,40 +104,7 @@ pub fn run(args: &FuseArgs) -> Result<()> {
     let started = Instant::now();
     let indices: Vec<usize> = (first..=last).step_by(args.every).collect();
     let progress = bar(indices.len() as u64, "fuse");
-    let mut fused = 0;
-    let mut warned_far = false;
-    for &index in &indices {
-        let mut view = load_view(&manifest, &dir, index)?;
-        if let Some((w, h)) = size {
-            view = view.fit(w, h);
-        }
-        let centre = (0..3).map(|i| view.pose[i][3].abs()).fold(0.0, f64::max);
-        if centre > FAR_FROM_ORIGIN && !warned_far {
-            warned_far = true;
-            super::say(
-                &progress,
-                format!(
-                    "warning: frame {index}'s camera is {centre:.0} m from the origin: the mesh's f32 coordinates keep only about {:.3} m there; move the poses near the origin for a finer mesh",
-                    centre * f32::EPSILON as f64
-                ),
-            );
-        }
-        if let Some(depth) = &view.depth {
-            let colour = to_rgb8(&view.rgb);
-            volume
-                .integrate(
-                    depth,
-                    view.width,
-                    view.height,
-                    view.k,
-                    &view.pose,
-                    Some(&colour),
-                )
-                .with_context(|| format!("frame {index}"))?;
-            fused += 1;
-        }
-        progress.inc(1);
-    }
+    let fused = fuse_frames(&mut volume, (&manifest, &dir), &indices, size, &progress)?;
     progress.finish_and_clear();
     if fused == 0 {
         bail!("no frame of {} has depth to fuse", args.scene.display());
@@ -156,6 +132,75 @@ pub fn run(args: &FuseArgs) -> Result<()> {
         args.out.display()
     );
     Ok(())
+}
+
+/// A frame loaded for fusion: its view and its colour as RGB8.
+type Loaded = (usize, Result<(View, Vec<u8>)>);
+
+/// Fuses the frames `indices` of a scene into `volume`; returns how many had
+/// depth. The next frames are read and decoded on a second thread while the
+/// volume integrates the current one (two frames ahead at most).
+fn fuse_frames(
+    volume: &mut TsdfVolume,
+    (manifest, dir): (&Manifest, &Path),
+    indices: &[usize],
+    size: Option<(usize, usize)>,
+    progress: &ProgressBar,
+) -> Result<usize> {
+    let (sender, frames) = std::sync::mpsc::sync_channel::<Loaded>(2);
+    std::thread::scope(|scope| {
+        scope.spawn(move || {
+            for &index in indices {
+                let loaded = load_view(manifest, dir, index).map(|view| {
+                    let view = match size {
+                        Some((w, h)) => view.fit(w, h),
+                        None => view,
+                    };
+                    let colour = to_rgb8(&view.rgb);
+                    (view, colour)
+                });
+                if sender.send((index, loaded)).is_err() {
+                    break; // the fusion stopped at an error
+                }
+            }
+        });
+        let mut fused = 0;
+        let mut warned_far = false;
+        for (index, loaded) in frames {
+            let (view, colour) = loaded?;
+            warn_if_far(&view, index, &mut warned_far, progress);
+            if let Some(depth) = &view.depth {
+                volume
+                    .integrate(
+                        depth,
+                        view.width,
+                        view.height,
+                        view.k,
+                        &view.pose,
+                        Some(&colour),
+                    )
+                    .with_context(|| format!("frame {index}"))?;
+                fused += 1;
+            }
+            progress.inc(1);
+        }
+        Ok(fused)
+    })
+}
+
+/// The warning, once, for a camera far from the origin.
+fn warn_if_far(view: &View, index: usize, warned: &mut bool, progress: &ProgressBar) {
+    let centre = (0..3).map(|i| view.pose[i][3].abs()).fold(0.0, f64::max);
+    if centre > FAR_FROM_ORIGIN && !*warned {
+        *warned = true;
+        super::say(
+            progress,
+            format!(
+                "warning: frame {index}'s camera is {centre:.0} m from the origin: the mesh's f32 coordinates keep only about {:.3} m there; move the poses near the origin for a finer mesh",
+                centre * f32::EPSILON as f64
+            ),
+        );
+    }
 }
 
 /// The mesh and, with --picture, its picture (together, atomically).

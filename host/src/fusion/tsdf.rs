@@ -9,6 +9,50 @@
 use super::{check_intrinsics, check_pose, invert_rigid, transform_point, Pose};
 use anyhow::{bail, Result};
 use std::collections::{HashMap, HashSet};
+use std::hash::{BuildHasherDefault, Hasher};
+
+/// Block keys to blocks, hashed with [`KeyHasher`].
+type BlockMap<V> = HashMap<[i32; 3], V, BuildHasherDefault<KeyHasher>>;
+/// A set of block keys, hashed with [`KeyHasher`].
+type KeySet = HashSet<[i32; 3], BuildHasherDefault<KeyHasher>>;
+
+/// A multiply-rotate hash (the Fx hash of rustc) for block keys: about ten
+/// times cheaper than the default SipHash, which guards against keys an
+/// attacker chooses; block keys come from the caller's own depth maps. The
+/// volume's contents never depend on the hash (only the maps' order does,
+/// and the surface is extracted in key order).
+#[derive(Default)]
+struct KeyHasher(u64);
+
+impl Hasher for KeyHasher {
+    fn write(&mut self, bytes: &[u8]) {
+        // A key's three i32 arrive here together (integers hash as raw bytes):
+        // one step per 4 bytes.
+        let mut words = bytes.chunks_exact(4);
+        for word in &mut words {
+            self.write_u32(u32::from_le_bytes([word[0], word[1], word[2], word[3]]));
+        }
+        for &byte in words.remainder() {
+            self.write_u64(u64::from(byte));
+        }
+    }
+
+    fn write_u32(&mut self, value: u32) {
+        self.write_u64(u64::from(value));
+    }
+
+    fn write_u64(&mut self, value: u64) {
+        self.0 = (self.0.rotate_left(5) ^ value).wrapping_mul(0x51_7c_c1_b7_27_22_0a_95);
+    }
+
+    fn write_usize(&mut self, value: usize) {
+        self.write_u64(value as u64);
+    }
+
+    fn finish(&self) -> u64 {
+        self.0
+    }
+}
 
 /// Voxels along each side of a block.
 pub const BLOCK_SIDE: i32 = 8;
@@ -132,9 +176,11 @@ impl Frame<'_> {
 /// Sparse TSDF volume: a hash map from block coordinates to boxed voxel blocks.
 pub struct TsdfVolume {
     params: TsdfParams,
-    blocks: HashMap<[i32; 3], Box<Block>>,
+    blocks: BlockMap<Box<Block>>,
     /// The most bytes the blocks may take ([`TsdfVolume::with_memory_limit`]).
     memory_limit: usize,
+    /// Threads of one integration ([`TsdfVolume::with_threads`]).
+    threads: usize,
 }
 
 /// The default of [`TsdfVolume::with_memory_limit`]: 2 GiB of voxel blocks
@@ -152,9 +198,21 @@ impl TsdfVolume {
         params.validate()?;
         Ok(Self {
             params,
-            blocks: HashMap::new(),
+            blocks: BlockMap::default(),
             memory_limit: DEFAULT_MEMORY_LIMIT,
+            threads: 1,
         })
+    }
+
+    /// The same volume integrating each frame on `threads` threads (at least
+    /// 1): the pixels' rays and then the touched blocks are split between them.
+    /// Every voxel is updated by one thread with the same arithmetic, so the
+    /// volume is the same whatever the count.
+    pub fn with_threads(self, threads: usize) -> Self {
+        Self {
+            threads: threads.max(1),
+            ..self
+        }
     }
 
     /// The same volume refusing to grow past `bytes` of blocks: a frame whose
@@ -274,20 +332,49 @@ impl TsdfVolume {
             blocks_touched: touched.len(),
             ..Default::default()
         };
-        for key in touched {
-            let block = self.blocks.entry(key).or_insert_with(|| {
+        for key in &touched {
+            self.blocks.entry(*key).or_insert_with(|| {
                 report.blocks_allocated += 1;
                 Box::new([Voxel::default(); BLOCK_VOXELS])
             });
-            report.voxels_updated +=
-                update_block(&self.params, key, block, &frame, &world_to_camera);
         }
+        let params = self.params;
+        let mut work: Vec<([i32; 3], &mut Block)> = self
+            .blocks
+            .iter_mut()
+            .filter(|(key, _)| touched.contains(*key))
+            .map(|(key, block)| (*key, &mut **block))
+            .collect();
+        let update = |part: &mut [([i32; 3], &mut Block)]| -> usize {
+            part.iter_mut()
+                .map(|(key, block)| update_block(&params, *key, block, &frame, &world_to_camera))
+                .sum()
+        };
+        report.voxels_updated = in_parts(&mut work, self.threads, update).into_iter().sum();
         Ok(report)
     }
 
     /// Keys of the blocks containing ray samples (one voxel apart) within ±truncation of the
     /// measured depth of every `stride`-th pixel in each direction.
-    fn touched_blocks(&self, frame: &Frame, pose: &Pose, stride: usize) -> HashSet<[i32; 3]> {
+    fn touched_blocks(&self, frame: &Frame, pose: &Pose, stride: usize) -> KeySet {
+        let mut rows: Vec<usize> = (0..frame.height).step_by(stride).collect();
+        let sets = in_parts(&mut rows, self.threads, |rows: &mut [usize]| {
+            let mut touched = KeySet::default();
+            for &v in rows.iter() {
+                self.touch_row(frame, pose, stride, v, &mut touched);
+            }
+            touched
+        });
+        let mut sets = sets.into_iter();
+        let mut touched = sets.next().unwrap_or_default();
+        for set in sets {
+            touched.extend(set);
+        }
+        touched
+    }
+
+    /// Adds to `touched` the blocks of row `v`'s sampled rays ([`Self::touched_blocks`]).
+    fn touch_row(&self, frame: &Frame, pose: &Pose, stride: usize, v: usize, touched: &mut KeySet) {
         let TsdfParams {
             voxel_size,
             truncation,
@@ -295,35 +382,69 @@ impl TsdfVolume {
             far,
             ..
         } = self.params;
-        let mut touched = HashSet::new();
-        for v in (0..frame.height).step_by(stride) {
-            for u in (0..frame.width).step_by(stride) {
-                let depth = f64::from(frame.depth[v * frame.width + u]);
-                if !(depth.is_finite() && depth >= near && depth <= far) {
+        for u in (0..frame.width).step_by(stride) {
+            let depth = f64::from(frame.depth[v * frame.width + u]);
+            if !(depth.is_finite() && depth >= near && depth <= far) {
+                continue;
+            }
+            let ray = [
+                (u as f64 - frame.k[2]) / frame.k[0],
+                (v as f64 - frame.k[3]) / frame.k[1],
+                1.0,
+            ];
+            // The ray in world voxels, per metre of camera z: a sample at depth
+            // z is at voxel `origin + direction * z` (the pose applied once per ray).
+            let direction =
+                [0, 1, 2].map(|a| (0..3).map(|j| pose[a][j] * ray[j]).sum::<f64>() / voxel_size);
+            let origin = [0, 1, 2].map(|a| pose[a][3] / voxel_size);
+            let z_step = voxel_size / (ray[0] * ray[0] + ray[1] * ray[1] + 1.0).sqrt();
+            let steps = (2.0 * truncation / z_step).ceil() as usize;
+            // Neighbouring samples of a ray mostly share a block: insert a key
+            // only when it changes (the set is the same).
+            let mut last = None;
+            for step in 0..=steps {
+                let z = depth - truncation + step as f64 * z_step;
+                if z <= 0.0 {
                     continue;
                 }
-                let ray = [
-                    (u as f64 - frame.k[2]) / frame.k[0],
-                    (v as f64 - frame.k[3]) / frame.k[1],
-                    1.0,
-                ];
-                let z_step = voxel_size / (ray[0] * ray[0] + ray[1] * ray[1] + 1.0).sqrt();
-                let steps = (2.0 * truncation / z_step).ceil() as usize;
-                for step in 0..=steps {
-                    let z = depth - truncation + step as f64 * z_step;
-                    if z <= 0.0 {
-                        continue;
-                    }
-                    let world = transform_point(pose, ray.map(|r| r * z));
-                    let index = world.map(|w| (w / voxel_size).round());
-                    if index.iter().all(|i| i.abs() < MAX_VOXEL_INDEX) {
-                        touched.insert(index.map(|i| (i as i32).div_euclid(BLOCK_SIDE)));
+                let index = [0, 1, 2].map(|a| (origin[a] + direction[a] * z).round());
+                if index.iter().all(|i| i.abs() < MAX_VOXEL_INDEX) {
+                    let key = index.map(|i| (i as i32).div_euclid(BLOCK_SIDE));
+                    if last != Some(key) {
+                        touched.insert(key);
+                        last = Some(key);
                     }
                 }
             }
         }
-        touched
     }
+}
+
+/// `work(part)` on `threads` contiguous parts of `items` (one scoped thread
+/// each, the first on this thread), their results in order.
+fn in_parts<T: Send, R: Send>(
+    items: &mut [T],
+    threads: usize,
+    work: impl Fn(&mut [T]) -> R + Sync,
+) -> Vec<R> {
+    let size = items.len().div_ceil(threads.max(1)).max(1);
+    if threads <= 1 || items.len() <= size {
+        return vec![work(items)];
+    }
+    let work = &work;
+    std::thread::scope(|scope| {
+        let mut parts = items.chunks_mut(size);
+        let first = parts.next().unwrap_or_default();
+        let handles: Vec<_> = parts.map(|part| scope.spawn(move || work(part))).collect();
+        let mut results = vec![work(first)];
+        for handle in handles {
+            match handle.join() {
+                Ok(result) => results.push(result),
+                Err(panic) => std::panic::resume_unwind(panic),
+            }
+        }
+        results
+    })
 }
 
 /// Updates every voxel of block `key` from `frame`; returns how many were updated.
@@ -513,6 +634,65 @@ pub(crate) mod tests {
             .integrate(&invalid, WIDTH, HEIGHT, K, &identity, None)
             .unwrap();
         assert_eq!((report.blocks_allocated, volume.block_count()), (0, 0));
+    }
+
+    /// The volume is the same, voxel for voxel, whatever the thread count, and
+    /// the same as the straightforward per-sample key computation allocates.
+    #[test]
+    fn threads_change_nothing() {
+        let centre = [0.0, 0.0, 2.0];
+        let yaws: Vec<f64> = (0..6).map(|i| -30.0 + 12.0 * i as f64).collect();
+        let poses = orbit(centre, 2.0, &yaws);
+        let fused = |threads: usize| {
+            let mut volume = TsdfVolume::new(params(0.02)).unwrap().with_threads(threads);
+            for pose in &poses {
+                let depth = render_depth(pose, sphere_hit(centre, 0.5));
+                volume.integrate(&depth, WIDTH, HEIGHT, K, pose, None).unwrap();
+            }
+            let mut blocks: Vec<([i32; 3], Vec<Voxel>)> = volume
+                .blocks()
+                .map(|(key, block)| (key, block.to_vec()))
+                .collect();
+            blocks.sort_by_key(|(key, _)| *key);
+            blocks
+        };
+        let one = fused(1);
+        assert!(one.len() > 50);
+        for threads in [2, 3, 7] {
+            assert!(fused(threads) == one, "{threads} threads");
+        }
+        // Every allocated block holds a sample of some pixel's ray, computed the
+        // direct way (the pose applied to each sample), and each such block is
+        // allocated: the keys of the first frame, recomputed naively.
+        let volume = {
+            let mut volume = TsdfVolume::new(params(0.02)).unwrap();
+            let depth = render_depth(&poses[0], sphere_hit(centre, 0.5));
+            volume.integrate(&depth, WIDTH, HEIGHT, K, &poses[0], None).unwrap();
+            volume
+        };
+        let depth = render_depth(&poses[0], sphere_hit(centre, 0.5));
+        let mut naive = std::collections::BTreeSet::new();
+        let p = params(0.02);
+        for v in 0..HEIGHT {
+            for u in 0..WIDTH {
+                let d = f64::from(depth[v * WIDTH + u]);
+                if !(d.is_finite() && d >= p.near && d <= p.far) {
+                    continue;
+                }
+                let ray = [(u as f64 - K[2]) / K[0], (v as f64 - K[3]) / K[1], 1.0];
+                let z_step = p.voxel_size / (ray[0] * ray[0] + ray[1] * ray[1] + 1.0).sqrt();
+                let steps = (2.0 * p.truncation / z_step).ceil() as usize;
+                for step in 0..=steps {
+                    let z = d - p.truncation + step as f64 * z_step;
+                    let world = transform_point(&poses[0], ray.map(|r| r * z));
+                    let index = world.map(|w| (w / p.voxel_size).round() as i32);
+                    naive.insert(index.map(|i| i.div_euclid(BLOCK_SIDE)));
+                }
+            }
+        }
+        let allocated: std::collections::BTreeSet<[i32; 3]> =
+            volume.blocks().map(|(key, _)| key).collect();
+        assert_eq!(allocated, naive);
     }
 
     #[test]
