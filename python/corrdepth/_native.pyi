@@ -126,6 +126,7 @@ def fuse(
     max_weight: float = 64.0,
     memory_limit_gib: float = 2.0,
     convention: Convention = "camera_to_world",
+    threads: Optional[int] = None,
 ) -> tuple[npt.NDArray[np.float32], npt.NDArray[np.uint32], npt.NDArray[np.uint8]]:
     """(vertices N x 3, faces M x 3, colors N x 3) of the TSDF-fused surface."""
 

@@ -88,12 +88,14 @@ pub fn write_depth_png(path: PathBuf, depth: &Bound<'_, PyAny>) -> PyResult<()> 
 ///     and optionally "image" (uint8 RGB of the depth's size), such as the
 ///     frames of a `Sequence`; frames whose depth is None are skipped.
 /// voxel, truncation: metres. near, far: depths outside are ignored.
+/// threads: of each frame's integration; None for every core (the mesh is the
+///     same whatever the count).
 ///
 /// Returns (vertices, faces, colors): N x 3 float32 metres, M x 3 uint32
 /// vertex indices (counter-clockwise seen from outside), N x 3 uint8.
 #[pyfunction]
 #[pyo3(signature = (frames, voxel=0.02, truncation=0.08, near=0.1, far=4.0,
-    max_weight=64.0, memory_limit_gib=2.0, convention="camera_to_world"))]
+    max_weight=64.0, memory_limit_gib=2.0, convention="camera_to_world", threads=None))]
 #[allow(clippy::too_many_arguments)]
 pub fn fuse<'py>(
     py: Python<'py>,
@@ -105,6 +107,7 @@ pub fn fuse<'py>(
     max_weight: f32,
     memory_limit_gib: f64,
     convention: &str,
+    threads: Option<usize>,
 ) -> PyResult<FusedMesh<'py>> {
     let convention = Convention::parse(convention)?;
     if !(memory_limit_gib.is_finite() && memory_limit_gib > 0.0) {
@@ -121,10 +124,13 @@ pub fn fuse<'py>(
     };
     let mut volume = TsdfVolume::new(params)
         .or_raise()?
-        .with_memory_limit((memory_limit_gib * (1u64 << 30) as f64) as usize);
+        .with_memory_limit((memory_limit_gib * (1u64 << 30) as f64) as usize)
+        .with_threads(
+            threads.unwrap_or_else(|| std::thread::available_parallelism().map_or(1, |n| n.get())),
+        );
     for (index, frame) in PyIterator::from_object(frames)?.enumerate() {
         integrate_frame(py, &mut volume, &frame?, convention)
-            .map_err(|e| CorrdepthError::new_err(format!("frame {index}: {e}")))?;
+            .map_err(|e| CorrdepthError::new_err(format!("frame {index}: {}", e.value(py))))?;
     }
     let mesh = py.detach(|| extract_surface(&volume));
     mesh_arrays(py, mesh)

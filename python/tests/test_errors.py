@@ -121,3 +121,32 @@ def test_datasets_and_functions(tmp_path):
         corrdepth.fuse([], voxel=0.02, truncation=0.001)
     with pytest.raises(CorrdepthError, match="frame 0: .*depth"):
         corrdepth.fuse([{"depth": np.ones(5), "K": np.eye(3), "pose": np.eye(4)}])
+
+
+BAD_VALUES = [None, "text", 3, 2.5, [], [[1, 2], [3]], {"a": 1}, np.zeros(0), np.zeros((0, 0, 3), np.uint8),
+              np.full((3, 3), np.nan), np.zeros((2, 2, 2, 2)), object()]
+
+
+@pytest.mark.parametrize("bad", BAD_VALUES, ids=lambda v: type(v).__name__)
+def test_any_bad_argument_raises_and_never_crashes(estimator, inputs, bad, tmp_path):
+    """Each argument of each function in turn replaced by a bad value: an
+    exception every time (no crash, no silent result)."""
+    reference, sources, K, poses = inputs
+    blocker = tmp_path / "a-file"
+    blocker.write_text("")
+    calls = [
+        lambda: estimator.estimate(bad, sources, K, poses),
+        lambda: estimator.estimate(reference, bad, K, poses),
+        lambda: estimator.estimate(reference, [bad, sources[1]], K, poses),
+        lambda: estimator.estimate(reference, sources, bad, poses),
+        lambda: estimator.estimate(reference, sources, K, bad),
+        lambda: estimator.fit(bad, K),
+        lambda: corrdepth.metrics(bad, np.ones((4, 4))),
+        lambda: corrdepth.fuse([{"depth": np.ones((4, 4)), "K": bad, "pose": np.eye(4)}]),
+        lambda: corrdepth.fuse(bad) if bad is not None and not isinstance(bad, (list, dict, np.ndarray, str)) else corrdepth.fuse([bad]),
+        # (under a file, not a folder: an error whatever the depth)
+        lambda: corrdepth.write_depth_png(blocker / "x.png", bad),
+    ]
+    for call in calls:
+        with pytest.raises((CorrdepthError, TypeError, ValueError, KeyError, IndexError, OSError)):
+            call()

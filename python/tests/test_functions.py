@@ -66,6 +66,9 @@ def test_fusing_views_of_a_sphere_gives_its_surface():
         pose = look_at(eye, centre)
         frames.append({"depth": sphere_depth(centre, radius, pose, K, 160, 120), "K": K, "pose": pose})
     vertices, faces, colors = corrdepth.fuse(frames, voxel=0.01, truncation=0.04)
+    one_thread = corrdepth.fuse(frames, voxel=0.01, truncation=0.04, threads=1)
+    for every_core, one in zip((vertices, faces, colors), one_thread):
+        np.testing.assert_array_equal(every_core, one)
     assert vertices.dtype == np.float32 and faces.dtype == np.uint32 and colors.dtype == np.uint8
     assert len(faces) > 1000 and faces.max() < len(vertices) and colors.shape == vertices.shape
     distance = np.linalg.norm(vertices - centre, axis=1)
