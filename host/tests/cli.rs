@@ -5,6 +5,16 @@
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
+/// The files `corrdepth estimate` writes for a scene with ground truth, in the
+/// order it stages them.
+const ESTIMATE_FILES: [&str; 5] = [
+    "depth.png",
+    "depth.npy",
+    "depth_color.png",
+    "points.ply",
+    "metrics.json",
+];
+
 fn corrdepth(args: &[&str]) -> (bool, String, String) {
     corrdepth_in(None, None, args)
 }
@@ -103,13 +113,7 @@ fn synth_estimate_eval() {
         "no warning for random weights: {err}"
     );
     assert!(stdout.contains("AbsRel"));
-    for f in [
-        "depth.png",
-        "depth.npy",
-        "depth_color.png",
-        "points.ply",
-        "metrics.json",
-    ] {
+    for f in ESTIMATE_FILES {
         assert!(out.join(f).is_file(), "{f} missing");
     }
     let m: serde_json::Value =
@@ -509,13 +513,7 @@ fn estimate_from_another_folder_uses_the_shipped_weights() {
     assert!(ok, "{err}");
     assert!(!err.contains("UNTRAINED"), "random weights used: {err}");
     assert!(stdout.contains("AbsRel"), "{stdout}");
-    for f in [
-        "depth.png",
-        "depth.npy",
-        "depth_color.png",
-        "points.ply",
-        "metrics.json",
-    ] {
+    for f in ESTIMATE_FILES {
         assert!(tmp.path().join("est").join(f).is_file(), "{f} missing");
     }
     // The same depth as with the shipped float and q8 core files named explicitly.
@@ -610,13 +608,7 @@ fn a_failing_write_keeps_the_old_outputs_and_leaves_no_temporary_files() {
     let random = random_weights(tmp.path());
     let (ok, _, err) = estimate_with(&scene, &out, &random);
     assert!(ok, "{err}");
-    let names = [
-        "depth.png",
-        "depth.npy",
-        "depth_color.png",
-        "points.ply",
-        "metrics.json",
-    ];
+    let names = ESTIMATE_FILES;
     let before: Vec<Vec<u8>> = names
         .iter()
         .map(|n| std::fs::read(out.join(n)).unwrap())

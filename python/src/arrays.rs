@@ -71,15 +71,11 @@ fn floats<'py>(obj: &Bound<'py, PyAny>, what: &str) -> PyResult<(Vec<usize>, Vec
 /// all, or a `views x 3 x 3` stack (reference first).
 pub fn intrinsics(obj: &Bound<'_, PyAny>, views: usize) -> PyResult<Vec<[f64; 4]>> {
     let (shape, values) = floats(obj, "K")?;
-    let matrices: Vec<&[f64]> = match shape.as_slice() {
-        [3, 3] => vec![&values[..]; views],
-        [n, 3, 3] if *n == views => values.chunks(9).collect(),
-        _ => {
-            return Err(CorrdepthError::new_err(format!(
-                "K: expected a 3x3 matrix or one per view ({views} x 3 x 3), got shape {shape:?}"
-            )))
-        }
-    };
+    let matrices = per_view(&shape, &values, 3, views, true).ok_or_else(|| {
+        CorrdepthError::new_err(format!(
+            "K: expected a 3x3 matrix or one per view ({views} x 3 x 3), got shape {shape:?}"
+        ))
+    })?;
     matrices
         .into_iter()
         .enumerate()
@@ -89,6 +85,27 @@ pub fn intrinsics(obj: &Bound<'_, PyAny>, views: usize) -> PyResult<Vec<[f64; 4]
             Ok([m[0], m[4], m[2], m[5]])
         })
         .collect()
+}
+
+/// The `side x side` matrix of each of `views` views, row-major, from a
+/// `views x side x side` stack, or from one `side x side` matrix when `shared`
+/// (or there is one view); `None` for any other shape.
+fn per_view<'a>(
+    shape: &[usize],
+    values: &'a [f64],
+    side: usize,
+    views: usize,
+    shared: bool,
+) -> Option<Vec<&'a [f64]>> {
+    match *shape {
+        [rows, cols] if rows == side && cols == side && (shared || views == 1) => {
+            Some(vec![values; views])
+        }
+        [n, rows, cols] if n == views && rows == side && cols == side => {
+            Some(values.chunks(side * side).collect())
+        }
+        _ => None,
+    }
 }
 
 /// One 3x3 `K` as `[fx, fy, cx, cy]`.
@@ -122,15 +139,11 @@ impl Convention {
 /// returned camera-to-world.
 pub fn poses(obj: &Bound<'_, PyAny>, views: usize, convention: Convention) -> PyResult<Vec<Pose>> {
     let (shape, values) = floats(obj, "poses")?;
-    let matrices: Vec<&[f64]> = match shape.as_slice() {
-        [4, 4] if views == 1 => vec![&values[..]],
-        [n, 4, 4] if *n == views => values.chunks(16).collect(),
-        _ => {
-            return Err(CorrdepthError::new_err(format!(
-                "poses: expected {views} 4x4 matrices (reference first), got shape {shape:?}"
-            )))
-        }
-    };
+    let matrices = per_view(&shape, &values, 4, views, false).ok_or_else(|| {
+        CorrdepthError::new_err(format!(
+            "poses: expected {views} 4x4 matrices (reference first), got shape {shape:?}"
+        ))
+    })?;
     matrices
         .into_iter()
         .enumerate()

@@ -647,7 +647,9 @@ pub(crate) mod tests {
             let mut volume = TsdfVolume::new(params(0.02)).unwrap().with_threads(threads);
             for pose in &poses {
                 let depth = render_depth(pose, sphere_hit(centre, 0.5));
-                volume.integrate(&depth, WIDTH, HEIGHT, K, pose, None).unwrap();
+                volume
+                    .integrate(&depth, WIDTH, HEIGHT, K, pose, None)
+                    .unwrap();
             }
             let mut blocks: Vec<([i32; 3], Vec<Voxel>)> = volume
                 .blocks()
@@ -667,7 +669,9 @@ pub(crate) mod tests {
         let volume = {
             let mut volume = TsdfVolume::new(params(0.02)).unwrap();
             let depth = render_depth(&poses[0], sphere_hit(centre, 0.5));
-            volume.integrate(&depth, WIDTH, HEIGHT, K, &poses[0], None).unwrap();
+            volume
+                .integrate(&depth, WIDTH, HEIGHT, K, &poses[0], None)
+                .unwrap();
             volume
         };
         let depth = render_depth(&poses[0], sphere_hit(centre, 0.5));
