@@ -143,6 +143,8 @@ pub fn run(
         "-",
         w.to_bytes()?.len()
     );
+    #[cfg(feature = "torch")]
+    libtorch_row(w, &imgs, &k, &poses, runs, ref_ms, &reference)?;
     let f32b = export_float(w, Precision::F32)?;
     let cal = calibration_inputs(&w.spec, calib_scenes, CALIB_SEED);
     let am = calibrate(&f32b, &cal, || {})?;
@@ -214,4 +216,58 @@ fn print_layer_times(rows: &[LayerTime], total: f64) {
 pub(crate) fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(|a, b| a.total_cmp(b));
     v[v.len() / 2]
+}
+
+/// The row of the same weights in libtorch (feature `torch`): the torch
+/// backend's forward pass in fp32 on the CPU, one intra-op thread, without
+/// autograd, timed like the others (median of `runs` after one untimed run),
+/// its depth against the candle reference's.
+#[cfg(feature = "torch")]
+fn libtorch_row(
+    w: &Weights,
+    imgs: &[Vec<u8>],
+    k: &[[f64; 4]],
+    poses: &[[[f64; 4]; 4]],
+    runs: usize,
+    ref_ms: f64,
+    reference: &[f32],
+) -> Result<()> {
+    use crate::training::torch::{net::values, Precision as TorchPrecision, TorchNet};
+    use anyhow::Context;
+    tch::set_num_threads(1);
+    let _no_grad = tch::no_grad_guard();
+    let net = TorchNet::from_weights(w, tch::Device::Cpu, TorchPrecision::F32, false)?;
+    let images: Vec<Vec<f32>> = imgs
+        .iter()
+        .map(|v| v.iter().map(|&u| u as f32 / 255.0).collect())
+        .collect();
+    let input = crate::reference::Input {
+        images: images.iter().map(|v| v.as_slice()).collect(),
+        k: k.to_vec(),
+        poses: poses.to_vec(),
+    };
+    let mut times = Vec::new();
+    let mut depth = Vec::new();
+    for i in 0..=runs {
+        let t = Instant::now();
+        let out = net.forward(&input)?;
+        let last = out.up_depths.last().context("no output depth")?;
+        depth = values(last)?;
+        if i > 0 {
+            times.push(t.elapsed().as_secs_f64() * 1e3);
+        }
+    }
+    let ms = median(times);
+    let (ar, d1) = agreement(&depth, reference);
+    println!(
+        "{:<18} {:>10.1} {:>8.2} {:>10.5} {:>7.2}% {:>12} {:>12}",
+        "libtorch fp32",
+        ms,
+        ref_ms / ms,
+        ar,
+        100.0 * d1,
+        "-",
+        w.to_bytes()?.len()
+    );
+    Ok(())
 }
