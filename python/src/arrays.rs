@@ -1,14 +1,16 @@
 //! NumPy arrays in and out: images, intrinsics, poses and depth maps, checked
 //! with messages that name the argument.
 
-use crate::CorrdepthError;
+use crate::errors::CorrdepthError;
 use corrdepth_host::datasets::camera::check_intrinsics_matrix;
 use corrdepth_host::datasets::demon::invert_rigid;
-use numpy::ndarray::Array2;
+use corrdepth_host::metrics::Metrics;
+use numpy::ndarray::{arr2, Array2};
 use numpy::prelude::*;
 use numpy::{AllowTypeChange, PyArray2, PyArrayLikeDyn, PyReadonlyArray3};
 use pyo3::exceptions::PyTypeError;
 use pyo3::prelude::*;
+use pyo3::types::PyDict;
 use std::borrow::Cow;
 
 /// A camera-to-world (or world-to-camera) 4x4 pose, row-major.
@@ -213,4 +215,26 @@ fn describe(obj: &Bound<'_, PyAny>) -> String {
         (Ok(dtype), Ok(shape)) => format!("{type_name} of dtype {dtype} and shape {shape}"),
         _ => type_name,
     }
+}
+
+/// `[fx, fy, cx, cy]` as a 3x3 matrix.
+pub fn k_matrix(py: Python<'_>, k: [f64; 4]) -> Bound<'_, PyArray2<f64>> {
+    let [fx, fy, cx, cy] = k;
+    arr2(&[[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]]).into_pyarray(py)
+}
+
+/// The metrics as a dict: abs_rel, abs, sq_rel, rmse (metres), delta1..3,
+/// valid (pixels with ground truth), coverage (fraction of those predicted).
+pub fn metrics_dict<'py>(py: Python<'py>, m: &Metrics) -> PyResult<Bound<'py, PyDict>> {
+    let out = PyDict::new(py);
+    out.set_item("abs_rel", m.abs_rel)?;
+    out.set_item("abs", m.abs)?;
+    out.set_item("sq_rel", m.sq_rel)?;
+    out.set_item("rmse", m.rmse)?;
+    out.set_item("delta1", m.delta1)?;
+    out.set_item("delta2", m.delta2)?;
+    out.set_item("delta3", m.delta3)?;
+    out.set_item("valid", m.valid)?;
+    out.set_item("coverage", m.coverage)?;
+    Ok(out)
 }

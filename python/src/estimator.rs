@@ -1,10 +1,12 @@
 //! `corrdepth.Estimator`: the depth of a reference image from a few source
 //! images, their intrinsics and poses, on the core engine.
 
-use crate::arrays::{depth_array, intrinsics, poses, Convention, Image};
-use crate::sequence::{metrics_dict, Sequence};
+use crate::arrays::metrics_dict;
+use crate::arrays::{depth_array, intrinsics, k_matrix, poses, Convention, Image};
+use crate::errors::{CorrdepthError, OrRaise};
+use crate::sequence::Sequence;
+use crate::views;
 use crate::weights::{check_loaded, core_file, precision_name, spec_name};
-use crate::{views, CorrdepthError, OrRaise};
 use corrdepth_host::corenet::{CoreInput, CoreNet};
 use corrdepth_host::pipeline::{check_depth, estimate, Net, MIN_BASELINE};
 use numpy::ndarray::Array3;
@@ -231,9 +233,3 @@ fn warn_about_baselines(py: Python<'_>, poses: &[crate::arrays::Pose]) -> PyResu
 
 /// A fitted image and its K, as `Estimator.fit` returns them.
 type FittedArrays<'py> = (Bound<'py, PyArray3<u8>>, Bound<'py, PyArray2<f64>>);
-
-/// `[fx, fy, cx, cy]` as a 3x3 matrix.
-pub fn k_matrix(py: Python<'_>, k: [f64; 4]) -> Bound<'_, PyArray2<f64>> {
-    let [fx, fy, cx, cy] = k;
-    numpy::ndarray::arr2(&[[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]]).into_pyarray(py)
-}

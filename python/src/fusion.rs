@@ -1,8 +1,8 @@
 //! `corrdepth.metrics`, `corrdepth.fuse` and `corrdepth.write_depth_png`.
 
+use crate::arrays::metrics_dict;
 use crate::arrays::{depth_map, one_intrinsics, one_pose, Convention, Image};
-use crate::sequence::metrics_dict;
-use crate::{CorrdepthError, OrRaise};
+use crate::errors::{CorrdepthError, OrRaise};
 use corrdepth_host::fusion::surface::extract_surface;
 use corrdepth_host::fusion::tsdf::{TsdfParams, TsdfVolume};
 use corrdepth_host::io::{png_gray16, write_atomic};

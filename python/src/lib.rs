@@ -13,6 +13,7 @@
 //! otherwise; depth `float32` metres along z, 0 where there is none.
 
 mod arrays;
+mod errors;
 mod estimator;
 mod fusion;
 mod sequence;
@@ -21,32 +22,8 @@ mod stream;
 mod views;
 mod weights;
 
+use errors::CorrdepthError;
 use pyo3::prelude::*;
-
-pyo3::create_exception!(
-    _native,
-    CorrdepthError,
-    pyo3::exceptions::PyValueError,
-    "An error of corrdepth: bad inputs (shapes, NaN poses, degenerate geometry), \
-     a weights file of the wrong spec or precision, an unreadable dataset. The \
-     message says what is wrong."
-);
-
-/// A host or core error as a Python exception (the whole chain of causes).
-pub(crate) fn error(e: anyhow::Error) -> PyErr {
-    CorrdepthError::new_err(format!("{e:#}"))
-}
-
-/// `Result` with the error turned into [`CorrdepthError`].
-pub(crate) trait OrRaise<T> {
-    fn or_raise(self) -> PyResult<T>;
-}
-
-impl<T> OrRaise<T> for anyhow::Result<T> {
-    fn or_raise(self) -> PyResult<T> {
-        self.map_err(error)
-    }
-}
 
 #[pymodule]
 fn _native(m: &Bound<'_, PyModule>) -> PyResult<()> {

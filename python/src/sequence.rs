@@ -2,12 +2,11 @@
 //! tuples, loaded as the command line loads them.
 
 use crate::arrays::depth_array;
-use crate::estimator::k_matrix;
-use crate::{CorrdepthError, OrRaise};
+use crate::arrays::k_matrix;
+use crate::errors::{CorrdepthError, OrRaise};
 use corrdepth_host::corenet::to_rgb8;
 use corrdepth_host::datasets::{import, open_scene, tuples::Selection, Format};
 use corrdepth_host::io::{load_view, Manifest};
-use corrdepth_host::metrics::Metrics;
 use numpy::ndarray::{arr2, Array3};
 use numpy::IntoPyArray;
 use pyo3::exceptions::{PyIndexError, PyStopIteration};
@@ -156,20 +155,4 @@ impl Frames {
         self.next += 1;
         sequence.frame(py, self.next - 1)
     }
-}
-
-/// The metrics as a dict: abs_rel, abs, sq_rel, rmse (metres), delta1..3,
-/// valid (pixels with ground truth), coverage (fraction of those predicted).
-pub fn metrics_dict<'py>(py: Python<'py>, m: &Metrics) -> PyResult<Bound<'py, PyDict>> {
-    let out = PyDict::new(py);
-    out.set_item("abs_rel", m.abs_rel)?;
-    out.set_item("abs", m.abs)?;
-    out.set_item("sq_rel", m.sq_rel)?;
-    out.set_item("rmse", m.rmse)?;
-    out.set_item("delta1", m.delta1)?;
-    out.set_item("delta2", m.delta2)?;
-    out.set_item("delta3", m.delta3)?;
-    out.set_item("valid", m.valid)?;
-    out.set_item("coverage", m.coverage)?;
-    Ok(out)
 }

@@ -2,8 +2,9 @@
 //! (the core's frame ring).
 
 use crate::arrays::{depth_array, one_intrinsics, one_pose, Convention, Image};
+use crate::errors::OrRaise;
+use crate::views;
 use crate::weights::{check_loaded, core_file, precision_name, spec_name};
-use crate::{views, OrRaise};
 use corrdepth_host::stream::StreamNet;
 use numpy::PyArray2;
 use pyo3::prelude::*;

@@ -2,7 +2,8 @@
 //! spec, a core file (`.cdw`) or float weights (`.safetensors`, exported here),
 //! checked against the spec and precision asked for.
 
-use crate::{error, shipped, CorrdepthError};
+use crate::errors::{error, CorrdepthError};
+use crate::shipped;
 use anyhow::Context;
 use corrdepth_core::spec::Spec;
 use corrdepth_core::Precision;
