@@ -112,7 +112,7 @@ pub fn check_arena_len(len: usize) -> Result<()> {
 
 /// A zeroed arena of `len` bytes, or an error (past [`MAX_ARENA`], or when the
 /// memory is not there) instead of an allocation abort.
-fn allocate_arena(len: usize) -> Result<Vec<u8>> {
+pub(crate) fn allocate_arena(len: usize) -> Result<Vec<u8>> {
     check_arena_len(len)?;
     let mut arena = Vec::new();
     arena

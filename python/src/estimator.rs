@@ -86,9 +86,10 @@ impl Estimator {
     /// poses: (1 + views) x 4 x 4, reference first; camera-to-world (x right,
     ///     y down, z forward) unless convention="world_to_camera".
     ///
-    /// Images at the network's size are read in place; others are scaled to
-    /// cover it and centre-cropped first, with K adjusted (`fit`). The GIL is
-    /// released while the network runs.
+    /// Images at the network's size are read in place (do not write them from
+    /// another thread during the call); others are scaled to cover it and
+    /// centre-cropped first, with K adjusted (`fit`). The GIL is released
+    /// while the network runs (fitting runs before, with it held).
     #[pyo3(signature = (reference, sources, K, poses, convention="camera_to_world"))]
     #[allow(non_snake_case)]
     fn estimate<'py>(

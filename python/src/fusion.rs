@@ -88,8 +88,8 @@ pub fn write_depth_png(path: PathBuf, depth: &Bound<'_, PyAny>) -> PyResult<()> 
 ///     and optionally "image" (uint8 RGB of the depth's size), such as the
 ///     frames of a `Sequence`; frames whose depth is None are skipped.
 /// voxel, truncation: metres. near, far: depths outside are ignored.
-/// threads: of each frame's integration; None for every core (the mesh is the
-///     same whatever the count).
+/// threads: of each frame's integration (1 to 64); None for every core (the
+///     mesh is the same whatever the count).
 ///
 /// Returns (vertices, faces, colors): N x 3 float32 metres, M x 3 uint32
 /// vertex indices (counter-clockwise seen from outside), N x 3 uint8.
@@ -130,10 +130,21 @@ pub fn fuse<'py>(
         );
     for (index, frame) in PyIterator::from_object(frames)?.enumerate() {
         integrate_frame(py, &mut volume, &frame?, convention)
-            .map_err(|e| CorrdepthError::new_err(format!("frame {index}: {}", e.value(py))))?;
+            .map_err(|e| with_frame(py, e, index))?;
     }
     let mesh = py.detach(|| extract_surface(&volume));
     mesh_arrays(py, mesh)
+}
+
+/// A frame's error with its index in the message: a `ValueError` (ours
+/// included) becomes a `CorrdepthError` saying which frame; any other
+/// exception (a `TypeError`, a missing key, an interrupt) stays as it is.
+fn with_frame(py: Python<'_>, e: PyErr, index: usize) -> PyErr {
+    if e.is_instance_of::<pyo3::exceptions::PyValueError>(py) {
+        CorrdepthError::new_err(format!("frame {index}: {}", e.value(py)))
+    } else {
+        e
+    }
 }
 
 /// (vertices, faces, colors) as `fuse` returns them.

@@ -5,7 +5,13 @@
 //! core engine, [`Sequence`](sequence::Sequence) loads datasets, and the free
 //! functions compute metrics, fuse depth maps into a mesh and write depth
 //! pictures. Arrays cross as NumPy arrays; every error of the host or the core
-//! becomes a `corrdepth.CorrdepthError` (a `ValueError`) carrying its message.
+//! becomes a `corrdepth.CorrdepthError` (a `ValueError`) carrying its message,
+//! an argument of the wrong type a `TypeError`, and a panic (a bug) pyo3's
+//! `PanicException`.
+//!
+//! Images are read in place while the GIL is released: another Python thread
+//! must not write them during a call (the results would mix old and new
+//! pixels).
 //!
 //! Conventions (the project's, as in `docs/`): images RGB8 `height x width x 3`;
 //! intrinsics a 3x3 `K` in pixels with pixel centres at integer coordinates;

@@ -108,6 +108,11 @@ def test_stream_errors(inputs):
         stream.estimate(reference, K, poses[0], sources=[7])
     with pytest.raises(CorrdepthError, match="1 to 16 keyframes"):
         corrdepth.Stream(keyframes=0)
+    scaled = poses[1].copy()
+    scaled[:3, :3] *= 2.0
+    with pytest.raises(CorrdepthError, match="the frame's pose"):
+        stream.add(8, sources[1], K, scaled)
+    assert stream.frames == [7]
 
 
 def test_datasets_and_functions(tmp_path):

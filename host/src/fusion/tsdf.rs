@@ -60,6 +60,8 @@ pub const BLOCK_SIDE: i32 = 8;
 pub const BLOCK_VOXELS: usize = 512;
 /// Colour assumed for frames integrated without a colour image.
 pub const DEFAULT_GREY: f32 = 200.0;
+/// The most threads one integration uses ([`TsdfVolume::with_threads`]).
+pub const MAX_THREADS: usize = 64;
 /// Largest truncation in voxels (bounds the ray samples per pixel).
 pub const MAX_TRUNCATION_VOXELS: f64 = 64.0;
 /// Largest |voxel index| used, so that block and neighbour index arithmetic cannot overflow i32.
@@ -204,13 +206,13 @@ impl TsdfVolume {
         })
     }
 
-    /// The same volume integrating each frame on `threads` threads (at least
-    /// 1): the pixels' rays and then the touched blocks are split between them.
+    /// The same volume integrating each frame on `threads` threads (1 to
+    /// [`MAX_THREADS`]): the pixels' rays and then the touched blocks are split between them.
     /// Every voxel is updated by one thread with the same arithmetic, so the
     /// volume is the same whatever the count.
     pub fn with_threads(self, threads: usize) -> Self {
         Self {
-            threads: threads.max(1),
+            threads: threads.clamp(1, MAX_THREADS),
             ..self
         }
     }
