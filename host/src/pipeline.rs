@@ -69,15 +69,12 @@ pub fn geometry_warnings(m: &Manifest, t: usize, views: &[View]) -> Vec<String> 
     let Some(tuple) = m.tuples.get(t) else {
         return Vec::new();
     };
-    let centre = |v: &View| [v.pose[0][3], v.pose[1][3], v.pose[2][3]];
-    let reference = views.first().map(centre).unwrap_or_default();
+    let Some(reference) = views.first() else {
+        return Vec::new();
+    };
     let mut out = Vec::new();
     for (i, (v, &frame)) in views.iter().skip(1).zip(&tuple.sources).enumerate() {
-        let c = centre(v);
-        let baseline = (0..3)
-            .map(|a| (c[a] - reference[a]).powi(2))
-            .sum::<f64>()
-            .sqrt();
+        let baseline = crate::video::baseline(&reference.pose, &v.pose);
         if frame == tuple.reference {
             out.push(format!(
                 "tuple {t}: source {} is the reference frame itself ({frame})",

@@ -29,32 +29,31 @@ import tempfile
 from pathlib import Path
 from typing import Any, Optional, Union
 
-from . import Estimator, import_sequence, mean_metrics, write_depth_png
+from . import CorrdepthError, Estimator, Sequence, import_sequence, mean_metrics, write_depth_png
 
 StrPath = Union[str, "os.PathLike[str]"]
 
 METRIC_NAMES = ("abs_rel", "abs", "sq_rel", "rmse", "delta1", "delta2", "delta3", "valid", "coverage")
 
 
-def scene_folders(dataset_path: StrPath) -> list[Path]:
-    """The scenes of ``dataset_path``: itself when it is a scene or a dataset
-    folder, else its sub-folders that are (sorted), as ``corrdepth eval`` finds them."""
+def scenes(dataset_path: StrPath, format: Optional[str] = None) -> list[tuple[Path, Sequence]]:
+    """The scenes of ``dataset_path``, each opened once: itself when it is a
+    scene or a dataset folder, else its sub-folders that are (sorted), as
+    ``corrdepth eval`` finds them."""
     root = Path(dataset_path)
     try:
-        import_sequence(root)
-        return [root]
-    except Exception:
+        return [(root, import_sequence(root, format))]
+    except CorrdepthError:
         pass
-    scenes = []
+    found = []
     for child in sorted(p for p in root.iterdir() if p.is_dir()):
         try:
-            import_sequence(child)
-        except Exception:
+            found.append((child, import_sequence(child, format)))
+        except CorrdepthError:
             continue
-        scenes.append(child)
-    if not scenes:
+    if not found:
         raise FileNotFoundError(f"no scene or dataset folders in {root}")
-    return scenes
+    return found
 
 
 class _DepthWorker:
@@ -115,8 +114,8 @@ def estimate_dataset(
     out = Path(out)
     (out / "depth").mkdir(parents=True, exist_ok=True)
     items = []
-    for folder in scene_folders(dataset_path):
-        for index in range(len(import_sequence(folder, format).tuples)):
+    for folder, sequence in scenes(dataset_path, format):
+        for index in range(len(sequence.tuples)):
             items.append({"folder": str(folder.resolve()), "scene": folder.name, "tuple": index})
     started_here = not ray.is_initialized()
     if started_here:

@@ -210,14 +210,8 @@ impl Estimator {
 /// [`MIN_BASELINE`] of the reference's: the network runs, but there is no
 /// parallax to measure depth from (the command line warns the same).
 fn warn_about_baselines(py: Python<'_>, poses: &[crate::arrays::Pose]) -> PyResult<()> {
-    let centre = |p: &crate::arrays::Pose| [p[0][3], p[1][3], p[2][3]];
-    let reference = centre(&poses[0]);
     for (i, pose) in poses.iter().enumerate().skip(1) {
-        let c = centre(pose);
-        let baseline = (0..3)
-            .map(|a| (c[a] - reference[a]).powi(2))
-            .sum::<f64>()
-            .sqrt();
+        let baseline = corrdepth_host::video::baseline(&poses[0], pose);
         if baseline < MIN_BASELINE {
             let message = format!(
                 "source {} is {:.2} mm from the reference camera: no baseline, so no \
