@@ -58,6 +58,28 @@ fn q8_output_is_bit_identical_for_every_kernel_and_target() {
     }
 }
 
+/// A split run ([`corrdepth_core::engine::fork`]) with the sequential fork: the
+/// committed digest on every target, the helper's views computed in its arena.
+#[test]
+fn a_split_run_gives_the_committed_digest() {
+    use corrdepth_core::engine::fork::{Helper, Sequential};
+    let (cams, imgs) = input();
+    let want = u64::from_str_radix(DIGEST.trim(), 16).unwrap();
+    let e = Engine::new(&WEIGHTS.0).unwrap();
+    let mut arena = vec![0u8; Engine::arena_len(e.spec(), e.precision())];
+    let mut helper_arena = vec![0u8; Helper::arena_len(e.spec(), e.precision())];
+    let mut depth = vec![0.0f32; 160 * 128];
+    let input = Input {
+        images: &imgs,
+        cameras: &cams,
+    };
+    let mut helper = Helper::new(&Sequential, &mut helper_arena);
+    e.run_split(&mut arena, &mut helper, &input, &mut depth)
+        .unwrap();
+    assert_eq!(digest(&depth), want);
+    assert!(helper_arena.iter().any(|&b| b != 0));
+}
+
 /// The budgets of the issue: tiny q8 arena <= 512 KiB, weights <= 640 KiB.
 #[test]
 fn tiny_q8_fits_the_budget() {

@@ -181,11 +181,50 @@ pub fn run(
             Engine::arena_len(&w.spec, p),
             bytes.len()
         );
+        if p == Precision::Q8 {
+            split_row(&mut net, &input, runs, (ms, ref_ms), &depth)?;
+        }
         if layers && p == Precision::Q8 {
             let (rows, total) = layer_times(&mut net, &input, runs)?;
             print_layer_times(&rows, total);
         }
     }
+    Ok(())
+}
+
+/// The q8 row again on two threads (`CoreNet::run_split`): its time, its speed-up
+/// over the one-thread row (`one_ms`) and whether its depth equals that row's
+/// bit for bit (`depth`; an error if not).
+fn split_row(
+    net: &mut CoreNet,
+    input: &CoreInput<'_>,
+    runs: usize,
+    (one_ms, ref_ms): (f64, f64),
+    depth: &[f32],
+) -> Result<()> {
+    let mut times = Vec::new();
+    net.run_split(input)?; // the helper arena's first touch, untimed
+    for _ in 0..runs {
+        let t = Instant::now();
+        let (split, _) = net.run_split(input)?;
+        times.push(t.elapsed().as_secs_f64() * 1e3);
+        anyhow::ensure!(
+            split
+                .iter()
+                .map(|d| d.to_bits())
+                .eq(depth.iter().map(|d| d.to_bits())),
+            "the two-thread q8 depth differs from the one-thread depth"
+        );
+    }
+    let ms = median(times);
+    println!(
+        "{:<18} {:>10.1} {:>8.2} {:>19} {:>12}",
+        "core q8, 2 threads",
+        ms,
+        ref_ms / ms,
+        format!("x{:.2} of 1 thread", one_ms / ms),
+        "(same bits)"
+    );
     Ok(())
 }
 

@@ -2,8 +2,9 @@
 //! weight buffers, an arena, cameras from manifest-style inputs, and taps
 //! collected into memory.
 
+use crate::split::HelperArena;
 use anyhow::{anyhow, ensure, Result};
-use corrdepth_core::engine::{Input, Tap, Taps};
+use corrdepth_core::engine::{Input, NoTaps, Tap, Taps};
 use corrdepth_core::{Engine, Kernel, Precision, RunStats};
 use std::collections::BTreeMap;
 
@@ -70,6 +71,8 @@ pub struct CoreNet {
     /// it is dropped before the buffer.
     engine: Box<Engine<'static>>,
     arena: Vec<u8>,
+    /// The second arena of [`CoreNet::run_split`], allocated on its first call.
+    helper: Option<HelperArena>,
     bytes: AlignedBytes,
 }
 
@@ -141,6 +144,7 @@ impl CoreNet {
         Ok(CoreNet {
             engine: Box::new(engine),
             arena,
+            helper: None,
             bytes,
         })
     }
@@ -174,6 +178,24 @@ impl CoreNet {
         input: &CoreInput<'_>,
         taps: &mut dyn Taps,
     ) -> Result<(Vec<f32>, RunStats)> {
+        self.run_on(input, Some(taps))
+    }
+
+    /// [`CoreNet::run`] on two threads (`Engine::run_split`, [`crate::split`]):
+    /// the same depth bit for bit, no taps.
+    pub fn run_split(&mut self, input: &CoreInput<'_>) -> Result<(Vec<f32>, RunStats)> {
+        if self.helper.is_none() {
+            self.helper = Some(HelperArena::new(&self.engine)?);
+        }
+        self.run_on(input, None)
+    }
+
+    /// One inference: with `taps` on this thread, without on two.
+    fn run_on(
+        &mut self,
+        input: &CoreInput<'_>,
+        taps: Option<&mut dyn Taps>,
+    ) -> Result<(Vec<f32>, RunStats)> {
         let e = &self.engine;
         let s = *e.spec();
         ensure!(
@@ -188,10 +210,12 @@ impl CoreNet {
             images: &input.images,
             cameras: &cams,
         };
-        let st = e
-            .run(&mut self.arena, &inp, &mut depth, taps)
-            .map_err(|e| anyhow!("core engine: {e}"))?;
-        Ok((depth, st))
+        let stats = match (taps, self.helper.as_mut()) {
+            (Some(taps), _) => e.run(&mut self.arena, &inp, &mut depth, taps),
+            (None, Some(h)) => e.run_split(&mut self.arena, &mut h.helper(), &inp, &mut depth),
+            (None, None) => e.run(&mut self.arena, &inp, &mut depth, &mut NoTaps),
+        };
+        Ok((depth, stats.map_err(|e| anyhow!("core engine: {e}"))?))
     }
 }
 

@@ -18,7 +18,7 @@
 //!   outputs), [`golden`] (golden stage tensors), [`bench`](mod@bench) (timing: whole
 //!   network and per tap);
 //! - video and 3D: [`video`] (keyframes), [`stream`] (a frame ring that owns its
-//!   engine), [`fusion`] (TSDF, meshes);
+//!   engine), [`split`] (one inference on two threads), [`fusion`] (TSDF, meshes);
 //! - pictures and reports: [`viz`], [`report`] (the generated sections of the
 //!   documents), [`firmware`] (building and running the firmware under QEMU).
 
@@ -43,6 +43,7 @@ pub mod reference;
 pub mod report;
 pub mod rng;
 pub mod scene;
+pub mod split;
 pub mod stream;
 pub mod synth;
 pub mod training;

@@ -1,6 +1,7 @@
 //! `corrdepth video` end to end on a synthetic sequence the test makes: every
-//! output file, the streamed depth equal byte for byte to the one-shot run
-//! (`--no-cache`), and the manifest that `corrdepth fuse` reads.
+//! output file, the streamed depth on two threads per inference equal byte for
+//! byte to the one-shot run on one (`--no-cache --threads 1`), and the manifest
+//! that `corrdepth fuse` reads.
 
 use std::path::Path;
 use std::process::Command;
@@ -55,12 +56,21 @@ fn video_streams_every_frame_and_matches_the_one_shot_run() {
     ];
     let printed = corrdepth(
         &[
-            &["video", "--scene", path(&scene), "--out", path(&cached)][..],
+            &[
+                "video",
+                "--scene",
+                path(&scene),
+                "--out",
+                path(&cached),
+                "--threads",
+                "2",
+            ][..],
             &common,
         ]
         .concat(),
     );
     assert!(printed.contains("3 of 5 frames estimated"), "{printed}");
+    assert!(printed.contains("two threads per inference"), "{printed}");
     corrdepth(
         &[
             &[
@@ -70,6 +80,8 @@ fn video_streams_every_frame_and_matches_the_one_shot_run() {
                 "--out",
                 path(&fresh),
                 "--no-cache",
+                "--threads",
+                "1",
             ][..],
             &common,
         ]
@@ -115,6 +127,7 @@ fn video_streams_every_frame_and_matches_the_one_shot_run() {
             .unwrap();
     assert_eq!(summary["estimated"], 3);
     assert_eq!(summary["keyframes"], 5);
+    assert_eq!(summary["threads_per_inference"], 2);
     fuse_compare_and_render(&scene, &cached, dir.path());
 }
 

@@ -4,9 +4,10 @@
 //! triangulated in closed form into the initial depth ([`crate::geometry`]).
 
 use super::backend::{Backend, Quant};
-use super::plan::{mul, Buf, Corr, Memory, Stack};
+use super::fork::Fork;
+use super::plan::{mul, Buf, Corr, Memory, Slot, Stack};
 use super::pyramid::{corr_shape, Scales};
-use super::taps::{show, At, TapData, Taps};
+use super::taps::{show, At, NoTaps, TapData, Taps};
 use super::update::{self, flow_block, BlockPlan, Lookup, Visit, Widths};
 use super::Engine;
 use crate::corr::{CorrPyramid, Probe, Shape, CHANNELS};
@@ -99,36 +100,112 @@ pub fn run<B: Backend>(
     mem: &mut Memory<'_>,
     taps: &mut dyn Taps,
 ) -> Result<TriangulationStats, Error> {
+    for view in 0..engine.spec.views as usize {
+        iterate_view::<B>(engine, scales, view, mem, taps)?;
+    }
+    triangulate::<B>(engine, low, mem, taps)
+}
+
+/// A split run's second thread and its memory (laid out by the same plan).
+pub struct Split<'s, 'm> {
+    /// Runs the helper's views beside this thread's.
+    pub fork: &'s dyn Fork,
+    /// The helper's arena.
+    pub other: &'s mut Memory<'m>,
+}
+
+/// [`run`] with the views `ceil(views / 2)..` iterated in `split.other` by
+/// `split.fork`'s second job ([`super::fork`]); no taps.
+#[inline(never)]
+pub fn run_split<B: Backend>(
+    engine: &Engine<'_>,
+    scales: &Scales,
+    low: &Cameras,
+    mem: &mut Memory<'_>,
+    split: Split<'_, '_>,
+) -> Result<TriangulationStats, Error> {
+    let views = engine.spec.views as usize;
+    let half = views.div_ceil(2);
+    let plan = &engine.plan;
+    let other = split.other;
+    copy::<B, _>(mem, other, plan.encoder.flow_context)?;
+    for view in half..views {
+        copy::<B, _>(mem, other, plan.pyramid.pyramids[view])?;
+    }
+    let (mut here, mut there) = (Ok(()), Ok(()));
+    split.fork.join(
+        &mut || {
+            here =
+                (0..half).try_for_each(|v| iterate_view::<B>(engine, scales, v, mem, &mut NoTaps))
+        },
+        &mut || {
+            there = (half..views)
+                .try_for_each(|v| iterate_view::<B>(engine, scales, v, other, &mut NoTaps))
+        },
+    );
+    here?;
+    there?;
+    for view in half..views {
+        copy::<B, _>(other, mem, plan.flow.matches[view])?;
+    }
+    triangulate::<B>(engine, low, mem, &mut NoTaps)
+}
+
+/// Copies buffer `buf` from `from` to `to` (two arenas of the same plan).
+fn copy<B: Backend, K: Slot>(
+    from: &mut Memory<'_>,
+    to: &mut Memory<'_>,
+    buf: Buf<K>,
+) -> Result<(), Error> {
+    let bytes = buf.as_bytes(B::P);
+    to.take::<B, _>(bytes)?
+        .copy_from_slice(from.take::<B, _>(bytes)?);
+    Ok(())
+}
+
+/// One view's flow iterations from zero, its matches (pixel + flow) stored.
+fn iterate_view<B: Backend>(
+    engine: &Engine<'_>,
+    scales: &Scales,
+    view: usize,
+    mem: &mut Memory<'_>,
+    taps: &mut dyn Taps,
+) -> Result<(), Error> {
     let plan = &engine.plan.flow;
     let s = &engine.spec;
     let w = s.low_w();
     let block_layers = flow_block(s);
-    for view in 0..s.views as usize {
-        let context = engine.plan.encoder.flow_context;
-        update::init::<B>(engine, block_layers, &plan.block.state, context, mem)?;
-        mem.take::<B, _>(plan.flow)?.fill(0.0);
-        let lookup = ViewAtFlow {
-            pyramid: engine.plan.pyramid.pyramids[view],
-            scales: scales[view],
-            shape: corr_shape(s),
-        };
-        for iter in 0..s.flow_iters as usize {
-            let at = At { view, iter };
-            let (block, flow) = (&plan.block, plan.flow);
-            let layers = block_layers;
-            update::step::<B, _>(engine, layers, block, &lookup, flow, mem, (at, &mut *taps))?;
-        }
-        let (flow, matches) = mem.take::<B, _>((plan.flow, plan.matches[view]))?;
-        for (pixel, (m, f)) in matches
-            .chunks_exact_mut(2)
-            .zip(flow.chunks_exact(2))
-            .enumerate()
-        {
-            m[0] = (pixel % w) as f32 + f[0];
-            m[1] = (pixel / w) as f32 + f[1];
-        }
+    let context = engine.plan.encoder.flow_context;
+    update::init::<B>(engine, block_layers, &plan.block.state, context, mem)?;
+    mem.take::<B, _>(plan.flow)?.fill(0.0);
+    let lookup = ViewAtFlow {
+        pyramid: engine.plan.pyramid.pyramids[view],
+        scales: scales[view],
+        shape: corr_shape(s),
+    };
+    for iter in 0..s.flow_iters as usize {
+        let at = At { view, iter };
+        let (block, flow) = (&plan.block, plan.flow);
+        update::step::<B, _>(
+            engine,
+            block_layers,
+            block,
+            &lookup,
+            flow,
+            mem,
+            (at, &mut *taps),
+        )?;
     }
-    triangulate::<B>(engine, low, mem, taps)
+    let (flow, matches) = mem.take::<B, _>((plan.flow, plan.matches[view]))?;
+    for (pixel, (m, f)) in matches
+        .chunks_exact_mut(2)
+        .zip(flow.chunks_exact(2))
+        .enumerate()
+    {
+        m[0] = (pixel % w) as f32 + f[0];
+        m[1] = (pixel / w) as f32 + f[1];
+    }
+    Ok(())
 }
 
 /// The matches to the initial depth, stored as log-depth.

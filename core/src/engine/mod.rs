@@ -55,6 +55,7 @@ mod backend_q8;
 mod conv_scratch;
 pub mod encoder;
 pub mod flow_init;
+pub mod fork;
 pub mod interpreter;
 pub mod layer;
 pub mod plan;
@@ -74,6 +75,7 @@ use crate::nn::conv::Part;
 use crate::spec::{self, Spec};
 use crate::weights::{Precision, WeightsFile};
 use backend::{Backend, Float, QParams, Q8};
+use fork::Helper;
 use half::f16;
 use layer::LayerRef;
 use plan::{Buf, Memory, Stack};
@@ -276,6 +278,27 @@ impl<'w> Engine<'w> {
         depth: &mut [f32],
         taps: &mut dyn Taps,
     ) -> Result<RunStats, Error> {
+        let frames = self.image_frames(input)?;
+        self.run_frames(arena, frames, depth, taps, None)
+    }
+
+    /// [`Engine::run`] on two threads: `helper` runs half of the source views'
+    /// flow initialisation in its own arena ([`fork`] says what and how). The
+    /// depth is bit-identical to [`Engine::run`]'s; there are no taps.
+    pub fn run_split(
+        &self,
+        arena: &mut [u8],
+        helper: &mut Helper<'_>,
+        input: &Input<'_>,
+        depth: &mut [f32],
+    ) -> Result<RunStats, Error> {
+        let frames = self.image_frames(input)?;
+        self.run_frames(arena, frames, depth, &mut NoTaps, Some(helper))
+    }
+
+    /// The frames of `input`: every image encoded (the view count and the
+    /// sources' sizes checked; [`Engine::check_input`] checks the rest).
+    fn image_frames<'f>(&self, input: &Input<'f>) -> Result<Frames<'f>, Error> {
         let views = self.spec.views as usize;
         if input.images.len() != views + 1 {
             return Err(Error::ViewCount {
@@ -292,7 +315,7 @@ impl<'w> Engine<'w> {
             cameras: input.cameras,
             sources: encoder::Sources::Images(&input.images[1..]),
         };
-        self.run_frames(arena, frames, depth, taps)
+        Ok(frames)
     }
 
     /// [`Engine::run`] on `frames` (sources encoded or cached), after checking
@@ -303,12 +326,16 @@ impl<'w> Engine<'w> {
         frames: Frames<'_>,
         depth: &mut [f32],
         taps: &mut dyn Taps,
+        helper: Option<&mut Helper<'_>>,
     ) -> Result<RunStats, Error> {
         self.check_input(arena, &frames, depth)?;
+        if let Some(helper) = &helper {
+            self.check_helper(helper)?;
+        }
         match self.precision {
-            Precision::F32 => self.run_with::<Float<f32>>(arena, frames, depth, taps),
-            Precision::F16 => self.run_with::<Float<f16>>(arena, frames, depth, taps),
-            Precision::Q8 => self.run_with::<Q8>(arena, frames, depth, taps),
+            Precision::F32 => self.run_with::<Float<f32>>(arena, frames, depth, taps, helper),
+            Precision::F16 => self.run_with::<Float<f16>>(arena, frames, depth, taps, helper),
+            Precision::Q8 => self.run_with::<Q8>(arena, frames, depth, taps, helper),
         }
     }
 
@@ -319,13 +346,24 @@ impl<'w> Engine<'w> {
         frames: Frames<'_>,
         depth: &mut [f32],
         taps: &mut dyn Taps,
+        helper: Option<&mut Helper<'_>>,
     ) -> Result<RunStats, Error> {
         let mut mem = self.memory(arena);
         // Geometry at the 1/8 grid of the network's iterations.
         let low = frames.cameras.scaled(8.0);
         encoder::run::<B>(self, &mut mem, frames.reference, frames.sources, taps)?;
         let scales = pyramid::run::<B>(self, &mut mem, taps)?;
-        let triangulation = flow_init::run::<B>(self, &scales, &low, &mut mem, taps)?;
+        let triangulation = match helper {
+            None => flow_init::run::<B>(self, &scales, &low, &mut mem, taps)?,
+            Some(helper) => {
+                let mut other = self.memory(helper.arena);
+                let split = flow_init::Split {
+                    fork: helper.fork,
+                    other: &mut other,
+                };
+                flow_init::run_split::<B>(self, &scales, &low, &mut mem, split)?
+            }
+        };
         refine::run::<B>(self, &scales, &low, &mut mem, taps)?;
         upsample::run::<B>(self, frames.reference, depth, &mut mem, taps)?;
         Ok(RunStats {
@@ -382,6 +420,22 @@ impl<'w> Engine<'w> {
                 buffer: "engine arena",
                 needed: Self::arena_len(&self.spec, self.precision),
                 available: arena.len(),
+            });
+        }
+        Ok(())
+    }
+
+    fn check_helper(&self, helper: &Helper<'_>) -> Result<(), Error> {
+        let lead = helper
+            .arena
+            .as_ptr()
+            .align_offset(ALIGN)
+            .min(helper.arena.len());
+        if helper.arena.len() - lead < self.plan.total {
+            return Err(Error::ArenaTooSmall {
+                buffer: "helper arena (a split run's second arena)",
+                needed: Helper::arena_len(&self.spec, self.precision),
+                available: helper.arena.len(),
             });
         }
         Ok(())

@@ -20,12 +20,22 @@
 //! When the ring is full, adding a frame replaces the one added longest ago.
 
 use super::encoder::{image_feature_bytes, RingCopy, Sources};
-use super::{Engine, Frames, RunStats, Taps};
+use super::fork::Helper;
+use super::{Engine, Frames, NoTaps, RunStats, Taps};
 use crate::arena::ALIGN;
 use crate::error::Error;
 use crate::geometry::Cameras;
 use crate::spec::Spec;
 use crate::weights::Precision;
+
+/// What one estimate reads: the frame, its cameras, its sources in the ring
+/// and whether the frame joins the ring ([`Stream::estimate`]).
+struct Request<'r> {
+    image: &'r [u8],
+    cameras: &'r Cameras,
+    sources: &'r [FrameId],
+    keep: Option<FrameId>,
+}
 
 /// The caller's name for a cached frame.
 pub type FrameId = u32;
@@ -146,6 +156,48 @@ impl<'e, 'w, 'a> Stream<'e, 'w, 'a> {
         depth: &mut [f32],
         taps: &mut dyn Taps,
     ) -> Result<RunStats, Error> {
+        let request = Request {
+            image,
+            cameras,
+            sources,
+            keep,
+        };
+        self.estimate_with(request, depth, taps, None)
+    }
+
+    /// [`Stream::estimate`] on two threads, as [`Engine::run_split`] runs: the
+    /// same depth bit for bit, no taps.
+    pub fn estimate_split(
+        &mut self,
+        helper: &mut Helper<'_>,
+        image: &[u8],
+        cameras: &Cameras,
+        sources: &[FrameId],
+        keep: Option<FrameId>,
+        depth: &mut [f32],
+    ) -> Result<RunStats, Error> {
+        let request = Request {
+            image,
+            cameras,
+            sources,
+            keep,
+        };
+        self.estimate_with(request, depth, &mut NoTaps, Some(helper))
+    }
+
+    fn estimate_with(
+        &mut self,
+        request: Request<'_>,
+        depth: &mut [f32],
+        taps: &mut dyn Taps,
+        helper: Option<&mut Helper<'_>>,
+    ) -> Result<RunStats, Error> {
+        let Request {
+            image,
+            cameras,
+            sources,
+            keep,
+        } = request;
         let views = self.engine.spec().views as usize;
         if sources.len() != views {
             return Err(Error::ViewCount {
@@ -173,7 +225,9 @@ impl<'e, 'w, 'a> Stream<'e, 'w, 'a> {
         };
         // Bad input is refused before the keep slot is touched.
         self.engine.check_input(self.work, &frames, depth)?;
-        let result = self.engine.run_frames(self.work, frames, depth, taps);
+        let result = self
+            .engine
+            .run_frames(self.work, frames, depth, taps, helper);
         if let (Some(slot), Some(id)) = (keep_slot, keep) {
             self.settle(slot, id, result.is_ok());
         }

@@ -28,6 +28,7 @@ use corrdepth_host::io::{
 use corrdepth_host::metrics::{compute, Metrics};
 use corrdepth_host::pipeline::{check_depth, millimetres};
 use corrdepth_host::reference::cameras;
+use corrdepth_host::split::HelperArena;
 use corrdepth_host::video::{KeyframePolicy, Pose};
 use corrdepth_host::viz::{depth_picture, depth_range, Picture};
 use std::path::{Path, PathBuf};
@@ -75,6 +76,19 @@ pub struct VideoArgs {
     /// compare speed; the depth is the same bit for bit.
     #[arg(long)]
     no_cache: bool,
+    /// Threads per inference: 2 runs half of the source views' flow stage on a
+    /// second thread (`Engine::run_split`), 1 runs everything on one. Default: 2
+    /// where the machine has two or more cores. The depth is the same bit for bit.
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..=2))]
+    threads: Option<u32>,
+}
+
+impl VideoArgs {
+    /// Whether each inference is split over two threads (see `--threads`).
+    fn split(&self) -> bool {
+        let cores = std::thread::available_parallelism().map_or(1, |n| n.get());
+        self.threads.map_or(cores >= 2, |n| n >= 2)
+    }
 }
 
 /// One processed frame.
@@ -114,16 +128,17 @@ pub fn run(args: &VideoArgs) -> Result<()> {
         args,
         staged.path(),
     )?;
-    write_sequence(&results, &core, staged.path(), seconds)?;
+    write_sequence(&results, &core, staged.path(), (seconds, args.split()))?;
     staged.commit()?;
     let estimated = results.iter().filter(|r| !r.sources.is_empty()).count();
     println!(
-        "{estimated} of {} frames estimated ({} keyframes) in {:.1} s of network time, {:.2} frames/s ({}); total {:.1} s; wrote {}",
+        "{estimated} of {} frames estimated ({} keyframes) in {:.1} s of network time, {:.2} frames/s ({}, {}); total {:.1} s; wrote {}",
         results.len(),
         results.iter().filter(|r| r.keyframe).count(),
         seconds,
         estimated as f64 / seconds.max(1e-9),
         if args.no_cache { "no cache: every source encoded again" } else { "cached features" },
+        if args.split() { "two threads per inference" } else { "one thread" },
         started.elapsed().as_secs_f64(),
         args.out.display()
     );
@@ -214,6 +229,7 @@ fn stream_frames(
     }
     let mut arena = vec![0u8; Stream::arena_len(&spec, engine.precision(), args.keyframes)];
     let mut ring = Stream::new(engine, &mut arena, args.keyframes).map_err(core_error)?;
+    let mut helper = args.split().then(|| HelperArena::new(engine)).transpose()?;
     let mut one_shot = if args.no_cache {
         vec![0u8; Engine::arena_len(&spec, engine.precision())]
     } else {
@@ -253,9 +269,9 @@ fn stream_frames(
                     sources: &chosen,
                 };
                 let depth = if args.no_cache {
-                    run.one_shot(&mut one_shot)
+                    run.one_shot(&mut one_shot, helper.as_mut())
                 } else {
-                    run.streamed(&mut ring, ids, keep)
+                    run.streamed(&mut ring, ids, keep, helper.as_mut())
                 };
                 let depth = depth.and_then(|d| check_depth(&d).map(|()| d));
                 Some(depth.with_context(|| format!("frame {index}"))?)
@@ -320,28 +336,29 @@ impl Run<'_> {
     }
 
     /// From the ring: the frame encoded once, the sources' features cached; with
-    /// `keep` its features join the ring.
+    /// `keep` its features join the ring. With `helper`, on two threads.
     fn streamed(
         &self,
         ring: &mut Stream<'_, '_, '_>,
         ids: &[u32],
         keep: Option<u32>,
+        helper: Option<&mut HelperArena>,
     ) -> Result<Vec<f32>> {
         let mut depth = vec![0f32; self.view.width * self.view.height];
-        ring.estimate(
-            self.rgb8,
-            &self.cameras()?,
-            ids,
-            keep,
-            &mut depth,
-            &mut NoTaps,
-        )
+        let cams = self.cameras()?;
+        match helper {
+            Some(h) => {
+                ring.estimate_split(&mut h.helper(), self.rgb8, &cams, ids, keep, &mut depth)
+            }
+            None => ring.estimate(self.rgb8, &cams, ids, keep, &mut depth, &mut NoTaps),
+        }
         .map_err(core_error)?;
         Ok(depth)
     }
 
-    /// One-shot `Engine::run`: every image encoded again.
-    fn one_shot(&self, arena: &mut [u8]) -> Result<Vec<f32>> {
+    /// One-shot `Engine::run`: every image encoded again. With `helper`, on two
+    /// threads.
+    fn one_shot(&self, arena: &mut [u8], helper: Option<&mut HelperArena>) -> Result<Vec<f32>> {
         let mut depth = vec![0f32; self.view.width * self.view.height];
         let images: Vec<&[u8]> = std::iter::once(self.rgb8)
             .chain(self.sources.iter().map(|c| c.rgb8.as_slice()))
@@ -351,9 +368,13 @@ impl Run<'_> {
             images: &images,
             cameras: &cams,
         };
-        self.engine
-            .run(arena, &input, &mut depth, &mut NoTaps)
-            .map_err(core_error)?;
+        match helper {
+            Some(h) => self
+                .engine
+                .run_split(arena, &mut h.helper(), &input, &mut depth),
+            None => self.engine.run(arena, &input, &mut depth, &mut NoTaps),
+        }
+        .map_err(core_error)?;
         Ok(depth)
     }
 }
@@ -417,7 +438,14 @@ fn write_frame(
 }
 
 /// manifest.json, metrics.csv and summary.json, written together.
-fn write_sequence(results: &[FrameResult], core: &CoreNet, out: &Path, seconds: f64) -> Result<()> {
+/// The output files; `seconds` of network time, on two threads per inference
+/// when `split`.
+fn write_sequence(
+    results: &[FrameResult],
+    core: &CoreNet,
+    out: &Path,
+    (seconds, split): (f64, bool),
+) -> Result<()> {
     let spec = *core.engine().spec();
     let position = |index: usize| results.iter().position(|r| r.index == index);
     let tuples = results
@@ -462,6 +490,7 @@ fn write_sequence(results: &[FrameResult], core: &CoreNet, out: &Path, seconds: 
         "keyframes": results.iter().filter(|r| r.keyframe).count(),
         "network_seconds": seconds,
         "frames_per_second": estimated as f64 / seconds.max(1e-9),
+        "threads_per_inference": if split { 2 } else { 1 },
         "mean": Metrics::mean(&metrics),
     });
     write_all_atomic(&[
