@@ -29,6 +29,7 @@ class Estimator:
         weights: Optional[StrPath] = None,
         spec: Spec = "tiny",
         precision: Precision = "q8",
+        threads: int = 1,
     ) -> None: ...
     @property
     def spec(self) -> str: ...
@@ -41,6 +42,9 @@ class Estimator:
     @property
     def views(self) -> int:
         """Source images per estimate."""
+    @property
+    def threads(self) -> int:
+        """Threads per estimate: 1, or 2 (half the views' flow stage on a second thread)."""
     def estimate(
         self,
         reference: Image,

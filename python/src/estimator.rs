@@ -17,23 +17,38 @@ use std::path::PathBuf;
 
 /// Multi-view depth on the corrdepth core engine.
 ///
-/// Estimator(weights=None, spec="tiny", precision="q8")
+/// Estimator(weights=None, spec="tiny", precision="q8", threads=1)
 ///
 /// weights: None for the shipped weights of `spec`; else a path to a core
 ///     weights file (`.cdw`, from `corrdepth export`) or to float weights
 ///     (`.safetensors`, exported here at `precision`; q8 calibrates first).
 /// spec: "tiny" or "small"; a weights file of another spec is refused.
 /// precision: "q8", "f16" or "f32"; a core file of another precision is refused.
+/// threads: 1, or 2 to split each `estimate` over two threads (half of the
+///     source views' flow stage on a second thread); the depth is the same bit
+///     for bit.
 #[pyclass(module = "corrdepth._native")]
 pub struct Estimator {
     net: CoreNet,
+    /// Whether `estimate` runs on two threads.
+    split: bool,
 }
 
 #[pymethods]
 impl Estimator {
     #[new]
-    #[pyo3(signature = (weights=None, spec="tiny", precision="q8"))]
-    fn new(weights: Option<PathBuf>, spec: &str, precision: &str) -> PyResult<Self> {
+    #[pyo3(signature = (weights=None, spec="tiny", precision="q8", threads=1))]
+    fn new(
+        weights: Option<PathBuf>,
+        spec: &str,
+        precision: &str,
+        threads: usize,
+    ) -> PyResult<Self> {
+        if !(1..=2).contains(&threads) {
+            return Err(CorrdepthError::new_err(format!(
+                "threads must be 1 or 2, got {threads}"
+            )));
+        }
         let file = core_file(weights.as_deref(), spec, precision)?;
         let net = CoreNet::new(&file).or_raise()?;
         let engine = net.engine();
@@ -43,7 +58,10 @@ impl Estimator {
             precision,
             weights.as_deref(),
         )?;
-        Ok(Estimator { net })
+        Ok(Estimator {
+            net,
+            split: threads == 2,
+        })
     }
 
     /// The spec's name ("tiny", "small", ...).
@@ -74,6 +92,12 @@ impl Estimator {
     #[getter]
     fn views(&self) -> usize {
         self.net.engine().spec().views as usize
+    }
+
+    /// Threads per `estimate` (1 or 2).
+    #[getter]
+    fn threads(&self) -> usize {
+        1 + self.split as usize
     }
 
     /// The depth of `reference` (float32 metres along the camera's z, height x
@@ -128,10 +152,13 @@ impl Estimator {
             k: fitted.iter().map(|(_, k)| *k).collect(),
             poses,
         };
-        let net = &mut self.net;
+        let (net, split) = (&mut self.net, self.split);
         let depth = py
             .detach(|| {
-                let (depth, _) = net.run(&input, &mut corrdepth_core::engine::NoTaps)?;
+                let (depth, _) = match split {
+                    true => net.run_split(&input)?,
+                    false => net.run(&input, &mut corrdepth_core::engine::NoTaps)?,
+                };
                 check_depth(&depth)?;
                 Ok(depth)
             })
@@ -196,12 +223,13 @@ impl Estimator {
 
     fn __repr__(&self) -> String {
         format!(
-            "Estimator(spec=\"{}\", precision=\"{}\", input {}x{}, {} source views)",
+            "Estimator(spec=\"{}\", precision=\"{}\", input {}x{}, {} source views, {} thread(s))",
             self.spec(),
             self.precision(),
             self.width(),
             self.height(),
-            self.views()
+            self.views(),
+            self.threads()
         )
     }
 }

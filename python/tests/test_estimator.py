@@ -58,6 +58,24 @@ def test_a_tuple_estimated_from_a_sequence_equals_the_arrays_path(repository):
     assert result["reference_frame"] == 0 and result["warnings"] == []
 
 
+@pytest.mark.parametrize("spec", ["tiny", "small"])
+def test_two_threads_give_the_command_line_depth(cli, repository, tmp_path, spec):
+    """threads=2 splits each estimate over two threads; the depth is the same bit for bit."""
+    path = repository / "fixtures/scenes/scene_000042"
+    expected = cli_depth(cli, path, tmp_path, "--spec", spec)
+    estimator = corrdepth.Estimator(spec=spec, threads=2)
+    assert estimator.threads == 2 and "2 thread(s)" in repr(estimator)
+    reference, sources, K, poses, _ = tuple_inputs(corrdepth.import_sequence(path))
+    for _ in range(2):  # the helper thread and its arena are reused
+        np.testing.assert_array_equal(estimator.estimate(reference, sources, K, poses), expected)
+
+
+@pytest.mark.parametrize("threads", [0, 3])
+def test_a_thread_count_other_than_one_or_two_is_refused(threads):
+    with pytest.raises(corrdepth.CorrdepthError, match="threads must be 1 or 2"):
+        corrdepth.Estimator(threads=threads)
+
+
 def test_world_to_camera_poses_give_the_same_depth(repository):
     reference, sources, K, poses, _ = tuple_inputs(corrdepth.import_sequence(repository / "fixtures/scenes/scene_000007"))
     estimator = corrdepth.Estimator()
