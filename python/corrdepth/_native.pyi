@@ -44,7 +44,7 @@ class Estimator:
         """Source images per estimate."""
     @property
     def threads(self) -> int:
-        """Threads per estimate: 1, or 2 (half the views' flow stage on a second thread)."""
+        """Threads per estimate: 1, or 2 (encoders and flow stage split over two threads)."""
     def estimate(
         self,
         reference: Image,

@@ -24,9 +24,9 @@ use std::path::PathBuf;
 ///     (`.safetensors`, exported here at `precision`; q8 calibrates first).
 /// spec: "tiny" or "small"; a weights file of another spec is refused.
 /// precision: "q8", "f16" or "f32"; a core file of another precision is refused.
-/// threads: 1, or 2 to split each `estimate` over two threads (half of the
-///     source views' flow stage on a second thread); the depth is the same bit
-///     for bit.
+/// threads: 1, or 2 to split each `estimate` over two threads (part of the
+///     encoders and half of the source views' flow stage on a second thread);
+///     the depth is the same bit for bit.
 #[pyclass(module = "corrdepth._native")]
 pub struct Estimator {
     net: CoreNet,

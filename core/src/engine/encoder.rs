@@ -11,9 +11,10 @@
 //!   are the upsampling stages' skip features.
 
 use super::backend::Backend;
+use super::fork::{copy, Split};
 use super::interpreter::{self, SLOTS};
 use super::plan::{mul, Act, Buf, Mark, Memory, Stack};
-use super::taps::{show, At, Taps};
+use super::taps::{show, At, NoTaps, Taps};
 use super::Engine;
 use crate::error::Error;
 use crate::nn::conv::Part;
@@ -215,6 +216,64 @@ pub fn run<B: Backend>(
             Ok(())
         }
         Sources::Ring(copy) => copy_ring::<B>(engine, mem, copy),
+    }
+}
+
+/// [`run`] on two threads ([`super::fork`]): the helper runs `fnet` on the
+/// reference and on sources 2, 4, ... in its arena while this thread runs `cnet`
+/// and `fnet` on sources 1, 3, ...; the helper's features are then copied into
+/// this arena (and a ring's sources copied as [`run`] copies them). No taps.
+#[inline(never)]
+pub(crate) fn run_split<B: Backend>(
+    engine: &Engine<'_>,
+    mem: &mut Memory<'_>,
+    reference: &[u8],
+    sources: Sources<'_>,
+    split: &mut Split<'_, '_>,
+) -> Result<(), Error> {
+    let images: &[&[u8]] = match &sources {
+        Sources::Images(images) => images,
+        Sources::Ring(_) => &[],
+    };
+    // Image i of the features (0: the reference, i: source i) runs on the
+    // helper when i is even.
+    let image = |index: usize| match index {
+        0 => Some(reference),
+        _ => images.get(index - 1).copied(),
+    };
+    let count = 1 + images.len();
+    let missing = Error::BadParameter {
+        what: "a split encoder's image index past the images (internal error)",
+    };
+    let other = &mut split.other;
+    let (mut here, mut there) = (Ok(()), Ok(()));
+    split.fork.join(
+        &mut || {
+            here =
+                encode_with::<B>(engine, mem, reference, &CONTEXT, 0, &mut NoTaps).and_then(|()| {
+                    (1..count).step_by(2).try_for_each(|i| {
+                        let pixels = image(i).ok_or(missing)?;
+                        encode_with::<B>(engine, mem, pixels, &FEATURES, i, &mut NoTaps)
+                    })
+                })
+        },
+        &mut || {
+            there = (0..count).step_by(2).try_for_each(|i| {
+                let pixels = image(i).ok_or(missing)?;
+                encode_with::<B>(engine, other, pixels, &FEATURES, i, &mut NoTaps)
+            })
+        },
+    );
+    here?;
+    there?;
+    let per_image = image_feature_bytes(&engine.spec, B::P);
+    for i in (0..count).step_by(2) {
+        let range = i * per_image..(i + 1) * per_image;
+        copy::<B, _>(other, mem, engine.plan.encoder.features, range)?;
+    }
+    match sources {
+        Sources::Images(_) => Ok(()),
+        Sources::Ring(ring) => copy_ring::<B>(engine, mem, ring),
     }
 }
 

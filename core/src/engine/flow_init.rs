@@ -4,8 +4,8 @@
 //! triangulated in closed form into the initial depth ([`crate::geometry`]).
 
 use super::backend::{Backend, Quant};
-use super::fork::Fork;
-use super::plan::{mul, Buf, Corr, Memory, Slot, Stack};
+use super::fork::{copy, Split};
+use super::plan::{mul, Buf, Corr, Memory, Stack};
 use super::pyramid::{corr_shape, Scales};
 use super::taps::{show, At, NoTaps, TapData, Taps};
 use super::update::{self, flow_block, BlockPlan, Lookup, Visit, Widths};
@@ -106,31 +106,23 @@ pub fn run<B: Backend>(
     triangulate::<B>(engine, low, mem, taps)
 }
 
-/// A split run's second thread and its memory (laid out by the same plan).
-pub struct Split<'s, 'm> {
-    /// Runs the helper's views beside this thread's.
-    pub fork: &'s dyn Fork,
-    /// The helper's arena.
-    pub other: &'s mut Memory<'m>,
-}
-
-/// [`run`] with the views `ceil(views / 2)..` iterated in `split.other` by
-/// `split.fork`'s second job ([`super::fork`]); no taps.
+/// [`run`] with the views `ceil(views / 2)..` iterated in the helper's arena by
+/// the fork's second job ([`super::fork`]); no taps.
 #[inline(never)]
-pub fn run_split<B: Backend>(
+pub(crate) fn run_split<B: Backend>(
     engine: &Engine<'_>,
     scales: &Scales,
     low: &Cameras,
     mem: &mut Memory<'_>,
-    split: Split<'_, '_>,
+    split: &mut Split<'_, '_>,
 ) -> Result<TriangulationStats, Error> {
     let views = engine.spec.views as usize;
     let half = views.div_ceil(2);
     let plan = &engine.plan;
-    let other = split.other;
-    copy::<B, _>(mem, other, plan.encoder.flow_context)?;
+    let other = &mut split.other;
+    copy::<B, _>(mem, other, plan.encoder.flow_context, ..)?;
     for view in half..views {
-        copy::<B, _>(mem, other, plan.pyramid.pyramids[view])?;
+        copy::<B, _>(mem, other, plan.pyramid.pyramids[view], ..)?;
     }
     let (mut here, mut there) = (Ok(()), Ok(()));
     split.fork.join(
@@ -146,21 +138,9 @@ pub fn run_split<B: Backend>(
     here?;
     there?;
     for view in half..views {
-        copy::<B, _>(other, mem, plan.flow.matches[view])?;
+        copy::<B, _>(other, mem, plan.flow.matches[view], ..)?;
     }
     triangulate::<B>(engine, low, mem, &mut NoTaps)
-}
-
-/// Copies buffer `buf` from `from` to `to` (two arenas of the same plan).
-fn copy<B: Backend, K: Slot>(
-    from: &mut Memory<'_>,
-    to: &mut Memory<'_>,
-    buf: Buf<K>,
-) -> Result<(), Error> {
-    let bytes = buf.as_bytes(B::P);
-    to.take::<B, _>(bytes)?
-        .copy_from_slice(from.take::<B, _>(bytes)?);
-    Ok(())
 }
 
 /// One view's flow iterations from zero, its matches (pixel + flow) stored.

@@ -282,9 +282,10 @@ impl<'w> Engine<'w> {
         self.run_frames(arena, frames, depth, taps, None)
     }
 
-    /// [`Engine::run`] on two threads: `helper` runs half of the source views'
-    /// flow initialisation in its own arena ([`fork`] says what and how). The
-    /// depth is bit-identical to [`Engine::run`]'s; there are no taps.
+    /// [`Engine::run`] on two threads: `helper` runs part of the encoders and half
+    /// of the source views' flow initialisation in its own arena ([`fork`] says
+    /// what and how). The depth is bit-identical to [`Engine::run`]'s; there are
+    /// no taps.
     pub fn run_split(
         &self,
         arena: &mut [u8],
@@ -351,18 +352,19 @@ impl<'w> Engine<'w> {
         let mut mem = self.memory(arena);
         // Geometry at the 1/8 grid of the network's iterations.
         let low = frames.cameras.scaled(8.0);
-        encoder::run::<B>(self, &mut mem, frames.reference, frames.sources, taps)?;
+        let (reference, sources) = (frames.reference, frames.sources);
+        let mut split = helper.map(|h| fork::Split {
+            fork: h.fork,
+            other: self.memory(&mut *h.arena),
+        });
+        match split.as_mut() {
+            None => encoder::run::<B>(self, &mut mem, reference, sources, taps)?,
+            Some(s) => encoder::run_split::<B>(self, &mut mem, reference, sources, s)?,
+        }
         let scales = pyramid::run::<B>(self, &mut mem, taps)?;
-        let triangulation = match helper {
+        let triangulation = match split.as_mut() {
             None => flow_init::run::<B>(self, &scales, &low, &mut mem, taps)?,
-            Some(helper) => {
-                let mut other = self.memory(helper.arena);
-                let split = flow_init::Split {
-                    fork: helper.fork,
-                    other: &mut other,
-                };
-                flow_init::run_split::<B>(self, &scales, &low, &mut mem, split)?
-            }
+            Some(s) => flow_init::run_split::<B>(self, &scales, &low, &mut mem, s)?,
         };
         refine::run::<B>(self, &scales, &low, &mut mem, taps)?;
         upsample::run::<B>(self, frames.reference, depth, &mut mem, taps)?;

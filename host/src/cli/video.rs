@@ -76,9 +76,10 @@ pub struct VideoArgs {
     /// compare speed; the depth is the same bit for bit.
     #[arg(long)]
     no_cache: bool,
-    /// Threads per inference: 2 runs half of the source views' flow stage on a
-    /// second thread (`Engine::run_split`), 1 runs everything on one. Default: 2
-    /// where the machine has two or more cores. The depth is the same bit for bit.
+    /// Threads per inference: 2 runs part of the encoders and half of the source
+    /// views' flow stage on a second thread (`Engine::run_split`), 1 runs
+    /// everything on one. Default: 2 where the machine has two or more cores. The
+    /// depth is the same bit for bit.
     #[arg(long, value_parser = clap::value_parser!(u32).range(1..=2))]
     threads: Option<u32>,
 }
